@@ -1,0 +1,56 @@
+# The two commands of the README: `make demo` (main job) and `make test` (everything).
+# Both set themselves up: a project virtualenv with libtorch and the Python clients, then a
+# release build whose binary finds libtorch through its rpath.
+
+SHELL := /bin/bash
+CACHE ?= $(HOME)/.cache/mbrl
+VENV ?= $(CACHE)/venv
+REFERENCE_DATA ?= $(abspath ../shared/reference-data)
+
+export CARGO_TARGET_DIR ?= $(CACHE)/target
+export VIRTUAL_ENV := $(VENV)
+export PATH := $(VENV)/bin:$(PATH)
+export LIBTORCH_USE_PYTORCH := 1
+export MBRL_PYTHON := $(VENV)/bin/python
+export MBRL_REFERENCE_DATA := $(REFERENCE_DATA)
+
+MBRL := $(CARGO_TARGET_DIR)/release/mbrl
+TRACES := traces
+
+.PHONY: demo test venv build demo-traces clean-demo
+
+venv:
+	@if ! cmp -s requirements.txt $(VENV)/.mbrl-requirements; then \
+	  echo "setting up $(VENV) (PyTorch for tch, and the Python clients the tests use)"; \
+	  python3 -m venv $(VENV) && \
+	  $(VENV)/bin/pip install --quiet --disable-pip-version-check -r requirements.txt && \
+	  cp requirements.txt $(VENV)/.mbrl-requirements; \
+	fi
+
+build: venv
+	cargo build --release --locked
+
+test: build
+	cargo test --release --locked
+
+demo: build demo-traces
+
+# Stage 1 — traces: record random-policy runs of both systems, import the reference data,
+# and check every trace against the simulator.
+demo-traces:
+	$(MBRL) record --system acrobot --policy random --episodes 10 --steps 500 --seed 0 --out $(TRACES)/random_acrobot
+	$(MBRL) record --system acrobot_sincos --policy random --episodes 10 --steps 500 --seed 0 --out $(TRACES)/random_acrobot_sincos
+	$(MBRL) replay $(TRACES)/random_acrobot.mcap
+	$(MBRL) replay $(TRACES)/random_acrobot_sincos.parquet
+	@for sys in acrobot acrobot_sincos; do for set in linear random; do \
+	  $(MBRL) import $(REFERENCE_DATA)/$$sys/$$set/X_train.csv --system $$sys --policy $$set --out $(TRACES)/reference_$${sys}_$$set || exit 1; \
+	  $(MBRL) replay $(TRACES)/reference_$${sys}_$$set.parquet --each-step || exit 1; \
+	done; done
+	$(MBRL) import $(REFERENCE_DATA)/acrobot/real_traces_random_policy.csv --system acrobot --policy random --out $(TRACES)/reference_acrobot_real_random
+	$(MBRL) import $(REFERENCE_DATA)/acrobot/real_traces_rs_true_dynamics.csv --system acrobot --policy true-rs:100 --out $(TRACES)/reference_acrobot_real_rs
+	$(MBRL) replay $(TRACES)/reference_acrobot_real_random.mcap --each-step
+	$(MBRL) replay $(TRACES)/reference_acrobot_real_rs.mcap --each-step
+	$(MBRL) info $(TRACES)/random_acrobot.parquet
+
+clean-demo:
+	rm -f $(TRACES)/*.mcap $(TRACES)/*.parquet $(TRACES)/*.partial

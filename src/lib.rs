@@ -1,0 +1,11 @@
+//! mbrl: micro-data model-based reinforcement learning around MCAP trace logs.
+//!
+//! Modules follow the data flow: [`system`] (real dynamics) → [`policy`] and [`rollout`]
+//! (acting and logging) → [`trace`] (the data model and its files) → later stages; [`cli`] is
+//! a thin layer on top.
+
+pub mod cli;
+pub mod policy;
+pub mod rollout;
+pub mod system;
+pub mod trace;

@@ -1,0 +1,93 @@
+//! Running a policy on a real system and logging every episode as it finishes.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Result;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::policy::{self, Policy};
+use crate::system::{Env, System};
+use crate::trace::{Episode, RunMeta, TraceWriter, SOURCE_REAL};
+
+/// One episode of `steps` steps from a seeded reset.
+pub fn run_episode(
+    system: &'static dyn System,
+    policy: &mut dyn Policy,
+    run_seed: u64,
+    index: u32,
+    epoch: i64,
+    steps: usize,
+) -> Episode {
+    let mut env = Env::new(system);
+    let mut obs = env.reset(policy::reset_seed(run_seed, index));
+    policy.begin_episode(policy::policy_seed(run_seed, index));
+    let mut e = Episode {
+        index,
+        epoch,
+        policy: policy.name(),
+        source: SOURCE_REAL.to_string(),
+        observations: Vec::with_capacity(steps + 1),
+        states: Vec::with_capacity(steps + 1),
+        actions: Vec::with_capacity(steps),
+        rewards: Vec::with_capacity(steps),
+    };
+    for _ in 0..steps {
+        let action = policy.act(&obs, &env.state());
+        e.observations.push(obs);
+        e.states.push(env.state());
+        let (next, reward) = env.step(action);
+        e.actions.push(action as u8);
+        e.rewards.push(reward);
+        obs = next;
+    }
+    e.observations.push(obs);
+    e.states.push(env.state());
+    e
+}
+
+pub struct RecordRequest<'a> {
+    pub system: &'static dyn System,
+    pub policy: &'a mut dyn Policy,
+    pub episodes: u32,
+    pub steps: usize,
+    pub seed: u64,
+    pub out: &'a Path,
+}
+
+/// Records `episodes` episodes into `out` (.mcap + .parquet), each written as soon as it ends.
+pub fn record(req: RecordRequest<'_>) -> Result<(PathBuf, PathBuf)> {
+    let meta = RunMeta::new(
+        req.system.name(),
+        &req.policy.name(),
+        Some(req.seed),
+        req.steps,
+    );
+    let mut writer = TraceWriter::create(req.out, meta)?;
+    let bar = progress_bar(u64::from(req.episodes), "episodes");
+    for index in 0..req.episodes {
+        let e = run_episode(
+            req.system,
+            req.policy,
+            req.seed,
+            index,
+            i64::from(index),
+            req.steps,
+        );
+        writer.write_episode(&e)?;
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    writer.finish()
+}
+
+/// A progress bar on stderr; indicatif hides it when stderr is not a terminal.
+pub fn progress_bar(len: u64, unit: &str) -> ProgressBar {
+    let bar = ProgressBar::new(len);
+    bar.set_style(
+        ProgressStyle::with_template(&format!(
+            "{{elapsed_precise}} [{{bar:30}}] {{pos}}/{{len}} {unit} {{msg}}"
+        ))
+        .expect("valid template"),
+    );
+    bar
+}

@@ -1,0 +1,293 @@
+//! The reference CSV format of the paper authors' benchmark, in and out.
+//!
+//! One row per step; `torque` holds the action index; after each episode a row carries the
+//! last observation with empty `torque` and `reward`; `restart` = 1 on an episode's first row
+//! (`is_done` plays that role in `real_traces_rs_true_dynamics.csv`); `fake_ts` and a leading
+//! unnamed index column carry no information and are ignored. Export writes floats in their
+//! shortest round-trip form, so re-importing an export gives identical numbers.
+
+use std::fmt::Write as _;
+use std::io::Write as _;
+use std::path::Path;
+
+use anyhow::{bail, Context, Result};
+
+use super::{episode_from_observations, validate_episode, Episode, RunMeta, Trace, SOURCE_REAL};
+use crate::system::{self, System};
+
+/// Where each needed field sits in a CSV row.
+struct Layout {
+    observation: Vec<usize>,
+    torque: usize,
+    reward: usize,
+    restart: usize,
+    epoch: usize,
+    width: usize,
+}
+
+fn layout(header: &[&str], system: &dyn System) -> Result<Layout> {
+    let find = |name: &str| header.iter().position(|h| *h == name);
+    let mut missing = vec![];
+    let mut observation = vec![];
+    for n in system.observation_names() {
+        match find(n) {
+            Some(i) => observation.push(i),
+            None => missing.push(n.to_string()),
+        }
+    }
+    let mut need = |names: &[&str]| -> usize {
+        names.iter().find_map(|n| find(n)).unwrap_or_else(|| {
+            missing.push(names.join("|"));
+            usize::MAX
+        })
+    };
+    let torque = need(&["torque"]);
+    let reward = need(&["reward"]);
+    let restart = need(&["restart", "is_done"]);
+    let epoch = need(&["epoch_id"]);
+    let known: Vec<&str> = system
+        .observation_names()
+        .iter()
+        .copied()
+        .chain([
+            "torque", "reward", "restart", "is_done", "epoch_id", "fake_ts", "",
+        ])
+        .collect();
+    let unexpected: Vec<&&str> = header.iter().filter(|h| !known.contains(h)).collect();
+    if !missing.is_empty() || !unexpected.is_empty() {
+        let other = system::SYSTEM_NAMES
+            .iter()
+            .filter(|s| **s != system.name())
+            .find(|s| {
+                system::by_name(s)
+                    .map(|o| o.observation_names().iter().all(|n| header.contains(n)))
+                    .unwrap_or(false)
+            });
+        let hint = other
+            .map(|s| format!(" (the columns are those of system '{s}')"))
+            .unwrap_or_default();
+        bail!(
+            "columns do not match system '{}': missing {missing:?}, unexpected {unexpected:?}{hint}",
+            system.name()
+        );
+    }
+    Ok(Layout {
+        observation,
+        torque,
+        reward,
+        restart,
+        epoch,
+        width: header.len(),
+    })
+}
+
+fn parse_number(text: &str, column: &str, line: usize) -> Result<f64> {
+    let v: f64 = text
+        .trim()
+        .parse()
+        .with_context(|| format!("line {line}: '{column}' = '{text}' is not a number"))?;
+    if !v.is_finite() {
+        bail!("line {line}: '{column}' is {v}");
+    }
+    Ok(v)
+}
+
+fn parse_flag(text: &str, column: &str, line: usize) -> Result<bool> {
+    match parse_number(text, column, line)? {
+        v if v == 1.0 => Ok(true),
+        v if v == 0.0 => Ok(false),
+        v => bail!("line {line}: '{column}' = {v}, expected 0 or 1"),
+    }
+}
+
+/// Parses the reference CSV format into a trace of `system`.
+pub fn import(path: &Path, system_name: &str, policy: &str) -> Result<Trace> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("{}: cannot read", path.display()))?;
+    parse(&text, system_name, policy).with_context(|| path.display().to_string())
+}
+
+fn parse(text: &str, system_name: &str, policy: &str) -> Result<Trace> {
+    let system = system::by_name(system_name)?;
+    let mut lines = text.lines().enumerate();
+    let header: Vec<&str> = match lines.next() {
+        Some((_, h)) => h.trim_end_matches('\r').split(',').map(str::trim).collect(),
+        None => bail!("empty file (no header)"),
+    };
+    let lay = layout(&header, system)?;
+    let names = system.observation_names();
+    let mut episodes: Vec<Episode> = vec![];
+    // (epoch, observations, actions, rewards) of the episode being read
+    let mut open: Option<(i64, Vec<Vec<f64>>, Vec<u8>, Vec<f64>)> = None;
+    for (i, raw) in lines {
+        let line = i + 1;
+        let raw = raw.trim_end_matches('\r');
+        if raw.trim().is_empty() {
+            continue;
+        }
+        let fields: Vec<&str> = raw.split(',').collect();
+        if fields.len() != lay.width {
+            bail!(
+                "line {line}: {} fields, the header has {}",
+                fields.len(),
+                lay.width
+            );
+        }
+        let obs: Vec<f64> = lay
+            .observation
+            .iter()
+            .zip(names)
+            .map(|(&c, n)| parse_number(fields[c], n, line))
+            .collect::<Result<_>>()?;
+        let restart = parse_flag(fields[lay.restart], header[lay.restart], line)?;
+        match (&open, restart) {
+            (Some(_), true) => bail!(
+                "line {line}: restart inside an episode (the previous episode has no final row with an empty torque)"
+            ),
+            (None, false) => bail!("line {line}: a new episode must start with restart = 1"),
+            (None, true) => {
+                let epoch = parse_number(fields[lay.epoch], "epoch_id", line)?;
+                if epoch.fract() != 0.0 {
+                    bail!("line {line}: epoch_id {epoch} is not an integer");
+                }
+                open = Some((epoch as i64, vec![], vec![], vec![]));
+            }
+            (Some(_), false) => {}
+        }
+        let (_, observations, actions, rewards) = open.as_mut().expect("opened above");
+        observations.push(obs);
+        let torque = fields[lay.torque].trim();
+        if torque.is_empty() {
+            if !fields[lay.reward].trim().is_empty() {
+                bail!("line {line}: final row of an episode (empty torque) has a reward");
+            }
+            let (epoch, observations, actions, rewards) = open.take().expect("open");
+            let e = episode_from_observations(
+                system,
+                episodes.len() as u32,
+                epoch,
+                policy,
+                SOURCE_REAL,
+                observations,
+                actions,
+                rewards,
+            );
+            validate_episode(system, &e).with_context(|| format!("line {line}"))?;
+            episodes.push(e);
+        } else {
+            let a = parse_number(torque, "torque", line)?;
+            if a.fract() != 0.0 || a < 0.0 || a as usize >= system.action_count() {
+                bail!(
+                    "line {line}: torque {a} is not an action index 0..{}",
+                    system.action_count() - 1
+                );
+            }
+            actions.push(a as u8);
+            rewards.push(parse_number(fields[lay.reward], "reward", line)?);
+        }
+    }
+    if let Some((_, observations, _, _)) = open {
+        bail!(
+            "the file ends inside an episode ({} rows without the final empty-torque row)",
+            observations.len()
+        );
+    }
+    if episodes.is_empty() {
+        bail!("no episodes in the file");
+    }
+    let steps = episodes[0].steps();
+    let uniform = episodes.iter().all(|e| e.steps() == steps);
+    let meta = RunMeta::new(system_name, policy, None, if uniform { steps } else { 0 });
+    Ok(Trace { meta, episodes })
+}
+
+/// Writes a trace in the reference CSV format (raw files' column order: observation first).
+pub fn export(trace: &Trace, path: &Path) -> Result<()> {
+    let system = trace.system()?;
+    let mut out = String::new();
+    out.push_str("fake_ts,");
+    for n in system.observation_names() {
+        out.push_str(n);
+        out.push(',');
+    }
+    out.push_str("torque,reward,restart,epoch_id\n");
+    let mut row_counter = 0u64;
+    for e in &trace.episodes {
+        for (row, obs) in e.observations.iter().enumerate() {
+            write!(out, "1970-01-01 00:00:00.{row_counter:09},").expect("string");
+            for v in obs {
+                write!(out, "{v:?},").expect("string");
+            }
+            match (e.actions.get(row), e.rewards.get(row)) {
+                (Some(a), Some(r)) => write!(out, "{:?},{r:?},", f64::from(*a)),
+                _ => write!(out, ",,"),
+            }
+            .expect("string");
+            let restart = if row == 0 { 1.0 } else { 0.0 };
+            writeln!(out, "{restart:?},{:?}", e.epoch as f64).expect("string");
+            row_counter += 1;
+        }
+    }
+    let tmp = super::partial(path);
+    let write = || -> std::io::Result<()> {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(out.as_bytes())?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    };
+    write().with_context(|| format!("{}: cannot write", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const RAW: &str =
+        "fake_ts,theta_1,theta_2,theta_dot_1,theta_dot_2,torque,reward,restart,epoch_id
+t,0.1,0.2,0.3,0.4,1.0,0.5,1.0,0.0
+t,0.11,0.21,0.31,0.41,2.0,0.6,0.0,0.0
+t,0.12,0.22,0.32,0.42,,,0.0,0.0
+t,0.0,0.0,0.0,0.0,0.0,0.1,1.0,0.0
+t,0.01,0.0,0.0,0.0,,,0.0,0.0
+";
+
+    #[test]
+    fn parses_episodes_and_final_rows() {
+        let t = parse(RAW, "acrobot", "random").unwrap();
+        assert_eq!(t.episodes.len(), 2);
+        assert_eq!(t.episodes[0].actions, vec![1, 2]);
+        assert_eq!(t.episodes[0].observations[2], vec![0.12, 0.22, 0.32, 0.42]);
+        assert_eq!(t.episodes[1].rewards, vec![0.1]);
+        assert_eq!(t.meta.episode_length, 0, "episodes of unequal length");
+    }
+
+    #[test]
+    fn rejects_bad_rows() {
+        let nan = RAW.replace("0.11,0.21", "NaN,0.21");
+        assert!(format!("{:#}", parse(&nan, "acrobot", "p").unwrap_err()).contains("line 3"));
+        let truncated: String = RAW.lines().take(3).map(|l| format!("{l}\n")).collect();
+        assert!(
+            format!("{:#}", parse(&truncated, "acrobot", "p").unwrap_err()).contains("ends inside")
+        );
+        let wrong = parse(RAW, "acrobot_sincos", "p").unwrap_err().to_string();
+        assert!(
+            wrong.contains("the columns are those of system 'acrobot'"),
+            "{wrong}"
+        );
+        let bad_action = RAW.replace("2.0,0.6", "3.0,0.6");
+        assert!(parse(&bad_action, "acrobot", "p")
+            .unwrap_err()
+            .to_string()
+            .contains("action index"));
+        let empty_episode = RAW
+            .replace("t,0.0,0.0,0.0,0.0,0.0,0.1,1.0,0.0\n", "")
+            .replace(
+                "t,0.01,0.0,0.0,0.0,,,0.0,0.0",
+                "t,0.01,0.0,0.0,0.0,,,1.0,0.0",
+            );
+        assert!(
+            format!("{:#}", parse(&empty_episode, "acrobot", "p").unwrap_err())
+                .contains("no steps")
+        );
+    }
+}

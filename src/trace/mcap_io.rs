@@ -1,0 +1,469 @@
+//! MCAP storage of traces: JSON messages under the JSON Schemas of `schemas/`.
+//!
+//! Topics: `/<system>/step` (one message per row) and `/<system>/episode` (one summary per
+//! finished episode, written after its steps, which is what marks an episode complete when a
+//! truncated file is recovered). Run metadata goes into a `mbrl.run` metadata record at the
+//! start, the content hash into `mbrl.run_end` at the end.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use anyhow::{anyhow, bail, Context, Result};
+use mcap::records::{MessageHeader, Metadata, Record};
+use serde_json::{json, Map, Value};
+
+use super::{validate_episode, Episode, ReadMode, RunMeta, Trace, STEP_NS};
+use crate::system::{self, State, System};
+
+pub const PROFILE: &str = "mbrl";
+pub const RUN_METADATA: &str = "mbrl.run";
+pub const RUN_END_METADATA: &str = "mbrl.run_end";
+const EPISODE_SCHEMA: &str = include_str!("../../schemas/episode.schema.json");
+
+/// The step schema's name and text for a system.
+pub fn step_schema(system: &str) -> Result<(String, &'static str)> {
+    let text = match system {
+        "acrobot" => include_str!("../../schemas/acrobot.step.schema.json"),
+        "acrobot_sincos" => include_str!("../../schemas/acrobot_sincos.step.schema.json"),
+        other => bail!("no step schema for system '{other}'"),
+    };
+    Ok((format!("mbrl.{system}.Step"), text))
+}
+
+pub fn step_topic(system: &str) -> String {
+    format!("/{system}/step")
+}
+pub fn episode_topic(system: &str) -> String {
+    format!("/{system}/episode")
+}
+
+pub struct McapTraceWriter {
+    writer: mcap::Writer<BufWriter<File>>,
+    path: PathBuf,
+    system: &'static dyn System,
+    step_channel: u16,
+    episode_channel: u16,
+    sequence: u32,
+}
+
+impl McapTraceWriter {
+    pub fn create(path: &Path, system: &'static dyn System, meta: &RunMeta) -> Result<Self> {
+        let ctx = || path.display().to_string();
+        let file = File::create(path).with_context(|| format!("{}: cannot create", ctx()))?;
+        // One compression thread: the output must not depend on the machine's core count.
+        let mut writer = mcap::WriteOptions::new()
+            .profile(PROFILE)
+            .compression(Some(mcap::Compression::Zstd))
+            .compression_threads(0)
+            .create(BufWriter::new(file))
+            .with_context(ctx)?;
+        let (step_name, step_text) = step_schema(system.name())?;
+        let step_schema = writer
+            .add_schema(&step_name, "jsonschema", step_text.as_bytes())
+            .with_context(ctx)?;
+        let episode_schema = writer
+            .add_schema("mbrl.Episode", "jsonschema", EPISODE_SCHEMA.as_bytes())
+            .with_context(ctx)?;
+        let no_metadata = BTreeMap::new();
+        let step_channel = writer
+            .add_channel(
+                step_schema,
+                &step_topic(system.name()),
+                "json",
+                &no_metadata,
+            )
+            .with_context(ctx)?;
+        let episode_channel = writer
+            .add_channel(
+                episode_schema,
+                &episode_topic(system.name()),
+                "json",
+                &no_metadata,
+            )
+            .with_context(ctx)?;
+        writer
+            .write_metadata(&Metadata {
+                name: RUN_METADATA.into(),
+                metadata: meta.to_map(""),
+            })
+            .with_context(ctx)?;
+        writer.flush().with_context(ctx)?;
+        Ok(McapTraceWriter {
+            writer,
+            path: path.to_path_buf(),
+            system,
+            step_channel,
+            episode_channel,
+            sequence: 0,
+        })
+    }
+
+    fn publish(&mut self, channel_id: u16, log_time: u64, message: &Value) -> Result<()> {
+        let data = serde_json::to_vec(message)?;
+        self.writer
+            .write_to_known_channel(
+                &MessageHeader {
+                    channel_id,
+                    sequence: self.sequence,
+                    log_time,
+                    publish_time: log_time,
+                },
+                &data,
+            )
+            .with_context(|| self.path.display().to_string())?;
+        self.sequence = self.sequence.wrapping_add(1);
+        Ok(())
+    }
+
+    /// Writes the episode's rows and its summary, then flushes so the episode survives a kill.
+    pub fn write_episode(&mut self, e: &Episode, first_row: u64) -> Result<()> {
+        let names = self.system.observation_names();
+        let state_names = self.system.state_names();
+        for row in 0..e.rows() {
+            let time_ns = (first_row + row as u64) * STEP_NS;
+            let action = e.actions.get(row).copied();
+            let message = json!({
+                "episode": e.index,
+                "epoch": e.epoch,
+                "step": row,
+                "time_ns": time_ns,
+                "restart": row == 0,
+                "observation": named(names, &e.observations[row]),
+                "state": named(state_names, &e.states[row]),
+                "action": action,
+                "torque": action.map(|a| self.system.torque(a as usize)),
+                "reward": e.rewards.get(row),
+                "policy": e.policy,
+                "source": e.source,
+            });
+            self.publish(self.step_channel, time_ns, &message)?;
+        }
+        let last_time_ns = (first_row + e.rows() as u64 - 1) * STEP_NS;
+        let summary = json!({
+            "episode": e.index,
+            "epoch": e.epoch,
+            "steps": e.steps(),
+            "policy": e.policy,
+            "source": e.source,
+            "total_reward": e.rewards.iter().sum::<f64>(),
+            "mean_reward": e.mean_reward(),
+            "first_time_ns": first_row * STEP_NS,
+            "last_time_ns": last_time_ns,
+        });
+        self.publish(self.episode_channel, last_time_ns, &summary)?;
+        self.writer
+            .flush()
+            .with_context(|| self.path.display().to_string())
+    }
+
+    pub fn finish(mut self, content_hash: &str) -> Result<()> {
+        let ctx = || self.path.display().to_string();
+        let mut end = BTreeMap::new();
+        end.insert("content_hash".to_string(), content_hash.to_string());
+        self.writer
+            .write_metadata(&Metadata {
+                name: RUN_END_METADATA.into(),
+                metadata: end,
+            })
+            .with_context(ctx)?;
+        self.writer.finish().with_context(ctx)?;
+        Ok(())
+    }
+}
+
+fn named(names: &[&str], values: &[f64]) -> Value {
+    let map: Map<String, Value> = names
+        .iter()
+        .zip(values)
+        .map(|(n, v)| (n.to_string(), json!(v)))
+        .collect();
+    Value::Object(map)
+}
+
+/// Episode under construction while reading step messages.
+struct PendingEpisode {
+    episode: Episode,
+    /// Row index expected next: rows must arrive in order, without gaps.
+    next_row: usize,
+    has_final_row: bool,
+}
+
+/// Reads a trace written by [`McapTraceWriter`]. In `Strict` mode any damage is an error; in
+/// `Recover` mode the complete episodes before the damage are returned.
+pub fn read(path: &Path, mode: ReadMode) -> Result<Trace> {
+    let buf = std::fs::read(path).context("cannot read file")?;
+    if buf.len() < mcap::MAGIC.len() || &buf[..mcap::MAGIC.len()] != mcap::MAGIC {
+        bail!("not an MCAP file (bad magic bytes)");
+    }
+    let mut reader = TraceReader::default();
+    let stream = mcap::read::ChunkFlattener::new_with_options(
+        &buf,
+        mcap::read::Options::IgnoreEndMagic.into(),
+    )
+    .context("cannot open MCAP")?;
+    let mut damage = None;
+    for record in stream {
+        match record {
+            Ok(record) => reader.take(record)?,
+            Err(e) => {
+                damage = Some(e);
+                break;
+            }
+        }
+    }
+    let complete = damage.is_none() && reader.saw_footer;
+    if !complete && mode == ReadMode::Strict {
+        let why = match damage {
+            Some(e) => format!("corrupt or truncated MCAP ({e})"),
+            None => "truncated MCAP: the writer did not finish (no footer)".to_string(),
+        };
+        bail!(
+            "{why}; {} complete episode(s) are recoverable with --recover",
+            reader.episodes.len()
+        );
+    }
+    reader.into_trace(complete)
+}
+
+#[derive(Default)]
+struct TraceReader {
+    meta: Option<RunMeta>,
+    system: Option<&'static dyn System>,
+    content_hash: Option<String>,
+    /// schema id → schema name
+    schemas: BTreeMap<u16, String>,
+    /// channel id → (topic, schema id, message encoding)
+    channels: BTreeMap<u16, (String, u16, String)>,
+    channels_resolved: bool,
+    step_channel: Option<u16>,
+    episode_channel: Option<u16>,
+    pending: Option<PendingEpisode>,
+    episodes: Vec<Episode>,
+    saw_footer: bool,
+}
+
+impl TraceReader {
+    fn take(&mut self, record: Record<'_>) -> Result<()> {
+        match record {
+            Record::Metadata(m) if m.name == RUN_METADATA => {
+                let meta = RunMeta::from_map(&m.metadata)?;
+                self.system = Some(system::by_name(&meta.system)?);
+                self.meta = Some(meta);
+            }
+            Record::Metadata(m) if m.name == RUN_END_METADATA => {
+                self.content_hash = m.metadata.get("content_hash").cloned();
+            }
+            Record::Schema { header, .. } => {
+                self.schemas.insert(header.id, header.name.clone());
+            }
+            Record::Channel(c) => {
+                self.channels.insert(
+                    c.id,
+                    (c.topic.clone(), c.schema_id, c.message_encoding.clone()),
+                );
+            }
+            Record::Message { header, data } => self.take_message(header.channel_id, &data)?,
+            Record::Footer(_) => self.saw_footer = true,
+            _ => {}
+        }
+        Ok(())
+    }
+
+    /// Channels may precede the run metadata in the file, so they are matched to the
+    /// system's topics only when the first message arrives.
+    fn resolve_channels(&mut self) -> Result<()> {
+        let system = self.system.ok_or_else(|| {
+            anyhow!("not an mbrl trace: no '{RUN_METADATA}' metadata before the messages")
+        })?;
+        let (expected, _) = step_schema(system.name())?;
+        for (id, (topic, schema, encoding)) in &self.channels {
+            let schema = self.schemas.get(schema).map(String::as_str).unwrap_or("");
+            if *topic == step_topic(system.name()) {
+                if schema != expected || encoding != "json" {
+                    bail!("channel {topic} uses schema '{schema}' ({encoding}), expected '{expected}' (json)");
+                }
+                self.step_channel = Some(*id);
+            } else if *topic == episode_topic(system.name()) {
+                if schema != "mbrl.Episode" || encoding != "json" {
+                    bail!("channel {topic} uses schema '{schema}' ({encoding}), expected 'mbrl.Episode' (json)");
+                }
+                self.episode_channel = Some(*id);
+            }
+        }
+        if self.step_channel.is_none() {
+            bail!(
+                "not an mbrl trace of {}: no '{}' channel with schema {expected}",
+                system.name(),
+                step_topic(system.name())
+            );
+        }
+        self.channels_resolved = true;
+        Ok(())
+    }
+
+    fn take_message(&mut self, channel: u16, data: &[u8]) -> Result<()> {
+        if !self.channels_resolved {
+            self.resolve_channels()?;
+        }
+        if Some(channel) == self.step_channel {
+            let v: Value = serde_json::from_slice(data).context("step message is not JSON")?;
+            self.take_step(&v)
+        } else if Some(channel) == self.episode_channel {
+            let v: Value = serde_json::from_slice(data).context("episode message is not JSON")?;
+            self.take_episode_end(&v)
+        } else {
+            Ok(())
+        }
+    }
+
+    fn take_step(&mut self, v: &Value) -> Result<()> {
+        let system = self.system.expect("channels precede messages");
+        let episode = field_u64(v, "episode")? as u32;
+        let row = field_u64(v, "step")? as usize;
+        let ctx = || format!("episode {episode} step {row}");
+        if row == 0 {
+            if let Some(p) = &self.pending {
+                bail!(
+                    "episode {} has no summary message before episode {episode} starts",
+                    p.episode.index
+                );
+            }
+            self.pending = Some(PendingEpisode {
+                episode: Episode {
+                    index: episode,
+                    epoch: field(v, "epoch")?
+                        .as_i64()
+                        .context("'epoch' is not an integer")?,
+                    policy: field_str(v, "policy")?,
+                    source: field_str(v, "source")?,
+                    observations: vec![],
+                    states: vec![],
+                    actions: vec![],
+                    rewards: vec![],
+                },
+                next_row: 0,
+                has_final_row: false,
+            });
+        }
+        let pending = self
+            .pending
+            .as_mut()
+            .with_context(|| format!("{}: row without an episode start", ctx()))?;
+        if pending.episode.index != episode || pending.next_row != row || pending.has_final_row {
+            bail!(
+                "{}: out of order (expected episode {} step {})",
+                ctx(),
+                pending.episode.index,
+                pending.next_row
+            );
+        }
+        let obs = values_named(field(v, "observation")?, system.observation_names())
+            .with_context(|| format!("{}: observation", ctx()))?;
+        let state = values_named(field(v, "state")?, system.state_names())
+            .with_context(|| format!("{}: state", ctx()))?;
+        pending.episode.observations.push(obs);
+        pending
+            .episode
+            .states
+            .push(State::try_from(state.as_slice()).expect("4 names"));
+        match field(v, "action")? {
+            Value::Null => pending.has_final_row = true,
+            a => {
+                let action = a
+                    .as_u64()
+                    .filter(|&a| (a as usize) < system.action_count())
+                    .with_context(|| {
+                        format!("{}: action {a} is not a valid action index", ctx())
+                    })?;
+                let reward = field(v, "reward")?.as_f64().with_context(|| {
+                    format!("{}: a step with an action needs a numeric reward", ctx())
+                })?;
+                pending.episode.actions.push(action as u8);
+                pending.episode.rewards.push(reward);
+            }
+        }
+        pending.next_row += 1;
+        Ok(())
+    }
+
+    fn take_episode_end(&mut self, v: &Value) -> Result<()> {
+        let system = self.system.expect("channels precede messages");
+        let index = field_u64(v, "episode")? as u32;
+        let pending = self
+            .pending
+            .take()
+            .with_context(|| format!("summary of episode {index} without its steps"))?;
+        if pending.episode.index != index || !pending.has_final_row {
+            bail!("summary of episode {index} arrived before the episode's final row");
+        }
+        validate_episode(system, &pending.episode)?;
+        self.episodes.push(pending.episode);
+        Ok(())
+    }
+
+    fn into_trace(self, complete: bool) -> Result<Trace> {
+        let meta = self
+            .meta
+            .ok_or_else(|| anyhow!("not an mbrl trace: no '{RUN_METADATA}' metadata record"))?;
+        if self.step_channel.is_none() {
+            bail!(
+                "not an mbrl trace: no '{}' channel with schema mbrl.{}.Step",
+                step_topic(&meta.system),
+                meta.system
+            );
+        }
+        let trace = Trace {
+            meta,
+            episodes: self.episodes,
+        };
+        if complete {
+            if self.pending.is_some() {
+                bail!("the last episode has no summary message");
+            }
+            let recorded = self
+                .content_hash
+                .ok_or_else(|| anyhow!("no '{RUN_END_METADATA}' metadata with the content hash"))?;
+            let actual = trace.content_hash();
+            if recorded != actual {
+                bail!("content hash mismatch: file says {recorded}, data hash to {actual}");
+            }
+        }
+        Ok(trace)
+    }
+}
+
+fn field<'a>(v: &'a Value, name: &str) -> Result<&'a Value> {
+    v.get(name)
+        .with_context(|| format!("message lacks field '{name}'"))
+}
+fn field_u64(v: &Value, name: &str) -> Result<u64> {
+    field(v, name)?
+        .as_u64()
+        .with_context(|| format!("field '{name}' is not a non-negative integer"))
+}
+fn field_str(v: &Value, name: &str) -> Result<String> {
+    Ok(field(v, name)?
+        .as_str()
+        .with_context(|| format!("field '{name}' is not a string"))?
+        .to_string())
+}
+fn values_named(v: &Value, names: &[&str]) -> Result<Vec<f64>> {
+    let obj = v.as_object().context("not an object")?;
+    if obj.len() != names.len() {
+        bail!(
+            "has fields {:?}, expected {:?}",
+            obj.keys().collect::<Vec<_>>(),
+            names
+        );
+    }
+    names
+        .iter()
+        .map(|n| {
+            obj.get(*n)
+                .and_then(Value::as_f64)
+                .with_context(|| format!("'{n}' missing or not a number"))
+        })
+        .collect()
+}

@@ -1,0 +1,496 @@
+//! Traces: one run of a system under a policy, held in memory and stored as MCAP + Parquet.
+//!
+//! An episode of T steps holds T+1 observations/states and T actions/rewards: the last row
+//! carries the final observation with no action (the reference CSVs' convention). Everything a
+//! stage needs to know about a run (system, policy, seed, provenance) travels in [`RunMeta`],
+//! and [`content_hash`] identifies the data independently of when and where it was written.
+
+pub mod csv_io;
+pub mod mcap_io;
+pub mod parquet_io;
+pub mod replay;
+pub mod summary;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use sha2::{Digest, Sha256};
+
+use crate::system::{self, State, System};
+
+/// Log time between two consecutive rows of a run (the Acrobot's control period).
+pub const STEP_NS: u64 = 200_000_000;
+/// Bumped when the on-disk layout changes incompatibly.
+pub const FORMAT_VERSION: &str = "1";
+pub const SOURCE_REAL: &str = "real";
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Episode {
+    /// Position of the episode within its run (0-based).
+    pub index: u32,
+    /// The MBRL epoch (or the reference files' `epoch_id`) the episode belongs to.
+    pub epoch: i64,
+    pub policy: String,
+    /// `real`, or `model:<name>` for simulated data.
+    pub source: String,
+    /// T+1 observations, in the system's observation order.
+    pub observations: Vec<Vec<f64>>,
+    /// T+1 full states.
+    pub states: Vec<State>,
+    /// T action indices.
+    pub actions: Vec<u8>,
+    /// T rewards, each obtained after the action of the same row.
+    pub rewards: Vec<f64>,
+}
+
+impl Episode {
+    pub fn steps(&self) -> usize {
+        self.actions.len()
+    }
+    pub fn rows(&self) -> usize {
+        self.observations.len()
+    }
+    pub fn mean_reward(&self) -> f64 {
+        self.rewards.iter().sum::<f64>() / self.rewards.len().max(1) as f64
+    }
+}
+
+/// Run-level facts, stored as MCAP metadata and Parquet key-value metadata.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunMeta {
+    pub system: String,
+    pub policy: String,
+    /// None for data that mbrl did not generate (imports).
+    pub seed: Option<u64>,
+    pub episode_length: usize,
+    pub mbrl_version: String,
+    /// UTC, RFC 3339; the only field allowed to differ between two runs with the same seed.
+    pub created_at: String,
+    /// Free-form provenance such as `imported_from`.
+    pub extra: BTreeMap<String, String>,
+}
+
+impl RunMeta {
+    pub fn new(system: &str, policy: &str, seed: Option<u64>, episode_length: usize) -> Self {
+        RunMeta {
+            system: system.to_string(),
+            policy: policy.to_string(),
+            seed,
+            episode_length,
+            mbrl_version: env!("CARGO_PKG_VERSION").to_string(),
+            created_at: now_rfc3339(),
+            extra: BTreeMap::new(),
+        }
+    }
+
+    /// Flattens to string pairs (with the content hash) for MCAP / Parquet metadata.
+    pub fn to_map(&self, content_hash: &str) -> BTreeMap<String, String> {
+        let mut m = BTreeMap::new();
+        m.insert("system".into(), self.system.clone());
+        m.insert("policy".into(), self.policy.clone());
+        m.insert(
+            "seed".into(),
+            self.seed.map(|s| s.to_string()).unwrap_or_default(),
+        );
+        m.insert("episode_length".into(), self.episode_length.to_string());
+        m.insert("mbrl_version".into(), self.mbrl_version.clone());
+        m.insert("created_at".into(), self.created_at.clone());
+        m.insert("format_version".into(), FORMAT_VERSION.into());
+        if !content_hash.is_empty() {
+            m.insert("content_hash".into(), content_hash.into());
+        }
+        for (k, v) in &self.extra {
+            m.insert(format!("extra.{k}"), v.clone());
+        }
+        m
+    }
+
+    pub fn from_map(m: &BTreeMap<String, String>) -> Result<Self> {
+        let get = |k: &str| {
+            m.get(k)
+                .cloned()
+                .with_context(|| format!("run metadata lacks '{k}'"))
+        };
+        let seed = get("seed")?;
+        let episode_length = get("episode_length")?;
+        Ok(RunMeta {
+            system: get("system")?,
+            policy: get("policy")?,
+            seed: if seed.is_empty() {
+                None
+            } else {
+                Some(
+                    seed.parse()
+                        .context("run metadata 'seed' is not an integer")?,
+                )
+            },
+            episode_length: episode_length
+                .parse()
+                .context("run metadata 'episode_length' is not an integer")?,
+            mbrl_version: get("mbrl_version")?,
+            created_at: get("created_at")?,
+            extra: m
+                .iter()
+                .filter_map(|(k, v)| k.strip_prefix("extra.").map(|k| (k.to_string(), v.clone())))
+                .collect(),
+        })
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Trace {
+    pub meta: RunMeta,
+    pub episodes: Vec<Episode>,
+}
+
+impl Trace {
+    pub fn system(&self) -> Result<&'static dyn System> {
+        system::by_name(&self.meta.system)
+    }
+    pub fn total_steps(&self) -> usize {
+        self.episodes.iter().map(Episode::steps).sum()
+    }
+    pub fn total_rows(&self) -> usize {
+        self.episodes.iter().map(Episode::rows).sum()
+    }
+    pub fn content_hash(&self) -> String {
+        let mut h = ContentHasher::new(&self.meta.system);
+        for e in &self.episodes {
+            h.add_episode(e);
+        }
+        h.finish()
+    }
+}
+
+/// Checks an episode against its system: shapes, finiteness, non-emptiness, action range.
+/// Errors say which episode and row is wrong; callers prefix the file name.
+pub fn validate_episode(system: &dyn System, e: &Episode) -> Result<()> {
+    let d = system.observation_dim();
+    let ep = e.index;
+    if e.actions.is_empty() {
+        bail!("episode {ep} has no steps (an episode needs at least one action)");
+    }
+    if e.observations.len() != e.actions.len() + 1 || e.states.len() != e.observations.len() {
+        bail!(
+            "episode {ep}: {} observations and {} states for {} actions (need actions + 1)",
+            e.observations.len(),
+            e.states.len(),
+            e.actions.len()
+        );
+    }
+    if e.rewards.len() != e.actions.len() {
+        bail!(
+            "episode {ep}: {} rewards for {} actions",
+            e.rewards.len(),
+            e.actions.len()
+        );
+    }
+    let names = system.observation_names();
+    for (row, obs) in e.observations.iter().enumerate() {
+        if obs.len() != d {
+            bail!(
+                "episode {ep} step {row}: {} observation values, system {} has {d}",
+                obs.len(),
+                system.name()
+            );
+        }
+        if let Some(j) = obs.iter().position(|v| !v.is_finite()) {
+            bail!("episode {ep} step {row}: {} is {}", names[j], obs[j]);
+        }
+    }
+    for (row, s) in e.states.iter().enumerate() {
+        if let Some(j) = s.iter().position(|v| !v.is_finite()) {
+            bail!(
+                "episode {ep} step {row}: state {} is {}",
+                system.state_names()[j],
+                s[j]
+            );
+        }
+    }
+    for (row, &a) in e.actions.iter().enumerate() {
+        if a as usize >= system.action_count() {
+            bail!(
+                "episode {ep} step {row}: action {a} out of range (system {} has {} actions)",
+                system.name(),
+                system.action_count()
+            );
+        }
+    }
+    if let Some(row) = e.rewards.iter().position(|v| !v.is_finite()) {
+        bail!("episode {ep} step {row}: reward is {}", e.rewards[row]);
+    }
+    Ok(())
+}
+
+/// SHA-256 over the data (not the creation time), fed episode by episode so that streaming
+/// writers can compute it as they go.
+pub struct ContentHasher(Sha256);
+
+impl ContentHasher {
+    pub fn new(system: &str) -> Self {
+        let mut h = Sha256::new();
+        h.update(b"mbrl-trace-v1\0");
+        h.update(system.as_bytes());
+        ContentHasher(h)
+    }
+    pub fn add_episode(&mut self, e: &Episode) {
+        let h = &mut self.0;
+        h.update(b"\0episode");
+        h.update(e.index.to_le_bytes());
+        h.update(e.epoch.to_le_bytes());
+        for s in [&e.policy, &e.source] {
+            h.update((s.len() as u64).to_le_bytes());
+            h.update(s.as_bytes());
+        }
+        h.update((e.actions.len() as u64).to_le_bytes());
+        for (obs, state) in e.observations.iter().zip(&e.states) {
+            for v in obs.iter().chain(state) {
+                h.update(v.to_bits().to_le_bytes());
+            }
+        }
+        h.update(&e.actions);
+        for r in &e.rewards {
+            h.update(r.to_bits().to_le_bytes());
+        }
+    }
+    pub fn finish(self) -> String {
+        self.0
+            .finalize()
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect()
+    }
+}
+
+/// How to treat a file whose writer did not finish (no footer, cut mid-record).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ReadMode {
+    /// An unfinished file is an error.
+    #[default]
+    Strict,
+    /// Keep every complete episode before the damage (MCAP only).
+    Recover,
+}
+
+/// Reads a trace from `.mcap` or `.parquet`; a path without extension picks whichever exists
+/// (Parquet first). Errors name the file.
+pub fn read_trace(path: &Path, mode: ReadMode) -> Result<Trace> {
+    let path = resolve_trace_path(path)?;
+    let result = match extension(&path).as_str() {
+        "mcap" | "partial" => mcap_io::read(&path, mode),
+        "parquet" => parquet_io::read(&path),
+        "csv" => bail!("CSV is an exchange format: bring it in with `mbrl import` first"),
+        other => bail!("unknown trace extension '.{other}' (expected .mcap or .parquet)"),
+    };
+    result.with_context(|| path.display().to_string())
+}
+
+/// Reads a trace and checks that it belongs to `system`.
+pub fn read_trace_of(path: &Path, system: &str, mode: ReadMode) -> Result<Trace> {
+    let trace = read_trace(path, mode)?;
+    if trace.meta.system != system {
+        bail!(
+            "{}: trace is of system '{}', expected '{system}'",
+            path.display(),
+            trace.meta.system
+        );
+    }
+    Ok(trace)
+}
+
+fn extension(path: &Path) -> String {
+    path.extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default()
+}
+
+fn resolve_trace_path(path: &Path) -> Result<PathBuf> {
+    if path.exists() {
+        return Ok(path.to_path_buf());
+    }
+    if path.extension().is_none() {
+        for ext in ["parquet", "mcap"] {
+            let candidate = path.with_extension(ext);
+            if candidate.exists() {
+                return Ok(candidate);
+            }
+        }
+    }
+    bail!("{}: no such trace file", path.display())
+}
+
+/// `--out traces/NAME` → (`traces/NAME.mcap`, `traces/NAME.parquet`).
+pub fn output_paths(out: &Path) -> (PathBuf, PathBuf) {
+    let base = match extension(out).as_str() {
+        "mcap" | "parquet" => out.with_extension(""),
+        _ => out.to_path_buf(),
+    };
+    let with = |ext: &str| {
+        let mut s = base.clone().into_os_string();
+        s.push(".");
+        s.push(ext);
+        PathBuf::from(s)
+    };
+    (with("mcap"), with("parquet"))
+}
+
+/// Writes a whole trace as MCAP + Parquet; each file appears only once complete.
+pub fn write_trace(trace: &Trace, out: &Path) -> Result<(PathBuf, PathBuf)> {
+    let mut writer = TraceWriter::create(out, trace.meta.clone())?;
+    for e in &trace.episodes {
+        writer.write_episode(e)?;
+    }
+    writer.finish()
+}
+
+/// Streams episodes into both files of a trace as they are produced.
+///
+/// Both files are written under a `.partial` name and renamed when finished, so an existing
+/// trace of the same name survives a failed run. The MCAP is flushed after every episode, so
+/// a killed writer leaves a `.mcap.partial` whose complete episodes `ReadMode::Recover` reads.
+pub struct TraceWriter {
+    system: &'static dyn System,
+    mcap: mcap_io::McapTraceWriter,
+    parquet: parquet_io::ParquetTraceWriter,
+    hasher: ContentHasher,
+    next_row: u64,
+    paths: (PathBuf, PathBuf),
+}
+
+impl TraceWriter {
+    pub fn create(out: &Path, meta: RunMeta) -> Result<Self> {
+        let system = system::by_name(&meta.system)?;
+        let paths = output_paths(out);
+        if let Some(dir) = paths.0.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("{}: cannot create folder", dir.display()))?;
+        }
+        let mcap = mcap_io::McapTraceWriter::create(&partial(&paths.0), system, &meta)?;
+        let parquet = parquet_io::ParquetTraceWriter::create(&partial(&paths.1), system, &meta)?;
+        Ok(TraceWriter {
+            system,
+            hasher: ContentHasher::new(&meta.system),
+            mcap,
+            parquet,
+            next_row: 0,
+            paths,
+        })
+    }
+
+    pub fn write_episode(&mut self, e: &Episode) -> Result<()> {
+        validate_episode(self.system, e)
+            .with_context(|| format!("{}: refusing to write", self.paths.0.display()))?;
+        self.mcap.write_episode(e, self.next_row)?;
+        self.parquet.write_episode(e, self.next_row)?;
+        self.hasher.add_episode(e);
+        self.next_row += e.rows() as u64;
+        Ok(())
+    }
+
+    /// Finishes both files (adding the content hash) and moves them into place.
+    pub fn finish(self) -> Result<(PathBuf, PathBuf)> {
+        let hash = self.hasher.finish();
+        self.mcap.finish(&hash)?;
+        self.parquet.finish(&hash)?;
+        for p in [&self.paths.0, &self.paths.1] {
+            std::fs::rename(partial(p), p).with_context(|| {
+                format!("{}: cannot move finished file into place", p.display())
+            })?;
+        }
+        Ok(self.paths)
+    }
+}
+
+pub fn partial(path: &Path) -> PathBuf {
+    let mut s = path.as_os_str().to_owned();
+    s.push(".partial");
+    PathBuf::from(s)
+}
+
+/// Current UTC time as RFC 3339 (seconds), without a date-time dependency.
+/// `SOURCE_DATE_EPOCH` (the reproducible-builds convention) pins it, for byte-identical files.
+pub fn now_rfc3339() -> String {
+    let pinned = std::env::var("SOURCE_DATE_EPOCH")
+        .ok()
+        .and_then(|v| v.trim().parse::<u64>().ok());
+    let secs = pinned.unwrap_or_else(|| {
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0)
+    });
+    let (days, rem) = (secs / 86_400, secs % 86_400);
+    // Civil-from-days (Howard Hinnant's algorithm).
+    let z = days as i64 + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!(
+        "{year:04}-{month:02}-{day:02}T{:02}:{:02}:{:02}Z",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    )
+}
+
+/// Builds an episode from observations alone (states derived), e.g. for imports and models.
+pub fn episode_from_observations(
+    system: &dyn System,
+    index: u32,
+    epoch: i64,
+    policy: &str,
+    source: &str,
+    observations: Vec<Vec<f64>>,
+    actions: Vec<u8>,
+    rewards: Vec<f64>,
+) -> Episode {
+    let states = observations
+        .iter()
+        .map(|o| system.state_from_observation(o))
+        .collect();
+    Episode {
+        index,
+        epoch,
+        policy: policy.to_string(),
+        source: source.to_string(),
+        observations,
+        states,
+        actions,
+        rewards,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rfc3339_has_the_right_shape() {
+        let t = now_rfc3339();
+        assert_eq!(t.len(), 20, "{t}");
+        assert!(t.starts_with("20") && t.ends_with('Z'));
+    }
+
+    #[test]
+    fn output_paths_strip_known_extensions() {
+        let (m, p) = output_paths(Path::new("traces/run.v2"));
+        assert_eq!(m, PathBuf::from("traces/run.v2.mcap"));
+        assert_eq!(p, PathBuf::from("traces/run.v2.parquet"));
+        let (m, _) = output_paths(Path::new("traces/run.parquet"));
+        assert_eq!(m, PathBuf::from("traces/run.mcap"));
+    }
+
+    #[test]
+    fn meta_round_trips_through_a_map() {
+        let mut meta = RunMeta::new("acrobot", "random", Some(3), 200);
+        meta.extra.insert("imported_from".into(), "x.csv".into());
+        let back = RunMeta::from_map(&meta.to_map("abc")).unwrap();
+        assert_eq!(back, meta);
+    }
+}

@@ -1,0 +1,73 @@
+//! Checking a logged trace against the simulator by re-running its recorded actions.
+
+use crate::system::System;
+use crate::trace::Trace;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ReplayMode {
+    /// Re-simulate each episode from its recorded initial state, open loop: a check of the
+    /// whole recorded run (chaotic systems amplify any rounding of the stored initial state).
+    Episode,
+    /// Step once from every recorded state: a check of each transition on its own.
+    EachStep,
+}
+
+#[derive(Debug, Clone)]
+pub struct ReplayReport {
+    pub observation_names: Vec<String>,
+    /// Max |simulated − recorded| per observable, then for the reward.
+    pub max_deviation: Vec<f64>,
+    pub max_reward_deviation: f64,
+    /// (episode index, step) where the largest observation deviation occurred.
+    pub worst: (u32, usize),
+    pub transitions: usize,
+}
+
+impl ReplayReport {
+    pub fn max_observation_deviation(&self) -> f64 {
+        self.max_deviation.iter().copied().fold(0.0, f64::max)
+    }
+}
+
+pub fn replay(trace: &Trace, system: &dyn System, mode: ReplayMode) -> ReplayReport {
+    let d = system.observation_dim();
+    let mut max_deviation = vec![0.0f64; d];
+    let mut max_reward_deviation = 0.0f64;
+    let mut worst = (0, 0);
+    let mut worst_value = -1.0;
+    let mut transitions = 0;
+    let mut obs = vec![0.0; d];
+    for e in &trace.episodes {
+        let mut state = e.states[0];
+        for (t, &a) in e.actions.iter().enumerate() {
+            let from = match mode {
+                ReplayMode::Episode => state,
+                ReplayMode::EachStep => e.states[t],
+            };
+            state = system.step(&from, a as usize);
+            system.observe(&state, &mut obs);
+            for (j, (sim, rec)) in obs.iter().zip(&e.observations[t + 1]).enumerate() {
+                let dev = (sim - rec).abs();
+                max_deviation[j] = max_deviation[j].max(dev);
+                if dev > worst_value {
+                    worst_value = dev;
+                    worst = (e.index, t + 1);
+                }
+            }
+            let reward = system.reward(&obs);
+            max_reward_deviation = max_reward_deviation.max((reward - e.rewards[t]).abs());
+            transitions += 1;
+        }
+    }
+    ReplayReport {
+        observation_names: system
+            .observation_names()
+            .iter()
+            .map(|s| s.to_string())
+            .collect(),
+        max_deviation,
+        max_reward_deviation,
+        worst,
+        transitions,
+    }
+}

@@ -1,0 +1,104 @@
+//! Shared helpers of the integration tests: the binary, the reference data, the Python clients.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+pub fn mbrl() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_mbrl"))
+}
+
+/// Runs `mbrl` with `args`; returns (success, stdout, stderr).
+pub fn run(args: &[&str]) -> (bool, String, String) {
+    let out = mbrl().args(args).output().expect("spawn mbrl");
+    unpack(out)
+}
+
+fn unpack(out: Output) -> (bool, String, String) {
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// Runs `mbrl` and asserts success.
+pub fn ok(args: &[&str]) -> String {
+    let (success, stdout, stderr) = run(args);
+    assert!(success, "mbrl {args:?} failed:\n{stdout}\n{stderr}");
+    stdout
+}
+
+/// Runs `mbrl`, asserts a clean failure: non-zero exit, one `error:` line naming `needle`.
+pub fn fails_with(args: &[&str], needle: &str) -> String {
+    let (success, stdout, stderr) = run(args);
+    assert!(!success, "mbrl {args:?} should fail:\n{stdout}");
+    let stderr = stderr.trim_end();
+    assert!(
+        !stderr.contains("panicked") && !stderr.contains("internal error"),
+        "panic: {stderr}"
+    );
+    assert_eq!(
+        stderr.lines().count(),
+        1,
+        "error must be one line:\n{stderr}"
+    );
+    assert!(
+        stderr.contains(needle),
+        "error should mention {needle:?}:\n{stderr}"
+    );
+    stderr.to_string()
+}
+
+pub fn reference_data() -> PathBuf {
+    let dir = std::env::var_os("MBRL_REFERENCE_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/reference-data"));
+    assert!(
+        dir.join("acrobot/random/X_train.csv").exists(),
+        "reference data not found at {} (set MBRL_REFERENCE_DATA)",
+        dir.display()
+    );
+    dir
+}
+
+pub fn reference_csv(system: &str, set: &str) -> PathBuf {
+    reference_data().join(system).join(set).join("X_train.csv")
+}
+
+/// The project virtualenv's Python (set by the Makefile); the external clients live there.
+pub fn python(script: &str, args: &[&str]) -> String {
+    let python = std::env::var("MBRL_PYTHON").expect(
+        "MBRL_PYTHON is not set: run the tests through `make test`, which sets up the virtualenv",
+    );
+    let script = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/python")
+        .join(script);
+    let out = Command::new(python)
+        .arg(&script)
+        .args(args)
+        .output()
+        .expect("spawn python");
+    let (success, stdout, stderr) = unpack(out);
+    assert!(
+        success,
+        "{} {args:?} failed:\n{stdout}\n{stderr}",
+        script.display()
+    );
+    stdout
+}
+
+pub fn schemas_dir() -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("schemas")
+        .display()
+        .to_string()
+}
+
+pub fn tmp() -> tempfile::TempDir {
+    tempfile::tempdir().expect("temp dir")
+}
+
+pub fn s(p: &Path) -> &str {
+    p.to_str().expect("utf-8 path")
+}

@@ -1,0 +1,55 @@
+"""External check of an mbrl MCAP trace with the official Python `mcap` reader.
+
+Reads every message, validates it against the JSON Schema embedded in the file and checks that
+the embedded schema is the one in schemas/. Prints a JSON summary; exits 1 on any problem.
+"""
+import json
+import sys
+from pathlib import Path
+
+import jsonschema
+from mcap.reader import make_reader
+
+
+def main(trace: str, schemas_dir: str) -> None:
+    on_disk = {}
+    for p in Path(schemas_dir).glob("*.json"):
+        schema = json.loads(p.read_text())
+        on_disk[schema["title"]] = schema
+    counts: dict[str, int] = {}
+    validators = {}
+    episodes = set()
+    steps = 0
+    with open(trace, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None, "no summary section"
+        assert summary.statistics is not None, "no statistics"
+        assert len(summary.chunk_indexes) >= 1, "not chunked"
+        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        for schema, channel, message in reader.iter_messages():
+            if schema.id not in validators:
+                embedded = json.loads(schema.data)
+                assert schema.encoding == "jsonschema", schema.encoding
+                assert embedded == on_disk[schema.name], f"embedded schema {schema.name} differs from schemas/"
+                jsonschema.Draft202012Validator.check_schema(embedded)
+                validators[schema.id] = jsonschema.Draft202012Validator(embedded)
+            body = json.loads(message.data)
+            validators[schema.id].validate(body)
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            if channel.topic.endswith("/step"):
+                steps += 1
+                episodes.add(body["episode"])
+                assert message.log_time == body["time_ns"], "log time differs from time_ns"
+    print(json.dumps({
+        "messages": sum(counts.values()),
+        "topics": counts,
+        "episodes": len(episodes),
+        "step_messages": steps,
+        "metadata": metadata,
+        "statistics_message_count": summary.statistics.message_count,
+    }))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1], sys.argv[2])
