@@ -169,8 +169,62 @@ impl McapTraceWriter {
             })
             .with_context(ctx)?;
         self.writer.finish().with_context(ctx)?;
-        Ok(())
+        drop(self.writer);
+        canonicalize_summary(&self.path).with_context(ctx)
     }
+}
+
+/// Sorts the summary section's schema and channel records by id and refreshes its CRC.
+///
+/// The mcap crate writes those records in `HashMap` order, which changes from process to
+/// process; sorting them in place (each group keeps its size, so every offset stays valid)
+/// makes the same data give the same bytes.
+fn canonicalize_summary(path: &Path) -> Result<()> {
+    const FOOTER_LEN: usize = 1 + 8 + 20;
+    let mut bytes = std::fs::read(path)?;
+    let magic = mcap::MAGIC.len();
+    let footer = bytes
+        .len()
+        .checked_sub(magic + FOOTER_LEN)
+        .filter(|&f| bytes[f] == mcap::records::op::FOOTER)
+        .context("finished MCAP has no footer")?;
+    let u64_at = |b: &[u8], at: usize| u64::from_le_bytes(b[at..at + 8].try_into().expect("8 bytes"));
+    let summary_start = u64_at(&bytes, footer + 9) as usize;
+    if summary_start == 0 {
+        return Ok(());
+    }
+    // (start, end) of every record in the summary section, with its opcode.
+    let mut records = vec![];
+    let mut at = summary_start;
+    while at < footer {
+        let len = u64_at(&bytes, at + 1) as usize;
+        records.push((bytes[at], at, at + 9 + len));
+        at += 9 + len;
+    }
+    let mut i = 0;
+    while i < records.len() {
+        let op = records[i].0;
+        let run_end = records[i..]
+            .iter()
+            .position(|r| r.0 != op)
+            .map_or(records.len(), |n| i + n);
+        if op == mcap::records::op::SCHEMA || op == mcap::records::op::CHANNEL {
+            let (start, end) = (records[i].1, records[run_end - 1].2);
+            let mut group: Vec<&[u8]> = records[i..run_end]
+                .iter()
+                .map(|&(_, s, e)| &bytes[s..e])
+                .collect();
+            group.sort_by_key(|r| u16::from_le_bytes([r[9], r[10]]));
+            let sorted = group.concat();
+            bytes[start..end].copy_from_slice(&sorted);
+        }
+        i = run_end;
+    }
+    let crc_end = footer + 1 + 8 + 16;
+    let crc = crc32fast::hash(&bytes[summary_start..crc_end]);
+    bytes[crc_end..crc_end + 4].copy_from_slice(&crc.to_le_bytes());
+    std::fs::write(path, bytes)?;
+    Ok(())
 }
 
 fn named(names: &[&str], values: &[f64]) -> Value {

@@ -4,14 +4,28 @@ Reads every message, validates it against the JSON Schema embedded in the file a
 the embedded schema is the one in schemas/. Prints a JSON summary; exits 1 on any problem.
 """
 import json
+import struct
 import sys
+import zlib
 from pathlib import Path
 
 import jsonschema
 from mcap.reader import make_reader
 
 
+def check_summary_crc(data: bytes) -> None:
+    """The footer's summary CRC covers the summary section through summary_offset_start."""
+    footer = len(data) - 8 - 29
+    assert data[footer] == 0x02, "no footer record before the end magic"
+    summary_start, _offset_start, crc = struct.unpack_from("<QQI", data, footer + 9)
+    assert summary_start > 0, "no summary section"
+    actual = zlib.crc32(data[summary_start:footer + 25])
+    assert crc == actual, f"summary CRC {crc:#x} != {actual:#x}"
+
+
 def main(trace: str, schemas_dir: str) -> None:
+    with open(trace, "rb") as f:
+        check_summary_crc(f.read())
     on_disk = {}
     for p in Path(schemas_dir).glob("*.json"):
         schema = json.loads(p.read_text())
@@ -21,7 +35,7 @@ def main(trace: str, schemas_dir: str) -> None:
     episodes = set()
     steps = 0
     with open(trace, "rb") as f:
-        reader = make_reader(f)
+        reader = make_reader(f, validate_crcs=True)
         summary = reader.get_summary()
         assert summary is not None, "no summary section"
         assert summary.statistics is not None, "no statistics"

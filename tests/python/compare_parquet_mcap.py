@@ -35,7 +35,10 @@ def main(mcap_path, parquet_path):
     by_polars = pl.read_parquet(parquet_path).to_dicts()
     table = pq.read_table(parquet_path)
     by_arrow = table.to_pylist()
-    kv = {k.decode(): v.decode() for k, v in (table.schema.metadata or {}).items() if k.startswith(b"mbrl.")}
+    kv = {k.decode(): v.decode() for k, v in pq.read_metadata(parquet_path).metadata.items() if k.startswith(b"mbrl.")}
+    by_polars_meta = {k: v for k, v in pl.read_parquet_metadata(parquet_path).items() if k.startswith("mbrl.")}
+    if by_polars_meta != kv:
+        sys.exit(f"polars sees metadata {by_polars_meta}, pyarrow {kv}")
     for name, got in (("polars", by_polars), ("pyarrow", by_arrow)):
         if len(got) != len(expected):
             sys.exit(f"{name}: {len(got)} rows, MCAP has {len(expected)}")

@@ -24,7 +24,8 @@ def foreign_mcap(out):
 
 def bad_parquet(src, out, mode, column):
     table = pq.read_table(src)
-    meta = table.schema.metadata
+    # mbrl keeps its run metadata in the file's key-value metadata; carry it over.
+    meta = {k: v for k, v in pq.read_metadata(src).metadata.items() if k.startswith(b"mbrl.")}
     if mode == "drop":
         table = table.drop_columns([column])
     elif mode == "extra":
