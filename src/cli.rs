@@ -2,9 +2,10 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 
+use crate::model::{self, ModelSpec, SystemModel, Transitions};
 use crate::trace::replay::{replay, ReplayMode};
 use crate::trace::{self, csv_io, ReadMode};
 use crate::{policy, rollout, system};
@@ -87,6 +88,29 @@ pub enum Command {
         #[arg(long)]
         recover: bool,
     },
+    /// Train a system model on a trace and save it (NAME.safetensors + NAME.json sidecar).
+    Train {
+        /// Model: arlin, darnn, darnn_det, dmdn:D, dmdn_det:D, darmdn:D, darmdn_det:D, pets, pets_det.
+        #[arg(long)]
+        model: String,
+        /// Training trace (.mcap or .parquet).
+        #[arg(long)]
+        trace: PathBuf,
+        /// Output base path: writes OUT.safetensors and OUT.json.
+        #[arg(long)]
+        out: PathBuf,
+        /// Override a preset field, e.g. --set epochs=50 --set lr=1e-3 (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+        /// Seed of the validation split, initialisation and minibatch order.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+    /// Benchmarks, each timed side by side with a plain PyTorch peer (prints one JSON line).
+    Bench {
+        #[command(subcommand)]
+        what: BenchCommand,
+    },
     /// Print episodes, steps, per-observable ranges, rewards and metadata of a trace.
     Info {
         /// Trace file (.mcap or .parquet).
@@ -94,6 +118,29 @@ pub enum Command {
         /// Read the complete episodes of a truncated MCAP instead of failing.
         #[arg(long)]
         recover: bool,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+pub enum BenchCommand {
+    /// Seconds per DARMDN(10) training epoch on the 4,500 training transitions of the
+    /// reference linear data, against bench/train_peer.py.
+    Train {
+        /// Epochs to time (both sides).
+        #[arg(long, default_value_t = 3)]
+        epochs: usize,
+        /// The reference raw-angle linear data set.
+        #[arg(
+            long,
+            default_value = "../shared/reference-data/acrobot/linear/X_train.csv"
+        )]
+        csv: PathBuf,
+        /// Python with torch for the peer [default: $MBRL_PYTHON or ~/.cache/mbrl/venv/bin/python].
+        #[arg(long)]
+        python: Option<PathBuf>,
+        /// Folder holding the peer scripts.
+        #[arg(long, default_value = "bench")]
+        peer_dir: PathBuf,
     },
 }
 
@@ -211,6 +258,41 @@ pub fn run(cli: Cli) -> Result<()> {
             }
             println!("  ok: within tolerance {tolerance:.1e}");
         }
+        Command::Train {
+            model,
+            trace: path,
+            out,
+            overrides,
+            seed,
+        } => {
+            let spec = ModelSpec::parse(&model, &overrides)?;
+            let t = trace::read_trace(&path, ReadMode::Strict)?;
+            let data = Transitions::from_trace(&t).with_context(|| path.display().to_string())?;
+            let model = train_with_progress(&spec, &data, seed)?;
+            model.save(&out)?;
+            let (weights, json) = crate::model::store::model_paths(&out);
+            println!(
+                "trained {} on {} transitions of {}; wrote {} and {}",
+                spec.name,
+                data.len(),
+                path.display(),
+                weights.display(),
+                json.display()
+            );
+        }
+        Command::Bench { what } => match what {
+            BenchCommand::Train {
+                epochs,
+                csv,
+                python,
+                peer_dir,
+            } => {
+                let python = python.unwrap_or_else(crate::bench::default_python);
+                let result =
+                    crate::bench::bench_train(&csv, epochs, cli.threads, &python, &peer_dir)?;
+                println!("{result}");
+            }
+        },
         Command::Info {
             trace: path,
             recover,
@@ -222,4 +304,30 @@ pub fn run(cli: Cli) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// Fits a model with a progress bar over epochs (epoch, train/val loss summed over nets, lr).
+fn train_with_progress(
+    spec: &ModelSpec,
+    data: &Transitions,
+    seed: u64,
+) -> Result<Box<dyn SystemModel>> {
+    if spec.config.family == model::Family::Arlin {
+        return model::fit(spec, data, seed);
+    }
+    let bar = rollout::progress_bar(spec.config.epochs as u64, "epochs");
+    let mut report = |p: model::engine::EpochProgress<'_>| {
+        let sum = |v: &[f64]| v.iter().sum::<f64>();
+        let lr = p.record.lr.iter().copied().fold(f64::INFINITY, f64::min);
+        bar.set_message(format!(
+            "train {:.4} val {:.4} lr {lr:.1e}",
+            sum(&p.record.train_loss),
+            sum(&p.record.val_loss)
+        ));
+        bar.inc(1);
+    };
+    let mut models =
+        model::neural::fit_many(spec, std::slice::from_ref(data), &[seed], &mut report)?;
+    bar.finish_and_clear();
+    Ok(Box::new(models.remove(0)))
 }

@@ -4,7 +4,9 @@
 //! (acting and logging) → [`trace`] (the data model and its files) → later stages; [`cli`] is
 //! a thin layer on top.
 
+pub mod bench;
 pub mod cli;
+pub mod model;
 pub mod policy;
 pub mod rollout;
 pub mod system;

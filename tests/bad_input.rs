@@ -10,8 +10,17 @@ use mbrl::trace::{self, ReadMode};
 fn recorded(dir: &Path, episodes: &str) -> PathBuf {
     let out = dir.join("good");
     ok(&[
-        "record", "--system", "acrobot", "--episodes", episodes, "--steps", "300", "--seed", "1",
-        "--out", s(&out),
+        "record",
+        "--system",
+        "acrobot",
+        "--episodes",
+        episodes,
+        "--steps",
+        "300",
+        "--seed",
+        "1",
+        "--out",
+        s(&out),
     ]);
     out
 }
@@ -30,12 +39,22 @@ fn truncated_mcap_is_an_error_and_its_complete_episodes_are_recoverable() {
         fails_with(&["info", s(&cut_path)], "cut.mcap");
         fails_with(&["replay", s(&cut_path)], "truncated");
         let t = trace::read_trace(&cut_path, ReadMode::Recover).unwrap();
-        assert_eq!(t.episodes[..], full.episodes[..t.episodes.len()], "recovered prefix differs");
+        assert_eq!(
+            t.episodes[..],
+            full.episodes[..t.episodes.len()],
+            "recovered prefix differs"
+        );
         recovered_counts.push(t.episodes.len());
         ok(&["info", s(&cut_path), "--recover"]);
     }
-    assert!(recovered_counts.windows(2).all(|w| w[0] <= w[1]), "{recovered_counts:?}");
-    assert!(*recovered_counts.last().unwrap() >= 6, "{recovered_counts:?}");
+    assert!(
+        recovered_counts.windows(2).all(|w| w[0] <= w[1]),
+        "{recovered_counts:?}"
+    );
+    assert!(
+        *recovered_counts.last().unwrap() >= 6,
+        "{recovered_counts:?}"
+    );
     assert!(recovered_counts[0] < 8);
 }
 
@@ -44,7 +63,15 @@ fn killed_writer_leaves_a_readable_prefix() {
     let dir = tmp();
     let out = dir.path().join("killed");
     let mut child = common::mbrl()
-        .args(["record", "--system", "acrobot", "--episodes", "1000000", "--steps", "200"])
+        .args([
+            "record",
+            "--system",
+            "acrobot",
+            "--episodes",
+            "1000000",
+            "--steps",
+            "200",
+        ])
         .args(["--seed", "3", "--out", s(&out)])
         .spawn()
         .unwrap();
@@ -56,7 +83,10 @@ fn killed_writer_leaves_a_readable_prefix() {
     }
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
-    assert!(!dir.path().join("killed.mcap").exists(), "unfinished file must not look finished");
+    assert!(
+        !dir.path().join("killed.mcap").exists(),
+        "unfinished file must not look finished"
+    );
     fails_with(&["info", s(&partial)], "--recover");
     let t = trace::read_trace(&partial, ReadMode::Recover).unwrap();
     assert!(!t.episodes.is_empty());
@@ -97,13 +127,20 @@ fn parquet_with_wrong_columns_or_values_is_rejected() {
     let cases = [
         ("drop", "theta_2", "missing [\"theta_2\"]"),
         ("extra", "bonus", "unexpected [\"bonus\"]"),
-        ("rename", "reward", "missing [\"reward\"], unexpected [\"reward_x\"]"),
+        (
+            "rename",
+            "reward",
+            "missing [\"reward\"], unexpected [\"reward_x\"]",
+        ),
         ("nan", "theta_dot_1", "theta_dot_1 is NaN"),
         ("empty-episode", "-", "episode 0 has no steps"),
     ];
     for (mode, column, needle) in cases {
         let bad = dir.path().join(format!("{mode}.parquet"));
-        python("make_bad_files.py", &["parquet", s(&good), s(&bad), mode, column]);
+        python(
+            "make_bad_files.py",
+            &["parquet", s(&good), s(&bad), mode, column],
+        );
         let err = fails_with(&["info", s(&bad)], needle);
         assert!(err.contains(&format!("{mode}.parquet")), "{err}");
     }
@@ -124,7 +161,10 @@ fn bad_csv_inputs_are_rejected_with_the_line() {
     };
     let out = dir.path().join("out");
     let import = |p: &Path, system: &str, needle: &str| {
-        fails_with(&["import", s(p), "--system", system, "--out", s(&out)], needle)
+        fails_with(
+            &["import", s(p), "--system", system, "--out", s(&out)],
+            needle,
+        )
     };
     // NaN and inf values
     let mut lines: Vec<String> = text.lines().map(String::from).collect();
@@ -137,24 +177,54 @@ fn bad_csv_inputs_are_rejected_with_the_line() {
     lines[5] = inf_line;
     import(&write("inf.csv", &lines.join("\n")), "acrobot", "is inf");
     // Missing, extra and misnamed columns
-    import(&write("missing.csv", &text.replacen("theta_dot_2,", "", 1)), "acrobot", "missing [\"theta_dot_2\"]");
+    import(
+        &write("missing.csv", &text.replacen("theta_dot_2,", "", 1)),
+        "acrobot",
+        "missing [\"theta_dot_2\"]",
+    );
     let extra = text.replacen("epoch_id", "epoch_id,bonus", 1);
-    import(&write("extra.csv", &extra), "acrobot", "unexpected [\"bonus\"]");
+    import(
+        &write("extra.csv", &extra),
+        "acrobot",
+        "unexpected [\"bonus\"]",
+    );
     let renamed = text.replacen("theta_dot_2", "omega_2", 1);
-    import(&write("renamed.csv", &renamed), "acrobot", "missing [\"theta_dot_2\"], unexpected [\"omega_2\"]");
+    import(
+        &write("renamed.csv", &renamed),
+        "acrobot",
+        "missing [\"theta_dot_2\"], unexpected [\"omega_2\"]",
+    );
     // Wrong system
-    let err = import(&csv, "acrobot_sincos", "columns are those of system 'acrobot'");
+    let err = import(
+        &csv,
+        "acrobot_sincos",
+        "columns are those of system 'acrobot'",
+    );
     assert!(err.contains("X_train.csv"), "{err}");
     // An episode with no steps: a restart row that is already the final row
     let empty = "fake_ts,theta_1,theta_2,theta_dot_1,theta_dot_2,torque,reward,restart,epoch_id\n\
                  t,0.1,0.2,0.3,0.4,,,1.0,0.0\n";
     import(&write("empty.csv", empty), "acrobot", "has no steps");
-    import(&write("header_only.csv", "fake_ts,theta_1\n"), "acrobot", "missing");
+    import(
+        &write("header_only.csv", "fake_ts,theta_1\n"),
+        "acrobot",
+        "missing",
+    );
     import(&write("nothing.csv", ""), "acrobot", "empty file");
     // A file cut inside an episode
     let cut: String = text.lines().take(300).map(|l| format!("{l}\n")).collect();
     import(&write("cut.csv", &cut), "acrobot", "ends inside an episode");
-    fails_with(&["import", "/no/such.csv", "--system", "acrobot", "--out", s(&out)], "/no/such.csv");
+    fails_with(
+        &[
+            "import",
+            "/no/such.csv",
+            "--system",
+            "acrobot",
+            "--out",
+            s(&out),
+        ],
+        "/no/such.csv",
+    );
 }
 
 #[test]
@@ -162,17 +232,44 @@ fn bad_arguments_are_clear_errors() {
     let dir = tmp();
     let out = dir.path().join("x");
     fails_with(
-        &["record", "--system", "acrobot", "--policy", "greedy", "--out", s(&out)],
+        &[
+            "record",
+            "--system",
+            "acrobot",
+            "--policy",
+            "greedy",
+            "--out",
+            s(&out),
+        ],
         "unknown policy 'greedy'",
     );
-    let (success, _, stderr) =
-        common::run(&["record", "--system", "cartpole", "--out", s(&out)]);
-    assert!(!success && stderr.contains("unknown system 'cartpole'"), "{stderr}");
+    let (success, _, stderr) = common::run(&["record", "--system", "cartpole", "--out", s(&out)]);
+    assert!(
+        !success && stderr.contains("unknown system 'cartpole'"),
+        "{stderr}"
+    );
     let (success, _, stderr) = common::run(&["record", "--bogus"]);
-    assert!(!success && stderr.contains("--bogus") && !stderr.contains("panicked"), "{stderr}");
-    fails_with(&["record", "--system", "acrobot", "--steps", "0", "--out", s(&out)], "at least 1");
+    assert!(
+        !success && stderr.contains("--bogus") && !stderr.contains("panicked"),
+        "{stderr}"
+    );
+    fails_with(
+        &[
+            "record",
+            "--system",
+            "acrobot",
+            "--steps",
+            "0",
+            "--out",
+            s(&out),
+        ],
+        "at least 1",
+    );
     fails_with(&["info", "/no/such/trace.parquet"], "no such trace file");
-    fails_with(&["info", s(&common::reference_csv("acrobot", "random"))], "mbrl import");
+    fails_with(
+        &["info", s(&common::reference_csv("acrobot", "random"))],
+        "mbrl import",
+    );
     fails_with(&["--threads", "0", "info", "x"], "--threads");
 }
 
@@ -184,7 +281,10 @@ fn a_failed_run_keeps_the_previous_trace() {
     // Importing a bad file to the same name must not touch the existing trace.
     let bad = dir.path().join("bad.csv");
     std::fs::write(&bad, "fake_ts,theta_1\n").unwrap();
-    fails_with(&["import", s(&bad), "--system", "acrobot", "--out", s(&good)], "bad.csv");
+    fails_with(
+        &["import", s(&bad), "--system", "acrobot", "--out", s(&good)],
+        "bad.csv",
+    );
     assert_eq!(std::fs::read(good.with_extension("mcap")).unwrap(), before);
     assert!(trace::read_trace(&good.with_extension("parquet"), ReadMode::Strict).is_ok());
 }

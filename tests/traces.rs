@@ -10,8 +10,19 @@ use mbrl::trace::{self, ReadMode};
 fn record(dir: &Path, name: &str, system: &str, seed: &str) -> std::path::PathBuf {
     let out = dir.join(name);
     ok(&[
-        "record", "--system", system, "--policy", "random", "--episodes", "3", "--steps", "40",
-        "--seed", seed, "--out", s(&out),
+        "record",
+        "--system",
+        system,
+        "--policy",
+        "random",
+        "--episodes",
+        "3",
+        "--steps",
+        "40",
+        "--seed",
+        seed,
+        "--out",
+        s(&out),
     ]);
     out
 }
@@ -22,9 +33,11 @@ fn recorded_trace_is_valid_for_python_mcap_and_jsonschema() {
     for system in ["acrobot", "acrobot_sincos"] {
         let base = record(dir.path(), system, system, "5");
         let mcap = base.with_extension("mcap");
-        let summary: serde_json::Value =
-            serde_json::from_str(&python("check_mcap.py", &[s(&mcap), &common::schemas_dir()]))
-                .unwrap();
+        let summary: serde_json::Value = serde_json::from_str(&python(
+            "check_mcap.py",
+            &[s(&mcap), &common::schemas_dir()],
+        ))
+        .unwrap();
         assert_eq!(summary["episodes"], 3);
         assert_eq!(summary["step_messages"], 3 * 41);
         assert_eq!(summary["topics"][format!("/{system}/episode")], 3);
@@ -46,7 +59,10 @@ fn parquet_equals_mcap_for_polars_and_pyarrow() {
         let base = record(dir.path(), system, system, "9");
         let out = python(
             "compare_parquet_mcap.py",
-            &[s(&base.with_extension("mcap")), s(&base.with_extension("parquet"))],
+            &[
+                s(&base.with_extension("mcap")),
+                s(&base.with_extension("parquet")),
+            ],
         );
         let v: serde_json::Value = serde_json::from_str(&out).unwrap();
         assert_eq!(v["rows"], 3 * 41);
@@ -67,7 +83,15 @@ fn same_seed_gives_bit_identical_files() {
         let out = dir.path().join(name);
         let status = common::mbrl()
             .env("SOURCE_DATE_EPOCH", "1700000000")
-            .args(["record", "--system", "acrobot", "--episodes", "4", "--steps", "60"])
+            .args([
+                "record",
+                "--system",
+                "acrobot",
+                "--episodes",
+                "4",
+                "--steps",
+                "60",
+            ])
             .args(["--seed", seed, "--out", s(&out)])
             .status()
             .unwrap();
@@ -99,18 +123,53 @@ fn import_export_import_is_exact_for_every_reference_csv() {
     let files = [
         ("acrobot", data.join("acrobot/linear/X_train.csv")),
         ("acrobot", data.join("acrobot/random/X_train.csv")),
-        ("acrobot_sincos", data.join("acrobot_sincos/linear/X_train.csv")),
-        ("acrobot_sincos", data.join("acrobot_sincos/random/X_train.csv")),
-        ("acrobot", data.join("acrobot/real_traces_random_policy.csv")),
-        ("acrobot", data.join("acrobot/real_traces_rs_true_dynamics.csv")),
+        (
+            "acrobot_sincos",
+            data.join("acrobot_sincos/linear/X_train.csv"),
+        ),
+        (
+            "acrobot_sincos",
+            data.join("acrobot_sincos/random/X_train.csv"),
+        ),
+        (
+            "acrobot",
+            data.join("acrobot/real_traces_random_policy.csv"),
+        ),
+        (
+            "acrobot",
+            data.join("acrobot/real_traces_rs_true_dynamics.csv"),
+        ),
     ];
     for (i, (system, csv)) in files.iter().enumerate() {
         let first = dir.path().join(format!("first{i}"));
         let second = dir.path().join(format!("second{i}"));
         let exported = dir.path().join(format!("export{i}.csv"));
-        ok(&["import", s(csv), "--system", system, "--policy", "p", "--out", s(&first)]);
-        ok(&["export", s(&first.with_extension("mcap")), "--csv", s(&exported)]);
-        ok(&["import", s(&exported), "--system", system, "--policy", "p", "--out", s(&second)]);
+        ok(&[
+            "import",
+            s(csv),
+            "--system",
+            system,
+            "--policy",
+            "p",
+            "--out",
+            s(&first),
+        ]);
+        ok(&[
+            "export",
+            s(&first.with_extension("mcap")),
+            "--csv",
+            s(&exported),
+        ]);
+        ok(&[
+            "import",
+            s(&exported),
+            "--system",
+            system,
+            "--policy",
+            "p",
+            "--out",
+            s(&second),
+        ]);
         let a = trace::read_trace(&first.with_extension("parquet"), ReadMode::Strict).unwrap();
         let b = trace::read_trace(&second.with_extension("mcap"), ReadMode::Strict).unwrap();
         assert_eq!(a.episodes, b.episodes, "{}", csv.display());
@@ -131,7 +190,10 @@ fn import_export_import_is_exact_for_every_reference_csv() {
         let names = mbrl::system::by_name(system).unwrap().observation_names();
         for (j, name) in names.iter().enumerate() {
             let col = header.iter().position(|h| h == name).unwrap();
-            assert_eq!(a.episodes[0].observations[0][j], row[col].parse::<f64>().unwrap());
+            assert_eq!(
+                a.episodes[0].observations[0][j],
+                row[col].parse::<f64>().unwrap()
+            );
         }
     }
 }
@@ -148,7 +210,10 @@ fn replay_is_exact_on_recorded_traces_and_detects_tampering() {
     t.episodes[1].actions[10] = (t.episodes[1].actions[10] + 1) % 3;
     let tampered = dir.path().join("tampered");
     trace::write_trace(&t, &tampered).unwrap();
-    common::fails_with(&["replay", s(&tampered.with_extension("mcap"))], "episode 1 step 11");
+    common::fails_with(
+        &["replay", s(&tampered.with_extension("mcap"))],
+        "episode 1 step 11",
+    );
     // Each-step mode checks transitions one by one: the tampered step is the only bad one.
     common::fails_with(
         &["replay", s(&tampered.with_extension("mcap")), "--each-step"],
@@ -173,7 +238,13 @@ fn info_reports_episodes_ranges_and_metadata() {
     let dir = tmp();
     let base = record(dir.path(), "i", "acrobot", "1");
     let out = ok(&["info", s(&base.with_extension("mcap"))]);
-    for needle in ["system        acrobot", "seed          1", "episodes      3  steps 120  rows 123", "theta_dot_2", "mean_reward"] {
+    for needle in [
+        "system        acrobot",
+        "seed          1",
+        "episodes      3  steps 120  rows 123",
+        "theta_dot_2",
+        "mean_reward",
+    ] {
         assert!(out.contains(needle), "missing {needle:?} in\n{out}");
     }
     let t = trace::read_trace(&base.with_extension("parquet"), ReadMode::Strict).unwrap();
@@ -188,5 +259,8 @@ fn help_explains_every_subcommand() {
         assert!(out.contains("--"), "{sub}: {out}");
     }
     let out = ok(&["record", "--help"]);
-    assert!(out.contains("[default: 200]") && out.contains("[default: random]"), "{out}");
+    assert!(
+        out.contains("[default: 200]") && out.contains("[default: random]"),
+        "{out}"
+    );
 }

@@ -188,7 +188,8 @@ fn canonicalize_summary(path: &Path) -> Result<()> {
         .checked_sub(magic + FOOTER_LEN)
         .filter(|&f| bytes[f] == mcap::records::op::FOOTER)
         .context("finished MCAP has no footer")?;
-    let u64_at = |b: &[u8], at: usize| u64::from_le_bytes(b[at..at + 8].try_into().expect("8 bytes"));
+    let u64_at =
+        |b: &[u8], at: usize| u64::from_le_bytes(b[at..at + 8].try_into().expect("8 bytes"));
     let summary_start = u64_at(&bytes, footer + 9) as usize;
     if summary_start == 0 {
         return Ok(());

@@ -1,0 +1,105 @@
+//! Benchmarks measured side by side with a plain PyTorch-from-Python peer (`bench/*.py`),
+//! in one run, on the same data and thread count. Each prints one JSON line.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use serde_json::{json, Value};
+
+use crate::model::{self, ModelSpec, Transitions};
+use crate::trace::csv_io;
+
+/// The project virtualenv's Python: `$MBRL_PYTHON`, else `~/.cache/mbrl/venv/bin/python`.
+pub fn default_python() -> PathBuf {
+    std::env::var_os("MBRL_PYTHON")
+        .map(PathBuf::from)
+        .or_else(|| {
+            std::env::var_os("HOME").map(|h| Path::new(&h).join(".cache/mbrl/venv/bin/python"))
+        })
+        .unwrap_or_else(|| PathBuf::from("python3"))
+}
+
+/// Runs a peer script and parses the one JSON line it prints.
+pub fn run_peer(python: &Path, script: &Path, args: &[String]) -> Result<Value> {
+    let out = Command::new(python)
+        .arg(script)
+        .args(args)
+        .output()
+        .with_context(|| format!("cannot run {} {}", python.display(), script.display()))?;
+    if !out.status.success() {
+        bail!(
+            "peer {} failed: {}",
+            script.display(),
+            String::from_utf8_lossy(&out.stderr)
+                .lines()
+                .last()
+                .unwrap_or("")
+        );
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text.lines().last().context("peer printed nothing")?;
+    serde_json::from_str(line).with_context(|| format!("peer printed no JSON: {line}"))
+}
+
+/// Seconds per DARMDN(10) training epoch on the 4,500-transition training split of `csv`
+/// (10 % validation), with the epoch's validation pass and schedule step included, as the
+/// peer counts it.
+pub fn train_seconds_per_epoch(csv: &Path, epochs: usize, seed: u64) -> Result<(f64, f64)> {
+    let trace = csv_io::import(csv, "acrobot", "linear")?;
+    let data = Transitions::from_trace(&trace)?;
+    let spec = ModelSpec::parse("darmdn:10", &[format!("epochs={epochs}")])?;
+    let started = Instant::now();
+    let mut first_epoch_end = None;
+    let mut last_epoch_end = started;
+    let mut note = |_: model::engine::EpochProgress<'_>| {
+        let now = Instant::now();
+        first_epoch_end.get_or_insert(now);
+        last_epoch_end = now;
+    };
+    let models = model::neural::fit_many(&spec, std::slice::from_ref(&data), &[seed], &mut note)?;
+    let per_epoch = (last_epoch_end - started).as_secs_f64() / epochs as f64;
+    let val = models[0].info.best_val_loss.iter().sum::<f64>();
+    Ok((per_epoch, val))
+}
+
+pub fn bench_train(
+    csv: &Path,
+    epochs: usize,
+    threads: i32,
+    python: &Path,
+    peer_dir: &Path,
+) -> Result<Value> {
+    if epochs == 0 {
+        bail!("--epochs must be at least 1");
+    }
+    let (mbrl_s, val) = train_seconds_per_epoch(csv, epochs, 0)?;
+    let peer = run_peer(
+        python,
+        &peer_dir.join("train_peer.py"),
+        &[
+            "--epochs".into(),
+            epochs.to_string(),
+            "--threads".into(),
+            threads.to_string(),
+            "--csv".into(),
+            csv.display().to_string(),
+        ],
+    )?;
+    let peer_s = peer["seconds_per_epoch"]
+        .as_f64()
+        .context("peer JSON lacks seconds_per_epoch")?;
+    Ok(json!({
+        "bench": "train",
+        "model": "darmdn:10",
+        "transitions": 4500,
+        "epochs": epochs,
+        "threads": threads,
+        "mbrl_s": mbrl_s,
+        "peer_s": peer_s,
+        "speedup": peer_s / mbrl_s,
+        "mbrl_best_val_loss": val,
+        "peer_final_val_loss": peer["final_val_loss"],
+    }))
+}

@@ -1,0 +1,211 @@
+//! Training data for system models: transitions cut from traces, the paper's feature
+//! extractor, and standardisation.
+
+use anyhow::{bail, Result};
+
+use crate::system;
+use crate::trace::Trace;
+
+/// (observation, action) → next observation, never across an episode boundary.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Transitions {
+    pub system: String,
+    pub observation_dim: usize,
+    /// n × d, row-major.
+    pub observations: Vec<f64>,
+    pub actions: Vec<u8>,
+    /// n × d, row-major.
+    pub next: Vec<f64>,
+    /// Episode index of each transition (for per-episode cross-validation).
+    pub episode: Vec<u32>,
+    /// Step of each transition within its episode.
+    pub step: Vec<u32>,
+    /// Content hash of the trace the transitions come from.
+    pub source_hash: String,
+}
+
+impl Transitions {
+    pub fn from_trace(trace: &Trace) -> Result<Self> {
+        let system = trace.system()?;
+        let d = system.observation_dim();
+        let mut t = Transitions {
+            system: system.name().to_string(),
+            observation_dim: d,
+            observations: vec![],
+            actions: vec![],
+            next: vec![],
+            episode: vec![],
+            step: vec![],
+            source_hash: trace.content_hash(),
+        };
+        for e in &trace.episodes {
+            for (s, &a) in e.actions.iter().enumerate() {
+                t.observations.extend_from_slice(&e.observations[s]);
+                t.next.extend_from_slice(&e.observations[s + 1]);
+                t.actions.push(a);
+                t.episode.push(e.index);
+                t.step.push(s as u32);
+            }
+        }
+        if t.is_empty() {
+            bail!("the trace holds no transitions");
+        }
+        Ok(t)
+    }
+
+    pub fn len(&self) -> usize {
+        self.actions.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.actions.is_empty()
+    }
+    pub fn observation(&self, i: usize) -> &[f64] {
+        &self.observations[i * self.observation_dim..(i + 1) * self.observation_dim]
+    }
+    pub fn next_observation(&self, i: usize) -> &[f64] {
+        &self.next[i * self.observation_dim..(i + 1) * self.observation_dim]
+    }
+
+    /// The transitions at `rows`, in that order (rows may repeat: bootstrap resamples).
+    pub fn select(&self, rows: &[usize]) -> Transitions {
+        let d = self.observation_dim;
+        let mut t = Transitions {
+            system: self.system.clone(),
+            observation_dim: d,
+            observations: Vec::with_capacity(rows.len() * d),
+            actions: Vec::with_capacity(rows.len()),
+            next: Vec::with_capacity(rows.len() * d),
+            episode: Vec::with_capacity(rows.len()),
+            step: Vec::with_capacity(rows.len()),
+            source_hash: self.source_hash.clone(),
+        };
+        for &i in rows {
+            t.observations.extend_from_slice(self.observation(i));
+            t.next.extend_from_slice(self.next_observation(i));
+            t.actions.push(self.actions[i]);
+            t.episode.push(self.episode[i]);
+            t.step.push(self.step[i]);
+        }
+        t
+    }
+
+    /// The distinct episode indices, in order of first appearance.
+    pub fn episodes(&self) -> Vec<u32> {
+        let mut seen = vec![];
+        for &e in &self.episode {
+            if seen.last() != Some(&e) && !seen.contains(&e) {
+                seen.push(e);
+            }
+        }
+        seen
+    }
+
+    /// Rows whose episode is (or, with `keep = false`, is not) in `episodes`.
+    pub fn rows_of_episodes(&self, episodes: &[u32], keep: bool) -> Vec<usize> {
+        (0..self.len())
+            .filter(|&i| episodes.contains(&self.episode[i]) == keep)
+            .collect()
+    }
+}
+
+/// Width of the feature vector s_t (including the action index) for a system.
+pub fn feature_dim(system: &str) -> Result<usize> {
+    Ok(match system {
+        "acrobot" => 9,
+        "acrobot_sincos" => 7,
+        other => {
+            system::by_name(other)?;
+            bail!("no feature extractor for system '{other}'")
+        }
+    })
+}
+
+/// The paper's features: raw angles → [θ1, sin θ1, cos θ1, θ2, sin θ2, cos θ2, θ̇1, θ̇2, a];
+/// sincos → the observation and a. Appends to `out`.
+pub fn push_features(system: &str, observation: &[f64], action: u8, out: &mut Vec<f64>) {
+    if system == "acrobot" {
+        let [t1, t2, d1, d2] = [
+            observation[0],
+            observation[1],
+            observation[2],
+            observation[3],
+        ];
+        out.extend_from_slice(&[t1, t1.sin(), t1.cos(), t2, t2.sin(), t2.cos(), d1, d2]);
+    } else {
+        out.extend_from_slice(observation);
+    }
+    out.push(f64::from(action));
+}
+
+/// Feature rows (n × feature_dim) for many (observation, action) pairs.
+pub fn features(system: &str, observations: &[f64], actions: &[u8], d: usize) -> Vec<f64> {
+    let mut out = Vec::with_capacity(actions.len() * 9);
+    for (i, &a) in actions.iter().enumerate() {
+        push_features(system, &observations[i * d..(i + 1) * d], a, &mut out);
+    }
+    out
+}
+
+/// Column means and standard deviations (ddof 0) of a row-major matrix; constant columns get
+/// a standard deviation of 1 so that they pass through unscaled.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Standardizer {
+    pub mean: Vec<f64>,
+    pub std: Vec<f64>,
+}
+
+impl Standardizer {
+    pub fn fit(rows: &[f64], width: usize) -> Self {
+        let n = (rows.len() / width).max(1) as f64;
+        let mut mean = vec![0.0; width];
+        for r in rows.chunks(width) {
+            for (m, v) in mean.iter_mut().zip(r) {
+                *m += v / n;
+            }
+        }
+        let mut var = vec![0.0; width];
+        for r in rows.chunks(width) {
+            for ((s, v), m) in var.iter_mut().zip(r).zip(&mean) {
+                *s += (v - m) * (v - m) / n;
+            }
+        }
+        let std = var
+            .into_iter()
+            .map(|v| if v.sqrt() > 1e-12 { v.sqrt() } else { 1.0 })
+            .collect();
+        Standardizer { mean, std }
+    }
+
+    pub fn apply(&self, rows: &[f64]) -> Vec<f32> {
+        let w = self.mean.len();
+        rows.iter()
+            .enumerate()
+            .map(|(i, v)| ((v - self.mean[i % w]) / self.std[i % w]) as f32)
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn standardizer_centres_and_scales() {
+        let rows = [1.0, 5.0, 3.0, 5.0];
+        let s = Standardizer::fit(&rows, 2);
+        assert_eq!(s.mean, vec![2.0, 5.0]);
+        assert_eq!(s.std, vec![1.0, 1.0]);
+        assert_eq!(s.apply(&rows), vec![-1.0, 0.0, 1.0, 0.0]);
+    }
+
+    #[test]
+    fn raw_features_follow_the_paper() {
+        let mut out = vec![];
+        push_features("acrobot", &[0.5, -1.0, 2.0, 3.0], 2, &mut out);
+        assert_eq!(out.len(), 9);
+        assert_eq!(out[0], 0.5);
+        assert_eq!(out[1], 0.5f64.sin());
+        assert_eq!(out[5], (-1.0f64).cos());
+        assert_eq!(out[8], 2.0);
+    }
+}

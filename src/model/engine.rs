@@ -1,0 +1,588 @@
+//! The batched training engine: many small nets of one architecture trained as one.
+//!
+//! Small MLPs are bound by per-operation overhead, not FLOPs, so the d_y autoregressive nets
+//! of a model, the members of an ensemble and the models of K cross-validation folds are
+//! stacked along a leading "unit" axis and run with one batched matmul per layer. Each unit
+//! keeps its own learning rate, plateau schedule, best-validation weights and retry budget,
+//! so the result equals training every net alone. All parameters of all units live in one
+//! flat `[units, P]` tensor, which makes the optimiser a handful of operations per step.
+
+use anyhow::{bail, Result};
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use tch::{Kind, Tensor};
+
+use super::ModelConfig;
+
+/// Named slices of a per-unit flat vector.
+#[derive(Debug, Clone, Default)]
+pub struct Layout {
+    entries: Vec<(String, Vec<i64>, i64)>,
+    total: i64,
+}
+
+impl Layout {
+    /// Adds an entry of per-unit `shape`; returns its index.
+    pub fn add(&mut self, name: &str, shape: &[i64]) -> usize {
+        self.entries
+            .push((name.to_string(), shape.to_vec(), self.total));
+        self.total += shape.iter().product::<i64>();
+        self.entries.len() - 1
+    }
+    pub fn total(&self) -> i64 {
+        self.total
+    }
+    pub fn len(&self) -> usize {
+        self.entries.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.entries.is_empty()
+    }
+    pub fn shape(&self, i: usize) -> &[i64] {
+        &self.entries[i].1
+    }
+    pub fn name(&self, i: usize) -> &str {
+        &self.entries[i].0
+    }
+    /// Every entry of `flat` ([U, total]) as [U, shape…] views sharing its storage.
+    pub fn views(&self, flat: &Tensor) -> Vec<Tensor> {
+        (0..self.len()).map(|i| self.view(flat, i)).collect()
+    }
+
+    pub fn index(&self, name: &str) -> usize {
+        self.entries
+            .iter()
+            .position(|e| e.0 == name)
+            .expect("known layout entry")
+    }
+
+    /// Entry `i` of every unit of `flat` ([U, total]) as a [U, shape…] view (no copy).
+    pub fn view(&self, flat: &Tensor, i: usize) -> Tensor {
+        let (_, shape, offset) = &self.entries[i];
+        let size: i64 = shape.iter().product();
+        let units = flat.size()[0];
+        let mut full = vec![units];
+        full.extend_from_slice(shape);
+        flat.narrow(1, *offset, size).view(full.as_slice())
+    }
+}
+
+/// A stackable architecture: `units_per_group` nets per data set (group).
+pub trait Arch {
+    fn units_per_group(&self) -> usize;
+    fn params(&self) -> &Layout;
+    fn buffers(&self) -> &Layout;
+    fn input_dim(&self) -> usize;
+    fn target_dim(&self) -> usize;
+    /// Initial parameters of one unit (deterministic in `rng`), `params().total()` values.
+    fn init_unit(&self, unit_in_group: usize, rng: &mut ChaCha8Rng) -> Vec<f32>;
+    /// Seeds any randomness inside the forward pass (dropout).
+    fn seed(&self, _seed: u64) {}
+    /// Initial buffers (e.g. batch-norm running statistics) of one unit.
+    fn init_buffers_unit(&self) -> Vec<f32>;
+    /// Mean loss of every unit ([U]) on group inputs x [G, B, in] and targets y [G, B, out];
+    /// `weight` [G, B] masks padded rows. In training mode it may update `buffers` in place.
+    fn losses(
+        &self,
+        params: &[Tensor],
+        buffers: &[Tensor],
+        x: &Tensor,
+        y: &Tensor,
+        weight: Option<&Tensor>,
+        train: bool,
+    ) -> Tensor;
+}
+
+/// One group's data, already standardised: row-major f32 matrices.
+pub struct GroupData {
+    pub x_train: Vec<f32>,
+    pub y_train: Vec<f32>,
+    pub x_val: Vec<f32>,
+    pub y_val: Vec<f32>,
+    /// Seeds the group's initialisation and minibatch order (same key → same run).
+    pub seed: u64,
+}
+
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
+pub struct EpochRecord {
+    pub epoch: usize,
+    /// Mean training loss per unit over the epoch's minibatches.
+    pub train_loss: Vec<f64>,
+    /// Validation loss per unit (the training loss when there is no validation split).
+    pub val_loss: Vec<f64>,
+    pub lr: Vec<f64>,
+}
+
+pub struct Trained {
+    /// Best-validation parameters, [U, P].
+    pub params: Tensor,
+    pub buffers: Tensor,
+    pub history: Vec<EpochRecord>,
+    /// Re-initialisations per unit after a NaN/inf loss.
+    pub retries: Vec<usize>,
+    pub best_val_loss: Vec<f64>,
+}
+
+/// PyTorch's ReduceLROnPlateau (mode min, relative threshold 1e-4) for one unit.
+#[derive(Debug, Clone)]
+struct Plateau {
+    best: f64,
+    bad_epochs: usize,
+    cooldown_left: usize,
+}
+
+impl Plateau {
+    fn new() -> Self {
+        Plateau {
+            best: f64::INFINITY,
+            bad_epochs: 0,
+            cooldown_left: 0,
+        }
+    }
+    /// Returns the new learning rate after observing `loss`.
+    fn step(&mut self, loss: f64, lr: f64, cfg: &ModelConfig) -> f64 {
+        if loss < self.best * (1.0 - 1e-4 * self.best.signum()) || self.best == f64::INFINITY {
+            self.best = loss;
+            self.bad_epochs = 0;
+        } else {
+            self.bad_epochs += 1;
+        }
+        if self.cooldown_left > 0 {
+            self.cooldown_left -= 1;
+            self.bad_epochs = 0;
+        }
+        if self.bad_epochs > cfg.plateau_patience {
+            self.cooldown_left = cfg.plateau_cooldown;
+            self.bad_epochs = 0;
+            return (lr * cfg.plateau_factor).max(cfg.min_lr);
+        }
+        lr
+    }
+}
+
+/// Adam with AMSGrad on the flat [U, P] parameters, one learning rate per unit.
+///
+/// One fused pass over the raw buffers: as separate tensor operations the update streams the
+/// whole parameter set through memory a dozen times per step, which dominated small-net
+/// training.
+struct Adam {
+    m: Vec<f32>,
+    v: Vec<f32>,
+    v_max: Vec<f32>,
+    steps: Vec<i32>,
+    per_unit: usize,
+}
+
+const BETA1: f64 = 0.9;
+const BETA2: f64 = 0.999;
+const ADAM_EPS: f64 = 1e-8;
+
+impl Adam {
+    fn new(like: &Tensor) -> Self {
+        let (units, per_unit) = (like.size()[0] as usize, like.size()[1] as usize);
+        Adam {
+            m: vec![0.0; units * per_unit],
+            v: vec![0.0; units * per_unit],
+            v_max: vec![0.0; units * per_unit],
+            steps: vec![0; units],
+            per_unit,
+        }
+    }
+
+    /// `lr` is per unit; bias corrections use each unit's own step count (units restarted
+    /// after a NaN start again from step 0). Same arithmetic as torch.optim.Adam(amsgrad).
+    fn step(&mut self, params: &mut Tensor, grad: &Tensor, lr: &[f64]) {
+        let grad = grad.contiguous();
+        assert!(
+            params.is_contiguous() && params.kind() == Kind::Float && grad.kind() == Kind::Float
+        );
+        let len = self.m.len();
+        assert_eq!(params.numel(), len);
+        assert_eq!(grad.numel(), len);
+        // SAFETY: both tensors are contiguous f32 CPU tensors of `len` elements (checked above);
+        // nothing else reads or writes them during this call (no autograd graph is alive).
+        let (p, g) = unsafe {
+            (
+                std::slice::from_raw_parts_mut(params.data_ptr() as *mut f32, len),
+                std::slice::from_raw_parts(grad.data_ptr() as *const f32, len),
+            )
+        };
+        let (b1, b2) = (BETA1 as f32, BETA2 as f32);
+        for (u, steps) in self.steps.iter_mut().enumerate() {
+            *steps += 1;
+            let t = *steps;
+            let step_size = (lr[u] / (1.0 - BETA1.powi(t))) as f32;
+            let inv_sqrt_bc2 = (1.0 / (1.0 - BETA2.powi(t)).sqrt()) as f32;
+            let r = u * self.per_unit..(u + 1) * self.per_unit;
+            let rows = p[r.clone()]
+                .iter_mut()
+                .zip(&g[r.clone()])
+                .zip(&mut self.m[r.clone()])
+                .zip(&mut self.v[r.clone()])
+                .zip(&mut self.v_max[r]);
+            for ((((p, &g), m), v), v_max) in rows {
+                *m = b1 * *m + (1.0 - b1) * g;
+                *v = b2 * *v + (1.0 - b2) * g * g;
+                *v_max = v_max.max(*v);
+                *p -= step_size * *m / (v_max.sqrt() * inv_sqrt_bc2 + ADAM_EPS as f32);
+            }
+        }
+    }
+
+    fn reset_unit(&mut self, u: i64) {
+        let r = u as usize * self.per_unit..(u as usize + 1) * self.per_unit;
+        for buf in [&mut self.m, &mut self.v, &mut self.v_max] {
+            buf[r.clone()].fill(0.0);
+        }
+        self.steps[u as usize] = 0;
+    }
+}
+
+fn stack_padded(rows: &[&[f32]], width: usize, n_max: usize) -> (Tensor, Tensor) {
+    let g = rows.len();
+    let mut data = vec![0f32; g * n_max * width];
+    let mut weight = vec![0f32; g * n_max];
+    for (i, r) in rows.iter().enumerate() {
+        let n = r.len() / width;
+        data[i * n_max * width..i * n_max * width + r.len()].copy_from_slice(r);
+        weight[i * n_max..i * n_max + n].fill(1.0);
+    }
+    (
+        Tensor::from_slice(&data).view([g as i64, n_max as i64, width as i64]),
+        Tensor::from_slice(&weight).view([g as i64, n_max as i64]),
+    )
+}
+
+/// Progress of one epoch, reported to the caller (progress bars).
+pub struct EpochProgress<'a> {
+    pub epoch: usize,
+    pub epochs: usize,
+    pub record: &'a EpochRecord,
+}
+
+/// Initial parameters of every unit: group g's units draw from the group's seed, so a
+/// group trained alone starts exactly as it does inside a batch.
+fn init_params(arch: &dyn Arch, seeds: &[u64]) -> Tensor {
+    let upg = arch.units_per_group();
+    let p = arch.params().total();
+    let mut all = Vec::with_capacity(seeds.len() * upg * p as usize);
+    for &seed in seeds {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x1417_0000);
+        for u in 0..upg {
+            all.extend(arch.init_unit(u, &mut rng));
+        }
+    }
+    Tensor::from_slice(&all).view([(seeds.len() * upg) as i64, p])
+}
+
+fn init_buffers(arch: &dyn Arch, units: usize) -> Tensor {
+    let one = arch.init_buffers_unit();
+    let q = one.len() as i64;
+    let all: Vec<f32> = (0..units).flat_map(|_| one.iter().copied()).collect();
+    if q == 0 {
+        return Tensor::zeros([units as i64, 0], (Kind::Float, tch::Device::Cpu));
+    }
+    Tensor::from_slice(&all).view([units as i64, q])
+}
+
+/// Trains every group's units together for `cfg.epochs` epochs and keeps, per unit, the
+/// parameters of its best validation epoch.
+pub fn train(
+    arch: &dyn Arch,
+    groups: &[GroupData],
+    cfg: &ModelConfig,
+    progress: &mut dyn FnMut(EpochProgress<'_>),
+) -> Result<Trained> {
+    let g = groups.len();
+    let upg = arch.units_per_group();
+    let units = g * upg;
+    let (din, dout) = (arch.input_dim(), arch.target_dim());
+    let n_train: Vec<usize> = groups.iter().map(|d| d.x_train.len() / din).collect();
+    if n_train.contains(&0) {
+        bail!("a training set is empty");
+    }
+    let n_max = *n_train.iter().max().expect("groups");
+    let (x_train, _) = stack_padded(
+        &groups
+            .iter()
+            .map(|d| d.x_train.as_slice())
+            .collect::<Vec<_>>(),
+        din,
+        n_max,
+    );
+    let (y_train, _) = stack_padded(
+        &groups
+            .iter()
+            .map(|d| d.y_train.as_slice())
+            .collect::<Vec<_>>(),
+        dout,
+        n_max,
+    );
+    let has_val = groups.iter().all(|d| !d.x_val.is_empty());
+    let nv_max = groups
+        .iter()
+        .map(|d| d.x_val.len() / din)
+        .max()
+        .unwrap_or(0);
+    let (x_val, val_weight) = stack_padded(
+        &groups
+            .iter()
+            .map(|d| d.x_val.as_slice())
+            .collect::<Vec<_>>(),
+        din,
+        nv_max.max(1),
+    );
+    let (y_val, _) = stack_padded(
+        &groups
+            .iter()
+            .map(|d| d.y_val.as_slice())
+            .collect::<Vec<_>>(),
+        dout,
+        nv_max.max(1),
+    );
+
+    let seeds: Vec<u64> = groups.iter().map(|d| d.seed).collect();
+    // The flat tensors own the storage; the per-entry leaves are views of it, so autograd
+    // yields one gradient per entry (no scatter into a flat gradient) while the optimiser
+    // and the best-weights bookkeeping act on the flat tensor in a few operations.
+    let mut params = init_params(arch, &seeds);
+    let mut buffers = init_buffers(arch, units);
+    let leaves: Vec<Tensor> = arch
+        .params()
+        .views(&params)
+        .into_iter()
+        .map(|v| v.detach().set_requires_grad(true))
+        .collect();
+    let buffer_views = arch.buffers().views(&buffers);
+    let mut best_params = params.copy();
+    let mut best_buffers = buffers.copy();
+    let mut adam = Adam::new(&params);
+    let mut lr = vec![cfg.lr; units];
+    let mut plateaus = vec![Plateau::new(); units];
+    let mut best_val = vec![f64::INFINITY; units];
+    let mut retries = vec![0usize; units];
+    let mut rngs: Vec<ChaCha8Rng> = seeds
+        .iter()
+        .map(|&s| ChaCha8Rng::seed_from_u64(s ^ 0xba7c_0000))
+        .collect();
+    arch.seed(crate::policy::derive_seed(seeds[0], 0xd0d0));
+    let batch = cfg.batch.min(n_max);
+    let steps = n_max.div_ceil(batch);
+    let mut history = Vec::with_capacity(cfg.epochs);
+
+    for epoch in 0..cfg.epochs {
+        // Every group walks its own permutation; shorter sets wrap around.
+        let mut index = Vec::with_capacity(steps * g * batch);
+        let perms: Vec<Vec<i64>> = rngs
+            .iter_mut()
+            .zip(&n_train)
+            .map(|(rng, &n)| {
+                let mut p: Vec<i64> = (0..n as i64).collect();
+                p.shuffle(rng);
+                p
+            })
+            .collect();
+        for s in 0..steps {
+            for (p, &n) in perms.iter().zip(&n_train) {
+                index.extend((0..batch).map(|b| p[(s * batch + b) % n]));
+            }
+        }
+        let index = Tensor::from_slice(&index).view([steps as i64, g as i64, batch as i64, 1]);
+        let mut loss_sum = Tensor::zeros([units as i64], (Kind::Float, tch::Device::Cpu));
+        for s in 0..steps {
+            let idx = index.get(s as i64);
+            let xb = x_train.gather(
+                1,
+                &idx.expand([g as i64, batch as i64, din as i64], false),
+                false,
+            );
+            let yb = y_train.gather(
+                1,
+                &idx.expand([g as i64, batch as i64, dout as i64], false),
+                false,
+            );
+            let losses = arch.losses(&leaves, &buffer_views, &xb, &yb, None, true);
+            let grads = Tensor::run_backward(&[losses.sum(Kind::Float)], &leaves, false, false);
+            let flat_grad = Tensor::cat(
+                &grads
+                    .iter()
+                    .map(|g| g.view([units as i64, -1]))
+                    .collect::<Vec<_>>(),
+                1,
+            );
+            adam.step(&mut params, &flat_grad, &lr);
+
+            loss_sum += losses.detach();
+        }
+        let train_loss: Vec<f64> = Vec::<f32>::try_from(loss_sum / steps as f64)?
+            .into_iter()
+            .map(f64::from)
+            .collect();
+        let val_loss: Vec<f64> = if has_val {
+            let v = tch::no_grad(|| {
+                arch.losses(
+                    &leaves,
+                    &buffer_views,
+                    &x_val,
+                    &y_val,
+                    Some(&val_weight),
+                    false,
+                )
+            });
+            Vec::<f32>::try_from(v)?
+                .into_iter()
+                .map(f64::from)
+                .collect()
+        } else {
+            train_loss.clone()
+        };
+        // Keep each unit's best weights; restart units whose loss blew up.
+        let mut improved = vec![false; units];
+        for u in 0..units {
+            let (t, v) = (train_loss[u], val_loss[u]);
+            if !t.is_finite() || !v.is_finite() {
+                retries[u] += 1;
+                if retries[u] > cfg.retries {
+                    bail!(
+                        "training diverged: net {} of data set {} had a NaN/inf loss after {} re-initialisations (try a lower lr)",
+                        u % upg,
+                        u / upg,
+                        cfg.retries
+                    );
+                }
+                restart_unit(
+                    arch,
+                    &mut params,
+                    &mut buffers,
+                    &mut adam,
+                    u,
+                    upg,
+                    seeds[u / upg],
+                    retries[u],
+                );
+                lr[u] = cfg.lr;
+                plateaus[u] = Plateau::new();
+                continue;
+            }
+            if v < best_val[u] {
+                best_val[u] = v;
+                improved[u] = true;
+            }
+            lr[u] = plateaus[u].step(v, lr[u], cfg);
+        }
+        if improved.iter().any(|&b| b) {
+            let mask = Tensor::from_slice(
+                &improved
+                    .iter()
+                    .map(|&b| b as i64 as f32)
+                    .collect::<Vec<_>>(),
+            )
+            .view([-1, 1])
+            .gt(0.5);
+            tch::no_grad(|| {
+                best_params = params.where_self(&mask, &best_params);
+                if buffers.size()[1] > 0 {
+                    best_buffers = buffers.where_self(&mask, &best_buffers);
+                }
+            });
+        }
+        let record = EpochRecord {
+            epoch,
+            train_loss,
+            val_loss,
+            lr: lr.clone(),
+        };
+        progress(EpochProgress {
+            epoch,
+            epochs: cfg.epochs,
+            record: &record,
+        });
+        history.push(record);
+    }
+    if let Some(u) = best_val.iter().position(|v| !v.is_finite()) {
+        bail!(
+            "training failed: net {} of data set {} never reached a finite validation loss",
+            u % upg,
+            u / upg
+        );
+    }
+    Ok(Trained {
+        params: best_params,
+        buffers: best_buffers,
+        history,
+        retries,
+        best_val_loss: best_val,
+    })
+}
+
+#[allow(clippy::too_many_arguments)]
+fn restart_unit(
+    arch: &dyn Arch,
+    params: &mut Tensor,
+    buffers: &mut Tensor,
+    adam: &mut Adam,
+    u: usize,
+    upg: usize,
+    group_seed: u64,
+    attempt: usize,
+) {
+    let mut rng =
+        ChaCha8Rng::seed_from_u64(group_seed ^ (0x5eed_0000 + attempt as u64 * 7919 + u as u64));
+    let fresh = Tensor::from_slice(&arch.init_unit(u % upg, &mut rng)).view([1, -1]);
+    tch::no_grad(|| {
+        params.narrow(0, u as i64, 1).copy_(&fresh);
+        if buffers.size()[1] > 0 {
+            let b = Tensor::from_slice(&arch.init_buffers_unit()).view([1, -1]);
+            buffers.narrow(0, u as i64, 1).copy_(&b);
+        }
+    });
+    adam.reset_unit(u as i64);
+}
+
+/// PyTorch's default Linear initialisation, U(−1/√fan_in, 1/√fan_in), for weights and biases.
+pub fn uniform_fan_in(rng: &mut ChaCha8Rng, count: usize, fan_in: usize, out: &mut Vec<f32>) {
+    use rand::Rng;
+    let bound = 1.0 / (fan_in.max(1) as f32).sqrt();
+    out.extend((0..count).map(|_| rng.random_range(-bound..bound)));
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cfg() -> ModelConfig {
+        super::super::ModelSpec::parse("dmdn:1", &[])
+            .unwrap()
+            .config
+    }
+
+    #[test]
+    fn plateau_reduces_after_patience_then_cools_down() {
+        let mut c = cfg();
+        c.plateau_patience = 2;
+        c.plateau_cooldown = 1;
+        let mut p = Plateau::new();
+        let mut lr = 1.0;
+        let losses = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0];
+        let mut lrs = vec![];
+        for l in losses {
+            lr = p.step(l, lr, &c);
+            lrs.push(lr);
+        }
+        assert_eq!(lrs, vec![1.0, 1.0, 1.0, 0.1, 0.1, 0.1, 0.1]);
+        assert_eq!(Plateau::new().step(5.0, 1e-7, &c), 1e-7);
+    }
+
+    #[test]
+    fn layout_views_share_storage() {
+        let mut l = Layout::default();
+        let a = l.add("a", &[2, 3]);
+        let b = l.add("b", &[4]);
+        assert_eq!(l.index("b"), b);
+        let flat = Tensor::arange(20, (Kind::Float, tch::Device::Cpu)).view([2, 10]);
+        assert_eq!(l.view(&flat, a).size(), vec![2, 2, 3]);
+        let vb: Vec<f32> = Vec::try_from(l.view(&flat, b).get(1)).unwrap();
+        assert_eq!(vb, vec![16.0, 17.0, 18.0, 19.0]);
+    }
+}

@@ -1,0 +1,243 @@
+//! ARLin_σ: autoregressive ordinary least squares per dimension with a Gaussian of the
+//! residual standard deviation. Solved exactly (Householder QR in f64), no regularisation.
+
+use std::path::Path;
+
+use anyhow::{bail, Result};
+
+use super::data::{self, Transitions};
+use super::{MixtureColumn, ModelSpec, SystemModel};
+
+pub struct ArLin {
+    pub spec: ModelSpec,
+    pub system: String,
+    pub observation_dim: usize,
+    /// Per dimension j: intercept, then one coefficient per feature, then per earlier y.
+    pub coefficients: Vec<Vec<f64>>,
+    /// Per dimension: residual standard deviation on the training data (ddof 0).
+    pub sigma: Vec<f64>,
+    pub source_hash: String,
+    pub train_seconds: f64,
+}
+
+/// Least-squares solution of `a x ≈ b` (a: m × n row-major, m ≥ n) by Householder QR.
+pub fn least_squares(a: &[f64], m: usize, n: usize, b: &[f64]) -> Result<Vec<f64>> {
+    if m < n {
+        bail!("least squares needs at least {n} rows, got {m}");
+    }
+    let mut a = a.to_vec();
+    let mut b = b.to_vec();
+    for k in 0..n {
+        let norm = (k..m).map(|i| a[i * n + k].powi(2)).sum::<f64>().sqrt();
+        if norm == 0.0 {
+            bail!("least squares: column {k} is linearly dependent on the others");
+        }
+        let alpha = if a[k * n + k] > 0.0 { -norm } else { norm };
+        let mut v: Vec<f64> = (k..m).map(|i| a[i * n + k]).collect();
+        v[0] -= alpha;
+        let vnorm2: f64 = v.iter().map(|x| x * x).sum();
+        if vnorm2 == 0.0 {
+            continue;
+        }
+        for j in k..n {
+            let dot: f64 = (k..m).map(|i| v[i - k] * a[i * n + j]).sum();
+            let f = 2.0 * dot / vnorm2;
+            for i in k..m {
+                a[i * n + j] -= f * v[i - k];
+            }
+        }
+        let dot: f64 = (k..m).map(|i| v[i - k] * b[i]).sum();
+        let f = 2.0 * dot / vnorm2;
+        for i in k..m {
+            b[i] -= f * v[i - k];
+        }
+    }
+    let mut x = vec![0.0; n];
+    for k in (0..n).rev() {
+        let s: f64 = (k + 1..n).map(|j| a[k * n + j] * x[j]).sum();
+        let diag = a[k * n + k];
+        if diag.abs() < 1e-12 * a[0].abs().max(1.0) {
+            bail!("least squares: the design matrix is rank deficient");
+        }
+        x[k] = (b[k] - s) / diag;
+    }
+    Ok(x)
+}
+
+/// Regressor row of dimension j: [1, s_t, y^1, …, y^{j−1}].
+fn regressors(features: &[f64], previous: &[f64], out: &mut Vec<f64>) {
+    out.clear();
+    out.push(1.0);
+    out.extend_from_slice(features);
+    out.extend_from_slice(previous);
+}
+
+impl ArLin {
+    pub fn fit(spec: &ModelSpec, data: &Transitions) -> Result<Self> {
+        let started = std::time::Instant::now();
+        let d = data.observation_dim;
+        let fdim = data::feature_dim(&data.system)?;
+        let feats = data::features(&data.system, &data.observations, &data.actions, d);
+        let n = data.len();
+        let mut coefficients = vec![];
+        let mut sigma = vec![];
+        let mut row = vec![];
+        for j in 0..d {
+            let p = 1 + fdim + j;
+            let mut a = Vec::with_capacity(n * p);
+            let mut b = Vec::with_capacity(n);
+            for i in 0..n {
+                let next = data.next_observation(i);
+                regressors(&feats[i * fdim..(i + 1) * fdim], &next[..j], &mut row);
+                a.extend_from_slice(&row);
+                b.push(next[j]);
+            }
+            let x = least_squares(&a, n, p, &b)?;
+            let rss: f64 = (0..n)
+                .map(|i| {
+                    let pred: f64 = a[i * p..(i + 1) * p]
+                        .iter()
+                        .zip(&x)
+                        .map(|(u, v)| u * v)
+                        .sum();
+                    (b[i] - pred).powi(2)
+                })
+                .sum();
+            sigma.push((rss / n as f64).sqrt().max(1e-12));
+            coefficients.push(x);
+        }
+        Ok(ArLin {
+            spec: spec.clone(),
+            system: data.system.clone(),
+            observation_dim: d,
+            coefficients,
+            sigma,
+            source_hash: data.source_hash.clone(),
+            train_seconds: started.elapsed().as_secs_f64(),
+        })
+    }
+
+    fn predict_dim(&self, j: usize, features: &[f64], previous: &[f64]) -> f64 {
+        let c = &self.coefficients[j];
+        c[0] + features
+            .iter()
+            .chain(&previous[..j])
+            .zip(&c[1..])
+            .map(|(u, v)| u * v)
+            .sum::<f64>()
+    }
+
+    /// Autoregressive rollout of one step; `noise` gives the standard normal for (row, dim)
+    /// or None for the mean.
+    fn step(
+        &self,
+        observations: &[f64],
+        actions: &[u8],
+        mut noise: Option<&mut dyn FnMut() -> f64>,
+    ) -> Vec<f64> {
+        let d = self.observation_dim;
+        let mut out = Vec::with_capacity(observations.len());
+        let mut feats = vec![];
+        for (i, &a) in actions.iter().enumerate() {
+            feats.clear();
+            data::push_features(
+                &self.system,
+                &observations[i * d..(i + 1) * d],
+                a,
+                &mut feats,
+            );
+            let start = out.len();
+            for j in 0..d {
+                let mean = self.predict_dim(j, &feats, &out[start..]);
+                let z = noise.as_mut().map_or(0.0, |f| f());
+                out.push(mean + self.sigma[j] * z);
+            }
+        }
+        out
+    }
+}
+
+impl SystemModel for ArLin {
+    fn spec(&self) -> &ModelSpec {
+        &self.spec
+    }
+    fn system(&self) -> &str {
+        &self.system
+    }
+    fn observation_dim(&self) -> usize {
+        self.observation_dim
+    }
+
+    fn predictive(&self, data: &Transitions) -> Result<Option<Vec<MixtureColumn>>> {
+        if self.spec.config.deterministic {
+            return Ok(None);
+        }
+        let d = self.observation_dim;
+        let fdim = data::feature_dim(&self.system)?;
+        let feats = data::features(&data.system, &data.observations, &data.actions, d);
+        let columns = (0..d)
+            .map(|j| {
+                let means = (0..data.len())
+                    .map(|i| {
+                        self.predict_dim(
+                            j,
+                            &feats[i * fdim..(i + 1) * fdim],
+                            data.next_observation(i),
+                        )
+                    })
+                    .collect();
+                MixtureColumn::gaussian(means, vec![self.sigma[j]; data.len()])
+            })
+            .collect();
+        Ok(Some(columns))
+    }
+
+    fn predict_mean(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>> {
+        Ok(self.step(observations, actions, None))
+    }
+
+    fn sample(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>> {
+        if self.spec.config.deterministic {
+            return self.predict_mean(observations, actions);
+        }
+        // Draw from torch's generator so that all models share one seeding mechanism.
+        let n = actions.len() * self.observation_dim;
+        let z: Vec<f64> = Vec::try_from(tch::Tensor::randn(
+            [n as i64],
+            (tch::Kind::Double, tch::Device::Cpu),
+        ))?;
+        let mut it = z.into_iter();
+        let mut next = move || it.next().unwrap_or(0.0);
+        Ok(self.step(observations, actions, Some(&mut next)))
+    }
+
+    fn save(&self, path: &Path) -> Result<()> {
+        super::store::save_arlin(self, path)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn least_squares_recovers_an_exact_fit() {
+        // y = 1 + 2 x1 − 3 x2 on 4 points
+        let pts = [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (2.0, 3.0)];
+        let a: Vec<f64> = pts.iter().flat_map(|&(x1, x2)| [1.0, x1, x2]).collect();
+        let b: Vec<f64> = pts
+            .iter()
+            .map(|&(x1, x2)| 1.0 + 2.0 * x1 - 3.0 * x2)
+            .collect();
+        let x = least_squares(&a, 4, 3, &b).unwrap();
+        for (got, want) in x.iter().zip([1.0, 2.0, -3.0]) {
+            assert!((got - want).abs() < 1e-12, "{x:?}");
+        }
+    }
+
+    #[test]
+    fn least_squares_rejects_dependent_columns() {
+        let a = [1.0, 2.0, 2.0, 4.0, 3.0, 6.0];
+        assert!(least_squares(&a, 3, 2, &[1.0, 2.0, 3.0]).is_err());
+    }
+}

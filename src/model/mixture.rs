@@ -1,0 +1,121 @@
+//! One-dimensional Gaussian mixtures, one per row: the per-dimension predictive distributions
+//! that the metrics stage scores (log-density, CDF, mean).
+
+use std::f64::consts::{PI, SQRT_2};
+
+/// n mixtures of k components each, stored row-major (row i owns `i*k .. (i+1)*k`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct MixtureColumn {
+    pub k: usize,
+    pub weights: Vec<f64>,
+    pub means: Vec<f64>,
+    pub sigmas: Vec<f64>,
+}
+
+fn normal_log_pdf(y: f64, mu: f64, sigma: f64) -> f64 {
+    let z = (y - mu) / sigma;
+    -0.5 * z * z - sigma.ln() - 0.5 * (2.0 * PI).ln()
+}
+
+fn normal_cdf(y: f64, mu: f64, sigma: f64) -> f64 {
+    0.5 * (1.0 + libm::erf((y - mu) / (sigma * SQRT_2)))
+}
+
+impl MixtureColumn {
+    pub fn gaussian(means: Vec<f64>, sigmas: Vec<f64>) -> Self {
+        MixtureColumn {
+            k: 1,
+            weights: vec![1.0; means.len()],
+            means,
+            sigmas,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.means.len() / self.k
+    }
+    pub fn is_empty(&self) -> bool {
+        self.means.is_empty()
+    }
+
+    fn row(&self, i: usize) -> impl Iterator<Item = (f64, f64, f64)> + '_ {
+        let r = i * self.k..(i + 1) * self.k;
+        self.weights[r.clone()]
+            .iter()
+            .zip(&self.means[r.clone()])
+            .zip(&self.sigmas[r])
+            .map(|((&w, &m), &s)| (w, m, s))
+    }
+
+    /// log p_i(y), computed stably (log-sum-exp over the components).
+    pub fn log_density(&self, i: usize, y: f64) -> f64 {
+        let terms: Vec<f64> = self
+            .row(i)
+            .filter(|(w, _, _)| *w > 0.0)
+            .map(|(w, m, s)| w.ln() + normal_log_pdf(y, m, s))
+            .collect();
+        let max = terms.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        if max == f64::NEG_INFINITY {
+            return max;
+        }
+        max + terms.iter().map(|t| (t - max).exp()).sum::<f64>().ln()
+    }
+
+    pub fn density(&self, i: usize, y: f64) -> f64 {
+        self.log_density(i, y).exp()
+    }
+
+    pub fn cdf(&self, i: usize, y: f64) -> f64 {
+        self.row(i).map(|(w, m, s)| w * normal_cdf(y, m, s)).sum()
+    }
+
+    pub fn mean(&self, i: usize) -> f64 {
+        self.row(i).map(|(w, m, _)| w * m).sum()
+    }
+
+    /// A draw from row i given a uniform `u` (component choice) and a standard normal `z`.
+    pub fn sample_with(&self, i: usize, u: f64, z: f64) -> f64 {
+        let mut acc = 0.0;
+        let mut last = (0.0, 1.0);
+        for (w, m, s) in self.row(i) {
+            acc += w;
+            last = (m, s);
+            if u < acc {
+                return m + s * z;
+            }
+        }
+        last.0 + last.1 * z
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gaussian_matches_closed_forms() {
+        let m = MixtureColumn::gaussian(vec![1.0], vec![2.0]);
+        let expected = -0.5 * 0.25 - 2f64.ln() - 0.5 * (2.0 * PI).ln();
+        assert!((m.log_density(0, 2.0) - expected).abs() < 1e-12);
+        assert!((m.cdf(0, 1.0) - 0.5).abs() < 1e-12);
+        assert!((m.cdf(0, 1.0 + 2.0 * 1.96) - 0.975).abs() < 1e-4);
+        assert_eq!(m.mean(0), 1.0);
+    }
+
+    #[test]
+    fn mixture_weights_its_components() {
+        let m = MixtureColumn {
+            k: 2,
+            weights: vec![0.25, 0.75],
+            means: vec![-1.0, 3.0],
+            sigmas: vec![0.5, 1.0],
+        };
+        assert_eq!(m.mean(0), -0.25 + 2.25);
+        let p = 0.25 * normal_log_pdf(0.0, -1.0, 0.5).exp()
+            + 0.75 * normal_log_pdf(0.0, 3.0, 1.0).exp();
+        assert!((m.density(0, 0.0) - p).abs() < 1e-12);
+        assert!((m.cdf(0, 100.0) - 1.0).abs() < 1e-12);
+        assert_eq!(m.sample_with(0, 0.1, 0.0), -1.0);
+        assert_eq!(m.sample_with(0, 0.9, 1.0), 4.0);
+    }
+}

@@ -1,0 +1,552 @@
+//! The neural system models (DARNN, DMDN, DARMDN, PETS and their `_det` variants): fitting
+//! through the batched engine, teacher-forced predictive mixtures, and batched sampling.
+
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use tch::{Kind, Tensor};
+
+use super::data::{self, Standardizer, Transitions};
+use super::engine::{self, EpochProgress, EpochRecord, GroupData};
+use super::nets::{Heads, Net, NetKind};
+use super::{Family, MixtureColumn, ModelSpec, SystemModel};
+
+/// What training left behind, kept in the model's sidecar.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
+pub struct TrainingInfo {
+    pub seed: u64,
+    pub source_hash: String,
+    pub train_transitions: usize,
+    pub val_transitions: usize,
+    pub train_seconds: f64,
+    pub retries: Vec<usize>,
+    pub best_val_loss: Vec<f64>,
+    pub history: Vec<EpochRecord>,
+}
+
+pub struct NeuralModel {
+    pub spec: ModelSpec,
+    pub system: String,
+    pub observation_dim: usize,
+    pub net: Net,
+    /// [U, P]: this model's units (d_y nets, or the ensemble members).
+    pub params: Tensor,
+    pub buffers: Tensor,
+    pub features: Standardizer,
+    pub targets: Standardizer,
+    /// DARNN: residual standard deviation per dimension, in standardised units.
+    pub residual_sigma: Vec<f64>,
+    pub info: TrainingInfo,
+    /// Per-entry views of `params`/`buffers`, for all units and for each unit alone, made
+    /// once: planning calls the nets thousands of times.
+    views: Views,
+}
+
+struct Views {
+    params: Vec<Tensor>,
+    buffers: Vec<Tensor>,
+    unit_params: Vec<Vec<Tensor>>,
+    unit_buffers: Vec<Vec<Tensor>>,
+}
+
+impl Views {
+    fn new(net: &Net, params: &Tensor, buffers: &Tensor) -> Self {
+        use super::engine::Arch;
+        let p = net.params().views(params);
+        let b = net.buffers().views(buffers);
+        let units = params.size()[0];
+        let narrow = |v: &[Tensor], u: i64| v.iter().map(|t| t.narrow(0, u, 1)).collect::<Vec<_>>();
+        Views {
+            unit_params: (0..units).map(|u| narrow(&p, u)).collect(),
+            unit_buffers: (0..units).map(|u| narrow(&b, u)).collect(),
+            params: p,
+            buffers: b,
+        }
+    }
+}
+
+fn to_tensor(rows: &[f32], width: usize) -> Tensor {
+    Tensor::from_slice(rows).view([1, (rows.len() / width) as i64, width as i64])
+}
+
+fn to_f64(t: &Tensor) -> Result<Vec<f64>> {
+    Ok(Vec::<f64>::try_from(
+        t.to_kind(Kind::Double).contiguous().view([-1]),
+    )?)
+}
+
+/// Splits rows 0..n into (train, val) at random.
+fn split(n: usize, val_fraction: f64, rng: &mut ChaCha8Rng) -> (Vec<usize>, Vec<usize>) {
+    let mut rows: Vec<usize> = (0..n).collect();
+    rows.shuffle(rng);
+    let n_val = ((n as f64) * val_fraction).round() as usize;
+    let n_val = n_val.min(n.saturating_sub(1));
+    let val = rows[..n_val].to_vec();
+    let mut train = rows[n_val..].to_vec();
+    train.sort_unstable();
+    (train, val)
+}
+
+/// Fits one model per data set, all in one batched training run. `seeds[k]` seeds data set
+/// k's split, bootstrap, initialisation and minibatches, so a data set trained alone with the
+/// same seed gives the same model.
+pub fn fit_many(
+    spec: &ModelSpec,
+    datasets: &[Transitions],
+    seeds: &[u64],
+    progress: &mut dyn FnMut(EpochProgress<'_>),
+) -> Result<Vec<NeuralModel>> {
+    let cfg = &spec.config;
+    if cfg.family == Family::Arlin {
+        bail!("{} is not a neural model", spec.name);
+    }
+    if datasets.is_empty() || datasets.len() != seeds.len() {
+        bail!("fit_many needs one seed per data set");
+    }
+    let system = datasets[0].system.clone();
+    let d = datasets[0].observation_dim;
+    let fdim = data::feature_dim(&system)?;
+    let net = Net::new(cfg.family, fdim, d, cfg);
+    let members = if cfg.family == Family::Pets {
+        cfg.members
+    } else {
+        1
+    };
+    let started = Instant::now();
+
+    let mut groups = Vec::new();
+    let mut prepared = Vec::new();
+    for (data, &seed) in datasets.iter().zip(seeds) {
+        if data.system != system {
+            bail!("all data sets of one fit must be of one system");
+        }
+        if data.len() < 2 {
+            bail!("need at least 2 transitions to train, got {}", data.len());
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5b17_0000);
+        let (train_rows, val_rows) = split(data.len(), cfg.val_fraction, &mut rng);
+        let train = data.select(&train_rows);
+        let val = data.select(&val_rows);
+        let fx = data::features(&system, &train.observations, &train.actions, d);
+        let features = Standardizer::fit(&fx, fdim);
+        let targets = Standardizer::fit(&train.next, d);
+        let xv = features.apply(&data::features(&system, &val.observations, &val.actions, d));
+        let yv = targets.apply(&val.next);
+        for m in 0..members {
+            let rows: Vec<usize> = if members > 1 {
+                (0..train.len())
+                    .map(|_| rng.random_range(0..train.len()))
+                    .collect()
+            } else {
+                (0..train.len()).collect()
+            };
+            let boot = train.select(&rows);
+            groups.push(GroupData {
+                x_train: features.apply(&data::features(
+                    &system,
+                    &boot.observations,
+                    &boot.actions,
+                    d,
+                )),
+                y_train: targets.apply(&boot.next),
+                x_val: xv.clone(),
+                y_val: yv.clone(),
+                seed: crate::policy::derive_seed(seed, m as u64),
+            });
+        }
+        prepared.push((
+            features,
+            targets,
+            train,
+            val.len(),
+            data.source_hash.clone(),
+            seed,
+        ));
+    }
+    let trained = engine::train(&net, &groups, cfg, progress)?;
+    let seconds = started.elapsed().as_secs_f64() / datasets.len() as f64;
+    let units_per_model = (net_units(&net) * members) as i64;
+
+    let mut models = Vec::new();
+    for (k, (features, targets, train, val_len, source_hash, seed)) in
+        prepared.into_iter().enumerate()
+    {
+        let range = k as i64 * units_per_model..(k as i64 + 1) * units_per_model;
+        let pick = |v: &Vec<f64>| v[range.start as usize..range.end as usize].to_vec();
+        let info = TrainingInfo {
+            seed,
+            source_hash,
+            train_transitions: train.len(),
+            val_transitions: val_len,
+            train_seconds: seconds,
+            retries: trained.retries[range.start as usize..range.end as usize].to_vec(),
+            best_val_loss: pick(&trained.best_val_loss),
+            history: trained
+                .history
+                .iter()
+                .map(|r| EpochRecord {
+                    epoch: r.epoch,
+                    train_loss: pick(&r.train_loss),
+                    val_loss: pick(&r.val_loss),
+                    lr: pick(&r.lr),
+                })
+                .collect(),
+        };
+        let mut model = NeuralModel::assemble(
+            spec.clone(),
+            system.clone(),
+            d,
+            trained
+                .params
+                .narrow(0, range.start, units_per_model)
+                .copy(),
+            trained
+                .buffers
+                .narrow(0, range.start, units_per_model)
+                .copy(),
+            features,
+            targets,
+            vec![],
+            info,
+        )?;
+        if net.kind == NetKind::Regression {
+            model.residual_sigma = model.training_residual_sigma(&train)?;
+        }
+        models.push(model);
+    }
+    Ok(models)
+}
+
+fn net_units(net: &Net) -> usize {
+    if net.autoregressive() {
+        net.target_dim
+    } else {
+        1
+    }
+}
+
+impl NeuralModel {
+    #[allow(clippy::too_many_arguments)]
+    pub fn assemble(
+        spec: ModelSpec,
+        system: String,
+        observation_dim: usize,
+        params: Tensor,
+        buffers: Tensor,
+        features: Standardizer,
+        targets: Standardizer,
+        residual_sigma: Vec<f64>,
+        info: TrainingInfo,
+    ) -> Result<Self> {
+        let fdim = data::feature_dim(&system)?;
+        let net = Net::new(spec.config.family, fdim, observation_dim, &spec.config);
+        let views = Views::new(&net, &params, &buffers);
+        Ok(NeuralModel {
+            spec,
+            system,
+            observation_dim,
+            net,
+            params,
+            buffers,
+            features,
+            targets,
+            residual_sigma,
+            info,
+            views,
+        })
+    }
+
+    fn members(&self) -> i64 {
+        self.params.size()[0] / net_units(&self.net) as i64
+    }
+
+    /// Standardised features [1, n, fdim] of (observation, action) rows.
+    fn feature_tensor(&self, observations: &[f64], actions: &[u8]) -> Result<Tensor> {
+        let d = self.observation_dim;
+        if observations.len() != actions.len() * d {
+            bail!(
+                "{} observation values for {} actions (dimension {d})",
+                observations.len(),
+                actions.len()
+            );
+        }
+        let fdim = self.net.feature_dim;
+        let x = self
+            .features
+            .apply(&data::features(&self.system, observations, actions, d));
+        Ok(to_tensor(&x, fdim))
+    }
+
+    fn destandardize(&self, y: &Tensor) -> Result<Vec<f64>> {
+        let d = self.observation_dim;
+        let v = to_f64(y)?;
+        Ok(v.iter()
+            .enumerate()
+            .map(|(i, z)| z * self.targets.std[i % d] + self.targets.mean[i % d])
+            .collect())
+    }
+
+    /// RMS teacher-forced residual of each DARNN unit on its training data (standardised).
+    fn training_residual_sigma(&self, train: &Transitions) -> Result<Vec<f64>> {
+        let x = self.feature_tensor(&train.observations, &train.actions)?;
+        let y = to_tensor(&self.targets.apply(&train.next), self.observation_dim);
+        let means = tch::no_grad(|| self.teacher_forced_heads(&x, &y));
+        match means {
+            Heads::Mean(m) => {
+                let r = (m.squeeze_dim(2) - y.squeeze_dim(0).transpose(0, 1))
+                    .square()
+                    .mean_dim(1i64, false, Kind::Double)
+                    .sqrt();
+                Ok(to_f64(&r)?.into_iter().map(|s| s.max(1e-6)).collect())
+            }
+            _ => unreachable!("regression heads"),
+        }
+    }
+
+    /// Heads of all units given the true targets (teacher forcing): x [1, n, fdim], y [1, n, d].
+    fn teacher_forced_heads(&self, x: &Tensor, y: &Tensor) -> Heads {
+        if self.net.autoregressive() {
+            let full = Tensor::cat(&[x, y], 2);
+            self.net.forward(
+                &self.views.params,
+                &self.views.buffers,
+                &self.net.unit_inputs(&full),
+                false,
+            )
+        } else {
+            let m = self.members();
+            self.net.forward(
+                &self.views.params,
+                &self.views.buffers,
+                &x.expand([m, -1, -1], false),
+                false,
+            )
+        }
+    }
+
+    /// Unit j's heads on rows whose inputs so far are `full` [1, n, fdim + d].
+    fn unit_heads(&self, j: usize, full: &Tensor) -> Heads {
+        self.net.forward(
+            &self.views.unit_params[j],
+            &self.views.unit_buffers[j],
+            full,
+            false,
+        )
+    }
+
+    /// Autoregressive pass: `draw(j, heads)` turns unit j's heads into y^j [n] (std units).
+    fn autoregress(&self, x: &Tensor, draw: &dyn Fn(usize, &Heads) -> Tensor) -> Tensor {
+        let (n, fdim, d) = (
+            x.size()[1],
+            self.net.feature_dim as i64,
+            self.observation_dim as i64,
+        );
+        let full = Tensor::cat(
+            &[
+                x,
+                &Tensor::zeros([1, n, d], (Kind::Float, tch::Device::Cpu)),
+            ],
+            2,
+        );
+        for j in 0..d {
+            let y = draw(j as usize, &self.unit_heads(j as usize, &full));
+            full.narrow(2, fdim + j, 1).copy_(&y.view([1, n, 1]));
+        }
+        full.narrow(2, fdim, d).squeeze_dim(0)
+    }
+
+    /// Mixture over all members × components: (log w [n, C], μ [n, C, d], log σ [n, C, d]).
+    fn joint_mixture(&self, heads: Heads) -> (Tensor, Tensor, Tensor) {
+        let Heads::Joint {
+            log_w,
+            mu,
+            log_sigma,
+        } = heads
+        else {
+            unreachable!("joint heads")
+        };
+        let (m, n, c, d) = (mu.size()[0], mu.size()[1], mu.size()[2], mu.size()[3]);
+        let log_w = (log_w - (m as f64).ln())
+            .permute([1, 0, 2])
+            .reshape([n, m * c]);
+        let mu = mu.permute([1, 0, 2, 3]).reshape([n, m * c, d]);
+        let log_sigma = log_sigma.permute([1, 0, 2, 3]).reshape([n, m * c, d]);
+        (log_w, mu, log_sigma)
+    }
+
+    fn mean_of(heads: &Heads) -> Tensor {
+        match heads {
+            Heads::Mean(m) => m.view([-1]),
+            Heads::Dim { log_w, mu, .. } => (log_w.exp() * mu)
+                .sum_dim_intlist(-1i64, false, Kind::Float)
+                .view([-1]),
+            Heads::Joint { .. } => unreachable!("joint heads are not autoregressive"),
+        }
+    }
+
+    fn sample_of(&self, j: usize, heads: &Heads) -> Tensor {
+        match heads {
+            Heads::Mean(m) => {
+                let m = m.view([-1]);
+                &m + m.randn_like() * self.residual_sigma[j]
+            }
+            Heads::Dim {
+                log_w,
+                mu,
+                log_sigma,
+            } => {
+                let (n, c) = (mu.size()[1], mu.size()[2]);
+                let k = log_w.view([n, c]).exp().multinomial(1, true);
+                let mu = mu.view([n, c]).gather(1, &k, false);
+                let sigma = log_sigma.view([n, c]).gather(1, &k, false).exp();
+                (&mu + mu.randn_like() * sigma).view([-1])
+            }
+            Heads::Joint { .. } => unreachable!("joint heads are not autoregressive"),
+        }
+    }
+
+    fn next_std(&self, observations: &[f64], actions: &[u8], stochastic: bool) -> Result<Tensor> {
+        let x = self.feature_tensor(observations, actions)?;
+        Ok(tch::no_grad(|| {
+            if self.net.autoregressive() {
+                if stochastic {
+                    self.autoregress(&x, &|j, h| self.sample_of(j, h))
+                } else {
+                    self.autoregress(&x, &|_, h| Self::mean_of(h))
+                }
+            } else {
+                let m = self.members();
+                let heads = self.net.forward(
+                    &self.views.params,
+                    &self.views.buffers,
+                    &x.expand([m, -1, -1], false),
+                    false,
+                );
+                let (log_w, mu, log_sigma) = self.joint_mixture(heads);
+                let (n, d) = (mu.size()[0], mu.size()[2]);
+                if stochastic {
+                    // A component (member × mixture component) per row, then all dimensions.
+                    let k = log_w
+                        .exp()
+                        .multinomial(1, true)
+                        .view([n, 1, 1])
+                        .expand([n, 1, d], false);
+                    let mu = mu.gather(1, &k, false).squeeze_dim(1);
+                    let sigma = log_sigma.gather(1, &k, false).squeeze_dim(1).exp();
+                    &mu + mu.randn_like() * sigma
+                } else {
+                    (log_w.exp().unsqueeze(2) * mu).sum_dim_intlist(1i64, false, Kind::Float)
+                }
+            }
+        }))
+    }
+}
+
+impl SystemModel for NeuralModel {
+    fn spec(&self) -> &ModelSpec {
+        &self.spec
+    }
+    fn system(&self) -> &str {
+        &self.system
+    }
+    fn observation_dim(&self) -> usize {
+        self.observation_dim
+    }
+
+    fn predictive(&self, data: &Transitions) -> Result<Option<Vec<MixtureColumn>>> {
+        if self.spec.config.deterministic {
+            return Ok(None);
+        }
+        let d = self.observation_dim;
+        let x = self.feature_tensor(&data.observations, &data.actions)?;
+        let y = to_tensor(&self.targets.apply(&data.next), d);
+        let heads = tch::no_grad(|| self.teacher_forced_heads(&x, &y));
+        let n = data.len();
+        let mut columns = Vec::with_capacity(d);
+        match heads {
+            Heads::Mean(m) => {
+                for j in 0..d {
+                    let s = self.targets.std[j];
+                    let means = to_f64(&m.get(j as i64))?
+                        .into_iter()
+                        .map(|z| z * s + self.targets.mean[j])
+                        .collect();
+                    columns.push(MixtureColumn::gaussian(
+                        means,
+                        vec![self.residual_sigma[j] * s; n],
+                    ));
+                }
+            }
+            Heads::Dim {
+                log_w,
+                mu,
+                log_sigma,
+            } => {
+                let k = mu.size()[2] as usize;
+                for j in 0..d {
+                    let (s, m) = (self.targets.std[j], self.targets.mean[j]);
+                    columns.push(MixtureColumn {
+                        k,
+                        weights: to_f64(&log_w.get(j as i64).exp())?,
+                        means: to_f64(&mu.get(j as i64))?
+                            .into_iter()
+                            .map(|z| z * s + m)
+                            .collect(),
+                        sigmas: to_f64(&log_sigma.get(j as i64).exp())?
+                            .into_iter()
+                            .map(|z| z * s)
+                            .collect(),
+                    });
+                }
+            }
+            joint @ Heads::Joint { .. } => {
+                let (log_w, mu, log_sigma) = tch::no_grad(|| self.joint_mixture(joint));
+                let k = mu.size()[1] as usize;
+                // Teacher forcing: dimension j's weights are the components' posterior given
+                // the true y^1..y^{j−1}, so the per-dimension densities chain to the joint.
+                let yv = y.view([n as i64, 1, d as i64]);
+                let z = (&yv - &mu) * (-&log_sigma).exp();
+                let log_n =
+                    z.square() * -0.5 - &log_sigma - 0.5 * (2.0 * std::f64::consts::PI).ln();
+                let mut log_post = log_w.shallow_clone();
+                for j in 0..d {
+                    let (s, m) = (self.targets.std[j], self.targets.mean[j]);
+                    let w = log_post.log_softmax(-1, Kind::Float).exp();
+                    columns.push(MixtureColumn {
+                        k,
+                        weights: to_f64(&w)?,
+                        means: to_f64(&mu.select(2, j as i64))?
+                            .into_iter()
+                            .map(|z| z * s + m)
+                            .collect(),
+                        sigmas: to_f64(&log_sigma.select(2, j as i64).exp())?
+                            .into_iter()
+                            .map(|z| z * s)
+                            .collect(),
+                    });
+                    log_post = log_post + log_n.select(2, j as i64);
+                }
+            }
+        }
+        Ok(Some(columns))
+    }
+
+    fn predict_mean(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>> {
+        let y = self.next_std(observations, actions, false)?;
+        self.destandardize(&y)
+    }
+
+    fn sample(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>> {
+        let stochastic = !self.spec.config.deterministic;
+        let y = self.next_std(observations, actions, stochastic)?;
+        self.destandardize(&y)
+    }
+
+    fn save(&self, path: &Path) -> Result<()> {
+        super::store::save_neural(self, path).with_context(|| path.display().to_string())
+    }
+}
