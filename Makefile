@@ -17,7 +17,9 @@ export MBRL_REFERENCE_DATA := $(REFERENCE_DATA)
 MBRL := $(CARGO_TARGET_DIR)/release/mbrl
 TRACES := traces
 
-.PHONY: demo test venv build demo-traces clean-demo
+MODELS := models
+
+.PHONY: demo test venv build demo-traces demo-models bench clean-demo
 
 venv:
 	@if ! cmp -s requirements.txt $(VENV)/.mbrl-requirements; then \
@@ -33,7 +35,10 @@ build: venv
 test: build
 	cargo test --release --locked
 
-demo: build demo-traces
+demo: build demo-traces demo-models
+
+bench: build
+	$(MBRL) bench train --epochs 5
 
 # Stage 1 — traces: record random-policy runs of both systems, import the reference data,
 # and check every trace against the simulator.
@@ -52,5 +57,13 @@ demo-traces:
 	$(MBRL) replay $(TRACES)/reference_acrobot_real_rs.mcap --each-step
 	$(MBRL) info $(TRACES)/random_acrobot.parquet
 
+# Stage 2 — models: a short training run of each family on the reference linear data
+# (the paper's budgets are 100–300 epochs; `mbrl train --set epochs=N` gives them).
+demo-models:
+	@for m in arlin darnn dmdn:10 darmdn:10 pets; do \
+	  $(MBRL) train --model $$m --trace $(TRACES)/reference_acrobot_linear.parquet --out $(MODELS)/demo_$${m/:/_} --set epochs=10 || exit 1; \
+	done
+
 clean-demo:
 	rm -f $(TRACES)/*.mcap $(TRACES)/*.parquet $(TRACES)/*.partial
+	rm -rf $(MODELS)

@@ -268,7 +268,8 @@ pub fn run(cli: Cli) -> Result<()> {
             let spec = ModelSpec::parse(&model, &overrides)?;
             let t = trace::read_trace(&path, ReadMode::Strict)?;
             let data = Transitions::from_trace(&t).with_context(|| path.display().to_string())?;
-            let model = train_with_progress(&spec, &data, seed)?;
+            let model = train_with_progress(&spec, &data, seed)
+                .with_context(|| format!("{}: training {}", path.display(), spec.name))?;
             model.save(&out)?;
             let (weights, json) = crate::model::store::model_paths(&out);
             println!(

@@ -192,40 +192,45 @@ impl Adam {
 
     /// `lr` is per unit; bias corrections use each unit's own step count (units restarted
     /// after a NaN start again from step 0). Same arithmetic as torch.optim.Adam(amsgrad).
-    fn step(&mut self, params: &mut Tensor, grad: &Tensor, lr: &[f64]) {
-        let grad = grad.contiguous();
-        assert!(
-            params.is_contiguous() && params.kind() == Kind::Float && grad.kind() == Kind::Float
-        );
+    /// `grads[i]` is the [U, …] gradient of layout entry i; reading the entries in place
+    /// spares concatenating them into a flat gradient.
+    fn step(&mut self, params: &mut Tensor, layout: &Layout, grads: &[Tensor], lr: &[f64]) {
         let len = self.m.len();
-        assert_eq!(params.numel(), len);
-        assert_eq!(grad.numel(), len);
-        // SAFETY: both tensors are contiguous f32 CPU tensors of `len` elements (checked above);
-        // nothing else reads or writes them during this call (no autograd graph is alive).
-        let (p, g) = unsafe {
-            (
-                std::slice::from_raw_parts_mut(params.data_ptr() as *mut f32, len),
-                std::slice::from_raw_parts(grad.data_ptr() as *const f32, len),
-            )
-        };
-        let (b1, b2) = (BETA1 as f32, BETA2 as f32);
+        assert!(params.is_contiguous() && params.kind() == Kind::Float && params.numel() == len);
+        // SAFETY: `params` is a contiguous f32 CPU tensor of `len` elements (checked above)
+        // and no autograd graph that could read it is alive during the update.
+        let p = unsafe { std::slice::from_raw_parts_mut(params.data_ptr() as *mut f32, len) };
+        let grads: Vec<Tensor> = grads.iter().map(Tensor::contiguous).collect();
+        let grad_slices: Vec<&[f32]> = grads
+            .iter()
+            .map(|g| {
+                assert_eq!(g.kind(), Kind::Float);
+                // SAFETY: contiguous f32 tensor of numel() elements, alive for this call.
+                unsafe { std::slice::from_raw_parts(g.data_ptr() as *const f32, g.numel()) }
+            })
+            .collect();
+        let (b1, b2, eps) = (BETA1 as f32, BETA2 as f32, ADAM_EPS as f32);
         for (u, steps) in self.steps.iter_mut().enumerate() {
             *steps += 1;
             let t = *steps;
             let step_size = (lr[u] / (1.0 - BETA1.powi(t))) as f32;
             let inv_sqrt_bc2 = (1.0 / (1.0 - BETA2.powi(t)).sqrt()) as f32;
-            let r = u * self.per_unit..(u + 1) * self.per_unit;
-            let rows = p[r.clone()]
-                .iter_mut()
-                .zip(&g[r.clone()])
-                .zip(&mut self.m[r.clone()])
-                .zip(&mut self.v[r.clone()])
-                .zip(&mut self.v_max[r]);
-            for ((((p, &g), m), v), v_max) in rows {
-                *m = b1 * *m + (1.0 - b1) * g;
-                *v = b2 * *v + (1.0 - b2) * g * g;
-                *v_max = v_max.max(*v);
-                *p -= step_size * *m / (v_max.sqrt() * inv_sqrt_bc2 + ADAM_EPS as f32);
+            for (i, g) in grad_slices.iter().enumerate() {
+                let size = (layout.entries[i].1.iter().product::<i64>()) as usize;
+                let start = u * self.per_unit + layout.entries[i].2 as usize;
+                let r = start..start + size;
+                let rows = p[r.clone()]
+                    .iter_mut()
+                    .zip(&g[u * size..(u + 1) * size])
+                    .zip(&mut self.m[r.clone()])
+                    .zip(&mut self.v[r.clone()])
+                    .zip(&mut self.v_max[r]);
+                for ((((p, &g), m), v), v_max) in rows {
+                    *m = b1 * *m + (1.0 - b1) * g;
+                    *v = b2 * *v + (1.0 - b2) * g * g;
+                    *v_max = v_max.max(*v);
+                    *p -= step_size * *m / (v_max.sqrt() * inv_sqrt_bc2 + eps);
+                }
             }
         }
     }
@@ -404,14 +409,7 @@ pub fn train(
             );
             let losses = arch.losses(&leaves, &buffer_views, &xb, &yb, None, true);
             let grads = Tensor::run_backward(&[losses.sum(Kind::Float)], &leaves, false, false);
-            let flat_grad = Tensor::cat(
-                &grads
-                    .iter()
-                    .map(|g| g.view([units as i64, -1]))
-                    .collect::<Vec<_>>(),
-                1,
-            );
-            adam.step(&mut params, &flat_grad, &lr);
+            adam.step(&mut params, arch.params(), &grads, &lr);
 
             loss_sum += losses.detach();
         }

@@ -27,15 +27,15 @@ pub enum NetKind {
 pub enum Heads {
     /// [U, B, 1]
     Mean(Tensor),
-    /// log w [U, B, D], μ and log σ [U, B, D, d_y]
+    /// mixture logits [U, B, D] (log w up to a constant), μ and log σ [U, B, D, d_y]
     Joint {
-        log_w: Tensor,
+        logits: Tensor,
         mu: Tensor,
         log_sigma: Tensor,
     },
-    /// log w, μ, log σ: [U, B, D]
+    /// mixture logits, μ, log σ: [U, B, D]
     Dim {
-        log_w: Tensor,
+        logits: Tensor,
         mu: Tensor,
         log_sigma: Tensor,
     },
@@ -204,14 +204,15 @@ impl Net {
         let (mean, var) = if train {
             // Two plain means: libtorch's fused var_mean over a middle axis is ~15× slower.
             let mean = h.mean_dim(1i64, true, Kind::Float);
-            let var = (h - &mean).square().mean_dim(1i64, true, Kind::Float);
+            let centred = h - &mean;
+            let var = centred.square().mean_dim(1i64, true, Kind::Float);
             let n = h.size()[1] as f64;
             tch::no_grad(|| {
                 let _ = running_mean.lerp_(&mean.squeeze_dim(1), BN_MOMENTUM);
                 let unbiased = var.squeeze_dim(1) * (n / (n - 1.0).max(1.0));
                 let _ = running_var.lerp_(&unbiased, BN_MOMENTUM);
             });
-            (mean, var)
+            return centred * (var + BN_EPS).rsqrt() * gamma + beta;
         } else {
             (running_mean.unsqueeze(1), running_var.unsqueeze(1))
         };
@@ -235,7 +236,7 @@ impl Net {
                 let (u, bsz) = (out.size()[0], out.size()[1]);
                 let (d, dy) = (self.components as i64, self.target_dim as i64);
                 Heads::Joint {
-                    log_w: out.narrow(2, 0, d).log_softmax(-1, Kind::Float),
+                    logits: out.narrow(2, 0, d),
                     mu: out.narrow(2, d, d * dy).view([u, bsz, d, dy]),
                     log_sigma: out.narrow(2, d + d * dy, d * dy).view([u, bsz, d, dy]),
                 }
@@ -277,7 +278,7 @@ impl Net {
                     1.0,
                 );
                 Heads::Dim {
-                    log_w: heads.narrow(2, 2 * w, d).log_softmax(-1, Kind::Float),
+                    logits: heads.narrow(2, 2 * w, d),
                     mu,
                     log_sigma,
                 }
@@ -294,36 +295,36 @@ impl Net {
 
     /// Per-row negative log-likelihood or squared error, [U, B].
     fn row_losses(&self, heads: &Heads, y_units: &Tensor) -> Tensor {
+        // log p = lse(logits + log N) − lse(logits); the −½·log 2π per dimension is added to
+        // the small result rather than to every component.
         let half_log_2pi = 0.5 * (2.0 * PI).ln();
+        let log_density = |logits: &Tensor, log_n: Tensor, dims: f64| {
+            ((logits + log_n).logsumexp([-1], false)
+                - logits.logsumexp([-1], false)
+                - half_log_2pi * dims)
+                .clamp_min(LOG_DENSITY_FLOOR)
+        };
         match heads {
             Heads::Mean(m) => (m - y_units).square().squeeze_dim(2),
             Heads::Dim {
-                log_w,
+                logits,
                 mu,
                 log_sigma,
             } => {
                 // y_units [U, B, 1] broadcasts over the D components.
                 let z = (y_units - mu) * (-log_sigma).exp();
-                let log_n = z.square() * -0.5 - log_sigma - half_log_2pi;
-                -(log_w + log_n)
-                    .logsumexp([-1], false)
-                    .clamp_min(LOG_DENSITY_FLOOR)
+                -log_density(logits, z.square() * -0.5 - log_sigma, 1.0)
             }
             Heads::Joint {
-                log_w,
+                logits,
                 mu,
                 log_sigma,
             } => {
                 // y_units [U, B, d_y] → [U, B, 1, d_y] against [U, B, D, d_y].
                 let z = (y_units.unsqueeze(2) - mu) * (-log_sigma).exp();
-                let log_n = (z.square() * -0.5 - log_sigma - half_log_2pi).sum_dim_intlist(
-                    -1i64,
-                    false,
-                    Kind::Float,
-                );
-                -(log_w + log_n)
-                    .logsumexp([-1], false)
-                    .clamp_min(LOG_DENSITY_FLOOR)
+                let log_n =
+                    (z.square() * -0.5 - log_sigma).sum_dim_intlist(-1i64, false, Kind::Float);
+                -log_density(logits, log_n, self.target_dim as f64)
             }
         }
     }

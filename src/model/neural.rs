@@ -362,13 +362,14 @@ impl NeuralModel {
     /// Mixture over all members × components: (log w [n, C], μ [n, C, d], log σ [n, C, d]).
     fn joint_mixture(&self, heads: Heads) -> (Tensor, Tensor, Tensor) {
         let Heads::Joint {
-            log_w,
+            logits,
             mu,
             log_sigma,
         } = heads
         else {
             unreachable!("joint heads")
         };
+        let log_w = logits.log_softmax(-1, Kind::Float);
         let (m, n, c, d) = (mu.size()[0], mu.size()[1], mu.size()[2], mu.size()[3]);
         let log_w = (log_w - (m as f64).ln())
             .permute([1, 0, 2])
@@ -381,7 +382,7 @@ impl NeuralModel {
     fn mean_of(heads: &Heads) -> Tensor {
         match heads {
             Heads::Mean(m) => m.view([-1]),
-            Heads::Dim { log_w, mu, .. } => (log_w.exp() * mu)
+            Heads::Dim { logits, mu, .. } => (logits.softmax(-1, Kind::Float) * mu)
                 .sum_dim_intlist(-1i64, false, Kind::Float)
                 .view([-1]),
             Heads::Joint { .. } => unreachable!("joint heads are not autoregressive"),
@@ -395,12 +396,15 @@ impl NeuralModel {
                 &m + m.randn_like() * self.residual_sigma[j]
             }
             Heads::Dim {
-                log_w,
+                logits,
                 mu,
                 log_sigma,
             } => {
                 let (n, c) = (mu.size()[1], mu.size()[2]);
-                let k = log_w.view([n, c]).exp().multinomial(1, true);
+                let k = logits
+                    .view([n, c])
+                    .softmax(-1, Kind::Float)
+                    .multinomial(1, true);
                 let mu = mu.view([n, c]).gather(1, &k, false);
                 let sigma = log_sigma.view([n, c]).gather(1, &k, false).exp();
                 (&mu + mu.randn_like() * sigma).view([-1])
@@ -482,16 +486,17 @@ impl SystemModel for NeuralModel {
                 }
             }
             Heads::Dim {
-                log_w,
+                logits,
                 mu,
                 log_sigma,
             } => {
                 let k = mu.size()[2] as usize;
+                let weights = logits.softmax(-1, Kind::Float);
                 for j in 0..d {
                     let (s, m) = (self.targets.std[j], self.targets.mean[j]);
                     columns.push(MixtureColumn {
                         k,
-                        weights: to_f64(&log_w.get(j as i64).exp())?,
+                        weights: to_f64(&weights.get(j as i64))?,
                         means: to_f64(&mu.get(j as i64))?
                             .into_iter()
                             .map(|z| z * s + m)

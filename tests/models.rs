@@ -1,0 +1,364 @@
+//! System models trained on the paper authors' raw-angle linear data.
+
+mod common;
+
+use mbrl::model::{self, neural, ModelSpec, SystemModel, Transitions};
+use mbrl::trace::csv_io;
+
+fn linear_data() -> Transitions {
+    let trace = csv_io::import(
+        &common::reference_csv("acrobot", "linear"),
+        "acrobot",
+        "linear",
+    )
+    .unwrap();
+    Transitions::from_trace(&trace).unwrap()
+}
+
+/// Episodes 0–7 for training, 8–9 held out.
+fn split(data: &Transitions) -> (Transitions, Transitions) {
+    let held_out = [8, 9];
+    (
+        data.select(&data.rows_of_episodes(&held_out, false)),
+        data.select(&data.rows_of_episodes(&held_out, true)),
+    )
+}
+
+fn spec(name: &str, epochs: usize) -> ModelSpec {
+    ModelSpec::parse(name, &[format!("epochs={epochs}")]).unwrap()
+}
+
+/// Mean over dimensions of 1 − MSE/variance of the one-step mean prediction.
+fn one_step_r2(m: &dyn SystemModel, test: &Transitions) -> f64 {
+    let pred = m.predict_mean(&test.observations, &test.actions).unwrap();
+    let d = test.observation_dim;
+    (0..d)
+        .map(|j| {
+            let truth: Vec<f64> = (0..test.len()).map(|i| test.next[i * d + j]).collect();
+            let mean = truth.iter().sum::<f64>() / truth.len() as f64;
+            let var = truth.iter().map(|v| (v - mean).powi(2)).sum::<f64>();
+            let sse: f64 = (0..test.len())
+                .map(|i| (pred[i * d + j] - truth[i]).powi(2))
+                .sum();
+            1.0 - sse / var
+        })
+        .sum::<f64>()
+        / d as f64
+}
+
+#[test]
+fn every_model_beats_a_one_step_r2_floor() {
+    let (train, test) = split(&linear_data());
+    let cases = [
+        ("arlin", 1, 0.55),
+        ("darnn", 20, 0.80),
+        ("darnn_det", 20, 0.80),
+        ("dmdn:10", 20, 0.60),
+        ("dmdn_det:10", 20, 0.60),
+        ("darmdn:10", 20, 0.75),
+        ("darmdn_det:10", 20, 0.75),
+        ("darmdn:1", 20, 0.45),
+        ("pets", 10, 0.55),
+        ("pets_det", 10, 0.55),
+    ];
+    let mut report = vec![];
+    for (name, epochs, floor) in cases {
+        let m = model::fit(&spec(name, epochs), &train, 1).unwrap();
+        let r2 = one_step_r2(m.as_ref(), &test);
+        report.push(format!("{name}: {r2:.4}"));
+        assert!(
+            r2 > floor,
+            "{name}: one-step R2 {r2:.4} below floor {floor}; all: {report:?}"
+        );
+        assert_eq!(m.is_deterministic(), name.contains("_det"));
+        let predictive = m.predictive(&test).unwrap();
+        assert_eq!(predictive.is_none(), name.contains("_det"), "{name}");
+    }
+    eprintln!("one-step R2 on held-out episodes: {report:?}");
+}
+
+#[test]
+fn arlin_matches_numpy_least_squares() {
+    let csv = common::reference_csv("acrobot", "linear");
+    let data = linear_data();
+    let arlin = model::linear::ArLin::fit(&spec("arlin", 1), &data).unwrap();
+    let reference: serde_json::Value =
+        serde_json::from_str(&common::python("arlin_lstsq.py", &[csv.to_str().unwrap()])).unwrap();
+    assert_eq!(reference["transitions"], data.len());
+    for j in 0..4 {
+        let want: Vec<f64> = serde_json::from_value(reference["coefficients"][j].clone()).unwrap();
+        assert_eq!(arlin.coefficients[j].len(), want.len());
+        for (got, want) in arlin.coefficients[j].iter().zip(&want) {
+            assert!(
+                (got - want).abs() <= 1e-7 * want.abs().max(1.0),
+                "dim {j}: {got} vs {want}"
+            );
+        }
+        let sigma = reference["sigma"][j].as_f64().unwrap();
+        assert!(
+            (arlin.sigma[j] - sigma).abs() <= 1e-9 * sigma.max(1.0),
+            "sigma {j}"
+        );
+    }
+}
+
+#[test]
+fn deterministic_samples_are_means_and_pets_members_differ() {
+    let (train, test) = split(&linear_data());
+    let few = test.select(&(0..50).collect::<Vec<_>>());
+    for name in ["darmdn_det:10", "dmdn_det:3", "darnn_det", "pets_det"] {
+        let m = model::fit(&spec(name, 2), &train, 3).unwrap();
+        let a = m.sample(&few.observations, &few.actions).unwrap();
+        let b = m.predict_mean(&few.observations, &few.actions).unwrap();
+        assert_eq!(a, b, "{name}: samples must equal means");
+    }
+    let pets = neural::fit_many(
+        &spec("pets", 3),
+        std::slice::from_ref(&train),
+        &[3],
+        &mut |_| {},
+    )
+    .unwrap();
+    let p = &pets[0].params;
+    assert_eq!(p.size()[0], 5, "five members");
+    for i in 0..5 {
+        for j in i + 1..5 {
+            let diff = (p.get(i) - p.get(j)).abs().max().double_value(&[]);
+            assert!(diff > 1e-3, "members {i} and {j} are identical");
+        }
+    }
+}
+
+/// Kolmogorov–Smirnov distance between samples and a CDF.
+fn ks(mut samples: Vec<f64>, cdf: impl Fn(f64) -> f64) -> f64 {
+    samples.sort_by(f64::total_cmp);
+    let n = samples.len() as f64;
+    samples
+        .iter()
+        .enumerate()
+        .map(|(i, &x)| {
+            let f = cdf(x);
+            (f - i as f64 / n).abs().max((f - (i + 1) as f64 / n).abs())
+        })
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn samples_follow_the_predictive_distribution() {
+    let (train, test) = split(&linear_data());
+    let n = 4000;
+    for name in ["arlin", "darnn", "dmdn:5", "darmdn:10", "pets"] {
+        let m = model::fit(&spec(name, 5), &train, 5).unwrap();
+        tch::manual_seed(11);
+        for row in [3usize, 400] {
+            let one = test.select(&vec![row; n]);
+            let draws = m.sample(&one.observations, &one.actions).unwrap();
+            let first: Vec<f64> = draws.chunks(4).map(|c| c[0]).collect();
+            let predictive = m.predictive(&test.select(&[row])).unwrap().unwrap();
+            let d = ks(first, |y| predictive[0].cdf(0, y));
+            // 1.95/√n is the 0.1 % critical value.
+            assert!(d < 1.95 / (n as f64).sqrt(), "{name} row {row}: KS {d:.4}");
+        }
+    }
+}
+
+#[test]
+fn save_then_load_gives_identical_predictions_and_bad_files_are_clear_errors() {
+    let (train, test) = split(&linear_data());
+    let dir = common::tmp();
+    let few = test.select(&(0..200).collect::<Vec<_>>());
+    for name in ["arlin", "darnn", "dmdn:4", "darmdn:10", "pets_det"] {
+        let m = model::fit(&spec(name, 2), &train, 7).unwrap();
+        let path = dir.path().join(name.replace(':', "_"));
+        m.save(&path).unwrap();
+        let back = model::load(&path).unwrap();
+        assert_eq!(back.spec(), m.spec());
+        assert_eq!(
+            back.predict_mean(&few.observations, &few.actions).unwrap(),
+            m.predict_mean(&few.observations, &few.actions).unwrap(),
+            "{name}"
+        );
+        if let Some(p) = m.predictive(&few).unwrap() {
+            assert_eq!(back.predictive(&few).unwrap().unwrap(), p, "{name}");
+        }
+        tch::manual_seed(5);
+        let s1 = m.sample(&few.observations, &few.actions).unwrap();
+        tch::manual_seed(5);
+        let s2 = back.sample(&few.observations, &few.actions).unwrap();
+        assert_eq!(s1, s2, "{name}: same seed, same samples");
+        // The Python safetensors reader sees the same file.
+        let summary: serde_json::Value =
+            serde_json::from_str(&common::python("check_model.py", &[path.to_str().unwrap()]))
+                .unwrap();
+        assert_eq!(summary["model"], name);
+        assert_eq!(summary["source_hash"], train.source_hash);
+    }
+    // A flipped byte in the weights, a sidecar of another model, a missing file.
+    let base = dir.path().join("darmdn_10");
+    let weights = base.with_extension("safetensors");
+    let mut bytes = std::fs::read(&weights).unwrap();
+    let last = bytes.len() - 10;
+    bytes[last] ^= 0xff;
+    std::fs::write(&weights, &bytes).unwrap();
+    let err = format!("{:#}", model::load(&base).err().unwrap());
+    assert!(
+        err.contains("darmdn_10") && err.contains("corrupted"),
+        "{err}"
+    );
+    std::fs::copy(dir.path().join("arlin.json"), base.with_extension("json")).unwrap();
+    let err = format!("{:#}", model::load(&base).err().unwrap());
+    assert!(err.contains("does not match"), "{err}");
+    let err = format!(
+        "{:#}",
+        model::load(&dir.path().join("nothing")).err().unwrap()
+    );
+    assert!(err.contains("nothing.json"), "{err}");
+}
+
+#[test]
+fn batched_training_equals_training_each_model_alone() {
+    let data = linear_data();
+    let fold_a = data.select(&data.rows_of_episodes(&[0, 1, 2, 3, 4], true));
+    let fold_b = data.select(&data.rows_of_episodes(&[5, 6, 7, 8, 9], true));
+    let probe = data.select(&(0..100).collect::<Vec<_>>());
+    for name in ["darmdn:10", "dmdn:3", "darnn", "pets"] {
+        // Dropout masks come from one stream per run, so equality needs dropout off.
+        let spec = ModelSpec::parse(name, &["epochs=3".into(), "dropout=0.0".into()]).unwrap();
+        let both = neural::fit_many(
+            &spec,
+            &[fold_a.clone(), fold_b.clone()],
+            &[21, 22],
+            &mut |_| {},
+        )
+        .unwrap();
+        let alone_a =
+            neural::fit_many(&spec, std::slice::from_ref(&fold_a), &[21], &mut |_| {}).unwrap();
+        let alone_b =
+            neural::fit_many(&spec, std::slice::from_ref(&fold_b), &[22], &mut |_| {}).unwrap();
+        for (batched, alone) in [(&both[0], &alone_a[0]), (&both[1], &alone_b[0])] {
+            let x = batched
+                .predict_mean(&probe.observations, &probe.actions)
+                .unwrap();
+            let y = alone
+                .predict_mean(&probe.observations, &probe.actions)
+                .unwrap();
+            let worst = x
+                .iter()
+                .zip(&y)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            assert!(worst < 1e-3, "{name}: batched and alone differ by {worst}");
+        }
+        let differ = both[0]
+            .predict_mean(&probe.observations, &probe.actions)
+            .unwrap()
+            .iter()
+            .zip(
+                &both[1]
+                    .predict_mean(&probe.observations, &probe.actions)
+                    .unwrap(),
+            )
+            .any(|(a, b)| (a - b).abs() > 1e-3);
+        assert!(differ, "{name}: the two folds must give different models");
+    }
+}
+
+#[test]
+fn train_command_writes_a_model_and_rejects_bad_requests() {
+    let dir = common::tmp();
+    let trace = dir.path().join("lin");
+    let csv = common::reference_csv("acrobot_sincos", "linear");
+    common::ok(&[
+        "import",
+        csv.to_str().unwrap(),
+        "--system",
+        "acrobot_sincos",
+        "--out",
+        trace.to_str().unwrap(),
+    ]);
+    let out = dir.path().join("models/d1");
+    let trace_file = trace.with_extension("parquet");
+    let t = trace_file.to_str().unwrap();
+    let msg = common::ok(&[
+        "train",
+        "--model",
+        "darmdn:1",
+        "--trace",
+        t,
+        "--out",
+        out.to_str().unwrap(),
+        "--set",
+        "epochs=4",
+        "--seed",
+        "3",
+    ]);
+    assert!(msg.contains("5000 transitions"), "{msg}");
+    let summary: serde_json::Value =
+        serde_json::from_str(&common::python("check_model.py", &[out.to_str().unwrap()])).unwrap();
+    assert_eq!(summary["epochs_logged"], 4);
+    assert_eq!(summary["system"], "acrobot_sincos");
+    assert_eq!(summary["tensors"]["feature_mean"], serde_json::json!([7]));
+    let o = out.to_str().unwrap();
+    common::fails_with(
+        &["train", "--model", "gpt", "--trace", t, "--out", o],
+        "unknown model 'gpt'",
+    );
+    common::fails_with(
+        &[
+            "train", "--model", "dmdn", "--trace", t, "--out", o, "--set", "wdith=3",
+        ],
+        "unknown key 'wdith'",
+    );
+    common::fails_with(
+        &[
+            "train", "--model", "dmdn", "--trace", t, "--out", o, "--set", "lr",
+        ],
+        "key=value",
+    );
+    common::fails_with(
+        &[
+            "train",
+            "--model",
+            "dmdn",
+            "--trace",
+            "/no/trace.parquet",
+            "--out",
+            o,
+        ],
+        "no such trace",
+    );
+    // An absurd learning rate makes every retry blow up: a clear error, not a silent NaN model.
+    let err = common::fails_with(
+        &[
+            "train", "--model", "dmdn:3", "--trace", t, "--out", o, "--set", "epochs=5", "--set",
+            "lr=1e6",
+        ],
+        "diverged",
+    );
+    assert!(err.contains("lin.parquet"), "{err}");
+}
+
+#[test]
+fn bench_train_prints_both_sides_as_one_json_line() {
+    let csv = common::reference_csv("acrobot", "linear");
+    let peer_dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("bench");
+    let python = std::env::var("MBRL_PYTHON").expect("MBRL_PYTHON (run through make test)");
+    let out = common::ok(&[
+        "bench",
+        "train",
+        "--epochs",
+        "1",
+        "--csv",
+        csv.to_str().unwrap(),
+        "--python",
+        &python,
+        "--peer-dir",
+        peer_dir.to_str().unwrap(),
+    ]);
+    assert_eq!(out.trim().lines().count(), 1, "{out}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    let (mbrl, peer) = (v["mbrl_s"].as_f64().unwrap(), v["peer_s"].as_f64().unwrap());
+    assert!(mbrl > 0.0 && peer > 0.0);
+    assert!((v["speedup"].as_f64().unwrap() - peer / mbrl).abs() < 1e-9);
+    assert!(v["mbrl_best_val_loss"].as_f64().unwrap().is_finite());
+}
