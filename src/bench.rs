@@ -103,3 +103,76 @@ pub fn bench_train(
         "peer_final_val_loss": peer["final_val_loss"],
     }))
 }
+
+/// Median seconds of one random-shooting planning step (n = 100, 5 particles, L = 10) with a
+/// DARMDN(10) trained for `train_epochs` on `csv`, from the file's first observation.
+pub fn plan_seconds_per_step(
+    csv: &Path,
+    repeats: usize,
+    train_epochs: usize,
+) -> Result<(f64, usize)> {
+    let trace = csv_io::import(csv, "acrobot", "linear")?;
+    let data = Transitions::from_trace(&trace)?;
+    let spec = ModelSpec::parse("darmdn:10", &[format!("epochs={train_epochs}")])?;
+    let m = model::fit(&spec, &data, 0)?;
+    let system = crate::system::by_name("acrobot")?;
+    let mut planner = crate::planning::Planner::new(
+        crate::planning::PlannerSpec::parse("rs:100")?,
+        m.as_ref(),
+        system,
+    );
+    use crate::policy::Policy;
+    planner.begin_episode(0);
+    let start = trace.episodes[0].observations[0].clone();
+    let mut action = 0;
+    for _ in 0..2 {
+        action = planner.plan(&start)?;
+    }
+    planner.latencies.clear();
+    for _ in 0..repeats {
+        action = planner.plan(&start)?;
+    }
+    let (p50, _) = crate::planning::latency_percentiles(&planner.latencies);
+    Ok((p50, action))
+}
+
+pub fn bench_plan(
+    csv: &Path,
+    repeats: usize,
+    threads: i32,
+    python: &Path,
+    peer_dir: &Path,
+) -> Result<Value> {
+    if repeats == 0 {
+        bail!("--repeats must be at least 1");
+    }
+    let (mbrl_s, action) = plan_seconds_per_step(csv, repeats, 1)?;
+    let peer = run_peer(
+        python,
+        &peer_dir.join("plan_peer.py"),
+        &[
+            "--repeats".into(),
+            repeats.to_string(),
+            "--threads".into(),
+            threads.to_string(),
+            "--csv".into(),
+            csv.display().to_string(),
+        ],
+    )?;
+    let peer_s = peer["seconds_per_step"]
+        .as_f64()
+        .context("peer JSON lacks seconds_per_step")?;
+    Ok(json!({
+        "bench": "plan",
+        "model": "darmdn:10",
+        "planner": "rs:100",
+        "particles": 5,
+        "horizon": 10,
+        "threads": threads,
+        "mbrl_s": mbrl_s,
+        "peer_s": peer_s,
+        "speedup": peer_s / mbrl_s,
+        "mbrl_action": action,
+        "peer_action": peer["chosen_action"],
+    }))
+}

@@ -8,7 +8,7 @@ use clap::{Parser, Subcommand};
 use crate::model::{self, ModelSpec, SystemModel, Transitions};
 use crate::trace::replay::{replay, ReplayMode};
 use crate::trace::{self, csv_io, ReadMode};
-use crate::{policy, rollout, system};
+use crate::{planning, rollout, system};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -31,9 +31,13 @@ pub enum Command {
         /// System to run: acrobot (raw angles) or acrobot_sincos.
         #[arg(long, value_parser = system_name)]
         system: String,
-        /// Policy choosing the actions.
+        /// Policy: random, rs:N / cem:N (planning with --model), true-rs:N / true-cem:N
+        /// (planning on the true dynamics).
         #[arg(long, default_value = "random")]
         policy: String,
+        /// Model file a planner policy plans with (models/NAME).
+        #[arg(long)]
+        model: Option<PathBuf>,
         /// Number of episodes.
         #[arg(long, default_value_t = 10)]
         episodes: u32,
@@ -46,6 +50,66 @@ pub enum Command {
         /// Output base path: writes OUT.mcap and OUT.parquet.
         #[arg(long)]
         out: PathBuf,
+    },
+    /// Make a static data set with the paper's recipe.
+    Dataset {
+        #[command(subcommand)]
+        what: DatasetCommand,
+    },
+    /// Run a planner on the true dynamics: mean reward ± 90 % CI (the paper's Table 5).
+    Optimum {
+        #[arg(long, value_parser = system_name, default_value = "acrobot")]
+        system: String,
+        /// Planner: rs:N or cem:N (planned on the true dynamics).
+        #[arg(long, default_value = "rs:100")]
+        planner: String,
+        #[arg(long, default_value_t = 100)]
+        episodes: u32,
+        #[arg(long, default_value_t = 200)]
+        steps: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Also write the episodes as a trace (OUT.mcap + OUT.parquet).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// The MBRL loop: random epoch 1, then train-from-scratch + plan on the real system.
+    Loop {
+        #[arg(long, value_parser = system_name)]
+        system: Option<String>,
+        /// Model trained at every epoch (e.g. darmdn:10).
+        #[arg(long)]
+        model: Option<String>,
+        /// Planner: rs:N or cem:N.
+        #[arg(long, default_value = "rs:100")]
+        planner: String,
+        /// Epochs N (epoch 1 is random).
+        #[arg(long, default_value_t = 100)]
+        epochs: usize,
+        /// Steps per epoch T.
+        #[arg(long, default_value_t = 200)]
+        steps: usize,
+        /// Seeds: a range `0..3` or a list `0,1,2`.
+        #[arg(long, default_value = "0..3")]
+        seeds: String,
+        /// Run folder (runs/NAME).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Continue the run in this folder where it stopped.
+        #[arg(long, conflicts_with = "out")]
+        resume: Option<PathBuf>,
+        /// Seeds run in parallel, as separate processes.
+        #[arg(long, default_value_t = 1)]
+        jobs: usize,
+        /// Log the planner's predicted trajectory at every step (MCAP, for debugging).
+        #[arg(long)]
+        log_plans: bool,
+        /// Override a preset field of the model (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+        /// Internal: run only this seed (used by --jobs).
+        #[arg(long, hide = true)]
+        only_seed: Option<u64>,
     },
     /// Convert a reference CSV (the paper authors' format) into a trace.
     Import {
@@ -106,6 +170,44 @@ pub enum Command {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
+    /// Cross-validate models on a trace (and score a test trace): metrics.parquet + futures.mcap.
+    Eval {
+        /// Comma-separated model names, e.g. darmdn:10,dmdn:10,arlin.
+        #[arg(long, value_delimiter = ',', required = true)]
+        models: Vec<String>,
+        /// Training trace; its episodes are the cross-validation units.
+        #[arg(long)]
+        train: PathBuf,
+        /// Optional test trace (same system), scored by every fold's model.
+        #[arg(long)]
+        test: Option<PathBuf>,
+        /// Output folder: OUT/metrics.parquet and OUT/futures.mcap.
+        #[arg(long)]
+        out: PathBuf,
+        /// Number of folds [default: one per episode of the training trace].
+        #[arg(long)]
+        folds: Option<usize>,
+        /// Horizon L of R2(L) and KS(L).
+        #[arg(long, default_value_t = 10)]
+        horizon: usize,
+        /// Start positions per scored split for R2(L)/KS(L).
+        #[arg(long, default_value_t = 100)]
+        starts: usize,
+        /// Simulated futures per start (deterministic models use one).
+        #[arg(long = "futures", default_value_t = 100)]
+        futures_per_start: usize,
+        /// Override a preset field of every model (repeatable), e.g. --set epochs=50.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+        /// Seed of folds' training, start positions and futures.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+    /// Markdown reports aggregated with polars from the files of earlier stages.
+    Report {
+        #[command(subcommand)]
+        what: ReportCommand,
+    },
     /// Benchmarks, each timed side by side with a plain PyTorch peer (prints one JSON line).
     Bench {
         #[command(subcommand)]
@@ -122,7 +224,84 @@ pub enum Command {
 }
 
 #[derive(Subcommand, Debug)]
+pub enum DatasetCommand {
+    /// One random episode, ARLin_σ on it, then random shooting with it: OUT_train / OUT_test.
+    Linear {
+        #[arg(long, value_parser = system_name)]
+        system: String,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output base path: OUT_random, OUT_arlin, OUT_train, OUT_test.
+        #[arg(long)]
+        out: PathBuf,
+        /// Steps of the random episode the linear model is trained on.
+        #[arg(long, default_value_t = 200)]
+        random_steps: usize,
+        #[arg(long, default_value_t = 10)]
+        train_episodes: u32,
+        #[arg(long, default_value_t = 40)]
+        test_episodes: u32,
+        /// Steps per data-set episode.
+        #[arg(long, default_value_t = 500)]
+        steps: usize,
+        /// The planner run with the linear model.
+        #[arg(long, default_value = "rs:100")]
+        planner: String,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+pub enum ReportCommand {
+    /// The paper's Table 3 from loop runs (prints it, saves OUT and the learning curves).
+    Loop {
+        /// Run folders (runs/NAME).
+        #[arg(required = true)]
+        runs: Vec<PathBuf>,
+        /// Where to save the Markdown [default: reports/loop.md]; curves go beside it.
+        #[arg(long, default_value = "reports/loop.md")]
+        out: PathBuf,
+        /// MAR of the random policy [default: the reference traces' 0.11874…].
+        #[arg(long)]
+        mar_random: Option<f64>,
+        /// MAR of the optimum (e.g. measured with `mbrl optimum`) [default: 2.08404…].
+        #[arg(long)]
+        mar_optimum: Option<f64>,
+    },
+    /// The paper's Table 4 from `mbrl eval` folders (prints it and saves FIRST/table.md).
+    Static {
+        /// Report folders (each holding metrics.parquet).
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        /// Which scored split to tabulate: valid (cross-validation), test or train.
+        #[arg(long, default_value = "valid")]
+        split: String,
+        /// Where to save the Markdown [default: FIRST/table.md].
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+}
+
+#[derive(Subcommand, Debug)]
 pub enum BenchCommand {
+    /// Median seconds of one RS planning step (100 × 5 × 10) with DARMDN(10), against
+    /// bench/plan_peer.py.
+    Plan {
+        /// Timed planning steps (both sides).
+        #[arg(long, default_value_t = 20)]
+        repeats: usize,
+        /// The reference raw-angle linear data set (the model is trained on it briefly).
+        #[arg(
+            long,
+            default_value = "../shared/reference-data/acrobot/linear/X_train.csv"
+        )]
+        csv: PathBuf,
+        /// Python with torch for the peer [default: $MBRL_PYTHON or ~/.cache/mbrl/venv/bin/python].
+        #[arg(long)]
+        python: Option<PathBuf>,
+        /// Folder holding the peer scripts.
+        #[arg(long, default_value = "bench")]
+        peer_dir: PathBuf,
+    },
     /// Seconds per DARMDN(10) training epoch on the 4,500 training transitions of the
     /// reference linear data, against bench/train_peer.py.
     Train {
@@ -167,6 +346,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Record {
             system,
             policy,
+            model,
             episodes,
             steps,
             seed,
@@ -176,16 +356,131 @@ pub fn run(cli: Cli) -> Result<()> {
                 bail!("--episodes and --steps must be at least 1");
             }
             let system = system::by_name(&system)?;
-            let mut policy = policy::by_name(&policy, system.action_count())?;
-            let (mcap, parquet) = rollout::record(rollout::RecordRequest {
+            let (mcap, parquet) =
+                planning::with_policy(system, &policy, model.as_deref(), |policy| {
+                    rollout::record(rollout::RecordRequest {
+                        system,
+                        policy,
+                        episodes,
+                        steps,
+                        seed,
+                        out: &out,
+                    })
+                })?;
+            println!("wrote {} and {}", mcap.display(), parquet.display());
+        }
+        Command::Dataset {
+            what:
+                DatasetCommand::Linear {
+                    system,
+                    seed,
+                    out,
+                    random_steps,
+                    train_episodes,
+                    test_episodes,
+                    steps,
+                    planner,
+                },
+        } => {
+            let system = system::by_name(&system)?;
+            let d = planning::recipes::linear_dataset(
                 system,
-                policy: policy.as_mut(),
+                seed,
+                &out,
+                random_steps,
+                train_episodes,
+                test_episodes,
+                steps,
+                &planner,
+            )?;
+            println!(
+                "wrote {}, {}, {} (.mcap/.parquet) and the ARLin model {}",
+                d.random.display(),
+                d.train.display(),
+                d.test.display(),
+                d.model.display()
+            );
+        }
+        Command::Optimum {
+            system,
+            planner,
+            episodes,
+            steps,
+            seed,
+            out,
+        } => {
+            let system = system::by_name(&system)?;
+            let o = planning::recipes::optimum(
+                system,
+                &planner,
                 episodes,
                 steps,
                 seed,
-                out: &out,
-            })?;
-            println!("wrote {} and {}", mcap.display(), parquet.display());
+                out.as_deref(),
+            )?;
+            println!(
+                "{}",
+                serde_json::json!({
+                    "system": system.name(),
+                    "planner": o.planner,
+                    "episodes": o.episodes,
+                    "steps": steps,
+                    "mean_reward": o.mean_reward,
+                    "ci90": o.ci90,
+                })
+            );
+        }
+        Command::Loop {
+            system,
+            model,
+            planner,
+            epochs,
+            steps,
+            seeds,
+            out,
+            resume,
+            jobs,
+            log_plans,
+            overrides,
+            only_seed,
+        } => {
+            let (run, config) = match resume {
+                Some(run) => (run.clone(), crate::mbrl_loop::read_config(&run)?),
+                None => {
+                    let out = out.context("give --out runs/NAME (or --resume runs/NAME)")?;
+                    let config = crate::mbrl_loop::LoopConfig {
+                        system: system.context("--system is required for a new run")?,
+                        model: model.context("--model is required for a new run")?,
+                        overrides,
+                        planner,
+                        epochs,
+                        steps,
+                        seeds: crate::mbrl_loop::parse_seeds(&seeds)?,
+                        log_plans,
+                    };
+                    crate::mbrl_loop::prepare(&out, &config)?;
+                    (out, config)
+                }
+            };
+            config
+                .validate()
+                .with_context(|| run.display().to_string())?;
+            if let Some(seed) = only_seed {
+                crate::mbrl_loop::run_seed(&run, &config, seed, &mut |_| {})?;
+                return Ok(());
+            }
+            let rows = crate::mbrl_loop::run_all(&run, &config, jobs)?;
+            let summary = crate::report::loop_report::summarize_rows(&rows, config.steps, None)?;
+            for s in summary {
+                println!(
+                    "seed {}: MAR {:.4}  RMAR {:.4}  MRCP(70) {}",
+                    s.seed,
+                    s.mar,
+                    s.rmar,
+                    s.mrcp.map_or("never".to_string(), |v| v.to_string())
+                );
+            }
+            println!("wrote {}", run.join("epochs.parquet").display());
         }
         Command::Import {
             file,
@@ -281,7 +576,113 @@ pub fn run(cli: Cli) -> Result<()> {
                 json.display()
             );
         }
+        Command::Eval {
+            models,
+            train,
+            test,
+            out,
+            folds,
+            horizon,
+            starts,
+            futures_per_start,
+            overrides,
+            seed,
+        } => {
+            let req = crate::metrics::eval::EvalRequest {
+                models,
+                overrides,
+                train,
+                test,
+                out,
+                folds,
+                horizon,
+                starts,
+                futures_per_start,
+                seed,
+            };
+            let bar = rollout::progress_bar(0, "epochs");
+            let outcome = crate::metrics::eval::run(&req, &mut |event| {
+                use crate::metrics::eval::EvalEvent;
+                match event {
+                    EvalEvent::ModelStarted { model, folds } => {
+                        bar.set_position(0);
+                        bar.set_message(format!("{model}: training {folds} folds"));
+                    }
+                    EvalEvent::Epoch { epoch, epochs, .. } => {
+                        bar.set_length(epochs as u64);
+                        bar.set_position(epoch as u64);
+                    }
+                    EvalEvent::FoldScored { model, fold } => {
+                        bar.set_message(format!("{model}: scored fold {fold}"));
+                    }
+                }
+            })?;
+            bar.finish_and_clear();
+            println!(
+                "wrote {} ({} rows) and {}",
+                outcome.metrics.display(),
+                outcome.rows.len(),
+                outcome.futures.display()
+            );
+        }
+        Command::Report { what } => match what {
+            ReportCommand::Loop {
+                runs,
+                out,
+                mar_random,
+                mar_optimum,
+            } => {
+                use crate::mbrl_loop::metrics::{MAR_OPTIMUM, MAR_RANDOM};
+                let reference = Some((
+                    mar_random.unwrap_or(MAR_RANDOM),
+                    mar_optimum.unwrap_or(MAR_OPTIMUM),
+                ));
+                let summary = crate::report::loop_report::summarize(&runs, reference)?;
+                let text = crate::report::loop_report::render(&summary);
+                if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+                    std::fs::create_dir_all(dir)?;
+                }
+                std::fs::write(&out, &text)
+                    .with_context(|| format!("{}: cannot write", out.display()))?;
+                let curves = out.with_extension("curves.parquet");
+                crate::report::loop_report::write_curves(&summary, &curves)?;
+                print!("{text}");
+                println!(
+                    "
+saved {} and {}",
+                    out.display(),
+                    curves.display()
+                );
+            }
+            ReportCommand::Static { dirs, split, out } => {
+                if !["train", "valid", "test"].contains(&split.as_str()) {
+                    bail!("--split must be train, valid or test, got '{split}'");
+                }
+                let tables = crate::report::static_report::aggregate(&dirs, &split)?;
+                let text = crate::report::static_report::render(&tables, &split);
+                let out = out.unwrap_or_else(|| dirs[0].join("table.md"));
+                std::fs::write(&out, &text)
+                    .with_context(|| format!("{}: cannot write", out.display()))?;
+                print!("{text}");
+                println!(
+                    "
+saved {}",
+                    out.display()
+                );
+            }
+        },
         Command::Bench { what } => match what {
+            BenchCommand::Plan {
+                repeats,
+                csv,
+                python,
+                peer_dir,
+            } => {
+                let python = python.unwrap_or_else(crate::bench::default_python);
+                let result =
+                    crate::bench::bench_plan(&csv, repeats, cli.threads, &python, &peer_dir)?;
+                println!("{result}");
+            }
             BenchCommand::Train {
                 epochs,
                 csv,

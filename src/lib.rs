@@ -6,8 +6,12 @@
 
 pub mod bench;
 pub mod cli;
+pub mod mbrl_loop;
+pub mod metrics;
 pub mod model;
+pub mod planning;
 pub mod policy;
+pub mod report;
 pub mod rollout;
 pub mod system;
 pub mod trace;

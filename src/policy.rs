@@ -34,7 +34,8 @@ pub trait Policy {
     fn name(&self) -> String;
     /// Called before each episode with the episode's own seed.
     fn begin_episode(&mut self, seed: u64);
-    fn act(&mut self, observation: &[f64], state: &State) -> usize;
+    /// The action for `observation`; planners fail when their model does.
+    fn act(&mut self, observation: &[f64], state: &State) -> Result<usize>;
 }
 
 /// Uniform over the action indices: the paper's random policy.
@@ -59,8 +60,8 @@ impl Policy for RandomPolicy {
     fn begin_episode(&mut self, seed: u64) {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
     }
-    fn act(&mut self, _observation: &[f64], _state: &State) -> usize {
-        random_action(&mut self.rng, self.action_count)
+    fn act(&mut self, _observation: &[f64], _state: &State) -> Result<usize> {
+        Ok(random_action(&mut self.rng, self.action_count))
     }
 }
 
@@ -94,7 +95,7 @@ mod tests {
         p.begin_episode(1);
         let mut seen = [0; 3];
         for _ in 0..300 {
-            seen[p.act(&[], &[0.0; 4])] += 1;
+            seen[p.act(&[], &[0.0; 4]).unwrap()] += 1;
         }
         assert!(seen.iter().all(|&c| c > 70), "{seen:?}");
     }

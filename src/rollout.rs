@@ -17,7 +17,7 @@ pub fn run_episode(
     index: u32,
     epoch: i64,
     steps: usize,
-) -> Episode {
+) -> Result<Episode> {
     let mut env = Env::new(system);
     let mut obs = env.reset(policy::reset_seed(run_seed, index));
     policy.begin_episode(policy::policy_seed(run_seed, index));
@@ -32,7 +32,7 @@ pub fn run_episode(
         rewards: Vec::with_capacity(steps),
     };
     for _ in 0..steps {
-        let action = policy.act(&obs, &env.state());
+        let action = policy.act(&obs, &env.state())?;
         e.observations.push(obs);
         e.states.push(env.state());
         let (next, reward) = env.step(action);
@@ -42,7 +42,7 @@ pub fn run_episode(
     }
     e.observations.push(obs);
     e.states.push(env.state());
-    e
+    Ok(e)
 }
 
 pub struct RecordRequest<'a> {
@@ -72,7 +72,7 @@ pub fn record(req: RecordRequest<'_>) -> Result<(PathBuf, PathBuf)> {
             index,
             i64::from(index),
             req.steps,
-        );
+        )?;
         writer.write_episode(&e)?;
         bar.inc(1);
     }

@@ -155,23 +155,7 @@ impl ArLin {
         }
         out
     }
-}
-
-impl SystemModel for ArLin {
-    fn spec(&self) -> &ModelSpec {
-        &self.spec
-    }
-    fn system(&self) -> &str {
-        &self.system
-    }
-    fn observation_dim(&self) -> usize {
-        self.observation_dim
-    }
-
-    fn predictive(&self, data: &Transitions) -> Result<Option<Vec<MixtureColumn>>> {
-        if self.spec.config.deterministic {
-            return Ok(None);
-        }
+    fn columns(&self, data: &Transitions) -> Result<Vec<MixtureColumn>> {
         let d = self.observation_dim;
         let fdim = data::feature_dim(&self.system)?;
         let feats = data::features(&data.system, &data.observations, &data.actions, d);
@@ -189,7 +173,30 @@ impl SystemModel for ArLin {
                 MixtureColumn::gaussian(means, vec![self.sigma[j]; data.len()])
             })
             .collect();
-        Ok(Some(columns))
+        Ok(columns)
+    }
+}
+
+impl SystemModel for ArLin {
+    fn spec(&self) -> &ModelSpec {
+        &self.spec
+    }
+    fn system(&self) -> &str {
+        &self.system
+    }
+    fn observation_dim(&self) -> usize {
+        self.observation_dim
+    }
+
+    fn predictive(&self, data: &Transitions) -> Result<Option<Vec<MixtureColumn>>> {
+        if self.spec.config.deterministic {
+            return Ok(None);
+        }
+        self.columns(data).map(Some)
+    }
+
+    fn teacher_forced_mean(&self, data: &Transitions) -> Result<Vec<f64>> {
+        Ok(super::neural::interleave_means(&self.columns(data)?))
     }
 
     fn predict_mean(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>> {

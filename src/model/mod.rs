@@ -205,6 +205,9 @@ pub trait SystemModel: Send {
     /// dimensions (teacher forcing), one column per observation dimension. None when the
     /// model has no density.
     fn predictive(&self, data: &Transitions) -> Result<Option<Vec<MixtureColumn>>>;
+    /// Mean of y_{t+1} given s_t and the true earlier dimensions (n × d, row-major); for the
+    /// `_det` variants the mean they predict with.
+    fn teacher_forced_mean(&self, data: &Transitions) -> Result<Vec<f64>>;
     /// Mean prediction of the next observations of N rows (`observations`: N × d).
     fn predict_mean(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>>;
     /// One draw of the next observations of N rows, dimension by dimension. Randomness comes

@@ -448,23 +448,8 @@ impl NeuralModel {
             }
         }))
     }
-}
-
-impl SystemModel for NeuralModel {
-    fn spec(&self) -> &ModelSpec {
-        &self.spec
-    }
-    fn system(&self) -> &str {
-        &self.system
-    }
-    fn observation_dim(&self) -> usize {
-        self.observation_dim
-    }
-
-    fn predictive(&self, data: &Transitions) -> Result<Option<Vec<MixtureColumn>>> {
-        if self.spec.config.deterministic {
-            return Ok(None);
-        }
+    /// Teacher-forced per-dimension predictive mixtures (also behind the `_det` means).
+    fn columns(&self, data: &Transitions) -> Result<Vec<MixtureColumn>> {
         let d = self.observation_dim;
         let x = self.feature_tensor(&data.observations, &data.actions)?;
         let y = to_tensor(&self.targets.apply(&data.next), d);
@@ -537,7 +522,38 @@ impl SystemModel for NeuralModel {
                 }
             }
         }
-        Ok(Some(columns))
+        Ok(columns)
+    }
+}
+
+/// Row-major n × d means from per-dimension mixtures.
+pub fn interleave_means(columns: &[MixtureColumn]) -> Vec<f64> {
+    let n = columns.first().map_or(0, MixtureColumn::len);
+    (0..n)
+        .flat_map(|i| columns.iter().map(move |c| c.mean(i)))
+        .collect()
+}
+
+impl SystemModel for NeuralModel {
+    fn spec(&self) -> &ModelSpec {
+        &self.spec
+    }
+    fn system(&self) -> &str {
+        &self.system
+    }
+    fn observation_dim(&self) -> usize {
+        self.observation_dim
+    }
+
+    fn predictive(&self, data: &Transitions) -> Result<Option<Vec<MixtureColumn>>> {
+        if self.spec.config.deterministic {
+            return Ok(None);
+        }
+        self.columns(data).map(Some)
+    }
+
+    fn teacher_forced_mean(&self, data: &Transitions) -> Result<Vec<f64>> {
+        Ok(interleave_means(&self.columns(data)?))
     }
 
     fn predict_mean(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>> {

@@ -39,6 +39,65 @@ pub fn episode_topic(system: &str) -> String {
     format!("/{system}/episode")
 }
 
+/// Creates an MCAP file with one JSON channel per (schema name, schema text, topic) and the
+/// run's `mbrl.run` metadata record; returns the writer and the channel ids in order.
+pub fn open_writer(
+    path: &Path,
+    meta: &RunMeta,
+    channels: &[(&str, &str, &str)],
+) -> Result<(mcap::Writer<BufWriter<File>>, Vec<u16>)> {
+    let ctx = || path.display().to_string();
+    let file = File::create(path).with_context(|| format!("{}: cannot create", ctx()))?;
+    // One compression thread: the output must not depend on the machine's core count.
+    let mut writer = mcap::WriteOptions::new()
+        .profile(PROFILE)
+        .compression(Some(mcap::Compression::Zstd))
+        .compression_threads(0)
+        .create(BufWriter::new(file))
+        .with_context(ctx)?;
+    let no_metadata = BTreeMap::new();
+    let mut ids = vec![];
+    for (name, text, topic) in channels {
+        let schema = writer
+            .add_schema(name, "jsonschema", text.as_bytes())
+            .with_context(ctx)?;
+        ids.push(
+            writer
+                .add_channel(schema, topic, "json", &no_metadata)
+                .with_context(ctx)?,
+        );
+    }
+    writer
+        .write_metadata(&Metadata {
+            name: RUN_METADATA.into(),
+            metadata: meta.to_map(""),
+        })
+        .with_context(ctx)?;
+    writer.flush().with_context(ctx)?;
+    Ok((writer, ids))
+}
+
+/// Writes the `mbrl.run_end` record, the summary and the footer, then makes the summary
+/// byte-stable.
+pub fn finish_writer(
+    mut writer: mcap::Writer<BufWriter<File>>,
+    path: &Path,
+    content_hash: &str,
+) -> Result<()> {
+    let ctx = || path.display().to_string();
+    let mut end = BTreeMap::new();
+    end.insert("content_hash".to_string(), content_hash.to_string());
+    writer
+        .write_metadata(&Metadata {
+            name: RUN_END_METADATA.into(),
+            metadata: end,
+        })
+        .with_context(ctx)?;
+    writer.finish().with_context(ctx)?;
+    drop(writer);
+    canonicalize_summary(path).with_context(ctx)
+}
+
 pub struct McapTraceWriter {
     writer: mcap::Writer<BufWriter<File>>,
     path: PathBuf,
@@ -50,52 +109,25 @@ pub struct McapTraceWriter {
 
 impl McapTraceWriter {
     pub fn create(path: &Path, system: &'static dyn System, meta: &RunMeta) -> Result<Self> {
-        let ctx = || path.display().to_string();
-        let file = File::create(path).with_context(|| format!("{}: cannot create", ctx()))?;
-        // One compression thread: the output must not depend on the machine's core count.
-        let mut writer = mcap::WriteOptions::new()
-            .profile(PROFILE)
-            .compression(Some(mcap::Compression::Zstd))
-            .compression_threads(0)
-            .create(BufWriter::new(file))
-            .with_context(ctx)?;
         let (step_name, step_text) = step_schema(system.name())?;
-        let step_schema = writer
-            .add_schema(&step_name, "jsonschema", step_text.as_bytes())
-            .with_context(ctx)?;
-        let episode_schema = writer
-            .add_schema("mbrl.Episode", "jsonschema", EPISODE_SCHEMA.as_bytes())
-            .with_context(ctx)?;
-        let no_metadata = BTreeMap::new();
-        let step_channel = writer
-            .add_channel(
-                step_schema,
-                &step_topic(system.name()),
-                "json",
-                &no_metadata,
-            )
-            .with_context(ctx)?;
-        let episode_channel = writer
-            .add_channel(
-                episode_schema,
-                &episode_topic(system.name()),
-                "json",
-                &no_metadata,
-            )
-            .with_context(ctx)?;
-        writer
-            .write_metadata(&Metadata {
-                name: RUN_METADATA.into(),
-                metadata: meta.to_map(""),
-            })
-            .with_context(ctx)?;
-        writer.flush().with_context(ctx)?;
+        let (writer, channels) = open_writer(
+            path,
+            meta,
+            &[
+                (&step_name, step_text, &step_topic(system.name())),
+                (
+                    "mbrl.Episode",
+                    EPISODE_SCHEMA,
+                    &episode_topic(system.name()),
+                ),
+            ],
+        )?;
         Ok(McapTraceWriter {
             writer,
             path: path.to_path_buf(),
             system,
-            step_channel,
-            episode_channel,
+            step_channel: channels[0],
+            episode_channel: channels[1],
             sequence: 0,
         })
     }
@@ -158,19 +190,8 @@ impl McapTraceWriter {
             .with_context(|| self.path.display().to_string())
     }
 
-    pub fn finish(mut self, content_hash: &str) -> Result<()> {
-        let ctx = || self.path.display().to_string();
-        let mut end = BTreeMap::new();
-        end.insert("content_hash".to_string(), content_hash.to_string());
-        self.writer
-            .write_metadata(&Metadata {
-                name: RUN_END_METADATA.into(),
-                metadata: end,
-            })
-            .with_context(ctx)?;
-        self.writer.finish().with_context(ctx)?;
-        drop(self.writer);
-        canonicalize_summary(&self.path).with_context(ctx)
+    pub fn finish(self, content_hash: &str) -> Result<()> {
+        finish_writer(self.writer, &self.path, content_hash)
     }
 }
 

@@ -6,6 +6,7 @@
 //! and [`content_hash`] identifies the data independently of when and where it was written.
 
 pub mod csv_io;
+pub mod futures_io;
 pub mod mcap_io;
 pub mod parquet_io;
 pub mod replay;

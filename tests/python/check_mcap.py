@@ -51,12 +51,16 @@ def main(trace: str, schemas_dir: str) -> None:
             body = json.loads(message.data)
             validators[schema.id].validate(body)
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            if channel.topic.endswith("/future"):
+                futures = counts.setdefault("futures_by_split", {})
+                futures[body["split"]] = futures.get(body["split"], 0) + 1
+                assert len(body["actions"]) == body["horizon"], "horizon and actions disagree"
             if channel.topic.endswith("/step"):
                 steps += 1
                 episodes.add(body["episode"])
                 assert message.log_time == body["time_ns"], "log time differs from time_ns"
     print(json.dumps({
-        "messages": sum(counts.values()),
+        "messages": sum(v for v in counts.values() if isinstance(v, int)),
         "topics": counts,
         "episodes": len(episodes),
         "step_messages": steps,

@@ -1,0 +1,477 @@
+//! The MBRL loop: epoch 1 runs the random policy; every later epoch trains the model from
+//! scratch on all transitions so far and runs the planner with it on the real system.
+//!
+//! Everything is on disk as it happens and a run can be resumed after any kill: per seed,
+//! the trace holds the complete episodes (rewritten atomically after each epoch), each
+//! epoch's model is saved, and `epochs.parquet` holds the per-epoch statistics. The trace is
+//! the source of truth on resume; training and planning are seeded per (seed, epoch), so a
+//! resumed run continues exactly as an uninterrupted one would.
+
+pub mod metrics;
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+
+use crate::model::{self, ModelSpec, SystemModel, Transitions};
+use crate::planning::{latency_percentiles, Planner, PlannerSpec};
+use crate::policy::{derive_seed, RandomPolicy};
+use crate::rollout::{progress_bar, run_episode};
+use crate::system::{self, System};
+use crate::trace::futures_io::{FuturesWriter, LoggedFuture};
+use crate::trace::{self, Episode, ReadMode, RunMeta, Trace};
+
+/// The run's definition, saved as `run.json`; `--resume` reads it back.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LoopConfig {
+    pub system: String,
+    pub model: String,
+    pub overrides: Vec<String>,
+    pub planner: String,
+    pub epochs: usize,
+    pub steps: usize,
+    pub seeds: Vec<u64>,
+    pub log_plans: bool,
+}
+
+impl LoopConfig {
+    pub fn validate(&self) -> Result<()> {
+        system::by_name(&self.system)?;
+        let spec = ModelSpec::parse(&self.model, &self.overrides)?;
+        let planner = PlannerSpec::parse(&self.planner)?;
+        if planner.on_true_dynamics {
+            bail!(
+                "the loop plans with its learned model: use rs:N or cem:N, not {}",
+                self.planner
+            );
+        }
+        let _ = spec;
+        if self.epochs < 2 {
+            bail!(
+                "--epochs must be at least 2 (epoch 1 is the random policy), got {}",
+                self.epochs
+            );
+        }
+        if self.steps == 0 || self.seeds.is_empty() {
+            bail!("--steps and --seeds must not be empty");
+        }
+        Ok(())
+    }
+}
+
+/// One row of `epochs.parquet`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpochRow {
+    pub seed: u64,
+    pub epoch: usize,
+    pub mean_reward: f64,
+    pub steps_so_far: usize,
+    pub train_s: Option<f64>,
+    pub val_loss: Option<f64>,
+    pub plan_p50_s: Option<f64>,
+    pub plan_p95_s: Option<f64>,
+}
+
+pub fn seed_dir(run: &Path, seed: u64) -> PathBuf {
+    run.join(format!("seed_{seed}"))
+}
+
+fn config_path(run: &Path) -> PathBuf {
+    run.join("run.json")
+}
+
+pub fn read_config(run: &Path) -> Result<LoopConfig> {
+    let p = config_path(run);
+    let text = std::fs::read_to_string(&p)
+        .with_context(|| format!("{}: not a loop run folder (no run.json)", run.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: unreadable", p.display()))
+}
+
+/// Creates the run folder (or checks that an existing one has the same definition).
+pub fn prepare(run: &Path, config: &LoopConfig) -> Result<()> {
+    config.validate()?;
+    if config_path(run).exists() {
+        let existing = read_config(run)?;
+        if existing != *config {
+            bail!(
+                "{}: already holds a run of {} / {} / {} on {}; use --resume or another --out",
+                run.display(),
+                existing.model,
+                existing.planner,
+                existing.system,
+                existing.system
+            );
+        }
+        return Ok(());
+    }
+    std::fs::create_dir_all(run).with_context(|| format!("{}: cannot create", run.display()))?;
+    write_atomic(
+        &config_path(run),
+        serde_json::to_string_pretty(config)?.as_bytes(),
+    )
+}
+
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = trace::partial(path);
+    std::fs::write(&tmp, bytes).with_context(|| format!("{}: cannot write", path.display()))?;
+    std::fs::rename(&tmp, path)
+        .with_context(|| format!("{}: cannot move into place", path.display()))
+}
+
+/// The complete episodes a seed has so far (none for a new run).
+fn existing_episodes(dir: &Path, system: &str) -> Result<Vec<Episode>> {
+    let mcap = dir.join("trace.mcap");
+    if !mcap.exists() {
+        return Ok(vec![]);
+    }
+    Ok(trace::read_trace_of(&mcap, system, ReadMode::Strict)?.episodes)
+}
+
+/// Runs (or resumes) one seed to the end. `on_epoch` sees every finished epoch's row.
+pub fn run_seed(
+    run: &Path,
+    config: &LoopConfig,
+    seed: u64,
+    on_epoch: &mut dyn FnMut(&EpochRow),
+) -> Result<Vec<EpochRow>> {
+    let system = system::by_name(&config.system)?;
+    let spec = ModelSpec::parse(&config.model, &config.overrides)?;
+    let planner_spec = PlannerSpec::parse(&config.planner)?;
+    let dir = seed_dir(run, seed);
+    std::fs::create_dir_all(dir.join("models"))
+        .with_context(|| format!("{}: cannot create", dir.display()))?;
+    let mut episodes = existing_episodes(&dir, system.name())?;
+    if episodes.len() > config.epochs {
+        bail!(
+            "{}: holds {} epochs, the run asks for {}",
+            dir.display(),
+            episodes.len(),
+            config.epochs
+        );
+    }
+    let mut rows = read_epoch_rows(&dir.join("epochs.parquet"))?;
+    rows.retain(|r| r.epoch <= episodes.len());
+    let mut plans = if config.log_plans {
+        let mut meta = RunMeta::new(system.name(), &config.planner, Some(seed), config.steps);
+        meta.extra.insert("model".into(), config.model.clone());
+        let name = format!("plans_from_epoch_{}.mcap", episodes.len() + 1);
+        Some(FuturesWriter::create(&dir.join(name), system, &meta)?)
+    } else {
+        None
+    };
+    for epoch in episodes.len() + 1..=config.epochs {
+        let index = (epoch - 1) as u32;
+        let (episode, row) = if epoch == 1 {
+            let mut random = RandomPolicy::new(system.action_count());
+            let e = run_episode(system, &mut random, seed, index, epoch as i64, config.steps)?;
+            let row = EpochRow {
+                seed,
+                epoch,
+                mean_reward: e.mean_reward(),
+                steps_so_far: config.steps,
+                train_s: None,
+                val_loss: None,
+                plan_p50_s: None,
+                plan_p95_s: None,
+            };
+            (e, row)
+        } else {
+            let so_far = Trace {
+                meta: RunMeta::new(system.name(), "loop", Some(seed), config.steps),
+                episodes: episodes.clone(),
+            };
+            let data = Transitions::from_trace(&so_far)?;
+            let started = Instant::now();
+            let m =
+                model::fit(&spec, &data, derive_seed(seed, epoch as u64)).with_context(|| {
+                    format!("{}: epoch {epoch}: training {}", dir.display(), spec.name)
+                })?;
+            let train_s = started.elapsed().as_secs_f64();
+            m.save(&dir.join("models").join(format!("epoch_{epoch:03}")))?;
+            let val_loss =
+                model_val_loss(&dir.join("models").join(format!("epoch_{epoch:03}.json")));
+            let mut planner = Planner::new(planner_spec.clone(), m.as_ref(), system);
+            let e = run_planned_episode(
+                system,
+                &mut planner,
+                seed,
+                index,
+                epoch,
+                config.steps,
+                plans.as_mut(),
+                &config.model,
+            )?;
+            let (p50, p95) = latency_percentiles(&planner.latencies);
+            let row = EpochRow {
+                seed,
+                epoch,
+                mean_reward: e.mean_reward(),
+                steps_so_far: epoch * config.steps,
+                train_s: Some(train_s),
+                val_loss,
+                plan_p50_s: Some(p50),
+                plan_p95_s: Some(p95),
+            };
+            (e, row)
+        };
+        episodes.push(episode);
+        // Trace first (the source of truth), then the statistics.
+        let meta = RunMeta::new(system.name(), &config.planner, Some(seed), config.steps);
+        trace::write_trace(
+            &Trace {
+                meta,
+                episodes: episodes.clone(),
+            },
+            &dir.join("trace"),
+        )?;
+        rows.push(row.clone());
+        write_epoch_rows(&rows, &dir.join("epochs.parquet"))?;
+        on_epoch(&row);
+    }
+    if let Some(p) = plans {
+        p.finish()?;
+    }
+    Ok(rows)
+}
+
+fn model_val_loss(sidecar: &Path) -> Option<f64> {
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(sidecar).ok()?).ok()?;
+    let losses = v["training"]["best_val_loss"].as_array()?;
+    Some(losses.iter().filter_map(serde_json::Value::as_f64).sum())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_planned_episode(
+    system: &'static dyn System,
+    planner: &mut Planner<'_>,
+    seed: u64,
+    index: u32,
+    epoch: usize,
+    steps: usize,
+    mut plans: Option<&mut FuturesWriter>,
+    model_name: &str,
+) -> Result<Episode> {
+    use crate::policy::Policy;
+    let mut env = system::Env::new(system);
+    let mut obs = env.reset(crate::policy::reset_seed(seed, index));
+    planner.begin_episode(crate::policy::policy_seed(seed, index));
+    let mut e = Episode {
+        index,
+        epoch: epoch as i64,
+        policy: planner.name(),
+        source: trace::SOURCE_REAL.into(),
+        observations: vec![],
+        states: vec![],
+        actions: vec![],
+        rewards: vec![],
+    };
+    for t in 0..steps {
+        let action = planner.act(&obs, &env.state())?;
+        if let Some(log) = plans.as_deref_mut() {
+            let mut path = vec![obs.clone()];
+            path.extend(planner.last_plan.iter().cloned());
+            log.write(&LoggedFuture {
+                model: model_name.to_string(),
+                fold: epoch as u32,
+                split: "plan".into(),
+                start_episode: index,
+                start_step: t as u32,
+                index: 0,
+                observations: path,
+                actions: planner.last_plan_actions.clone(),
+            })?;
+        }
+        e.observations.push(obs);
+        e.states.push(env.state());
+        let (next, reward) = env.step(action);
+        e.actions.push(action as u8);
+        e.rewards.push(reward);
+        obs = next;
+    }
+    e.observations.push(obs);
+    e.states.push(env.state());
+    if let Some(log) = plans {
+        log.flush()?;
+    }
+    Ok(e)
+}
+
+/// Runs every seed of the run (one after another, or `jobs` child processes at a time; each
+/// seed is reproducible on its own either way), then merges the per-seed statistics into
+/// `RUN/epochs.parquet`.
+pub fn run_all(run: &Path, config: &LoopConfig, jobs: usize) -> Result<Vec<EpochRow>> {
+    if jobs > 1 && config.seeds.len() > 1 {
+        let exe = std::env::current_exe().context("cannot find the mbrl binary to spawn seeds")?;
+        let mut pending: Vec<u64> = config.seeds.clone();
+        let mut running: Vec<(u64, std::process::Child)> = vec![];
+        while !pending.is_empty() || !running.is_empty() {
+            while running.len() < jobs && !pending.is_empty() {
+                let seed = pending.remove(0);
+                let child = std::process::Command::new(&exe)
+                    .args(["loop", "--resume"])
+                    .arg(run)
+                    .args(["--only-seed", &seed.to_string()])
+                    .stdout(std::process::Stdio::null())
+                    .spawn()
+                    .context("cannot spawn a seed process")?;
+                running.push((seed, child));
+            }
+            std::thread::sleep(std::time::Duration::from_millis(200));
+            let mut still = vec![];
+            for (seed, mut child) in running {
+                match child.try_wait()? {
+                    Some(status) if !status.success() => {
+                        bail!("{}: seed {seed} failed", run.display())
+                    }
+                    Some(_) => {}
+                    None => still.push((seed, child)),
+                }
+            }
+            running = still;
+        }
+    } else {
+        for &seed in &config.seeds {
+            let bar = progress_bar(config.epochs as u64, "epochs");
+            bar.set_message(format!("seed {seed}"));
+            run_seed(run, config, seed, &mut |row| {
+                bar.set_position(row.epoch as u64);
+                bar.set_message(format!("seed {seed}: MR {:.3}", row.mean_reward));
+            })?;
+            bar.finish_and_clear();
+        }
+    }
+    let mut all = vec![];
+    for &seed in &config.seeds {
+        all.extend(read_epoch_rows(
+            &seed_dir(run, seed).join("epochs.parquet"),
+        )?);
+    }
+    write_epoch_rows(&all, &run.join("epochs.parquet"))?;
+    Ok(all)
+}
+
+fn epoch_schema() -> arrow::datatypes::SchemaRef {
+    use arrow::datatypes::{DataType, Field, Schema};
+    std::sync::Arc::new(Schema::new(vec![
+        Field::new("seed", DataType::Int64, false),
+        Field::new("epoch", DataType::Int64, false),
+        Field::new("mean_reward", DataType::Float64, false),
+        Field::new("steps_so_far", DataType::Int64, false),
+        Field::new("train_s", DataType::Float64, true),
+        Field::new("val_loss", DataType::Float64, true),
+        Field::new("plan_p50_s", DataType::Float64, true),
+        Field::new("plan_p95_s", DataType::Float64, true),
+    ]))
+}
+
+pub fn write_epoch_rows(rows: &[EpochRow], path: &Path) -> Result<()> {
+    use arrow::array::{ArrayRef, Float64Array, Int64Array, RecordBatch};
+    use std::sync::Arc;
+    let ints = |f: fn(&EpochRow) -> i64| -> ArrayRef {
+        Arc::new(Int64Array::from_iter_values(rows.iter().map(f)))
+    };
+    let opt = |f: fn(&EpochRow) -> Option<f64>| -> ArrayRef {
+        Arc::new(Float64Array::from_iter(rows.iter().map(f)))
+    };
+    let batch = RecordBatch::try_new(
+        epoch_schema(),
+        vec![
+            ints(|r| r.seed as i64),
+            ints(|r| r.epoch as i64),
+            Arc::new(Float64Array::from_iter_values(
+                rows.iter().map(|r| r.mean_reward),
+            )),
+            ints(|r| r.steps_so_far as i64),
+            opt(|r| r.train_s),
+            opt(|r| r.val_loss),
+            opt(|r| r.plan_p50_s),
+            opt(|r| r.plan_p95_s),
+        ],
+    )?;
+    let tmp = trace::partial(path);
+    let file = std::fs::File::create(&tmp)
+        .with_context(|| format!("{}: cannot create", path.display()))?;
+    let mut w = parquet::arrow::ArrowWriter::try_new(file, epoch_schema(), None)?;
+    w.write(&batch)?;
+    w.close()?;
+    std::fs::rename(&tmp, path)
+        .with_context(|| format!("{}: cannot move into place", path.display()))
+}
+
+pub fn read_epoch_rows(path: &Path) -> Result<Vec<EpochRow>> {
+    use arrow::array::{Array, Float64Array, Int64Array};
+    if !path.exists() {
+        return Ok(vec![]);
+    }
+    let file =
+        std::fs::File::open(path).with_context(|| format!("{}: cannot open", path.display()))?;
+    let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
+        .with_context(|| format!("{}: not a readable Parquet file", path.display()))?
+        .build()?;
+    let mut rows = vec![];
+    for batch in reader {
+        let b = batch?;
+        let int = |n: &str| -> Result<Int64Array> {
+            b.column_by_name(n)
+                .and_then(|c| c.as_any().downcast_ref::<Int64Array>().cloned())
+                .with_context(|| format!("{}: column '{n}' missing", path.display()))
+        };
+        let float = |n: &str| -> Result<Float64Array> {
+            b.column_by_name(n)
+                .and_then(|c| c.as_any().downcast_ref::<Float64Array>().cloned())
+                .with_context(|| format!("{}: column '{n}' missing", path.display()))
+        };
+        let (seed, epoch, steps) = (int("seed")?, int("epoch")?, int("steps_so_far")?);
+        let (mr, tr, vl, p50, p95) = (
+            float("mean_reward")?,
+            float("train_s")?,
+            float("val_loss")?,
+            float("plan_p50_s")?,
+            float("plan_p95_s")?,
+        );
+        let get = |a: &Float64Array, i: usize| (!a.is_null(i)).then(|| a.value(i));
+        for i in 0..b.num_rows() {
+            rows.push(EpochRow {
+                seed: seed.value(i) as u64,
+                epoch: epoch.value(i) as usize,
+                mean_reward: mr.value(i),
+                steps_so_far: steps.value(i) as usize,
+                train_s: get(&tr, i),
+                val_loss: get(&vl, i),
+                plan_p50_s: get(&p50, i),
+                plan_p95_s: get(&p95, i),
+            });
+        }
+    }
+    Ok(rows)
+}
+
+/// `0..3` → [0, 1, 2]; `0,4,7` → [0, 4, 7]; `5` → [5].
+pub fn parse_seeds(s: &str) -> Result<Vec<u64>> {
+    if let Some((a, b)) = s.split_once("..") {
+        let (a, b): (u64, u64) = (a.trim().parse()?, b.trim().parse()?);
+        if b <= a {
+            bail!("--seeds {s}: empty range");
+        }
+        return Ok((a..b).collect());
+    }
+    s.split(',')
+        .map(|x| {
+            x.trim()
+                .parse::<u64>()
+                .with_context(|| format!("--seeds {s}: '{x}' is not a seed"))
+        })
+        .collect()
+}
+
+/// Optional: model that a loop epoch saved.
+pub fn epoch_model(run: &Path, seed: u64, epoch: usize) -> Result<Box<dyn SystemModel>> {
+    model::load(
+        &seed_dir(run, seed)
+            .join("models")
+            .join(format!("epoch_{epoch:03}")),
+    )
+}

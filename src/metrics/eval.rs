@@ -1,0 +1,404 @@
+//! The static-evaluation protocol: per-episode K-fold cross-validation of each model, every
+//! fold scored on its training episodes, its held-out episodes and the test trace, all
+//! simulated futures logged, results as a long-format metric table.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+
+use super::futures::{self, Start};
+use super::table::{self, MetricRow};
+use super::{density_scores, r2};
+use crate::model::{self, Family, ModelSpec, SystemModel, Transitions};
+use crate::policy::derive_seed;
+use crate::trace::futures_io::FuturesWriter;
+use crate::trace::{self, Episode, ReadMode, RunMeta, Trace};
+
+pub struct EvalRequest {
+    pub models: Vec<String>,
+    /// `--set` overrides applied to every model.
+    pub overrides: Vec<String>,
+    pub train: PathBuf,
+    pub test: Option<PathBuf>,
+    /// Output folder: metrics.parquet and futures.mcap.
+    pub out: PathBuf,
+    /// None: one fold per episode of the training trace.
+    pub folds: Option<usize>,
+    pub horizon: usize,
+    pub starts: usize,
+    pub futures_per_start: usize,
+    pub seed: u64,
+}
+
+/// What the caller's progress display is told.
+pub enum EvalEvent<'a> {
+    ModelStarted {
+        model: &'a str,
+        folds: usize,
+    },
+    Epoch {
+        model: &'a str,
+        epoch: usize,
+        epochs: usize,
+    },
+    FoldScored {
+        model: &'a str,
+        fold: usize,
+    },
+}
+
+pub struct EvalOutcome {
+    pub metrics: PathBuf,
+    pub futures: PathBuf,
+    pub rows: Vec<MetricRow>,
+}
+
+/// Episode groups of K folds: contiguous, sizes differing by at most one.
+pub fn fold_episodes(episodes: &[u32], k: usize) -> Result<Vec<Vec<u32>>> {
+    if episodes.is_empty() {
+        bail!("the training trace has no episodes");
+    }
+    if k < 2 {
+        bail!("cross-validation needs at least 2 folds, got {k}");
+    }
+    if k > episodes.len() {
+        bail!(
+            "{k} folds need at least {k} episodes, the training trace has {}",
+            episodes.len()
+        );
+    }
+    let (base, extra) = (episodes.len() / k, episodes.len() % k);
+    let mut out = vec![];
+    let mut at = 0;
+    for f in 0..k {
+        let size = base + usize::from(f < extra);
+        out.push(episodes[at..at + size].to_vec());
+        at += size;
+    }
+    Ok(out)
+}
+
+fn dataset_name(path: &Path) -> String {
+    path.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default()
+}
+
+struct Scorer<'a> {
+    system: &'a str,
+    dataset: &'a str,
+    names: &'a [&'static str],
+    req: &'a EvalRequest,
+    rows: Vec<MetricRow>,
+}
+
+impl Scorer<'_> {
+    #[allow(clippy::too_many_arguments)]
+    fn push(
+        &mut self,
+        model: &str,
+        fold: usize,
+        split: &str,
+        dim: &str,
+        metric: &str,
+        horizon: Option<usize>,
+        value: Option<f64>,
+        density: &str,
+    ) {
+        self.rows.push(MetricRow {
+            system: self.system.to_string(),
+            dataset: self.dataset.to_string(),
+            model: model.to_string(),
+            fold: fold as i64,
+            split: split.to_string(),
+            dimension: dim.to_string(),
+            metric: metric.to_string(),
+            horizon: horizon.map(|h| h as i64),
+            value,
+            density: density.to_string(),
+        });
+    }
+
+    /// One-step metrics of `m` on `data` (and, with episodes, R2(L)/KS(L) with logged futures).
+    #[allow(clippy::too_many_arguments)]
+    fn score(
+        &mut self,
+        m: &dyn SystemModel,
+        fold: usize,
+        split: &str,
+        data: &Transitions,
+        episodes: Option<&[&Episode]>,
+        futures_log: &mut FuturesWriter,
+    ) -> Result<()> {
+        let name = m.spec().name.clone();
+        let d = data.observation_dim;
+        let truth: Vec<Vec<f64>> = (0..d)
+            .map(|j| (0..data.len()).map(|i| data.next[i * d + j]).collect())
+            .collect();
+        let density = if m.is_deterministic() {
+            "none"
+        } else {
+            "exact"
+        };
+        let mean = m.teacher_forced_mean(data)?;
+        let r2_dims: Vec<f64> = (0..d)
+            .map(|j| {
+                let pred: Vec<f64> = (0..data.len()).map(|i| mean[i * d + j]).collect();
+                r2(&pred, &truth[j])
+            })
+            .collect();
+        let predictive = m.predictive(data)?;
+        let scores = predictive.as_ref().map(|cols| density_scores(cols, &truth));
+        let dims = self
+            .names
+            .iter()
+            .map(|s| s.to_string())
+            .chain(["all".to_string()]);
+        for (j, dim) in dims.enumerate() {
+            let r2v = if j < d {
+                r2_dims[j]
+            } else {
+                r2_dims.iter().sum::<f64>() / d as f64
+            };
+            self.push(&name, fold, split, &dim, "r2", Some(1), Some(r2v), density);
+            let s = scores
+                .as_ref()
+                .map(|(per, all)| if j < d { per[j] } else { *all });
+            self.push(
+                &name,
+                fold,
+                split,
+                &dim,
+                "lr",
+                Some(1),
+                s.map(|s| s.lr),
+                density,
+            );
+            self.push(
+                &name,
+                fold,
+                split,
+                &dim,
+                "or",
+                Some(1),
+                s.map(|s| s.or),
+                density,
+            );
+            self.push(
+                &name,
+                fold,
+                split,
+                &dim,
+                "ks",
+                Some(1),
+                s.map(|s| s.ks),
+                density,
+            );
+        }
+        let Some(episodes) = episodes else {
+            return Ok(());
+        };
+        let horizon = self.req.horizon;
+        let starts: Vec<Start> = futures::pick_starts(
+            episodes,
+            horizon,
+            self.req.starts,
+            derive_seed(self.req.seed, fold as u64),
+        )?;
+        let per_start = if m.is_deterministic() {
+            1
+        } else {
+            self.req.futures_per_start
+        };
+        tch::manual_seed(derive_seed(self.req.seed, 1000 + fold as u64) as i64);
+        let sims = futures::simulate(m, episodes, &starts, per_start, horizon)?;
+        let h = futures::score(episodes, &starts, &sims, horizon);
+        for f in futures::to_logged(&name, fold as u32, split, episodes, &starts, &sims, horizon) {
+            futures_log.write(&f)?;
+        }
+        futures_log.flush()?;
+        let dims = self
+            .names
+            .iter()
+            .map(|s| s.to_string())
+            .chain(["all".to_string()]);
+        for (j, dim) in dims.enumerate() {
+            let pick = |v: &Vec<f64>| {
+                if j < d {
+                    v[j]
+                } else {
+                    v.iter().sum::<f64>() / d as f64
+                }
+            };
+            self.push(
+                &name,
+                fold,
+                split,
+                &dim,
+                "r2_L",
+                Some(horizon),
+                Some(pick(&h.r2)),
+                density,
+            );
+            self.push(
+                &name,
+                fold,
+                split,
+                &dim,
+                "ks_L",
+                Some(horizon),
+                h.ks.as_ref().map(pick),
+                density,
+            );
+        }
+        Ok(())
+    }
+}
+
+fn subset<'a>(trace: &'a Trace, episodes: &[u32]) -> Vec<&'a Episode> {
+    trace
+        .episodes
+        .iter()
+        .filter(|e| episodes.contains(&e.index))
+        .collect()
+}
+
+pub fn run(req: &EvalRequest, progress: &mut dyn FnMut(EvalEvent<'_>)) -> Result<EvalOutcome> {
+    if req.models.is_empty() {
+        bail!("--models names no model");
+    }
+    if req.horizon == 0 || req.starts == 0 || req.futures_per_start == 0 {
+        bail!("--horizon, --starts and --futures must be at least 1");
+    }
+    // Resolve every model first: a typo in the last name must not cost the first's training.
+    let specs: Vec<ModelSpec> = req
+        .models
+        .iter()
+        .map(|m| ModelSpec::parse(m, &req.overrides))
+        .collect::<Result<_>>()?;
+    let train_trace = trace::read_trace(&req.train, ReadMode::Strict)?;
+    let train_data =
+        Transitions::from_trace(&train_trace).with_context(|| req.train.display().to_string())?;
+    let test = match &req.test {
+        Some(p) => {
+            let t = trace::read_trace_of(p, &train_trace.meta.system, ReadMode::Strict)?;
+            let data = Transitions::from_trace(&t)
+                .with_context(|| format!("{}: empty test trace", p.display()))?;
+            Some((t, data))
+        }
+        None => None,
+    };
+    let episodes = train_data.episodes();
+    let k = req.folds.unwrap_or(episodes.len());
+    let folds = fold_episodes(&episodes, k).with_context(|| req.train.display().to_string())?;
+    std::fs::create_dir_all(&req.out)
+        .with_context(|| format!("{}: cannot create", req.out.display()))?;
+    let metrics_path = req.out.join("metrics.parquet");
+    let futures_path = req.out.join("futures.mcap");
+    let system = train_trace.system()?;
+    let mut meta = RunMeta::new(system.name(), "futures", Some(req.seed), req.horizon);
+    meta.extra
+        .insert("train".into(), req.train.display().to_string());
+    meta.extra.insert("models".into(), req.models.join(","));
+    let mut futures_log = FuturesWriter::create(&futures_path, system, &meta)?;
+    let dataset = dataset_name(&req.train);
+    let mut scorer = Scorer {
+        system: system.name(),
+        dataset: &dataset,
+        names: system.observation_names(),
+        req,
+        rows: vec![],
+    };
+
+    for spec in &specs {
+        progress(EvalEvent::ModelStarted {
+            model: &spec.name,
+            folds: k,
+        });
+        let fold_train: Vec<Transitions> = folds
+            .iter()
+            .map(|held| train_data.select(&train_data.rows_of_episodes(held, false)))
+            .collect();
+        let seeds: Vec<u64> = (0..k).map(|f| derive_seed(req.seed, f as u64)).collect();
+        let started = Instant::now();
+        let models: Vec<Box<dyn SystemModel>> = if spec.config.family == Family::Arlin {
+            fold_train
+                .iter()
+                .zip(&seeds)
+                .map(|(d, &s)| model::fit(spec, d, s))
+                .collect::<Result<_>>()?
+        } else {
+            let mut epoch_report = |p: model::engine::EpochProgress<'_>| {
+                progress(EvalEvent::Epoch {
+                    model: &spec.name,
+                    epoch: p.epoch + 1,
+                    epochs: p.epochs,
+                })
+            };
+            model::neural::fit_many(spec, &fold_train, &seeds, &mut epoch_report)
+                .with_context(|| format!("{}: training {}", req.train.display(), spec.name))?
+                .into_iter()
+                .map(|m| Box::new(m) as Box<dyn SystemModel>)
+                .collect()
+        };
+        let train_s = started.elapsed().as_secs_f64() / k as f64;
+        for (f, (m, held)) in models.iter().zip(&folds).enumerate() {
+            let scoring = Instant::now();
+            scorer.score(
+                m.as_ref(),
+                f,
+                "train",
+                &fold_train[f],
+                None,
+                &mut futures_log,
+            )?;
+            let valid = train_data.select(&train_data.rows_of_episodes(held, true));
+            scorer.score(
+                m.as_ref(),
+                f,
+                "valid",
+                &valid,
+                Some(&subset(&train_trace, held)),
+                &mut futures_log,
+            )?;
+            if let Some((t, data)) = &test {
+                let all: Vec<&Episode> = t.episodes.iter().collect();
+                scorer.score(m.as_ref(), f, "test", data, Some(&all), &mut futures_log)?;
+            }
+            let test_s = scoring.elapsed().as_secs_f64();
+            scorer.push(
+                &spec.name,
+                f,
+                "train",
+                "all",
+                "train_s",
+                None,
+                Some(train_s),
+                "none",
+            );
+            scorer.push(
+                &spec.name,
+                f,
+                "valid",
+                "all",
+                "test_s",
+                None,
+                Some(test_s),
+                "none",
+            );
+            progress(EvalEvent::FoldScored {
+                model: &spec.name,
+                fold: f,
+            });
+        }
+        // The table so far is written after every model: a long run keeps what it has.
+        table::write(&scorer.rows, &metrics_path)?;
+    }
+    futures_log.finish()?;
+    Ok(EvalOutcome {
+        metrics: metrics_path,
+        futures: futures_path,
+        rows: scorer.rows,
+    })
+}

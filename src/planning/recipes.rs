@@ -1,0 +1,142 @@
+//! Recipes built from planners: the optimum on the true dynamics (the paper's Table 5) and
+//! the paper's "linear" static data sets.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Result;
+
+use super::{with_policy, Planner, PlannerSpec, TrueDynamics};
+use crate::model::{self, ModelSpec, Transitions};
+use crate::report::ci90;
+use crate::rollout::{self, RecordRequest};
+use crate::system::System;
+use crate::trace::{self, ReadMode};
+
+pub struct Optimum {
+    pub planner: String,
+    pub episodes: usize,
+    pub mean_reward: f64,
+    pub ci90: f64,
+    pub per_episode: Vec<f64>,
+}
+
+/// Mean reward ± 90 % CI of a planner on the true dynamics over `episodes` seeded episodes.
+pub fn optimum(
+    system: &'static dyn System,
+    planner: &str,
+    episodes: u32,
+    steps: usize,
+    seed: u64,
+    out: Option<&Path>,
+) -> Result<Optimum> {
+    let spec = PlannerSpec::parse(planner)?;
+    let truth = TrueDynamics::new(system);
+    let mut p = Planner::new(
+        PlannerSpec {
+            on_true_dynamics: true,
+            ..spec
+        },
+        &truth,
+        system,
+    );
+    let bar = rollout::progress_bar(u64::from(episodes), "episodes");
+    let mut per_episode = vec![];
+    let mut eps = vec![];
+    for i in 0..episodes {
+        let e = rollout::run_episode(system, &mut p, seed, i, i64::from(i), steps)?;
+        per_episode.push(e.mean_reward());
+        bar.inc(1);
+        eps.push(e);
+    }
+    bar.finish_and_clear();
+    if let Some(out) = out {
+        let meta = trace::RunMeta::new(system.name(), &p.spec.name(), Some(seed), steps);
+        trace::write_trace(
+            &trace::Trace {
+                meta,
+                episodes: eps,
+            },
+            out,
+        )?;
+    }
+    let (mean, std) = sample_mean_std(&per_episode);
+    Ok(Optimum {
+        planner: p.spec.name(),
+        episodes: per_episode.len(),
+        mean_reward: mean,
+        ci90: ci90(std, per_episode.len()),
+        per_episode,
+    })
+}
+
+/// Mean and sample standard deviation (ddof 1).
+pub fn sample_mean_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n.max(1.0);
+    let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
+    (mean, var.sqrt())
+}
+
+pub struct LinearDataset {
+    pub random: PathBuf,
+    pub model: PathBuf,
+    pub train: PathBuf,
+    pub test: PathBuf,
+}
+
+/// The paper's "linear" data: one random episode, ARLin_σ trained on it, then episodes of
+/// random shooting with that model (`train_episodes` + `test_episodes`, `steps` each).
+#[allow(clippy::too_many_arguments)]
+pub fn linear_dataset(
+    system: &'static dyn System,
+    seed: u64,
+    out: &Path,
+    random_steps: usize,
+    train_episodes: u32,
+    test_episodes: u32,
+    steps: usize,
+    planner: &str,
+) -> Result<LinearDataset> {
+    let name = |suffix: &str| {
+        let mut s = out.as_os_str().to_owned();
+        s.push(suffix);
+        PathBuf::from(s)
+    };
+    let random = name("_random");
+    let mut policy = crate::policy::RandomPolicy::new(system.action_count());
+    rollout::record(RecordRequest {
+        system,
+        policy: &mut policy,
+        episodes: 1,
+        steps: random_steps,
+        seed,
+        out: &random,
+    })?;
+    let t = trace::read_trace(&random.with_extension("parquet"), ReadMode::Strict)?;
+    let arlin = model::fit(
+        &ModelSpec::parse("arlin", &[])?,
+        &Transitions::from_trace(&t)?,
+        seed,
+    )?;
+    let model_path = name("_arlin");
+    arlin.save(&model_path)?;
+    let (train, test) = (name("_train"), name("_test"));
+    for (path, episodes, sub) in [(&train, train_episodes, 1u64), (&test, test_episodes, 2u64)] {
+        with_policy(system, planner, Some(&model_path), |p| {
+            rollout::record(RecordRequest {
+                system,
+                policy: p,
+                episodes,
+                steps,
+                seed: crate::policy::derive_seed(seed, sub),
+                out: path,
+            })
+        })?;
+    }
+    Ok(LinearDataset {
+        random,
+        model: model_path,
+        train,
+        test,
+    })
+}

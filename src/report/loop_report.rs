@@ -1,0 +1,207 @@
+//! `mbrl report loop`: the paper's Table 3 (RMAR and MRCP(70) per model and system, mean ±
+//! 90 % CI over seeds) and the learning curves, computed with polars from loop runs.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use polars::prelude::{
+    col, df, LazyFrame, ParquetWriter, PlRefPath, ScanArgsParquet, SortMultipleOptions,
+};
+
+use super::ci90;
+use crate::mbrl_loop::metrics::{mar, mrcp, rmar, MAR_OPTIMUM, MAR_RANDOM};
+use crate::mbrl_loop::{read_config, EpochRow};
+
+pub struct SeedSummary {
+    pub seed: u64,
+    pub epochs: usize,
+    pub mar: f64,
+    pub rmar: f64,
+    pub mrcp: Option<usize>,
+}
+
+/// Per-seed MAR, RMAR and MRCP(70) of a run's rows; `reference` overrides (MAR_ran, MAR_opt).
+pub fn summarize_rows(
+    rows: &[EpochRow],
+    steps: usize,
+    reference: Option<(f64, f64)>,
+) -> Result<Vec<SeedSummary>> {
+    let (ran, opt) = reference.unwrap_or((MAR_RANDOM, MAR_OPTIMUM));
+    let mut seeds: Vec<u64> = rows.iter().map(|r| r.seed).collect();
+    seeds.sort_unstable();
+    seeds.dedup();
+    seeds
+        .into_iter()
+        .map(|seed| {
+            let mut mine: Vec<&EpochRow> = rows.iter().filter(|r| r.seed == seed).collect();
+            mine.sort_by_key(|r| r.epoch);
+            if mine.iter().enumerate().any(|(i, r)| r.epoch != i + 1) {
+                bail!("seed {seed}: epochs are not 1..N without gaps");
+            }
+            let mr: Vec<f64> = mine.iter().map(|r| r.mean_reward).collect();
+            let m = mar(&mr);
+            Ok(SeedSummary {
+                seed,
+                epochs: mr.len(),
+                mar: m,
+                rmar: rmar(m, ran, opt),
+                mrcp: mrcp(&mr, steps, 0.7, ran, opt),
+            })
+        })
+        .collect()
+}
+
+pub struct RunSummary {
+    pub system: String,
+    pub model: String,
+    pub planner: String,
+    pub seeds: Vec<SeedSummary>,
+    /// (epoch, mean MR over seeds, 5-epoch centred running mean of that)
+    pub curve: Vec<(i64, f64, f64)>,
+}
+
+/// Reads a run folder's epochs.parquet with polars.
+fn run_rows(run: &Path) -> Result<Vec<EpochRow>> {
+    let path = run.join("epochs.parquet");
+    if !path.exists() {
+        bail!("{}: no epochs.parquet (is this a loop run?)", run.display());
+    }
+    let df = LazyFrame::scan_parquet(PlRefPath::try_from_path(&path)?, ScanArgsParquet::default())?
+        .select([
+            col("seed"),
+            col("epoch"),
+            col("mean_reward"),
+            col("steps_so_far"),
+        ])
+        .collect()
+        .with_context(|| path.display().to_string())?;
+    let seed = df.column("seed")?.i64()?.clone();
+    let epoch = df.column("epoch")?.i64()?.clone();
+    let mr = df.column("mean_reward")?.f64()?.clone();
+    let steps = df.column("steps_so_far")?.i64()?.clone();
+    Ok((0..df.height())
+        .map(|i| EpochRow {
+            seed: seed.get(i).unwrap_or(0) as u64,
+            epoch: epoch.get(i).unwrap_or(0) as usize,
+            mean_reward: mr.get(i).unwrap_or(f64::NAN),
+            steps_so_far: steps.get(i).unwrap_or(0) as usize,
+            train_s: None,
+            val_loss: None,
+            plan_p50_s: None,
+            plan_p95_s: None,
+        })
+        .collect())
+}
+
+fn learning_curve(run: &Path) -> Result<Vec<(i64, f64, f64)>> {
+    let path = run.join("epochs.parquet");
+    let df = LazyFrame::scan_parquet(PlRefPath::try_from_path(&path)?, ScanArgsParquet::default())?
+        .group_by([col("epoch")])
+        .agg([col("mean_reward").mean().alias("mr")])
+        .sort(["epoch"], SortMultipleOptions::default())
+        .collect()?;
+    let epoch = df.column("epoch")?.i64()?.clone();
+    let mr_col = df.column("mr")?.f64()?.clone();
+    let mr: Vec<f64> = (0..df.height())
+        .map(|i| mr_col.get(i).unwrap_or(f64::NAN))
+        .collect();
+    Ok((0..df.height())
+        .map(|i| {
+            let lo = i.saturating_sub(2);
+            let hi = (i + 2).min(mr.len() - 1);
+            let w = &mr[lo..=hi];
+            (
+                epoch.get(i).unwrap_or(0),
+                mr[i],
+                w.iter().sum::<f64>() / w.len() as f64,
+            )
+        })
+        .collect())
+}
+
+pub fn summarize(runs: &[PathBuf], reference: Option<(f64, f64)>) -> Result<Vec<RunSummary>> {
+    if runs.is_empty() {
+        bail!("no run folder given");
+    }
+    runs.iter()
+        .map(|run| {
+            let config = read_config(run)?;
+            let rows = run_rows(run)?;
+            Ok(RunSummary {
+                seeds: summarize_rows(&rows, config.steps, reference)
+                    .with_context(|| run.display().to_string())?,
+                curve: learning_curve(run)?,
+                system: config.system,
+                model: config.model,
+                planner: config.planner,
+            })
+        })
+        .collect()
+}
+
+pub fn render(runs: &[RunSummary]) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "# MBRL loop (mean ± 90 % CI over seeds)\n");
+    let _ = writeln!(
+        s,
+        "| system | model | planner | seeds | epochs | RMAR/1e-3 | MRCP(70) | reached |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
+    for r in runs {
+        let rm: Vec<f64> = r.seeds.iter().map(|x| x.rmar).collect();
+        let (m, sd) = crate::planning::recipes::sample_mean_std(&rm);
+        let reached: Vec<f64> = r
+            .seeds
+            .iter()
+            .filter_map(|x| x.mrcp.map(|v| v as f64))
+            .collect();
+        let mrcp = if reached.is_empty() {
+            "never".to_string()
+        } else {
+            let (mm, msd) = crate::planning::recipes::sample_mean_std(&reached);
+            format!("{mm:.0} ± {:.0}", ci90(msd, reached.len()))
+        };
+        let epochs = r.seeds.iter().map(|x| x.epochs).min().unwrap_or(0);
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {epochs} | {:.0} ± {:.0} | {mrcp} | {}/{} |",
+            r.system,
+            r.model,
+            r.planner,
+            r.seeds.len(),
+            m * 1e3,
+            ci90(sd, rm.len()) * 1e3,
+            reached.len(),
+            r.seeds.len()
+        );
+    }
+    let _ = writeln!(s, "\nRMAR = (MAR − MAR_ran) / (MAR_opt − MAR_ran), MAR over epochs ≥ N/2; MRCP(70) in system steps, over the seeds that reached it.");
+    s
+}
+
+/// Writes the learning curves (run, epoch, mean MR over seeds, its 5-epoch running mean).
+pub fn write_curves(runs: &[RunSummary], path: &Path) -> Result<()> {
+    let mut labels = vec![];
+    let mut epochs = vec![];
+    let mut mr = vec![];
+    let mut smooth = vec![];
+    for r in runs {
+        for &(e, m, sm) in &r.curve {
+            labels.push(format!("{}/{}/{}", r.system, r.model, r.planner));
+            epochs.push(e);
+            mr.push(m);
+            smooth.push(sm);
+        }
+    }
+    let mut df = df!(
+        "run" => labels,
+        "epoch" => epochs,
+        "mean_reward" => mr,
+        "mean_reward_smoothed" => smooth,
+    )?;
+    let file = std::fs::File::create(path)
+        .with_context(|| format!("{}: cannot create", path.display()))?;
+    ParquetWriter::new(file).finish(&mut df)?;
+    Ok(())
+}

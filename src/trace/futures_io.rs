@@ -1,0 +1,276 @@
+//! Model-simulated futures in MCAP: one `/<system>/future` message per future, holding its
+//! sampled observations over the horizon and the recorded actions it followed, tagged with
+//! the model, fold, split and start position it was scored from.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use mcap::records::{MessageHeader, Record};
+use serde_json::{json, Map, Value};
+use sha2::{Digest, Sha256};
+
+use super::mcap_io::{self, RUN_METADATA};
+use super::{RunMeta, STEP_NS};
+use crate::system::System;
+
+pub fn future_schema(system: &str) -> Result<(String, &'static str)> {
+    let text = match system {
+        "acrobot" => include_str!("../../schemas/acrobot.future.schema.json"),
+        "acrobot_sincos" => include_str!("../../schemas/acrobot_sincos.future.schema.json"),
+        other => bail!("no future schema for system '{other}'"),
+    };
+    Ok((format!("mbrl.{system}.Future"), text))
+}
+
+pub fn future_topic(system: &str) -> String {
+    format!("/{system}/future")
+}
+
+/// One simulated future.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoggedFuture {
+    /// The model's name as on the command line (`darmdn:10`).
+    pub model: String,
+    pub fold: u32,
+    /// `train`, `valid` or `test`.
+    pub split: String,
+    pub start_episode: u32,
+    pub start_step: u32,
+    pub index: u32,
+    /// horizon + 1 observations; [0] is the recorded start.
+    pub observations: Vec<Vec<f64>>,
+    pub actions: Vec<u8>,
+}
+
+pub struct FuturesWriter {
+    writer: mcap::Writer<BufWriter<File>>,
+    path: PathBuf,
+    system: &'static dyn System,
+    channel: u16,
+    sequence: u32,
+    hasher: Sha256,
+}
+
+impl FuturesWriter {
+    /// Writes to `path` directly (the file is a log of the evaluation as it runs).
+    pub fn create(path: &Path, system: &'static dyn System, meta: &RunMeta) -> Result<Self> {
+        let (name, text) = future_schema(system.name())?;
+        let (writer, channels) =
+            mcap_io::open_writer(path, meta, &[(&name, text, &future_topic(system.name()))])?;
+        Ok(FuturesWriter {
+            writer,
+            path: path.to_path_buf(),
+            system,
+            channel: channels[0],
+            sequence: 0,
+            hasher: Sha256::new(),
+        })
+    }
+
+    pub fn write(&mut self, f: &LoggedFuture) -> Result<()> {
+        let names = self.system.observation_names();
+        let observations: Map<String, Value> = names
+            .iter()
+            .enumerate()
+            .map(|(j, n)| {
+                (
+                    n.to_string(),
+                    json!(f.observations.iter().map(|o| o[j]).collect::<Vec<_>>()),
+                )
+            })
+            .collect();
+        let time_ns = u64::from(f.start_step) * STEP_NS;
+        let message = json!({
+            "source": format!("model:{}", f.model),
+            "model": f.model,
+            "fold": f.fold,
+            "split": f.split,
+            "start_episode": f.start_episode,
+            "start_step": f.start_step,
+            "future_index": f.index,
+            "horizon": f.actions.len(),
+            "time_ns": time_ns,
+            "observations": observations,
+            "actions": f.actions,
+        });
+        let data = serde_json::to_vec(&message)?;
+        self.hasher.update(&data);
+        self.writer
+            .write_to_known_channel(
+                &MessageHeader {
+                    channel_id: self.channel,
+                    sequence: self.sequence,
+                    log_time: time_ns,
+                    publish_time: time_ns,
+                },
+                &data,
+            )
+            .with_context(|| self.path.display().to_string())?;
+        self.sequence = self.sequence.wrapping_add(1);
+        Ok(())
+    }
+
+    /// Flushes what is written so far (a killed evaluation leaves a readable prefix).
+    pub fn flush(&mut self) -> Result<()> {
+        self.writer
+            .flush()
+            .with_context(|| self.path.display().to_string())
+    }
+
+    pub fn finish(self) -> Result<()> {
+        let hash: String = self
+            .hasher
+            .finalize()
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
+        mcap_io::finish_writer(self.writer, &self.path, &hash)
+    }
+}
+
+fn get<'a>(v: &'a Value, k: &str) -> Result<&'a Value> {
+    v.get(k)
+        .with_context(|| format!("future message lacks '{k}'"))
+}
+fn get_u32(v: &Value, k: &str) -> Result<u32> {
+    get(v, k)?
+        .as_u64()
+        .map(|x| x as u32)
+        .with_context(|| format!("'{k}' is not a non-negative integer"))
+}
+fn get_str(v: &Value, k: &str) -> Result<String> {
+    Ok(get(v, k)?
+        .as_str()
+        .with_context(|| format!("'{k}' is not a string"))?
+        .to_string())
+}
+
+fn parse_future(system: &dyn System, v: &Value) -> Result<LoggedFuture> {
+    let obs = get(v, "observations")?;
+    let columns: Vec<Vec<f64>> = system
+        .observation_names()
+        .iter()
+        .map(|n| {
+            obs.get(*n)
+                .and_then(Value::as_array)
+                .with_context(|| format!("observations lack '{n}'"))?
+                .iter()
+                .map(|x| {
+                    x.as_f64()
+                        .with_context(|| format!("'{n}' holds a non-number"))
+                })
+                .collect::<Result<Vec<f64>>>()
+        })
+        .collect::<Result<_>>()?;
+    let rows = columns[0].len();
+    if columns.iter().any(|c| c.len() != rows) {
+        bail!("observation arrays differ in length");
+    }
+    let actions: Vec<u8> = get(v, "actions")?
+        .as_array()
+        .context("'actions' is not an array")?
+        .iter()
+        .map(|a| {
+            a.as_u64()
+                .map(|a| a as u8)
+                .context("action is not an integer")
+        })
+        .collect::<Result<_>>()?;
+    if actions.len() + 1 != rows {
+        bail!("{} actions for {rows} observations", actions.len());
+    }
+    Ok(LoggedFuture {
+        model: get_str(v, "model")?,
+        fold: get_u32(v, "fold")?,
+        split: get_str(v, "split")?,
+        start_episode: get_u32(v, "start_episode")?,
+        start_step: get_u32(v, "start_step")?,
+        index: get_u32(v, "future_index")?,
+        observations: (0..rows)
+            .map(|r| columns.iter().map(|c| c[r]).collect())
+            .collect(),
+        actions,
+    })
+}
+
+/// Reads every future of a futures file; returns the run metadata too.
+pub fn read(path: &Path) -> Result<(RunMeta, Vec<LoggedFuture>)> {
+    read_inner(path).with_context(|| path.display().to_string())
+}
+
+fn read_inner(path: &Path) -> Result<(RunMeta, Vec<LoggedFuture>)> {
+    let buf = std::fs::read(path).context("cannot read file")?;
+    if buf.len() < mcap::MAGIC.len() || &buf[..mcap::MAGIC.len()] != mcap::MAGIC {
+        bail!("not an MCAP file (bad magic bytes)");
+    }
+    let stream = mcap::read::ChunkFlattener::new_with_options(
+        &buf,
+        mcap::read::Options::IgnoreEndMagic.into(),
+    )?;
+    let mut meta = None;
+    let mut schemas = BTreeMap::new();
+    let mut channel = None;
+    let mut futures = vec![];
+    let mut finished = false;
+    for record in stream {
+        match record.context("corrupt or truncated MCAP")? {
+            Record::Metadata(m) if m.name == RUN_METADATA => {
+                meta = Some(RunMeta::from_map(&m.metadata)?)
+            }
+            Record::Schema { header, .. } => {
+                schemas.insert(header.id, header.name);
+            }
+            Record::Channel(c) => {
+                let m: &RunMeta = match &meta {
+                    Some(m) => m,
+                    None => {
+                        // Channels may precede the metadata; remember them by topic suffix.
+                        if c.topic.ends_with("/future") {
+                            channel = Some((c.id, c.schema_id));
+                        }
+                        continue;
+                    }
+                };
+                if c.topic == future_topic(&m.system) {
+                    channel = Some((c.id, c.schema_id));
+                }
+            }
+            Record::Message { header, data } => {
+                let m = meta
+                    .as_ref()
+                    .context("not an mbrl futures file: no 'mbrl.run' metadata")?;
+                let system = crate::system::by_name(&m.system)?;
+                let (id, schema) =
+                    channel.context("not an mbrl futures file: no future channel")?;
+                let (expected, _) = future_schema(&m.system)?;
+                if schemas.get(&schema) != Some(&expected) {
+                    bail!(
+                        "future channel uses schema {:?}, expected '{expected}'",
+                        schemas.get(&schema)
+                    );
+                }
+                if header.channel_id == id {
+                    let v: Value =
+                        serde_json::from_slice(&data).context("future message is not JSON")?;
+                    futures.push(parse_future(system, &v)?);
+                }
+            }
+            Record::Footer(_) => finished = true,
+            _ => {}
+        }
+    }
+    if !finished {
+        bail!("truncated MCAP: the writer did not finish (no footer)");
+    }
+    let meta = meta.context("not an mbrl futures file: no 'mbrl.run' metadata")?;
+    if channel.is_none() {
+        bail!(
+            "not an mbrl futures file: no '{}' channel",
+            future_topic(&meta.system)
+        );
+    }
+    Ok((meta, futures))
+}

@@ -1,0 +1,308 @@
+//! Static evaluation end to end: cross-validation, metric table, logged futures, report.
+
+mod common;
+
+use std::path::Path;
+
+use common::{fails_with, ok, python, s, tmp};
+use mbrl::metrics::eval::fold_episodes;
+use mbrl::metrics::{futures, r2};
+use mbrl::trace::{self, futures_io, ReadMode};
+
+fn import(dir: &Path, system: &str, set: &str) -> std::path::PathBuf {
+    let out = dir.join(format!("{system}_{set}"));
+    let csv = common::reference_csv(system, set);
+    ok(&[
+        "import",
+        s(&csv),
+        "--system",
+        system,
+        "--policy",
+        set,
+        "--out",
+        s(&out),
+    ]);
+    out.with_extension("parquet")
+}
+
+#[test]
+fn folds_partition_the_episodes_without_leaks() {
+    let episodes: Vec<u32> = (0..10).collect();
+    for k in [2, 3, 4, 10] {
+        let folds = fold_episodes(&episodes, k).unwrap();
+        assert_eq!(folds.len(), k);
+        let mut all: Vec<u32> = folds.iter().flatten().copied().collect();
+        all.sort_unstable();
+        assert_eq!(all, episodes, "every episode is held out exactly once");
+        let sizes: Vec<usize> = folds.iter().map(Vec::len).collect();
+        assert!(
+            sizes.iter().max().unwrap() - sizes.iter().min().unwrap() <= 1,
+            "{sizes:?}"
+        );
+    }
+    assert!(fold_episodes(&episodes, 11)
+        .unwrap_err()
+        .to_string()
+        .contains("at least 11 episodes"));
+    assert!(fold_episodes(&episodes, 1).is_err());
+    // The fold's training rows never include a held-out episode.
+    let csv = common::reference_csv("acrobot", "random");
+    let t = trace::csv_io::import(&csv, "acrobot", "random").unwrap();
+    let data = mbrl::model::Transitions::from_trace(&t).unwrap();
+    for held in fold_episodes(&data.episodes(), 5).unwrap() {
+        let train = data.select(&data.rows_of_episodes(&held, false));
+        assert!(train.episode.iter().all(|e| !held.contains(e)));
+        assert_eq!(train.len() + 500 * held.len(), data.len());
+    }
+}
+
+#[test]
+fn eval_writes_a_polars_readable_table_and_the_futures_it_scored() {
+    let dir = tmp();
+    let train = import(dir.path(), "acrobot", "linear");
+    let test = import(dir.path(), "acrobot", "random");
+    let out = dir.path().join("report");
+    let msg = ok(&[
+        "eval",
+        "--models",
+        "arlin,darmdn_det:10,dmdn:3",
+        "--train",
+        s(&train),
+        "--test",
+        s(&test),
+        "--out",
+        s(&out),
+        "--folds",
+        "2",
+        "--set",
+        "epochs=3",
+        "--starts",
+        "20",
+        "--futures",
+        "10",
+        "--seed",
+        "4",
+    ]);
+    assert!(msg.contains("metrics.parquet"), "{msg}");
+    let summary: serde_json::Value = serde_json::from_str(&python(
+        "check_metrics.py",
+        &[s(&out.join("metrics.parquet"))],
+    ))
+    .unwrap();
+    let schema = &summary["schema"];
+    for (name, dtype) in [
+        ("system", "String"),
+        ("dataset", "String"),
+        ("model", "String"),
+        ("fold", "Int64"),
+        ("split", "String"),
+        ("dimension", "String"),
+        ("metric", "String"),
+        ("horizon", "Int64"),
+        ("value", "Float64"),
+        ("density", "String"),
+    ] {
+        assert_eq!(schema[name], dtype, "column {name}: {schema}");
+    }
+    assert_eq!(schema.as_object().unwrap().len(), 10);
+    assert_eq!(summary["folds"], serde_json::json!([0, 1]));
+    assert_eq!(
+        summary["splits"],
+        serde_json::json!(["test", "train", "valid"])
+    );
+    assert_eq!(summary["dimensions"].as_array().unwrap().len(), 5);
+    // rows: per model, fold: train (5 dims × 4) + valid and test (5 × 6 each) + 2 times.
+    assert_eq!(summary["rows"], 3 * 2 * (20 + 30 + 30 + 2));
+    let cells = &summary["cells"];
+    assert_eq!(
+        cells["darmdn_det:10/lr"]["nulls"], 2,
+        "deterministic: no density"
+    );
+    assert_eq!(cells["darmdn_det:10/ks_L"]["nulls"], 2);
+    assert_eq!(cells["dmdn:3/lr"]["nulls"], 0);
+    let arlin_r2 = cells["arlin/r2"]["mean"].as_f64().unwrap();
+    assert!(
+        arlin_r2 > 0.5 && arlin_r2 < 0.9,
+        "ARLin one-step R2 {arlin_r2}"
+    );
+    assert!(cells["arlin/lr"]["mean"].as_f64().unwrap() > 1.0);
+
+    // The futures file holds exactly the scored futures, and they reproduce R2(L).
+    let mcap = python(
+        "check_mcap.py",
+        &[s(&out.join("futures.mcap")), &common::schemas_dir()],
+    );
+    let mcap: serde_json::Value = serde_json::from_str(&mcap).unwrap();
+    // per fold and scored split (valid, test): 20 starts × (10 + 1 + 10) futures
+    assert_eq!(mcap["topics"]["/acrobot/future"], 2 * 2 * 20 * 21);
+    let (_, logged) = futures_io::read(&out.join("futures.mcap")).unwrap();
+    let valid = trace::read_trace(&train, ReadMode::Strict).unwrap();
+    let fold0: Vec<_> = logged
+        .iter()
+        .filter(|f| f.model == "dmdn:3" && f.fold == 0 && f.split == "valid")
+        .collect();
+    assert_eq!(fold0.len(), 200);
+    let mut starts: Vec<(u32, u32)> = fold0
+        .iter()
+        .map(|f| (f.start_episode, f.start_step))
+        .collect();
+    starts.dedup();
+    let mut r2_dims = vec![];
+    for j in 0..4 {
+        let mut pred = vec![];
+        let mut truth = vec![];
+        for &(e, st) in &starts {
+            let fs: Vec<_> = fold0
+                .iter()
+                .filter(|f| (f.start_episode, f.start_step) == (e, st))
+                .collect();
+            pred.push(fs.iter().map(|f| f.observations[10][j]).sum::<f64>() / fs.len() as f64);
+            let ep = valid.episodes.iter().find(|x| x.index == e).unwrap();
+            truth.push(ep.observations[st as usize + 10][j]);
+            assert_eq!(
+                fs[0].observations[0], ep.observations[st as usize],
+                "a future starts at the record"
+            );
+            assert_eq!(
+                fs[0].actions,
+                ep.actions[st as usize..st as usize + 10].to_vec()
+            );
+        }
+        r2_dims.push(r2(&pred, &truth));
+    }
+    let from_logs = r2_dims.iter().sum::<f64>() / 4.0;
+    let rows = mbrl_table_value(&out, "dmdn:3", 0, "valid", "r2_L");
+    assert!(
+        (from_logs - rows).abs() < 1e-12,
+        "logged futures give R2(L) {from_logs}, table says {rows}"
+    );
+    let _ = futures::pick_starts;
+
+    // The report aggregates with polars into the paper's table.
+    let report = ok(&["report", "static", s(&out)]);
+    assert!(report.contains("| model | LR | OR/1e-4 | R2/1e-4 | KS/1e-3 | R2(10)/1e-4 | KS(10)/1e-3 | trt/min | tst/s |"), "{report}");
+    for m in ["arlin", "darmdn_det:10", "dmdn:3"] {
+        assert!(report.contains(&format!("| {m} |")), "{report}");
+    }
+    let det_row = report
+        .lines()
+        .find(|l| l.starts_with("| darmdn_det:10 |"))
+        .unwrap();
+    assert!(det_row.contains("—"), "{det_row}");
+    assert!(report.contains("## dmdn:3 per dimension (densities: exact)"));
+    assert!(out.join("table.md").exists());
+    let test_report = ok(&[
+        "report",
+        "static",
+        s(&out),
+        "--split",
+        "test",
+        "--out",
+        s(&dir.path().join("t.md")),
+    ]);
+    assert!(test_report.contains("test split"));
+}
+
+/// The mean over the fold's table rows, read back with the library's own Parquet stack.
+fn mbrl_table_value(out: &Path, model: &str, fold: i64, split: &str, metric: &str) -> f64 {
+    use arrow::array::{Array, Float64Array, Int64Array, StringArray};
+    let file = std::fs::File::open(out.join("metrics.parquet")).unwrap();
+    let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
+        .unwrap()
+        .build()
+        .unwrap();
+    for batch in reader {
+        let b = batch.unwrap();
+        let str_col = |n: &str| {
+            b.column_by_name(n)
+                .unwrap()
+                .as_any()
+                .downcast_ref::<StringArray>()
+                .unwrap()
+                .clone()
+        };
+        let (m, sp, d, k) = (
+            str_col("model"),
+            str_col("split"),
+            str_col("dimension"),
+            str_col("metric"),
+        );
+        let f = b
+            .column_by_name("fold")
+            .unwrap()
+            .as_any()
+            .downcast_ref::<Int64Array>()
+            .unwrap()
+            .clone();
+        let v = b
+            .column_by_name("value")
+            .unwrap()
+            .as_any()
+            .downcast_ref::<Float64Array>()
+            .unwrap()
+            .clone();
+        for i in 0..b.num_rows() {
+            if m.value(i) == model
+                && f.value(i) == fold
+                && sp.value(i) == split
+                && d.value(i) == "all"
+                && k.value(i) == metric
+            {
+                assert!(!v.is_null(i));
+                return v.value(i);
+            }
+        }
+    }
+    panic!("no row for {model} fold {fold} {split} {metric}");
+}
+
+#[test]
+fn eval_rejects_bad_requests_before_training() {
+    let dir = tmp();
+    let train = import(dir.path(), "acrobot", "random");
+    let out = dir.path().join("r");
+    let base = ["eval", "--train", s(&train), "--out", s(&out)];
+    fn with<'a>(base: &[&'a str], extra: &[&'a str]) -> Vec<&'a str> {
+        base.iter().chain(extra).copied().collect()
+    }
+    fails_with(
+        &with(&base, &["--models", "darmdn:10,gpt"]),
+        "unknown model 'gpt'",
+    );
+    fails_with(
+        &with(&base, &["--models", "arlin", "--folds", "11"]),
+        "at least 11 episodes",
+    );
+    let sincos = import(dir.path(), "acrobot_sincos", "random");
+    fails_with(
+        &with(&base, &["--models", "arlin", "--test", s(&sincos)]),
+        "expected 'acrobot'",
+    );
+    // A test trace without any episode.
+    let empty = dir.path().join("empty");
+    let meta = trace::RunMeta::new("acrobot", "random", Some(1), 10);
+    trace::write_trace(
+        &trace::Trace {
+            meta,
+            episodes: vec![],
+        },
+        &empty,
+    )
+    .unwrap();
+    fails_with(
+        &with(
+            &base,
+            &[
+                "--models",
+                "arlin",
+                "--test",
+                s(&empty.with_extension("parquet")),
+            ],
+        ),
+        "empty test trace",
+    );
+    fails_with(
+        &["report", "static", s(&dir.path().join("nothing"))],
+        "no such metric table",
+    );
+}

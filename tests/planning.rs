@@ -1,0 +1,292 @@
+//! Planners, the optimum on the true dynamics, the static data-set recipe and the MBRL loop.
+
+mod common;
+
+use std::path::Path;
+
+use common::{fails_with, ok, python, s, tmp};
+use mbrl::planning::{Planner, PlannerSpec, TrueDynamics};
+use mbrl::rollout::run_episode;
+use mbrl::system;
+use mbrl::trace::{self, ReadMode};
+
+#[test]
+fn planners_on_the_true_dynamics_beat_random_by_far() {
+    let sys = system::by_name("acrobot").unwrap();
+    for planner in ["rs:100", "cem:500"] {
+        let o = mbrl::planning::recipes::optimum(sys, planner, 2, 100, 3, None).unwrap();
+        assert!(
+            o.mean_reward > 1.0,
+            "{planner}: mean reward {}",
+            o.mean_reward
+        );
+    }
+    let random = mbrl::planning::recipes::optimum(sys, "rs:1", 2, 100, 3, None).unwrap();
+    assert!(
+        random.mean_reward < 0.6,
+        "one random sequence is a random policy: {}",
+        random.mean_reward
+    );
+    let out = ok(&[
+        "optimum",
+        "--system",
+        "acrobot_sincos",
+        "--planner",
+        "rs:50",
+        "--episodes",
+        "2",
+        "--steps",
+        "60",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert!(v["mean_reward"].as_f64().unwrap() > 0.25, "{v}");
+    assert!(v["ci90"].as_f64().unwrap() >= 0.0);
+}
+
+#[test]
+fn planning_with_a_model_that_is_the_true_dynamics_equals_planning_on_them() {
+    let sys = system::by_name("acrobot").unwrap();
+    let truth = TrueDynamics::new(sys);
+    let mut on_model = Planner::new(PlannerSpec::parse("rs:40").unwrap(), &truth, sys);
+    let mut on_truth = Planner::new(PlannerSpec::parse("true-rs:40").unwrap(), &truth, sys);
+    let a = run_episode(sys, &mut on_model, 9, 0, 0, 80).unwrap();
+    let b = run_episode(sys, &mut on_truth, 9, 0, 0, 80).unwrap();
+    assert_eq!(a.actions, b.actions);
+    assert_eq!(a.observations, b.observations);
+    // Through the CLI: the same seed gives the same trace content.
+    let dir = tmp();
+    for name in ["a", "b"] {
+        ok(&[
+            "record",
+            "--system",
+            "acrobot",
+            "--policy",
+            "true-rs:30",
+            "--episodes",
+            "2",
+            "--steps",
+            "40",
+            "--seed",
+            "2",
+            "--out",
+            s(&dir.path().join(name)),
+        ]);
+    }
+    let ta = trace::read_trace(&dir.path().join("a.parquet"), ReadMode::Strict).unwrap();
+    let tb = trace::read_trace(&dir.path().join("b.mcap"), ReadMode::Strict).unwrap();
+    assert_eq!(ta.content_hash(), tb.content_hash());
+    assert_eq!(ta.episodes[0].policy, "true-rs:30");
+}
+
+#[test]
+fn linear_dataset_recipe_records_rs_with_arlin() {
+    let dir = tmp();
+    let out = dir.path().join("lin");
+    ok(&[
+        "dataset",
+        "linear",
+        "--system",
+        "acrobot",
+        "--seed",
+        "1",
+        "--out",
+        s(&out),
+        "--random-steps",
+        "100",
+        "--train-episodes",
+        "2",
+        "--test-episodes",
+        "1",
+        "--steps",
+        "60",
+        "--planner",
+        "rs:20",
+    ]);
+    let train = trace::read_trace(&dir.path().join("lin_train.parquet"), ReadMode::Strict).unwrap();
+    let test = trace::read_trace(&dir.path().join("lin_test.mcap"), ReadMode::Strict).unwrap();
+    assert_eq!((train.episodes.len(), test.episodes.len()), (2, 1));
+    assert_eq!(train.episodes[0].policy, "rs:20");
+    assert!(dir.path().join("lin_arlin.json").exists());
+    let replay = ok(&["replay", s(&dir.path().join("lin_train.parquet"))]);
+    assert!(replay.contains("ok"), "{replay}");
+    // The planner with a learned model is a recording policy too.
+    ok(&[
+        "record",
+        "--system",
+        "acrobot",
+        "--policy",
+        "cem:25",
+        "--model",
+        s(&dir.path().join("lin_arlin")),
+        "--episodes",
+        "1",
+        "--steps",
+        "20",
+        "--out",
+        s(&dir.path().join("cem")),
+    ]);
+    fails_with(
+        &[
+            "record",
+            "--system",
+            "acrobot",
+            "--policy",
+            "rs:20",
+            "--out",
+            s(&dir.path().join("x")),
+        ],
+        "--model",
+    );
+    fails_with(
+        &[
+            "record",
+            "--system",
+            "acrobot_sincos",
+            "--policy",
+            "rs:20",
+            "--model",
+            s(&dir.path().join("lin_arlin")),
+            "--out",
+            s(&dir.path().join("x")),
+        ],
+        "a model of acrobot",
+    );
+    fails_with(
+        &[
+            "record",
+            "--system",
+            "acrobot",
+            "--policy",
+            "mpc:3",
+            "--out",
+            s(&dir.path().join("x")),
+        ],
+        "unknown policy 'mpc:3'",
+    );
+}
+
+fn loop_args<'a>(out: &'a str, epochs: &'a str, seeds: &'a str) -> Vec<&'a str> {
+    vec![
+        "loop",
+        "--system",
+        "acrobot",
+        "--model",
+        "darmdn:10",
+        "--set",
+        "epochs=2",
+        "--set",
+        "width=20",
+        "--planner",
+        "rs:20",
+        "--epochs",
+        epochs,
+        "--steps",
+        "30",
+        "--seeds",
+        seeds,
+        "--out",
+        out,
+    ]
+}
+
+#[test]
+fn a_short_loop_runs_end_to_end_and_its_files_are_readable_by_python() {
+    let dir = tmp();
+    let run = dir.path().join("run");
+    let msg = ok(&loop_args(s(&run), "3", "0..2"));
+    assert!(
+        msg.contains("seed 0: MAR") && msg.contains("seed 1: MAR"),
+        "{msg}"
+    );
+    let epochs = run.join("epochs.parquet");
+    let summary = python(
+        "check_loop.py",
+        &[
+            s(&epochs),
+            s(&run.join("seed_1/trace.mcap")),
+            &common::schemas_dir(),
+        ],
+    );
+    let v: serde_json::Value = serde_json::from_str(&summary).unwrap();
+    assert_eq!(v["rows"], 6);
+    assert_eq!(v["epochs_per_seed"], serde_json::json!([3, 3]));
+    assert_eq!(v["trace_episodes"], 3);
+    assert!(v["epoch1_train_s_null"].as_bool().unwrap());
+    assert!(run.join("seed_0/models/epoch_003.safetensors").exists());
+    let t = trace::read_trace(&run.join("seed_0/trace.parquet"), ReadMode::Strict).unwrap();
+    assert_eq!(t.episodes[0].policy, "random");
+    assert_eq!(t.episodes[2].policy, "rs:20");
+    let report = ok(&[
+        "report",
+        "loop",
+        s(&run),
+        "--out",
+        s(&dir.path().join("loop.md")),
+    ]);
+    assert!(
+        report.contains("| acrobot | darmdn:10 | rs:20 | 2 | 3 |"),
+        "{report}"
+    );
+    assert!(dir.path().join("loop.curves.parquet").exists());
+}
+
+fn episodes_in(trace_mcap: &Path) -> usize {
+    trace::read_trace(trace_mcap, ReadMode::Strict)
+        .map(|t| t.episodes.len())
+        .unwrap_or(0)
+}
+
+#[test]
+fn a_killed_loop_resumes_without_losing_or_duplicating_an_episode() {
+    let dir = tmp();
+    let whole = dir.path().join("whole");
+    ok(&loop_args(s(&whole), "5", "4"));
+    let killed = dir.path().join("killed");
+    let mut child = common::mbrl()
+        .args(loop_args(s(&killed), "5", "4"))
+        .spawn()
+        .unwrap();
+    let trace_mcap = killed.join("seed_4/trace.mcap");
+    let started = std::time::Instant::now();
+    while episodes_in(&trace_mcap) < 2 {
+        assert!(
+            started.elapsed().as_secs() < 120,
+            "the loop made no progress"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    child.kill().unwrap(); // SIGKILL, possibly in the middle of a write
+    child.wait().unwrap();
+    let before = episodes_in(&trace_mcap);
+    assert!(before < 5, "killed too late to test resuming");
+    ok(&["loop", "--resume", s(&killed)]);
+    let a = trace::read_trace(&whole.join("seed_4/trace.parquet"), ReadMode::Strict).unwrap();
+    let b = trace::read_trace(&killed.join("seed_4/trace.parquet"), ReadMode::Strict).unwrap();
+    assert_eq!(b.episodes.len(), 5);
+    assert_eq!(
+        a.episodes, b.episodes,
+        "a resumed run continues exactly like an uninterrupted one"
+    );
+    let rows = mbrl::mbrl_loop::read_epoch_rows(&killed.join("epochs.parquet")).unwrap();
+    let epochs: Vec<usize> = rows.iter().map(|r| r.epoch).collect();
+    assert_eq!(epochs, vec![1, 2, 3, 4, 5]);
+}
+
+#[test]
+fn bad_loop_requests_are_clear_errors() {
+    let dir = tmp();
+    let run = dir.path().join("r");
+    let r = s(&run);
+    let mut args = loop_args(r, "3", "0");
+    args[10] = "warp:3";
+    fails_with(&args, "unknown planner 'warp:3'");
+    fails_with(&loop_args(r, "1", "0"), "--epochs must be at least 2");
+    ok(&loop_args(r, "2", "0"));
+    let mut other = loop_args(r, "2", "0");
+    other[2] = "acrobot_sincos";
+    fails_with(&other, "already holds a run");
+    fails_with(
+        &["loop", "--resume", s(&dir.path().join("nothing"))],
+        "not a loop run folder",
+    );
+}
