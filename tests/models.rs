@@ -149,7 +149,7 @@ fn samples_follow_the_predictive_distribution() {
     let n = 4000;
     for name in ["arlin", "darnn", "dmdn:5", "darmdn:10", "pets"] {
         let m = model::fit(&spec(name, 5), &train, 5).unwrap();
-        tch::manual_seed(11);
+        m.reseed(11);
         for row in [3usize, 400] {
             let one = test.select(&vec![row; n]);
             let draws = m.sample(&one.observations, &one.actions).unwrap();
@@ -181,9 +181,9 @@ fn save_then_load_gives_identical_predictions_and_bad_files_are_clear_errors() {
         if let Some(p) = m.predictive(&few).unwrap() {
             assert_eq!(back.predictive(&few).unwrap().unwrap(), p, "{name}");
         }
-        tch::manual_seed(5);
+        m.reseed(5);
         let s1 = m.sample(&few.observations, &few.actions).unwrap();
-        tch::manual_seed(5);
+        back.reseed(5);
         let s2 = back.sample(&few.observations, &few.actions).unwrap();
         assert_eq!(s1, s2, "{name}: same seed, same samples");
         // The Python safetensors reader sees the same file.

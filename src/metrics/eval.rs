@@ -211,7 +211,7 @@ impl Scorer<'_> {
         } else {
             self.req.futures_per_start
         };
-        tch::manual_seed(derive_seed(self.req.seed, 1000 + fold as u64) as i64);
+        m.reseed(derive_seed(self.req.seed, 1000 + fold as u64));
         let sims = futures::simulate(m, episodes, &starts, per_start, horizon)?;
         let h = futures::score(episodes, &starts, &sims, horizon);
         for f in futures::to_logged(&name, fold as u32, split, episodes, &starts, &sims, horizon) {

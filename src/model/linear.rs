@@ -18,6 +18,7 @@ pub struct ArLin {
     pub sigma: Vec<f64>,
     pub source_hash: String,
     pub train_seconds: f64,
+    pub rng: std::cell::RefCell<rand_chacha::ChaCha8Rng>,
 }
 
 /// Least-squares solution of `a x ≈ b` (a: m × n row-major, m ≥ n) by Householder QR.
@@ -114,6 +115,7 @@ impl ArLin {
             sigma,
             source_hash: data.source_hash.clone(),
             train_seconds: started.elapsed().as_secs_f64(),
+            rng: std::cell::RefCell::new(rand::SeedableRng::seed_from_u64(0)),
         })
     }
 
@@ -207,15 +209,13 @@ impl SystemModel for ArLin {
         if self.spec.config.deterministic {
             return self.predict_mean(observations, actions);
         }
-        // Draw from torch's generator so that all models share one seeding mechanism.
-        let n = actions.len() * self.observation_dim;
-        let z: Vec<f64> = Vec::try_from(tch::Tensor::randn(
-            [n as i64],
-            (tch::Kind::Double, tch::Device::Cpu),
-        ))?;
-        let mut it = z.into_iter();
-        let mut next = move || it.next().unwrap_or(0.0);
+        let mut rng = self.rng.borrow_mut();
+        let mut next = || f64::from(super::neural::normal(&mut rng));
         Ok(self.step(observations, actions, Some(&mut next)))
+    }
+
+    fn reseed(&self, seed: u64) {
+        *self.rng.borrow_mut() = rand::SeedableRng::seed_from_u64(seed);
     }
 
     fn save(&self, path: &Path) -> Result<()> {

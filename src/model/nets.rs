@@ -41,6 +41,18 @@ pub enum Heads {
     },
 }
 
+/// How a forward pass treats batch norm and dropout.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pass {
+    /// Batch statistics (and running-statistics updates), dropout on.
+    Train,
+    /// Running statistics, no dropout.
+    Eval,
+    /// As Eval, with parameters from [`Net::fold_batch_norm`]: the normalisation is
+    /// already inside the linear layers, which saves four tensor operations per layer.
+    Folded,
+}
+
 const BN_EPS: f64 = 1e-5;
 const BN_MOMENTUM: f64 = 0.1;
 /// The mixture density is clamped below at float32 epsilon before the log.
@@ -220,7 +232,31 @@ impl Net {
     }
 
     /// Forward pass of the units whose parameters are `params` ([U, P]) on x [U, B, in].
-    pub fn forward(&self, params: &[Tensor], buffers: &[Tensor], x: &Tensor, train: bool) -> Heads {
+    /// Copies of `params` with every eval-mode batch norm folded into the linear layer
+    /// before it (W·s, (b − μ)·s + β, s = γ/√(σ² + ε)); use with [`Pass::Folded`].
+    pub fn fold_batch_norm(&self, params: &[Tensor], buffers: &[Tensor]) -> Vec<Tensor> {
+        let mut out: Vec<Tensor> = params.iter().map(Tensor::copy).collect();
+        if self.kind != NetKind::DimMixture {
+            return out;
+        }
+        for blk in 0..self.blocks() {
+            for half in 0..2 {
+                let name = |what: &str| format!("block{blk}_{what}{half}");
+                let (wi, bi) = (self.params.index(&name("w")), self.params.index(&name("b")));
+                let gamma = &params[self.params.index(&name("gamma"))];
+                let beta = &params[self.params.index(&name("beta"))];
+                let mean = buffers[self.buffers.index(&name("mean"))].unsqueeze(1);
+                let var = buffers[self.buffers.index(&name("var"))].unsqueeze(1);
+                let scale = gamma * (var + BN_EPS).rsqrt();
+                out[wi] = &params[wi] * &scale;
+                out[bi] = (&params[bi] - mean) * &scale + beta;
+            }
+        }
+        out
+    }
+
+    pub fn forward(&self, params: &[Tensor], buffers: &[Tensor], x: &Tensor, pass: Pass) -> Heads {
+        let train = pass == Pass::Train;
         let mut h = self.linear(params, x, "w0", "b0").tanh();
         match self.kind {
             NetKind::Regression | NetKind::JointMixture => {
@@ -251,9 +287,10 @@ impl Net {
                             &format!("block{blk}_w{half}"),
                             &format!("block{blk}_b{half}"),
                         );
-                        r = self
-                            .batch_norm(params, buffers, &r, blk, half, train)
-                            .tanh();
+                        if pass != Pass::Folded {
+                            r = self.batch_norm(params, buffers, &r, blk, half, train);
+                        }
+                        r = r.tanh();
                         if half == 0 && self.dropout > 0.0 && train {
                             let mask = self.dropout_mask(&r.size());
                             r = r * mask;
@@ -417,7 +454,12 @@ impl Arch for Net {
         } else {
             (x.shallow_clone(), y.shallow_clone())
         };
-        let heads = self.forward(params, buffers, &inputs, train);
+        let heads = self.forward(
+            params,
+            buffers,
+            &inputs,
+            if train { Pass::Train } else { Pass::Eval },
+        );
         let rows = self.row_losses(&heads, &targets);
         match weight {
             None => rows.mean_dim(1i64, false, Kind::Float),

@@ -12,7 +12,7 @@ use tch::{Kind, Tensor};
 
 use super::data::{self, Standardizer, Transitions};
 use super::engine::{self, EpochProgress, EpochRecord, GroupData};
-use super::nets::{Heads, Net, NetKind};
+use super::nets::{Heads, Net, NetKind, Pass};
 use super::{Family, MixtureColumn, ModelSpec, SystemModel};
 
 /// What training left behind, kept in the model's sidecar.
@@ -44,12 +44,15 @@ pub struct NeuralModel {
     /// Per-entry views of `params`/`buffers`, for all units and for each unit alone, made
     /// once: planning calls the nets thousands of times.
     views: Views,
+    /// Sampling randomness (`SystemModel::reseed`).
+    rng: std::cell::RefCell<ChaCha8Rng>,
 }
 
 struct Views {
     params: Vec<Tensor>,
     buffers: Vec<Tensor>,
-    unit_params: Vec<Vec<Tensor>>,
+    /// Per unit, with eval-mode batch norm folded into the linear layers before it.
+    folded_unit_params: Vec<Vec<Tensor>>,
     unit_buffers: Vec<Vec<Tensor>>,
 }
 
@@ -60,8 +63,9 @@ impl Views {
         let b = net.buffers().views(buffers);
         let units = params.size()[0];
         let narrow = |v: &[Tensor], u: i64| v.iter().map(|t| t.narrow(0, u, 1)).collect::<Vec<_>>();
+        let folded = tch::no_grad(|| net.fold_batch_norm(&p, &b));
         Views {
-            unit_params: (0..units).map(|u| narrow(&p, u)).collect(),
+            folded_unit_params: (0..units).map(|u| narrow(&folded, u)).collect(),
             unit_buffers: (0..units).map(|u| narrow(&b, u)).collect(),
             params: p,
             buffers: b,
@@ -71,6 +75,43 @@ impl Views {
 
 fn to_tensor(rows: &[f32], width: usize) -> Tensor {
     Tensor::from_slice(rows).view([1, (rows.len() / width) as i64, width as i64])
+}
+
+fn f32s(t: &Tensor) -> Result<Vec<f32>> {
+    Ok(Vec::<f32>::try_from(t.contiguous().view([-1]))?)
+}
+
+fn softmax_rows(values: &mut [f32], width: usize) {
+    for row in values.chunks_mut(width) {
+        let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let mut sum = 0.0;
+        for v in row.iter_mut() {
+            *v = (*v - max).exp();
+            sum += *v;
+        }
+        for v in row.iter_mut() {
+            *v /= sum;
+        }
+    }
+}
+
+/// Index of the component that the uniform `u` falls in (weights summing to ~1).
+fn categorical(weights: &[f32], u: f32) -> usize {
+    let mut acc = 0.0;
+    for (k, w) in weights.iter().enumerate() {
+        acc += w;
+        if u < acc {
+            return k;
+        }
+    }
+    weights.len() - 1
+}
+
+/// A standard normal draw (Box–Muller).
+pub fn normal(rng: &mut ChaCha8Rng) -> f32 {
+    let u1: f64 = rng.random::<f64>().max(f64::MIN_POSITIVE);
+    let u2: f64 = rng.random();
+    ((-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()) as f32
 }
 
 fn to_f64(t: &Tensor) -> Result<Vec<f64>> {
@@ -257,6 +298,7 @@ impl NeuralModel {
             residual_sigma,
             info,
             views,
+            rng: std::cell::RefCell::new(ChaCha8Rng::seed_from_u64(0)),
         })
     }
 
@@ -281,12 +323,11 @@ impl NeuralModel {
         Ok(to_tensor(&x, fdim))
     }
 
-    fn destandardize(&self, y: &Tensor) -> Result<Vec<f64>> {
+    fn destandardize(&self, v: &[f32]) -> Result<Vec<f64>> {
         let d = self.observation_dim;
-        let v = to_f64(y)?;
         Ok(v.iter()
             .enumerate()
-            .map(|(i, z)| z * self.targets.std[i % d] + self.targets.mean[i % d])
+            .map(|(i, &z)| f64::from(z) * self.targets.std[i % d] + self.targets.mean[i % d])
             .collect())
     }
 
@@ -315,7 +356,7 @@ impl NeuralModel {
                 &self.views.params,
                 &self.views.buffers,
                 &self.net.unit_inputs(&full),
-                false,
+                Pass::Eval,
             )
         } else {
             let m = self.members();
@@ -323,40 +364,9 @@ impl NeuralModel {
                 &self.views.params,
                 &self.views.buffers,
                 &x.expand([m, -1, -1], false),
-                false,
+                Pass::Eval,
             )
         }
-    }
-
-    /// Unit j's heads on rows whose inputs so far are `full` [1, n, fdim + d].
-    fn unit_heads(&self, j: usize, full: &Tensor) -> Heads {
-        self.net.forward(
-            &self.views.unit_params[j],
-            &self.views.unit_buffers[j],
-            full,
-            false,
-        )
-    }
-
-    /// Autoregressive pass: `draw(j, heads)` turns unit j's heads into y^j [n] (std units).
-    fn autoregress(&self, x: &Tensor, draw: &dyn Fn(usize, &Heads) -> Tensor) -> Tensor {
-        let (n, fdim, d) = (
-            x.size()[1],
-            self.net.feature_dim as i64,
-            self.observation_dim as i64,
-        );
-        let full = Tensor::cat(
-            &[
-                x,
-                &Tensor::zeros([1, n, d], (Kind::Float, tch::Device::Cpu)),
-            ],
-            2,
-        );
-        for j in 0..d {
-            let y = draw(j as usize, &self.unit_heads(j as usize, &full));
-            full.narrow(2, fdim + j, 1).copy_(&y.view([1, n, 1]));
-        }
-        full.narrow(2, fdim, d).squeeze_dim(0)
     }
 
     /// Mixture over all members × components: (log w [n, C], μ [n, C, d], log σ [n, C, d]).
@@ -379,75 +389,107 @@ impl NeuralModel {
         (log_w, mu, log_sigma)
     }
 
-    fn mean_of(heads: &Heads) -> Tensor {
-        match heads {
-            Heads::Mean(m) => m.view([-1]),
-            Heads::Dim { logits, mu, .. } => (logits.softmax(-1, Kind::Float) * mu)
-                .sum_dim_intlist(-1i64, false, Kind::Float)
-                .view([-1]),
-            Heads::Joint { .. } => unreachable!("joint heads are not autoregressive"),
+    /// Autoregressive next observations (standardised, n × d row-major): dimension j's unit
+    /// sees the features and the already drawn y^1..y^{j−1}. `stochastic` draws from the
+    /// predictive mixtures with the model's own generator; otherwise each y^j is its mean.
+    fn next_std(&self, observations: &[f64], actions: &[u8], stochastic: bool) -> Result<Vec<f32>> {
+        let d = self.observation_dim;
+        if observations.len() != actions.len() * d {
+            bail!(
+                "{} observation values for {} actions (dimension {d})",
+                observations.len(),
+                actions.len()
+            );
         }
-    }
-
-    fn sample_of(&self, j: usize, heads: &Heads) -> Tensor {
-        match heads {
-            Heads::Mean(m) => {
-                let m = m.view([-1]);
-                &m + m.randn_like() * self.residual_sigma[j]
-            }
-            Heads::Dim {
-                logits,
-                mu,
-                log_sigma,
-            } => {
-                let (n, c) = (mu.size()[1], mu.size()[2]);
-                let k = logits
-                    .view([n, c])
-                    .softmax(-1, Kind::Float)
-                    .multinomial(1, true);
-                let mu = mu.view([n, c]).gather(1, &k, false);
-                let sigma = log_sigma.view([n, c]).gather(1, &k, false).exp();
-                (&mu + mu.randn_like() * sigma).view([-1])
-            }
-            Heads::Joint { .. } => unreachable!("joint heads are not autoregressive"),
-        }
-    }
-
-    fn next_std(&self, observations: &[f64], actions: &[u8], stochastic: bool) -> Result<Tensor> {
-        let x = self.feature_tensor(observations, actions)?;
-        Ok(tch::no_grad(|| {
-            if self.net.autoregressive() {
+        let n = actions.len();
+        let fdim = self.net.feature_dim;
+        let x = self
+            .features
+            .apply(&data::features(&self.system, observations, actions, d));
+        let mut rng = self.rng.borrow_mut();
+        let _guard = tch::no_grad_guard();
+        if !self.net.autoregressive() {
+            let m = self.members();
+            let heads = self.net.forward(
+                &self.views.params,
+                &self.views.buffers,
+                &to_tensor(&x, fdim).expand([m, -1, -1], false),
+                Pass::Folded,
+            );
+            let (log_w, mu, log_sigma) = self.joint_mixture(heads);
+            let c = mu.size()[1] as usize;
+            let (w, mu, ls) = (
+                f32s(&log_w.softmax(-1, Kind::Float))?,
+                f32s(&mu)?,
+                f32s(&log_sigma)?,
+            );
+            let mut y = vec![0f32; n * d];
+            for i in 0..n {
+                let row = &w[i * c..(i + 1) * c];
                 if stochastic {
-                    self.autoregress(&x, &|j, h| self.sample_of(j, h))
+                    let k = categorical(row, rng.random::<f32>());
+                    for j in 0..d {
+                        let at = (i * c + k) * d + j;
+                        y[i * d + j] = mu[at] + ls[at].exp() * normal(&mut rng);
+                    }
                 } else {
-                    self.autoregress(&x, &|_, h| Self::mean_of(h))
-                }
-            } else {
-                let m = self.members();
-                let heads = self.net.forward(
-                    &self.views.params,
-                    &self.views.buffers,
-                    &x.expand([m, -1, -1], false),
-                    false,
-                );
-                let (log_w, mu, log_sigma) = self.joint_mixture(heads);
-                let (n, d) = (mu.size()[0], mu.size()[2]);
-                if stochastic {
-                    // A component (member × mixture component) per row, then all dimensions.
-                    let k = log_w
-                        .exp()
-                        .multinomial(1, true)
-                        .view([n, 1, 1])
-                        .expand([n, 1, d], false);
-                    let mu = mu.gather(1, &k, false).squeeze_dim(1);
-                    let sigma = log_sigma.gather(1, &k, false).squeeze_dim(1).exp();
-                    &mu + mu.randn_like() * sigma
-                } else {
-                    (log_w.exp().unsqueeze(2) * mu).sum_dim_intlist(1i64, false, Kind::Float)
+                    for j in 0..d {
+                        y[i * d + j] = (0..c).map(|k| row[k] * mu[(i * c + k) * d + j]).sum();
+                    }
                 }
             }
-        }))
+            return Ok(y);
+        }
+        let width = fdim + d;
+        let mut full = vec![0f32; n * width];
+        for i in 0..n {
+            full[i * width..i * width + fdim].copy_from_slice(&x[i * fdim..(i + 1) * fdim]);
+        }
+        for j in 0..d {
+            let input = Tensor::from_slice(&full).view([1, n as i64, width as i64]);
+            let heads = self.net.forward(
+                &self.views.folded_unit_params[j],
+                &self.views.unit_buffers[j],
+                &input,
+                Pass::Folded,
+            );
+            match heads {
+                Heads::Mean(m) => {
+                    let m = f32s(&m)?;
+                    let sigma = self.residual_sigma[j] as f32;
+                    for i in 0..n {
+                        let z = if stochastic { normal(&mut rng) } else { 0.0 };
+                        full[i * width + fdim + j] = m[i] + sigma * z;
+                    }
+                }
+                Heads::Dim {
+                    logits,
+                    mu,
+                    log_sigma,
+                } => {
+                    let c = mu.size()[2] as usize;
+                    let (mut w, mu, ls) = (f32s(&logits)?, f32s(&mu)?, f32s(&log_sigma)?);
+                    // Softmax here: libtorch's kernel over a last axis of 10 is slower than
+                    // the sampling itself.
+                    softmax_rows(&mut w, c);
+                    for i in 0..n {
+                        let row = &w[i * c..(i + 1) * c];
+                        full[i * width + fdim + j] = if stochastic {
+                            let k = categorical(row, rng.random::<f32>());
+                            mu[i * c + k] + ls[i * c + k].exp() * normal(&mut rng)
+                        } else {
+                            (0..c).map(|k| row[k] * mu[i * c + k]).sum()
+                        };
+                    }
+                }
+                Heads::Joint { .. } => unreachable!("joint heads are not autoregressive"),
+            }
+        }
+        Ok((0..n)
+            .flat_map(|i| full[i * width + fdim..(i + 1) * width].to_vec())
+            .collect())
     }
+
     /// Teacher-forced per-dimension predictive mixtures (also behind the `_det` means).
     fn columns(&self, data: &Transitions) -> Result<Vec<MixtureColumn>> {
         let d = self.observation_dim;
@@ -559,6 +601,10 @@ impl SystemModel for NeuralModel {
     fn predict_mean(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>> {
         let y = self.next_std(observations, actions, false)?;
         self.destandardize(&y)
+    }
+
+    fn reseed(&self, seed: u64) {
+        *self.rng.borrow_mut() = ChaCha8Rng::seed_from_u64(seed);
     }
 
     fn sample(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>> {

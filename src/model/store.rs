@@ -186,6 +186,7 @@ fn load_files(weights: &Path, json: &Path) -> Result<Box<dyn SystemModel>> {
             sigma: vec_f64(&take(&mut tensors, "sigma")?)?,
             source_hash: meta.source_hash.unwrap_or_default(),
             train_seconds: meta.train_seconds,
+            rng: std::cell::RefCell::new(rand::SeedableRng::seed_from_u64(0)),
         }));
     }
     let net = Net::new(spec.config.family, fdim, d, &spec.config);

@@ -304,8 +304,7 @@ impl Policy for Planner<'_> {
     }
     fn begin_episode(&mut self, seed: u64) {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
-        // Model sampling draws from torch's generator: seed it per episode as well.
-        tch::manual_seed(seed as i64);
+        self.model.reseed(crate::policy::derive_seed(seed, 7));
     }
     fn act(&mut self, observation: &[f64], _state: &State) -> Result<usize> {
         self.plan(observation)
