@@ -19,7 +19,7 @@ TRACES := traces
 
 MODELS := models
 
-.PHONY: demo test venv build demo-traces demo-models bench clean-demo
+.PHONY: demo test venv build demo-traces demo-models demo-eval demo-plan demo-loop bench clean-demo
 
 venv:
 	@if ! cmp -s requirements.txt $(VENV)/.mbrl-requirements; then \
@@ -35,10 +35,14 @@ build: venv
 test: build
 	cargo test --release --locked
 
-demo: build demo-traces demo-models
+REPORTS := reports
+RUNS := runs
+
+demo: build demo-traces demo-models demo-eval demo-plan demo-loop
 
 bench: build
 	$(MBRL) bench train --epochs 5
+	$(MBRL) bench plan --repeats 20
 
 # Stage 1 — traces: record random-policy runs of both systems, import the reference data,
 # and check every trace against the simulator.
@@ -64,6 +68,24 @@ demo-models:
 	  $(MBRL) train --model $$m --trace $(TRACES)/reference_acrobot_linear.parquet --out $(MODELS)/demo_$${m/:/_} --set epochs=10 || exit 1; \
 	done
 
+# Stage 3 — static evaluation: cross-validation on the reference linear data (a short budget;
+# drop the --set for the paper's), then the Table-4 report.
+demo-eval:
+	$(MBRL) eval --models arlin,darnn,darmdn:10,darmdn_det:10 --train $(TRACES)/reference_acrobot_linear.parquet --out $(REPORTS)/demo_static --folds 5 --set epochs=10 --starts 50 --futures 50
+	$(MBRL) report static $(REPORTS)/demo_static
+
+# Stage 4 — planning on the true dynamics (the paper's Table 5, few episodes) and a static data
+# set made with the paper's "linear" recipe.
+demo-plan:
+	$(MBRL) optimum --system acrobot --planner rs:100 --episodes 5 --steps 200
+	$(MBRL) dataset linear --system acrobot --seed 0 --out $(TRACES)/made_linear --train-episodes 2 --test-episodes 2 --steps 200
+
+# Stage 5 — a short MBRL loop (3 epochs, a small budget) and its Table-3 report.
+demo-loop:
+	rm -rf $(RUNS)/demo
+	$(MBRL) loop --system acrobot --model darmdn:10 --set epochs=20 --planner rs:100 --epochs 3 --steps 200 --seeds 0..2 --out $(RUNS)/demo
+	$(MBRL) report loop $(RUNS)/demo --out $(REPORTS)/demo_loop.md
+
 clean-demo:
 	rm -f $(TRACES)/*.mcap $(TRACES)/*.parquet $(TRACES)/*.partial
-	rm -rf $(MODELS)
+	rm -rf $(MODELS) $(RUNS) $(REPORTS)/demo_*
