@@ -193,7 +193,9 @@ fn loop_args<'a>(out: &'a str, epochs: &'a str, seeds: &'a str) -> Vec<&'a str> 
 fn a_short_loop_runs_end_to_end_and_its_files_are_readable_by_python() {
     let dir = tmp();
     let run = dir.path().join("run");
-    let msg = ok(&loop_args(s(&run), "3", "0..2"));
+    let mut args = loop_args(s(&run), "3", "0..2");
+    args.push("--log-plans");
+    let msg = ok(&args);
     assert!(
         msg.contains("seed 0: MAR") && msg.contains("seed 1: MAR"),
         "{msg}"
@@ -213,6 +215,17 @@ fn a_short_loop_runs_end_to_end_and_its_files_are_readable_by_python() {
     assert_eq!(v["trace_episodes"], 3);
     assert!(v["epoch1_train_s_null"].as_bool().unwrap());
     assert!(run.join("seed_0/models/epoch_003.safetensors").exists());
+    // --log-plans: the chosen sequence's predicted trajectory at every planned step.
+    let plans = python(
+        "check_mcap.py",
+        &[
+            s(&run.join("seed_0/plans_from_epoch_1.mcap")),
+            &common::schemas_dir(),
+        ],
+    );
+    let plans: serde_json::Value = serde_json::from_str(&plans).unwrap();
+    assert_eq!(plans["topics"]["/acrobot/future"], 2 * 30, "{plans}");
+    assert_eq!(plans["topics"]["futures_by_split"]["plan"], 60);
     let t = trace::read_trace(&run.join("seed_0/trace.parquet"), ReadMode::Strict).unwrap();
     assert_eq!(t.episodes[0].policy, "random");
     assert_eq!(t.episodes[2].policy, "rs:20");

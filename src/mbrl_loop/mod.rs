@@ -19,7 +19,7 @@ use crate::model::{self, ModelSpec, SystemModel, Transitions};
 use crate::planning::{latency_percentiles, Planner, PlannerSpec};
 use crate::policy::{derive_seed, RandomPolicy};
 use crate::rollout::{progress_bar, run_episode};
-use crate::system::{self, System};
+use crate::system;
 use crate::trace::futures_io::{FuturesWriter, LoggedFuture};
 use crate::trace::{self, Episode, ReadMode, RunMeta, Trace};
 
@@ -193,16 +193,32 @@ pub fn run_seed(
             let val_loss =
                 model_val_loss(&dir.join("models").join(format!("epoch_{epoch:03}.json")));
             let mut planner = Planner::new(planner_spec.clone(), m.as_ref(), system);
-            let e = run_planned_episode(
+            planner.keep_plans = plans.is_some();
+            let e = run_episode(
                 system,
                 &mut planner,
                 seed,
                 index,
-                epoch,
+                epoch as i64,
                 config.steps,
-                plans.as_mut(),
-                &config.model,
             )?;
+            if let Some(log) = plans.as_mut() {
+                for (t, (start, path, actions)) in planner.plans.drain(..).enumerate() {
+                    let mut observations = vec![start];
+                    observations.extend(path);
+                    log.write(&LoggedFuture {
+                        model: config.model.clone(),
+                        fold: epoch as u32,
+                        split: "plan".into(),
+                        start_episode: index,
+                        start_step: t as u32,
+                        index: 0,
+                        observations,
+                        actions,
+                    })?;
+                }
+                log.flush()?;
+            }
             let (p50, p95) = latency_percentiles(&planner.latencies);
             let row = EpochRow {
                 seed,
@@ -241,62 +257,6 @@ fn model_val_loss(sidecar: &Path) -> Option<f64> {
         serde_json::from_str(&std::fs::read_to_string(sidecar).ok()?).ok()?;
     let losses = v["training"]["best_val_loss"].as_array()?;
     Some(losses.iter().filter_map(serde_json::Value::as_f64).sum())
-}
-
-#[allow(clippy::too_many_arguments)]
-fn run_planned_episode(
-    system: &'static dyn System,
-    planner: &mut Planner<'_>,
-    seed: u64,
-    index: u32,
-    epoch: usize,
-    steps: usize,
-    mut plans: Option<&mut FuturesWriter>,
-    model_name: &str,
-) -> Result<Episode> {
-    use crate::policy::Policy;
-    let mut env = system::Env::new(system);
-    let mut obs = env.reset(crate::policy::reset_seed(seed, index));
-    planner.begin_episode(crate::policy::policy_seed(seed, index));
-    let mut e = Episode {
-        index,
-        epoch: epoch as i64,
-        policy: planner.name(),
-        source: trace::SOURCE_REAL.into(),
-        observations: vec![],
-        states: vec![],
-        actions: vec![],
-        rewards: vec![],
-    };
-    for t in 0..steps {
-        let action = planner.act(&obs, &env.state())?;
-        if let Some(log) = plans.as_deref_mut() {
-            let mut path = vec![obs.clone()];
-            path.extend(planner.last_plan.iter().cloned());
-            log.write(&LoggedFuture {
-                model: model_name.to_string(),
-                fold: epoch as u32,
-                split: "plan".into(),
-                start_episode: index,
-                start_step: t as u32,
-                index: 0,
-                observations: path,
-                actions: planner.last_plan_actions.clone(),
-            })?;
-        }
-        e.observations.push(obs);
-        e.states.push(env.state());
-        let (next, reward) = env.step(action);
-        e.actions.push(action as u8);
-        e.rewards.push(reward);
-        obs = next;
-    }
-    e.observations.push(obs);
-    e.states.push(env.state());
-    if let Some(log) = plans {
-        log.flush()?;
-    }
-    Ok(e)
 }
 
 /// Runs every seed of the run (one after another, or `jobs` child processes at a time; each

@@ -144,9 +144,10 @@ pub struct Planner<'a> {
     rng: ChaCha8Rng,
     /// Seconds of each planning step so far (for latency statistics).
     pub latencies: Vec<f64>,
-    /// The predicted mean trajectory of the chosen sequence at the last step ([h][d]).
-    pub last_plan: Vec<Vec<f64>>,
-    pub last_plan_actions: Vec<u8>,
+    /// With `keep_plans`, every step's (observation, predicted mean trajectory of the chosen
+    /// sequence, its actions), for debugging logs.
+    pub keep_plans: bool,
+    pub plans: Vec<(Vec<f64>, Vec<Vec<f64>>, Vec<u8>)>,
 }
 
 impl<'a> Planner<'a> {
@@ -160,8 +161,8 @@ impl<'a> Planner<'a> {
             particles,
             rng: ChaCha8Rng::seed_from_u64(0),
             latencies: vec![],
-            last_plan: vec![],
-            last_plan_actions: vec![],
+            keep_plans: false,
+            plans: vec![],
         }
     }
 
@@ -227,9 +228,11 @@ impl<'a> Planner<'a> {
             Method::Cem => self.cem(observation)?,
         };
         self.latencies.push(started.elapsed().as_secs_f64());
-        self.last_plan = path;
-        self.last_plan_actions = best.clone();
-        Ok(best[0] as usize)
+        let first = best[0] as usize;
+        if self.keep_plans {
+            self.plans.push((observation.to_vec(), path, best));
+        }
+        Ok(first)
     }
 
     fn cem(&mut self, observation: &[f64]) -> Result<(Vec<u8>, Vec<Vec<f64>>)> {
