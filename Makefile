@@ -19,7 +19,7 @@ TRACES := traces
 
 MODELS := models
 
-.PHONY: demo test venv build demo-traces demo-models demo-eval demo-plan demo-loop bench clean-demo
+.PHONY: demo test venv build demo-traces demo-models demo-eval demo-plan demo-loop demo-render bench clean-demo
 
 venv:
 	@if ! cmp -s requirements.txt $(VENV)/.mbrl-requirements; then \
@@ -38,7 +38,7 @@ test: build
 REPORTS := reports
 RUNS := runs
 
-demo: build demo-traces demo-models demo-eval demo-plan demo-loop
+demo: build demo-traces demo-models demo-eval demo-plan demo-loop demo-render
 
 bench: build
 	$(MBRL) bench train --epochs 5
@@ -85,6 +85,14 @@ demo-loop:
 	rm -rf $(RUNS)/demo
 	$(MBRL) loop --system acrobot --model darmdn:10 --set epochs=20 --planner rs:100 --epochs 3 --steps 200 --seeds 0..2 --out $(RUNS)/demo
 	$(MBRL) report loop $(RUNS)/demo --out $(REPORTS)/demo_loop.md
+
+# Stage 6 — rerun recordings of the demo's data (open each with `rerun FILE.rrd`).
+demo-render:
+	$(MBRL) render trace $(TRACES)/random_acrobot.mcap --out $(REPORTS)/demo_render/trace.rrd --episodes 2
+	$(MBRL) render trace $(REPORTS)/demo_static/futures.mcap --out $(REPORTS)/demo_render/futures.rrd --episodes 50
+	$(MBRL) render trace $(RUNS)/demo/seed_0/trace.mcap --out $(REPORTS)/demo_render/loop_episodes.rrd
+	$(MBRL) render loop $(RUNS)/demo --out $(REPORTS)/demo_render/curves.rrd
+	@echo "recordings in $(REPORTS)/demo_render/: open one with  $(VENV)/bin/rerun $(REPORTS)/demo_render/trace.rrd"
 
 clean-demo:
 	rm -f $(TRACES)/*.mcap $(TRACES)/*.parquet $(TRACES)/*.partial

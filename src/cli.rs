@@ -203,6 +203,11 @@ pub enum Command {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
+    /// Rerun recordings (.rrd) of traces, futures and loop runs; open with `rerun FILE.rrd`.
+    Render {
+        #[command(subcommand)]
+        what: RenderCommand,
+    },
     /// Markdown reports aggregated with polars from the files of earlier stages.
     Report {
         #[command(subcommand)]
@@ -220,6 +225,31 @@ pub enum Command {
         /// Read the complete episodes of a truncated MCAP instead of failing.
         #[arg(long)]
         recover: bool,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+pub enum RenderCommand {
+    /// The acrobot's two links over time with observables, action and reward as series
+    /// (a real trace, or a futures/plans MCAP whose futures are drawn one after another).
+    Trace {
+        /// Trace (.mcap/.parquet) or futures file (.mcap).
+        trace: PathBuf,
+        /// Output recording.
+        #[arg(long)]
+        out: PathBuf,
+        /// Draw at most this many episodes (or futures).
+        #[arg(long)]
+        episodes: Option<usize>,
+    },
+    /// Mean reward per epoch per seed, the 5-epoch smoothed mean over seeds, MAR_opt/MAR_ran.
+    Loop {
+        /// Run folders (runs/NAME).
+        #[arg(required = true)]
+        runs: Vec<PathBuf>,
+        /// Output recording.
+        #[arg(long)]
+        out: PathBuf,
     },
 }
 
@@ -625,6 +655,28 @@ pub fn run(cli: Cli) -> Result<()> {
                 outcome.futures.display()
             );
         }
+        Command::Render { what } => match what {
+            RenderCommand::Trace {
+                trace: path,
+                out,
+                episodes,
+            } => {
+                let rows = crate::render::render_trace(&path, &out, episodes)?;
+                println!(
+                    "wrote {} ({rows} steps); open it with: rerun {}",
+                    out.display(),
+                    out.display()
+                );
+            }
+            RenderCommand::Loop { runs, out } => {
+                let n = crate::render::render_loop(&runs, &out)?;
+                println!(
+                    "wrote {} ({n} runs); open it with: rerun {}",
+                    out.display(),
+                    out.display()
+                );
+            }
+        },
         Command::Report { what } => match what {
             ReportCommand::Loop {
                 runs,

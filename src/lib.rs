@@ -11,6 +11,7 @@ pub mod metrics;
 pub mod model;
 pub mod planning;
 pub mod policy;
+pub mod render;
 pub mod report;
 pub mod rollout;
 pub mod system;

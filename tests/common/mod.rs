@@ -102,3 +102,20 @@ pub fn tmp() -> tempfile::TempDir {
 pub fn s(p: &Path) -> &str {
     p.to_str().expect("utf-8 path")
 }
+
+/// Runs the `rerun` CLI of the project virtualenv (next to MBRL_PYTHON); returns stdout+stderr.
+pub fn rerun_cli(args: &[&str]) -> String {
+    let python = std::env::var("MBRL_PYTHON").expect("MBRL_PYTHON (run through make test)");
+    let rerun = Path::new(&python).with_file_name("rerun");
+    let out = Command::new(&rerun)
+        .args(args)
+        .output()
+        .expect("spawn rerun");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "rerun {args:?} failed:\n{text}");
+    text
+}

@@ -1,0 +1,195 @@
+//! Rerun recordings (`.rrd` files) of what the other stages logged: a trace as the moving
+//! acrobot with its signals, and loop learning curves.
+//!
+//! Entity paths are a documented interface (the tests check them with the `rerun` CLI):
+//! - `render trace`: `acrobot/links` (the two links as a line strip), `observation/<name>`,
+//!   `action`, `reward`, `episode` (scalars); timeline `step` (row in the trace).
+//! - `render loop`: `curves/<run>/seed_<s>` (MR per epoch), `curves/<run>/mean` (5-epoch
+//!   centred running mean over seeds), `curves/reference/mar_opt` and `.../mar_ran`;
+//!   timeline `epoch`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+
+use crate::mbrl_loop::metrics::{MAR_OPTIMUM, MAR_RANDOM};
+use crate::mbrl_loop::{read_config, read_epoch_rows};
+use crate::system::State;
+use crate::trace::{self, futures_io, Episode, ReadMode, Trace};
+
+fn recording(out: &Path) -> Result<rerun::RecordingStream> {
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create", dir.display()))?;
+    }
+    rerun::RecordingStreamBuilder::new("mbrl")
+        .save(out)
+        .with_context(|| format!("{}: cannot create recording", out.display()))
+}
+
+fn finish(rec: rerun::RecordingStream, out: &Path) -> Result<()> {
+    rec.flush_blocking()
+        .with_context(|| format!("{}: cannot flush recording", out.display()))?;
+    drop(rec);
+    Ok(())
+}
+
+/// Pivot, elbow and tip of the acrobot (links of length 1, y up, hanging down at rest).
+pub fn link_points(s: &State) -> [[f32; 2]; 3] {
+    let elbow = [s[0].sin(), -s[0].cos()];
+    let tip = [
+        elbow[0] + (s[0] + s[1]).sin(),
+        elbow[1] - (s[0] + s[1]).cos(),
+    ];
+    [
+        [0.0, 0.0],
+        [elbow[0] as f32, elbow[1] as f32],
+        [tip[0] as f32, tip[1] as f32],
+    ]
+}
+
+/// Episodes to draw from a trace file, or from a futures file (each future an episode).
+fn episodes_of(path: &Path) -> Result<(String, Vec<String>, Vec<Episode>)> {
+    let as_trace = trace::read_trace(path, ReadMode::Strict);
+    let futures = match &as_trace {
+        Err(_) if path.extension().is_some_and(|e| e == "mcap") => futures_io::read(path).ok(),
+        _ => None,
+    };
+    if let Some((meta, futures)) = futures {
+        let system = crate::system::by_name(&meta.system)?;
+        let episodes = futures
+            .into_iter()
+            .enumerate()
+            .map(|(i, f)| {
+                let rewards = f.observations[1..]
+                    .iter()
+                    .map(|o| system.reward(o))
+                    .collect();
+                trace::episode_from_observations(
+                    system,
+                    i as u32,
+                    i64::from(f.fold),
+                    &format!("replay ep{} t{}", f.start_episode, f.start_step),
+                    &format!("model:{}", f.model),
+                    f.observations,
+                    f.actions,
+                    rewards,
+                )
+            })
+            .collect();
+        let names = system
+            .observation_names()
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        return Ok((meta.system, names, episodes));
+    }
+    let t: Trace = as_trace?;
+    let system = t.system()?;
+    let names = system
+        .observation_names()
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    Ok((t.meta.system, names, t.episodes))
+}
+
+/// Renders a trace (or the futures of a futures file) into `out`; returns the rows drawn.
+pub fn render_trace(path: &Path, out: &Path, max_episodes: Option<usize>) -> Result<usize> {
+    let (_system, names, episodes) = episodes_of(path)?;
+    if episodes.is_empty() {
+        bail!("{}: no episodes to draw", path.display());
+    }
+    let rec = recording(out)?;
+    let mut row = 0i64;
+    for e in episodes.iter().take(max_episodes.unwrap_or(usize::MAX)) {
+        for (t, obs) in e.observations.iter().enumerate() {
+            rec.set_time_sequence("step", row);
+            rec.log(
+                "acrobot/links",
+                &rerun::LineStrips2D::new([link_points(&e.states[t])]),
+            )?;
+            for (name, v) in names.iter().zip(obs) {
+                rec.log(format!("observation/{name}"), &rerun::Scalars::new([*v]))?;
+            }
+            rec.log("episode", &rerun::Scalars::new([f64::from(e.index)]))?;
+            if let (Some(a), Some(r)) = (e.actions.get(t), e.rewards.get(t)) {
+                rec.log("action", &rerun::Scalars::new([f64::from(*a)]))?;
+                rec.log("reward", &rerun::Scalars::new([*r]))?;
+            }
+            row += 1;
+        }
+    }
+    finish(rec, out)?;
+    Ok(row as usize)
+}
+
+fn run_label(run: &Path) -> String {
+    run.file_name()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "run".into())
+}
+
+/// Renders the learning curves of loop runs into `out`; returns the number of runs.
+pub fn render_loop(runs: &[PathBuf], out: &Path) -> Result<usize> {
+    if runs.is_empty() {
+        bail!("no run folder given");
+    }
+    let rec = recording(out)?;
+    let mut max_epoch = 0;
+    for run in runs {
+        let config = read_config(run)?;
+        let rows = read_epoch_rows(&run.join("epochs.parquet"))?;
+        if rows.is_empty() {
+            bail!("{}: no finished epochs", run.display());
+        }
+        let label = format!(
+            "{}_{}_{}",
+            run_label(run),
+            config.model.replace(':', "_"),
+            config.system
+        );
+        for &seed in &config.seeds {
+            for r in rows.iter().filter(|r| r.seed == seed) {
+                rec.set_time_sequence("epoch", r.epoch as i64);
+                rec.log(
+                    format!("curves/{label}/seed_{seed}"),
+                    &rerun::Scalars::new([r.mean_reward]),
+                )?;
+            }
+        }
+        let epochs = rows.iter().map(|r| r.epoch).max().unwrap_or(0);
+        max_epoch = max_epoch.max(epochs);
+        let mean: Vec<f64> = (1..=epochs)
+            .map(|e| {
+                let v: Vec<f64> = rows
+                    .iter()
+                    .filter(|r| r.epoch == e)
+                    .map(|r| r.mean_reward)
+                    .collect();
+                v.iter().sum::<f64>() / v.len().max(1) as f64
+            })
+            .collect();
+        for i in 0..mean.len() {
+            let window = &mean[i.saturating_sub(2)..=(i + 2).min(mean.len() - 1)];
+            rec.set_time_sequence("epoch", (i + 1) as i64);
+            rec.log(
+                format!("curves/{label}/mean"),
+                &rerun::Scalars::new([window.iter().sum::<f64>() / window.len() as f64]),
+            )?;
+        }
+    }
+    for e in 1..=max_epoch {
+        rec.set_time_sequence("epoch", e as i64);
+        rec.log(
+            "curves/reference/mar_opt",
+            &rerun::Scalars::new([MAR_OPTIMUM]),
+        )?;
+        rec.log(
+            "curves/reference/mar_ran",
+            &rerun::Scalars::new([MAR_RANDOM]),
+        )?;
+    }
+    finish(rec, out)?;
+    Ok(runs.len())
+}

@@ -1,0 +1,134 @@
+//! Rerun recordings, each read back by the `rerun` CLI of the same version as the SDK.
+
+mod common;
+
+use common::{fails_with, ok, rerun_cli, s, tmp};
+
+#[test]
+fn a_trace_recording_holds_the_links_and_the_signals() {
+    let dir = tmp();
+    let trace = dir.path().join("t");
+    ok(&[
+        "record",
+        "--system",
+        "acrobot_sincos",
+        "--episodes",
+        "2",
+        "--steps",
+        "30",
+        "--out",
+        s(&trace),
+    ]);
+    let rrd = dir.path().join("out/trace.rrd");
+    let msg = ok(&[
+        "render",
+        "trace",
+        s(&trace.with_extension("mcap")),
+        "--out",
+        s(&rrd),
+    ]);
+    assert!(msg.contains("62 steps") && msg.contains("rerun "), "{msg}");
+    rerun_cli(&["rrd", "verify", s(&rrd)]);
+    let printed = rerun_cli(&["rrd", "print", s(&rrd)]);
+    for path in [
+        "/acrobot/links",
+        "/observation/cos_theta_1",
+        "/observation/theta_dot_2",
+        "/action",
+        "/reward",
+        "/episode",
+    ] {
+        assert!(
+            printed.contains(path),
+            "{path} missing from:\n{}",
+            &printed[..printed.len().min(3000)]
+        );
+    }
+}
+
+#[test]
+fn futures_and_loop_curves_render_too() {
+    let dir = tmp();
+    let csv = common::reference_csv("acrobot", "random");
+    let train = dir.path().join("train");
+    ok(&["import", s(&csv), "--system", "acrobot", "--out", s(&train)]);
+    let report = dir.path().join("report");
+    ok(&[
+        "eval",
+        "--models",
+        "arlin",
+        "--train",
+        s(&train.with_extension("parquet")),
+        "--out",
+        s(&report),
+        "--folds",
+        "2",
+        "--starts",
+        "3",
+        "--futures",
+        "4",
+    ]);
+    let rrd = dir.path().join("futures.rrd");
+    let msg = ok(&[
+        "render",
+        "trace",
+        s(&report.join("futures.mcap")),
+        "--out",
+        s(&rrd),
+        "--episodes",
+        "5",
+    ]);
+    assert!(msg.contains("55 steps"), "5 futures of 10 steps: {msg}");
+    rerun_cli(&["rrd", "verify", s(&rrd)]);
+
+    let run = dir.path().join("run");
+    ok(&[
+        "loop",
+        "--system",
+        "acrobot",
+        "--model",
+        "arlin",
+        "--planner",
+        "rs:10",
+        "--epochs",
+        "3",
+        "--steps",
+        "20",
+        "--seeds",
+        "0..2",
+        "--out",
+        s(&run),
+    ]);
+    let curves = dir.path().join("curves.rrd");
+    ok(&["render", "loop", s(&run), "--out", s(&curves)]);
+    rerun_cli(&["rrd", "verify", s(&curves)]);
+    let printed = rerun_cli(&["rrd", "print", s(&curves)]);
+    for path in [
+        "/curves/run_arlin_acrobot/seed_0",
+        "/curves/run_arlin_acrobot/seed_1",
+        "/curves/run_arlin_acrobot/mean",
+        "/curves/reference/mar_opt",
+    ] {
+        assert!(printed.contains(path), "{path} missing");
+    }
+    fails_with(
+        &[
+            "render",
+            "loop",
+            s(&dir.path().join("nothing")),
+            "--out",
+            s(&curves),
+        ],
+        "not a loop run folder",
+    );
+    fails_with(
+        &[
+            "render",
+            "trace",
+            s(&dir.path().join("nothing.mcap")),
+            "--out",
+            s(&curves),
+        ],
+        "no such trace",
+    );
+}
