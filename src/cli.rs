@@ -242,6 +242,34 @@ pub enum RenderCommand {
         #[arg(long)]
         episodes: Option<usize>,
     },
+    /// The paper's simulated-futures figure: truth (past red, future black), the logged
+    /// futures of each model (orange) and a histogram of their values at the horizon.
+    Futures {
+        /// The trace the futures were scored on.
+        #[arg(long)]
+        trace: PathBuf,
+        /// Futures file written by `mbrl eval` (reports/NAME/futures.mcap).
+        #[arg(long)]
+        futures: PathBuf,
+        /// Comma-separated model names as in the eval.
+        #[arg(long, value_delimiter = ',', required = true)]
+        models: Vec<String>,
+        /// Episode index of the start [default: the first start the eval logged].
+        #[arg(long, requires = "start")]
+        episode: Option<u32>,
+        /// Step of the start within the episode.
+        #[arg(long, requires = "episode")]
+        start: Option<usize>,
+        /// Futures per model to draw.
+        #[arg(long, default_value_t = 100)]
+        count: usize,
+        /// Only futures scored on this split (valid, test, train).
+        #[arg(long)]
+        split: Option<String>,
+        /// Output recording.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Mean reward per epoch per seed, the 5-epoch smoothed mean over seeds, MAR_opt/MAR_ran.
     Loop {
         /// Run folders (runs/NAME).
@@ -664,6 +692,31 @@ pub fn run(cli: Cli) -> Result<()> {
                 let rows = crate::render::render_trace(&path, &out, episodes)?;
                 println!(
                     "wrote {} ({rows} steps); open it with: rerun {}",
+                    out.display(),
+                    out.display()
+                );
+            }
+            RenderCommand::Futures {
+                trace: path,
+                futures,
+                models,
+                episode,
+                start,
+                count,
+                split,
+                out,
+            } => {
+                let n = crate::render::render_futures(&crate::render::FuturesRequest {
+                    trace: &path,
+                    futures: &futures,
+                    models: &models,
+                    at: episode.zip(start),
+                    count,
+                    split: split.as_deref(),
+                    out: &out,
+                })?;
+                println!(
+                    "wrote {} ({n} futures); open it with: rerun {}",
                     out.display(),
                     out.display()
                 );

@@ -81,6 +81,84 @@ fn futures_and_loop_curves_render_too() {
     assert!(msg.contains("55 steps"), "5 futures of 10 steps: {msg}");
     rerun_cli(&["rrd", "verify", s(&rrd)]);
 
+    // The paper's figure from the futures eval logged, at a start it logged.
+    let (_, logged) = mbrl::trace::futures_io::read(&report.join("futures.mcap")).unwrap();
+    let f = logged.iter().find(|f| f.split == "valid").unwrap();
+    let (ep, st) = (f.start_episode.to_string(), f.start_step.to_string());
+    let fig = dir.path().join("figure.rrd");
+    let t = train.with_extension("parquet");
+    let msg = ok(&[
+        "render",
+        "futures",
+        "--trace",
+        s(&t),
+        "--futures",
+        s(&report.join("futures.mcap")),
+        "--models",
+        "arlin",
+        "--episode",
+        &ep,
+        "--start",
+        &st,
+        "--split",
+        "valid",
+        "--out",
+        s(&fig),
+    ]);
+    assert!(msg.contains("4 futures"), "{msg}");
+    rerun_cli(&["rrd", "verify", s(&fig)]);
+    let printed = rerun_cli(&["rrd", "print", s(&fig)]);
+    for path in [
+        "/futures/arlin/theta_1/past",
+        "/futures/arlin/theta_1/truth",
+        "/futures/arlin/theta_dot_2/future_3",
+        "/futures/arlin/theta_2/histogram",
+    ] {
+        assert!(printed.contains(path), "{path} missing");
+    }
+    let logged_steps: Vec<u32> = logged
+        .iter()
+        .filter(|g| g.start_episode == f.start_episode)
+        .map(|g| g.start_step)
+        .collect();
+    let other = (0..)
+        .find(|x| !logged_steps.contains(x))
+        .unwrap()
+        .to_string();
+    let other = other.as_str();
+    let futures_file = report.join("futures.mcap");
+    let base = |start: &str| -> Vec<String> {
+        [
+            "render",
+            "futures",
+            "--trace",
+            s(&t),
+            "--futures",
+            s(&futures_file),
+            "--models",
+            "arlin",
+            "--episode",
+            &ep,
+            "--start",
+            start,
+            "--out",
+            s(&fig),
+        ]
+        .iter()
+        .map(|x| x.to_string())
+        .collect()
+    };
+    let args = base(other);
+    fails_with(
+        &args.iter().map(String::as_str).collect::<Vec<_>>(),
+        "no futures of arlin",
+    );
+    let args = base("900");
+    fails_with(
+        &args.iter().map(String::as_str).collect::<Vec<_>>(),
+        "beyond episode",
+    );
+
     let run = dir.path().join("run");
     ok(&[
         "loop",

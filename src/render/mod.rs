@@ -193,3 +193,141 @@ pub fn render_loop(runs: &[PathBuf], out: &Path) -> Result<usize> {
     finish(rec, out)?;
     Ok(runs.len())
 }
+
+/// What `render futures` draws: the logged futures of `models` from one start position.
+pub struct FuturesRequest<'a> {
+    pub trace: &'a Path,
+    pub futures: &'a Path,
+    pub models: &'a [String],
+    /// The start position; None: the first start logged for the first model.
+    pub at: Option<(u32, usize)>,
+    pub count: usize,
+    /// Split the futures were scored on (`valid`, `test`, …); None: any.
+    pub split: Option<&'a str>,
+    pub out: &'a Path,
+}
+
+const PAST: [u8; 4] = [220, 40, 40, 255];
+const FUTURE_TRUTH: [u8; 4] = [20, 20, 20, 255];
+const SIMULATED: [u8; 4] = [255, 140, 0, 90];
+
+/// The paper's "simulated futures" figure: per model and observable, the recorded past (red)
+/// and future (black), the model's futures from the start (orange, translucent) and a
+/// histogram of their values at the horizon. Entities: `futures/<model>/<obs>/past`,
+/// `.../truth`, `.../future_<k>`, `.../histogram`; timeline `step`. Returns futures drawn.
+pub fn render_futures(req: &FuturesRequest<'_>) -> Result<usize> {
+    let t = trace::read_trace(req.trace, ReadMode::Strict)?;
+    let system = t.system()?;
+    let (meta, logged) = futures_io::read(req.futures)?;
+    let (episode_index, start) = match req.at {
+        Some(at) => at,
+        None => logged
+            .iter()
+            .find(|f| {
+                req.models.first() == Some(&f.model) && req.split.is_none_or(|s| f.split == s)
+            })
+            .map(|f| (f.start_episode, f.start_step as usize))
+            .with_context(|| {
+                format!(
+                    "{}: no futures of the requested model and split",
+                    req.futures.display()
+                )
+            })?,
+    };
+    let episode = t
+        .episodes
+        .iter()
+        .find(|e| e.index == episode_index)
+        .with_context(|| format!("{}: no episode {episode_index}", req.trace.display()))?;
+    if start >= episode.rows() {
+        bail!(
+            "--start {start} is beyond episode {episode_index} ({} rows)",
+            episode.rows()
+        );
+    }
+    if meta.system != system.name() {
+        bail!(
+            "{}: futures of {}, the trace is {}",
+            req.futures.display(),
+            meta.system,
+            system.name()
+        );
+    }
+    let rec = recording(req.out)?;
+    let names = system.observation_names();
+    let mut drawn = 0;
+    for model in req.models {
+        let mine: Vec<_> = logged
+            .iter()
+            .filter(|f| {
+                &f.model == model
+                    && f.start_episode == episode_index
+                    && f.start_step as usize == start
+                    && req.split.is_none_or(|s| f.split == s)
+            })
+            .take(req.count)
+            .collect();
+        if mine.is_empty() {
+            bail!(
+                "{}: no futures of {model} from episode {} step {} (eval logs futures only from its sampled starts; pick one it logged)",
+                req.futures.display(),
+                episode_index,
+                start
+            );
+        }
+        let horizon = mine[0].actions.len();
+        let key = model.replace(':', "_");
+        for (j, name) in names.iter().enumerate() {
+            let base = format!("futures/{key}/{name}");
+            rec.log_static(
+                format!("{base}/past"),
+                &rerun::SeriesLines::new().with_colors([PAST]),
+            )?;
+            rec.log_static(
+                format!("{base}/truth"),
+                &rerun::SeriesLines::new().with_colors([FUTURE_TRUTH]),
+            )?;
+            for (s, obs) in episode.observations.iter().enumerate() {
+                rec.set_time_sequence("step", s as i64);
+                let part = if s <= start { "past" } else { "truth" };
+                rec.log(format!("{base}/{part}"), &rerun::Scalars::new([obs[j]]))?;
+                if s == start {
+                    // The truth line starts where the past ends.
+                    rec.log(format!("{base}/truth"), &rerun::Scalars::new([obs[j]]))?;
+                }
+            }
+            for (k, f) in mine.iter().enumerate() {
+                let entity = format!("{base}/future_{k}");
+                rec.log_static(
+                    entity.as_str(),
+                    &rerun::SeriesLines::new().with_colors([SIMULATED]),
+                )?;
+                for (h, obs) in f.observations.iter().enumerate() {
+                    rec.set_time_sequence("step", (start + h) as i64);
+                    rec.log(entity.as_str(), &rerun::Scalars::new([obs[j]]))?;
+                }
+            }
+            let values: Vec<f64> = mine.iter().map(|f| f.observations[horizon][j]).collect();
+            let counts = histogram(&values, 20);
+            rec.log_static(format!("{base}/histogram"), &rerun::BarChart::new(counts))?;
+        }
+        drawn += mine.len();
+    }
+    finish(rec, req.out)?;
+    Ok(drawn)
+}
+
+/// Counts of `values` in `bins` equal-width bins over their range.
+pub fn histogram(values: &[f64], bins: usize) -> Vec<f64> {
+    let (lo, hi) = values
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+            (a.min(v), b.max(v))
+        });
+    let mut counts = vec![0.0; bins];
+    let width = (hi - lo).max(1e-12) / bins as f64;
+    for v in values {
+        counts[(((v - lo) / width) as usize).min(bins - 1)] += 1.0;
+    }
+    counts
+}
