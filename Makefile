@@ -92,6 +92,7 @@ demo-render:
 	$(MBRL) render trace $(REPORTS)/demo_static/futures.mcap --out $(REPORTS)/demo_render/futures.rrd --episodes 50
 	$(MBRL) render trace $(RUNS)/demo/seed_0/trace.mcap --out $(REPORTS)/demo_render/loop_episodes.rrd
 	$(MBRL) render loop $(RUNS)/demo --out $(REPORTS)/demo_render/curves.rrd
+	$(MBRL) render calibration $(REPORTS)/demo_static --out $(REPORTS)/demo_render/calibration.rrd
 	$(MBRL) render futures --trace $(TRACES)/reference_acrobot_linear.parquet --futures $(REPORTS)/demo_static/futures.mcap --models arlin,darnn,darmdn:10 --split valid --out $(REPORTS)/demo_render/futures_figure.rrd
 	@echo "recordings in $(REPORTS)/demo_render/: open one with  $(VENV)/bin/rerun $(REPORTS)/demo_render/trace.rrd"
 

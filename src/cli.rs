@@ -270,6 +270,17 @@ pub enum RenderCommand {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Per model and dimension: sorted model CDF at the truth against uniform quantiles (KS).
+    Calibration {
+        /// Report folder written by `mbrl eval` (holds calibration.parquet).
+        report: PathBuf,
+        /// Which scored split to plot.
+        #[arg(long, default_value = "valid")]
+        split: String,
+        /// Output recording.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Mean reward per epoch per seed, the 5-epoch smoothed mean over seeds, MAR_opt/MAR_ran.
     Loop {
         /// Run folders (runs/NAME).
@@ -717,6 +728,14 @@ pub fn run(cli: Cli) -> Result<()> {
                 })?;
                 println!(
                     "wrote {} ({n} futures); open it with: rerun {}",
+                    out.display(),
+                    out.display()
+                );
+            }
+            RenderCommand::Calibration { report, split, out } => {
+                let n = crate::render::render_calibration(&report, &split, &out)?;
+                println!(
+                    "wrote {} ({n} plots); open it with: rerun {}",
                     out.display(),
                     out.display()
                 );

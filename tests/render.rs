@@ -159,6 +159,41 @@ fn futures_and_loop_curves_render_too() {
         "beyond episode",
     );
 
+    // The calibration (KS debugging) plot from the CDF values eval stored.
+    let cal: serde_json::Value = serde_json::from_str(&common::python(
+        "check_calibration.py",
+        &[s(&report.join("calibration.parquet"))],
+    ))
+    .unwrap();
+    assert_eq!(cal["rows"], 2 * 4 * (2500 + 2500), "{cal}");
+    assert!(
+        cal["all_sorted"].as_bool().unwrap() && cal["in_unit_interval"].as_bool().unwrap(),
+        "{cal}"
+    );
+    let cal_rrd = dir.path().join("calibration.rrd");
+    let msg = ok(&["render", "calibration", s(&report), "--out", s(&cal_rrd)]);
+    assert!(msg.contains("4 plots"), "{msg}");
+    rerun_cli(&["rrd", "verify", s(&cal_rrd)]);
+    let printed = rerun_cli(&["rrd", "print", s(&cal_rrd)]);
+    for path in [
+        "/calibration/arlin/theta_1/points",
+        "/calibration/arlin/theta_dot_2/diagonal",
+    ] {
+        assert!(printed.contains(path), "{path} missing");
+    }
+    fails_with(
+        &[
+            "render",
+            "calibration",
+            s(&report),
+            "--split",
+            "test",
+            "--out",
+            s(&cal_rrd),
+        ],
+        "no calibration data",
+    );
+
     let run = dir.path().join("run");
     ok(&[
         "loop",

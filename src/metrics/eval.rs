@@ -91,6 +91,7 @@ struct Scorer<'a> {
     names: &'a [&'static str],
     req: &'a EvalRequest,
     rows: Vec<MetricRow>,
+    calibration: Vec<table::CalibrationRow>,
 }
 
 impl Scorer<'_> {
@@ -150,6 +151,19 @@ impl Scorer<'_> {
             .collect();
         let predictive = m.predictive(data)?;
         let scores = predictive.as_ref().map(|cols| density_scores(cols, &truth));
+        if let Some(cols) = &predictive {
+            for (j, (col, y)) in cols.iter().zip(&truth).enumerate() {
+                let mut cdf: Vec<f64> = y.iter().enumerate().map(|(i, &v)| col.cdf(i, v)).collect();
+                cdf.sort_by(f64::total_cmp);
+                self.calibration.push(table::CalibrationRow {
+                    model: name.clone(),
+                    fold: fold as i64,
+                    split: split.to_string(),
+                    dimension: self.names[j].to_string(),
+                    sorted_cdf: cdf,
+                });
+            }
+        }
         let dims = self
             .names
             .iter()
@@ -309,6 +323,7 @@ pub fn run(req: &EvalRequest, progress: &mut dyn FnMut(EvalEvent<'_>)) -> Result
         names: system.observation_names(),
         req,
         rows: vec![],
+        calibration: vec![],
     };
 
     for spec in &specs {
@@ -394,6 +409,7 @@ pub fn run(req: &EvalRequest, progress: &mut dyn FnMut(EvalEvent<'_>)) -> Result
         }
         // The table so far is written after every model: a long run keeps what it has.
         table::write(&scorer.rows, &metrics_path)?;
+        table::write_calibration(&scorer.calibration, &req.out.join("calibration.parquet"))?;
     }
     futures_log.finish()?;
     Ok(EvalOutcome {

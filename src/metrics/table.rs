@@ -78,3 +78,130 @@ pub fn write(rows: &[MetricRow], path: &Path) -> Result<()> {
         .with_context(|| format!("{}: cannot move into place", path.display()))?;
     Ok(())
 }
+
+/// The sorted model CDF values at the truth of one (model, fold, split, dimension): the data
+/// of the KS statistic and of the calibration plot.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CalibrationRow {
+    pub model: String,
+    pub fold: i64,
+    pub split: String,
+    pub dimension: String,
+    pub sorted_cdf: Vec<f64>,
+}
+
+/// `calibration.parquet`: one row per scored entry — model, fold, split, dimension, rank i
+/// (1-based), cdf F_(i) and the uniform quantile i/n.
+pub fn write_calibration(rows: &[CalibrationRow], path: &Path) -> Result<()> {
+    let fields = Arc::new(Schema::new(vec![
+        Field::new("model", DataType::Utf8, false),
+        Field::new("fold", DataType::Int64, false),
+        Field::new("split", DataType::Utf8, false),
+        Field::new("dimension", DataType::Utf8, false),
+        Field::new("rank", DataType::Int64, false),
+        Field::new("cdf", DataType::Float64, false),
+        Field::new("uniform", DataType::Float64, false),
+    ]));
+    let expand = |f: &dyn Fn(&CalibrationRow) -> String| -> ArrayRef {
+        let values: Vec<String> = rows
+            .iter()
+            .flat_map(|r| std::iter::repeat_n(f(r), r.sorted_cdf.len()))
+            .collect();
+        Arc::new(StringArray::from(values))
+    };
+    let n = |r: &CalibrationRow| r.sorted_cdf.len();
+    let columns: Vec<ArrayRef> = vec![
+        expand(&|r| r.model.clone()),
+        Arc::new(Int64Array::from_iter_values(
+            rows.iter().flat_map(|r| std::iter::repeat_n(r.fold, n(r))),
+        )),
+        expand(&|r| r.split.clone()),
+        expand(&|r| r.dimension.clone()),
+        Arc::new(Int64Array::from_iter_values(
+            rows.iter().flat_map(|r| 1..=n(r) as i64),
+        )),
+        Arc::new(Float64Array::from_iter_values(
+            rows.iter().flat_map(|r| r.sorted_cdf.iter().copied()),
+        )),
+        Arc::new(Float64Array::from_iter_values(
+            rows.iter()
+                .flat_map(|r| (1..=n(r)).map(move |i| i as f64 / n(r) as f64)),
+        )),
+    ];
+    let batch = RecordBatch::try_new(fields.clone(), columns)?;
+    let tmp = crate::trace::partial(path);
+    let file = File::create(&tmp).with_context(|| format!("{}: cannot create", path.display()))?;
+    let props = WriterProperties::builder()
+        .set_compression(Compression::ZSTD(ZstdLevel::default()))
+        .build();
+    let mut writer = ArrowWriter::try_new(file, fields, Some(props))?;
+    writer.write(&batch)?;
+    writer.close()?;
+    std::fs::rename(&tmp, path)
+        .with_context(|| format!("{}: cannot move into place", path.display()))?;
+    Ok(())
+}
+
+/// Reads `calibration.parquet` back, regrouped per (model, fold, split, dimension).
+pub fn read_calibration(path: &Path) -> Result<Vec<CalibrationRow>> {
+    use arrow::array::Array;
+    let file = File::open(path).with_context(|| {
+        format!(
+            "{}: no calibration table (run `mbrl eval` first)",
+            path.display()
+        )
+    })?;
+    let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
+        .with_context(|| format!("{}: not a readable Parquet file", path.display()))?
+        .build()?;
+    let mut out: Vec<CalibrationRow> = vec![];
+    for batch in reader {
+        let b = batch?;
+        let get = |n: &str| {
+            b.column_by_name(n)
+                .with_context(|| format!("{}: column '{n}' missing", path.display()))
+        };
+        let text = |n: &str| -> Result<StringArray> {
+            get(n)?
+                .as_any()
+                .downcast_ref::<StringArray>()
+                .cloned()
+                .with_context(|| format!("column '{n}' is not text"))
+        };
+        let (model, split, dim) = (text("model")?, text("split")?, text("dimension")?);
+        let fold = get("fold")?
+            .as_any()
+            .downcast_ref::<Int64Array>()
+            .cloned()
+            .context("column 'fold' is not Int64")?;
+        let cdf = get("cdf")?
+            .as_any()
+            .downcast_ref::<Float64Array>()
+            .cloned()
+            .context("column 'cdf' is not Float64")?;
+        for i in 0..b.num_rows() {
+            let same = out.last().is_some_and(|r| {
+                r.model == model.value(i)
+                    && r.fold == fold.value(i)
+                    && r.split == split.value(i)
+                    && r.dimension == dim.value(i)
+            });
+            if !same {
+                out.push(CalibrationRow {
+                    model: model.value(i).to_string(),
+                    fold: fold.value(i),
+                    split: split.value(i).to_string(),
+                    dimension: dim.value(i).to_string(),
+                    sorted_cdf: vec![],
+                });
+            }
+            if !cdf.is_null(i) {
+                out.last_mut()
+                    .expect("pushed")
+                    .sorted_cdf
+                    .push(cdf.value(i));
+            }
+        }
+    }
+    Ok(out)
+}

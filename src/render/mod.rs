@@ -331,3 +331,50 @@ pub fn histogram(values: &[f64], bins: usize) -> Vec<f64> {
     }
     counts
 }
+
+/// The KS debugging plot: per model and dimension, the sorted model CDF values at the truth
+/// (pooled over folds of `split`) against the uniform quantiles, with the diagonal and the
+/// KS value. Entities `calibration/<model>/<dim>/{points, diagonal}`. Returns plots drawn.
+pub fn render_calibration(report: &Path, split: &str, out: &Path) -> Result<usize> {
+    let rows = crate::metrics::table::read_calibration(&report.join("calibration.parquet"))?;
+    let mut groups: Vec<((String, String), Vec<f64>)> = vec![];
+    for r in rows.into_iter().filter(|r| r.split == split) {
+        let key = (r.model.clone(), r.dimension.clone());
+        match groups.iter_mut().find(|(k, _)| *k == key) {
+            Some((_, v)) => v.extend(r.sorted_cdf),
+            None => groups.push((key, r.sorted_cdf)),
+        }
+    }
+    if groups.is_empty() {
+        bail!(
+            "{}: no calibration data for split '{split}' (deterministic models have none)",
+            report.display()
+        );
+    }
+    let rec = recording(out)?;
+    for ((model, dim), mut values) in groups.iter().cloned() {
+        values.sort_by(f64::total_cmp);
+        let n = values.len() as f64;
+        let points: Vec<[f32; 2]> = values
+            .iter()
+            .enumerate()
+            .map(|(i, &f)| [((i + 1) as f64 / n) as f32, f as f32])
+            .collect();
+        let ks = crate::metrics::ks_statistic(values);
+        let base = format!("calibration/{}/{dim}", model.replace(':', "_"));
+        rec.log_static(
+            format!("{base}/points"),
+            &rerun::Points2D::new(points)
+                .with_radii([0.004])
+                .with_colors([SIMULATED]),
+        )?;
+        rec.log_static(
+            format!("{base}/diagonal"),
+            &rerun::LineStrips2D::new([[[0.0f32, 0.0], [1.0, 1.0]]])
+                .with_colors([FUTURE_TRUTH])
+                .with_labels([format!("{model} {dim}: KS = {ks:.4}")]),
+        )?;
+    }
+    finish(rec, out)?;
+    Ok(groups.len())
+}
