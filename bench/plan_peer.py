@@ -28,8 +28,11 @@ import statistics
 import sys
 import time
 
-DEFAULT_CSV = "/work/shared/reference-data/acrobot/linear/X_train.csv"
-WIDTH, N_COMPONENTS, BATCH = 100, 10, 50
+from pathlib import Path
+
+# The project sits beside shared/ (see the README); --csv overrides.
+DEFAULT_CSV = str(Path(__file__).resolve().parents[2] / "shared/reference-data/acrobot/linear/X_train.csv")
+BATCH = 50
 N_SEQ, PARTICLES, HORIZON, N_ACTIONS = 100, 5, 10, 3
 
 
@@ -80,33 +83,7 @@ def load(path):
     return f.astype(np.float32), obs[keep + 1].astype(np.float32), obs[0].astype(np.float32)
 
 
-class MDN(nn.Module):
-    """One DARMDN component network: a residual tanh trunk with three heads."""
-
-    def __init__(self, n_in, w=WIDTH, d=N_COMPONENTS):
-        super().__init__()
-        self.inp = nn.Linear(n_in, w)
-        self.block = nn.Sequential(
-            nn.Linear(w, w), nn.BatchNorm1d(w), nn.Tanh(), nn.Dropout(0.1),
-            nn.Linear(w, w), nn.BatchNorm1d(w), nn.Tanh())
-        self.mu = nn.Sequential(nn.Linear(w, w), nn.Tanh(), nn.Linear(w, d))
-        self.log_sigma = nn.Sequential(nn.Linear(w, w), nn.Tanh(), nn.Linear(w, d))
-        self.logit_w = nn.Linear(w, d)
-
-    def forward(self, x):
-        raw = torch.tanh(self.inp(x))
-        h = raw + self.block(raw)
-        return (self.mu(h), torch.exp(self.log_sigma(h)),
-                torch.softmax(self.logit_w(h), dim=-1))
-
-
-EPS = torch.finfo(torch.float32).eps
-
-
-def mdn_nll(mu, sigma, w, y):
-    z = (y.unsqueeze(-1) - mu) / sigma
-    dens = (w * torch.exp(-0.5 * z * z) / (sigma * math.sqrt(2 * math.pi))).sum(-1)
-    return -torch.log(dens.clamp_min(EPS)).mean()
+from darmdn_peer import MDN, mdn_nll  # noqa: E402
 
 
 def train(nets, X, Y, epochs):

@@ -26,8 +26,11 @@ import math
 import sys
 import time
 
-DEFAULT_CSV = "/work/shared/reference-data/acrobot/linear/X_train.csv"
-WIDTH, N_COMPONENTS, BATCH = 100, 10, 50
+from pathlib import Path
+
+# The project sits beside shared/ (see the README); --csv overrides.
+DEFAULT_CSV = str(Path(__file__).resolve().parents[2] / "shared/reference-data/acrobot/linear/X_train.csv")
+BATCH = 50
 
 
 def parse_args():
@@ -75,37 +78,7 @@ def load_transitions(path):
     return feats.astype(np.float32), obs[keep + 1].astype(np.float32)
 
 
-class MDN(nn.Module):
-    """One DARMDN component network: a residual tanh trunk with three heads."""
-
-    def __init__(self, n_in, w=WIDTH, d=N_COMPONENTS):
-        super().__init__()
-        self.inp = nn.Linear(n_in, w)
-        self.block = nn.Sequential(
-            nn.Linear(w, w), nn.BatchNorm1d(w), nn.Tanh(), nn.Dropout(0.1),
-            nn.Linear(w, w), nn.BatchNorm1d(w), nn.Tanh())
-        self.mu = nn.Sequential(nn.Linear(w, w), nn.Tanh(), nn.Linear(w, d))
-        self.log_sigma = nn.Sequential(nn.Linear(w, w), nn.Tanh(), nn.Linear(w, d))
-        self.logit_w = nn.Linear(w, d)
-
-    def forward(self, x):
-        raw = torch.tanh(self.inp(x))
-        h = raw + self.block(raw)
-        return (self.mu(h), torch.exp(self.log_sigma(h)),
-                torch.softmax(self.logit_w(h), dim=-1))
-
-
-EPS = torch.finfo(torch.float32).eps
-INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
-
-
-def mdn_nll(mu, sigma, w, y):
-    # Density-space (not log-sum-exp) on purpose: the reference model clamps
-    # the mixture density at float32 eps, and matching that keeps the loss
-    # values comparable with the Rust side, including on outliers.
-    z = (y.unsqueeze(-1) - mu) / sigma
-    dens = (w * torch.exp(-0.5 * z * z) * INV_SQRT_2PI / sigma).sum(-1)
-    return -torch.log(dens.clamp_min(EPS)).mean()
+from darmdn_peer import MDN, mdn_nll  # noqa: E402
 
 
 def net_input(x, y, j):
