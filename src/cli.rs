@@ -749,52 +749,70 @@ pub fn run(cli: Cli) -> Result<()> {
                 );
             }
         },
-        Command::Report { what } => match what {
-            ReportCommand::Loop {
-                runs,
-                out,
-                mar_random,
-                mar_optimum,
-            } => {
-                use crate::mbrl_loop::metrics::{MAR_OPTIMUM, MAR_RANDOM};
-                let reference = Some((
-                    mar_random.unwrap_or(MAR_RANDOM),
-                    mar_optimum.unwrap_or(MAR_OPTIMUM),
-                ));
-                let summary = crate::report::loop_report::summarize(&runs, reference)?;
-                let text = crate::report::loop_report::render(&summary);
-                if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-                    std::fs::create_dir_all(dir)?;
-                }
-                std::fs::write(&out, &text)
-                    .with_context(|| format!("{}: cannot write", out.display()))?;
-                let curves = out.with_extension("curves.parquet");
-                crate::report::loop_report::write_curves(&summary, &curves)?;
-                print!("{text}");
-                println!(
-                    "
+        Command::Report { what } => {
+            match what {
+                ReportCommand::Loop {
+                    runs,
+                    out,
+                    mar_random,
+                    mar_optimum,
+                } => {
+                    use crate::mbrl_loop::metrics::{MAR_OPTIMUM, MAR_RANDOM};
+                    let reference = Some((
+                        mar_random.unwrap_or(MAR_RANDOM),
+                        mar_optimum.unwrap_or(MAR_OPTIMUM),
+                    ));
+                    let summary = crate::report::loop_report::summarize(&runs, reference)?;
+                    let mut text = crate::report::loop_report::render(&summary);
+                    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+                        std::fs::create_dir_all(dir)?;
+                    }
+                    let svg = out.with_extension("curves.svg");
+                    std::fs::write(&svg, crate::report::loop_report::curves_svg(&summary))
+                        .with_context(|| format!("{}: cannot write", svg.display()))?;
+                    let name = svg
+                        .file_name()
+                        .map(|n| n.to_string_lossy().into_owned())
+                        .unwrap_or_default();
+                    text.push_str(&format!("\n![learning curves]({name})\n"));
+                    std::fs::write(&out, &text)
+                        .with_context(|| format!("{}: cannot write", out.display()))?;
+                    let curves = out.with_extension("curves.parquet");
+                    crate::report::loop_report::write_curves(&summary, &curves)?;
+                    print!("{text}");
+                    println!(
+                        "
 saved {} and {}",
-                    out.display(),
-                    curves.display()
-                );
-            }
-            ReportCommand::Static { dirs, split, out } => {
-                if !["train", "valid", "test"].contains(&split.as_str()) {
-                    bail!("--split must be train, valid or test, got '{split}'");
+                        out.display(),
+                        curves.display()
+                    );
                 }
-                let tables = crate::report::static_report::aggregate(&dirs, &split)?;
-                let text = crate::report::static_report::render(&tables, &split);
-                let out = out.unwrap_or_else(|| dirs[0].join("table.md"));
-                std::fs::write(&out, &text)
-                    .with_context(|| format!("{}: cannot write", out.display()))?;
-                print!("{text}");
-                println!(
-                    "
+                ReportCommand::Static { dirs, split, out } => {
+                    if !["train", "valid", "test"].contains(&split.as_str()) {
+                        bail!("--split must be train, valid or test, got '{split}'");
+                    }
+                    let tables = crate::report::static_report::aggregate(&dirs, &split)?;
+                    let mut text = crate::report::static_report::render(&tables, &split);
+                    let figures = crate::report::static_report::figures(&dirs[0], &split)?;
+                    text.push_str("\n## Figures\n\n");
+                    if figures.is_empty() {
+                        text.push_str("(no calibration.parquet or futures.mcap with its trace in this folder)\n");
+                    }
+                    for f in figures {
+                        text.push_str(&format!("{f}\n\n"));
+                    }
+                    let out = out.unwrap_or_else(|| dirs[0].join("table.md"));
+                    std::fs::write(&out, &text)
+                        .with_context(|| format!("{}: cannot write", out.display()))?;
+                    print!("{text}");
+                    println!(
+                        "
 saved {}",
-                    out.display()
-                );
+                        out.display()
+                    );
+                }
             }
-        },
+        }
         Command::Bench { what } => match what {
             BenchCommand::Plan {
                 repeats,

@@ -191,6 +191,37 @@ fn eval_writes_a_polars_readable_table_and_the_futures_it_scored() {
     assert!(det_row.contains("—"), "{det_row}");
     assert!(report.contains("## dmdn:3 per dimension (densities: exact)"));
     assert!(out.join("table.md").exists());
+    // The report embeds its figures: calibration plots and simulated-futures figures.
+    let table = std::fs::read_to_string(out.join("table.md")).unwrap();
+    assert!(
+        table.contains("![calibration of dmdn:3](calibration_dmdn_3.svg)"),
+        "{table}"
+    );
+    assert!(
+        table.contains("![simulated futures of arlin](futures_arlin.svg)"),
+        "{table}"
+    );
+    let figs: serde_json::Value = serde_json::from_str(&python(
+        "check_svg.py",
+        &[
+            s(&out.join("calibration_dmdn_3.svg")),
+            s(&out.join("futures_arlin.svg")),
+        ],
+    ))
+    .unwrap();
+    assert!(
+        figs["calibration_dmdn_3.svg"]["circles"].as_u64().unwrap() > 400,
+        "{figs}"
+    );
+    // 4 panels × (10 futures + past + future) lines
+    assert_eq!(figs["futures_arlin.svg"]["polylines"], 4 * 12, "{figs}");
+    assert!(
+        figs["futures_arlin.svg"]["polyline_points"]
+            .as_u64()
+            .unwrap()
+            > 400,
+        "{figs}"
+    );
     let test_report = ok(&[
         "report",
         "static",

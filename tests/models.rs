@@ -236,18 +236,24 @@ fn batched_training_equals_training_each_model_alone() {
         let alone_b =
             neural::fit_many(&spec, std::slice::from_ref(&fold_b), &[22], &mut |_| {}).unwrap();
         for (batched, alone) in [(&both[0], &alone_a[0]), (&both[1], &alone_b[0])] {
-            let x = batched
-                .predict_mean(&probe.observations, &probe.actions)
-                .unwrap();
-            let y = alone
-                .predict_mean(&probe.observations, &probe.actions)
-                .unwrap();
-            let worst = x
-                .iter()
-                .zip(&y)
-                .map(|(a, b)| (a - b).abs())
-                .fold(0.0, f64::max);
-            assert!(worst < 1e-3, "{name}: batched and alone differ by {worst}");
+            // The per-epoch losses of every net agree; final weights are the best-validation
+            // epoch's, which a last-bit difference in a near tie could move, so they are not
+            // compared directly.
+            for (eb, ea) in batched.info.history.iter().zip(&alone.info.history) {
+                for (vb, va) in eb
+                    .val_loss
+                    .iter()
+                    .zip(&ea.val_loss)
+                    .chain(eb.train_loss.iter().zip(&ea.train_loss))
+                {
+                    assert!(
+                        (vb - va).abs() <= 1e-3 * va.abs().max(1.0),
+                        "{name} epoch {}: {vb} vs {va}",
+                        eb.epoch
+                    );
+                }
+            }
+            assert_eq!(batched.info.history.len(), alone.info.history.len());
         }
         let differ = both[0]
             .predict_mean(&probe.observations, &probe.actions)

@@ -241,6 +241,17 @@ fn a_short_loop_runs_end_to_end_and_its_files_are_readable_by_python() {
         "{report}"
     );
     assert!(dir.path().join("loop.curves.parquet").exists());
+    assert!(
+        report.contains("![learning curves](loop.curves.svg)"),
+        "{report}"
+    );
+    let fig: serde_json::Value = serde_json::from_str(&python(
+        "check_svg.py",
+        &[s(&dir.path().join("loop.curves.svg"))],
+    ))
+    .unwrap();
+    // two reference lines + per run the mean and its running mean
+    assert_eq!(fig["loop.curves.svg"]["polylines"], 4, "{fig}");
 }
 
 fn episodes_in(trace_mcap: &Path) -> usize {

@@ -205,3 +205,55 @@ pub fn write_curves(runs: &[RunSummary], path: &Path) -> Result<()> {
     ParquetWriter::new(file).finish(&mut df)?;
     Ok(())
 }
+
+/// The learning curves as an SVG figure: per run the mean MR over seeds (thin) and its
+/// 5-epoch running mean (thick), with MAR_opt and MAR_ran as reference lines.
+pub fn curves_svg(runs: &[RunSummary]) -> String {
+    use super::svg::{render, Mark, Panel};
+    const COLORS: [&str; 6] = [
+        "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b",
+    ];
+    let last = runs
+        .iter()
+        .flat_map(|r| r.curve.iter().map(|c| c.0))
+        .max()
+        .unwrap_or(1) as f64;
+    let mut marks = vec![
+        Mark::Line {
+            points: vec![(1.0, MAR_OPTIMUM), (last, MAR_OPTIMUM)],
+            color: "#000000",
+            opacity: 0.5,
+            width: 1.0,
+        },
+        Mark::Line {
+            points: vec![(1.0, MAR_RANDOM), (last, MAR_RANDOM)],
+            color: "#888888",
+            opacity: 0.5,
+            width: 1.0,
+        },
+    ];
+    let mut legend = vec![];
+    for (i, r) in runs.iter().enumerate() {
+        let color = COLORS[i % COLORS.len()];
+        marks.push(Mark::Line {
+            points: r.curve.iter().map(|c| (c.0 as f64, c.1)).collect(),
+            color,
+            opacity: 0.35,
+            width: 1.0,
+        });
+        marks.push(Mark::Line {
+            points: r.curve.iter().map(|c| (c.0 as f64, c.2)).collect(),
+            color,
+            opacity: 1.0,
+            width: 2.5,
+        });
+        legend.push((color, format!("{} {} {}", r.system, r.model, r.planner)));
+    }
+    render(&[Panel {
+        title: "Mean reward per epoch (mean over seeds; thick: 5-epoch running mean; lines: MAR_opt, MAR_ran)".into(),
+        x_label: "epoch".into(),
+        y_label: "mean reward".into(),
+        marks,
+        legend,
+    }])
+}

@@ -2,6 +2,7 @@
 
 pub mod loop_report;
 pub mod static_report;
+pub mod svg;
 
 /// 90 % Gaussian confidence half-width of a mean over `n` values with sample std `std`.
 pub fn ci90(std: f64, n: usize) -> f64 {

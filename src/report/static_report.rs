@@ -212,3 +212,171 @@ pub fn render(t: &StaticTables, split: &str) -> String {
     }
     s
 }
+
+const ORANGE: &str = "#ff8c00";
+const RED: &str = "#dc2828";
+const BLACK: &str = "#141414";
+
+/// Writes the report's figures next to its table — per model, the calibration plot (from
+/// `calibration.parquet`) and the simulated-futures figure at the first logged start (from
+/// `futures.mcap` and the training trace it names) — and returns Markdown image lines.
+pub fn figures(dir: &Path, split: &str) -> Result<Vec<String>> {
+    use super::svg::{render, Mark, Panel};
+    let mut lines = vec![];
+    let calibration = dir.join("calibration.parquet");
+    if calibration.exists() {
+        let rows = crate::metrics::table::read_calibration(&calibration)?;
+        let mut models: Vec<String> = rows
+            .iter()
+            .filter(|r| r.split == split)
+            .map(|r| r.model.clone())
+            .collect();
+        models.dedup();
+        for model in models {
+            let mut dims: Vec<String> = vec![];
+            for r in rows.iter().filter(|r| r.model == model && r.split == split) {
+                if !dims.contains(&r.dimension) {
+                    dims.push(r.dimension.clone());
+                }
+            }
+            let panels: Vec<Panel> = dims
+                .iter()
+                .map(|d| {
+                    let mut v: Vec<f64> = rows
+                        .iter()
+                        .filter(|r| r.model == model && r.split == split && &r.dimension == d)
+                        .flat_map(|r| r.sorted_cdf.iter().copied())
+                        .collect();
+                    v.sort_by(f64::total_cmp);
+                    let n = v.len() as f64;
+                    let step = (v.len() / 400).max(1);
+                    let points: Vec<(f64, f64)> = v
+                        .iter()
+                        .enumerate()
+                        .step_by(step)
+                        .map(|(i, &f)| ((i + 1) as f64 / n, f))
+                        .collect();
+                    Panel {
+                        title: format!(
+                            "{model} · {d}: KS = {:.4}",
+                            crate::metrics::ks_statistic(v.clone())
+                        ),
+                        x_label: "uniform quantile i/n".into(),
+                        y_label: "model CDF at the truth".into(),
+                        marks: vec![
+                            Mark::Line {
+                                points: vec![(0.0, 0.0), (1.0, 1.0)],
+                                color: BLACK,
+                                opacity: 0.6,
+                                width: 1.0,
+                            },
+                            Mark::Dots {
+                                points,
+                                color: ORANGE,
+                                radius: 1.6,
+                            },
+                        ],
+                        legend: vec![],
+                    }
+                })
+                .collect();
+            let file = format!("calibration_{}.svg", model.replace(':', "_"));
+            std::fs::write(dir.join(&file), render(&panels))
+                .with_context(|| format!("{}: cannot write", dir.join(&file).display()))?;
+            lines.push(format!("![calibration of {model}]({file})"));
+        }
+    }
+    let futures_path = dir.join("futures.mcap");
+    if futures_path.exists() {
+        let (meta, logged) = crate::trace::futures_io::read(&futures_path)?;
+        let trace_path = meta.extra.get("train").map(PathBuf::from);
+        if let Some(trace) = trace_path.filter(|p| p.exists()) {
+            let t = crate::trace::read_trace(&trace, crate::trace::ReadMode::Strict)?;
+            let names = t.system()?.observation_names();
+            let mut models: Vec<String> = logged
+                .iter()
+                .filter(|f| f.split == split)
+                .map(|f| f.model.clone())
+                .collect();
+            models.dedup();
+            for model in models {
+                let first = logged
+                    .iter()
+                    .find(|f| f.model == model && f.split == split)
+                    .expect("filtered");
+                let (ep, st) = (first.start_episode, first.start_step as usize);
+                let Some(episode) = t.episodes.iter().find(|e| e.index == ep) else {
+                    continue;
+                };
+                let mine: Vec<_> = logged
+                    .iter()
+                    .filter(|f| {
+                        f.model == model
+                            && f.split == split
+                            && f.start_episode == ep
+                            && f.start_step as usize == st
+                    })
+                    .collect();
+                let horizon = mine[0].actions.len();
+                let from = st.saturating_sub(2 * horizon);
+                let to = (st + horizon).min(episode.rows() - 1);
+                let panels: Vec<Panel> = names
+                    .iter()
+                    .enumerate()
+                    .map(|(j, name)| {
+                        let series = |a: usize, b: usize| {
+                            (a..=b)
+                                .map(|s| (s as f64, episode.observations[s][j]))
+                                .collect()
+                        };
+                        let mut marks: Vec<Mark> = mine
+                            .iter()
+                            .map(|f| Mark::Line {
+                                points: f
+                                    .observations
+                                    .iter()
+                                    .enumerate()
+                                    .map(|(h, o)| ((st + h) as f64, o[j]))
+                                    .collect(),
+                                color: ORANGE,
+                                opacity: 0.25,
+                                width: 1.0,
+                            })
+                            .collect();
+                        marks.push(Mark::Line {
+                            points: series(from, st),
+                            color: RED,
+                            opacity: 1.0,
+                            width: 2.0,
+                        });
+                        marks.push(Mark::Line {
+                            points: series(st, to),
+                            color: BLACK,
+                            opacity: 1.0,
+                            width: 2.0,
+                        });
+                        Panel {
+                            title: format!(
+                                "{model} · {name}: {} futures from episode {ep} step {st}",
+                                mine.len()
+                            ),
+                            x_label: "step".into(),
+                            y_label: name.to_string(),
+                            marks,
+                            legend: vec![
+                                (RED, "past".into()),
+                                (BLACK, "true future".into()),
+                                (ORANGE, "simulated futures".into()),
+                            ],
+                        }
+                    })
+                    .collect();
+                let file = format!("futures_{}.svg", model.replace(':', "_"));
+                std::fs::write(dir.join(&file), render(&panels))
+                    .with_context(|| format!("{}: cannot write", dir.join(&file).display()))?;
+                lines.push(format!("![simulated futures of {model}]({file})"));
+            }
+        }
+    }
+    Ok(lines)
+}

@@ -1,0 +1,287 @@
+//! Minimal SVG line/scatter/bar charts for the Markdown reports: no font files, no system
+//! libraries, text as plain SVG `<text>`, so the figures build and render anywhere.
+
+use std::fmt::Write as _;
+
+#[derive(Debug, Clone)]
+pub enum Mark {
+    Line {
+        points: Vec<(f64, f64)>,
+        color: &'static str,
+        opacity: f64,
+        width: f64,
+    },
+    Dots {
+        points: Vec<(f64, f64)>,
+        color: &'static str,
+        radius: f64,
+    },
+    /// Vertical bars from 0: (left, right, height).
+    Bars {
+        bars: Vec<(f64, f64, f64)>,
+        color: &'static str,
+    },
+}
+
+/// One panel: title, axis labels and its marks.
+#[derive(Debug, Clone, Default)]
+pub struct Panel {
+    pub title: String,
+    pub x_label: String,
+    pub y_label: String,
+    pub marks: Vec<Mark>,
+    /// Legend entries (color, label).
+    pub legend: Vec<(&'static str, String)>,
+}
+
+const W: f64 = 640.0;
+const H: f64 = 260.0;
+const LEFT: f64 = 64.0;
+const RIGHT: f64 = 16.0;
+const TOP: f64 = 28.0;
+const BOTTOM: f64 = 40.0;
+
+fn bounds(marks: &[Mark]) -> (f64, f64, f64, f64) {
+    let mut b = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
+    let mut take = |x: f64, y: f64| {
+        if x.is_finite() && y.is_finite() {
+            b = (b.0.min(x), b.1.max(x), b.2.min(y), b.3.max(y));
+        }
+    };
+    for m in marks {
+        match m {
+            Mark::Line { points, .. } | Mark::Dots { points, .. } => {
+                points.iter().for_each(|&(x, y)| take(x, y))
+            }
+            Mark::Bars { bars, .. } => bars.iter().for_each(|&(l, r, h)| {
+                take(l, 0.0);
+                take(r, h);
+            }),
+        }
+    }
+    if !b.0.is_finite() {
+        return (0.0, 1.0, 0.0, 1.0);
+    }
+    let pad = |lo: f64, hi: f64| {
+        if hi - lo < 1e-12 {
+            (lo - 0.5, hi + 0.5)
+        } else {
+            (lo, hi)
+        }
+    };
+    let (x0, x1) = pad(b.0, b.1);
+    let (y0, y1) = pad(b.2, b.3);
+    (x0, x1, y0, y1)
+}
+
+/// About five round tick values covering [lo, hi].
+fn ticks(lo: f64, hi: f64) -> Vec<f64> {
+    let raw = (hi - lo) / 5.0;
+    let mag = 10f64.powf(raw.log10().floor());
+    let step = [1.0, 2.0, 5.0, 10.0]
+        .iter()
+        .map(|m| m * mag)
+        .find(|s| *s >= raw)
+        .unwrap_or(10.0 * mag);
+    let mut t = (lo / step).ceil() * step;
+    let mut out = vec![];
+    while t <= hi + step * 1e-9 && out.len() < 12 {
+        out.push(if t.abs() < step * 1e-9 { 0.0 } else { t });
+        t += step;
+    }
+    out
+}
+
+fn escape(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+}
+
+fn panel_svg(p: &Panel, y_offset: f64, out: &mut String) {
+    let (x0, x1, y0, y1) = bounds(&p.marks);
+    let sx = |x: f64| LEFT + (x - x0) / (x1 - x0) * (W - LEFT - RIGHT);
+    let sy = |y: f64| y_offset + TOP + (1.0 - (y - y0) / (y1 - y0)) * (H - TOP - BOTTOM);
+    let _ = writeln!(out, r#"<g font-family="sans-serif" font-size="11">"#);
+    let _ = writeln!(
+        out,
+        r#"<text x="{}" y="{}" font-size="13" font-weight="bold">{}</text>"#,
+        LEFT,
+        y_offset + 18.0,
+        escape(&p.title)
+    );
+    let (bx0, bx1, by0, by1) = (LEFT, W - RIGHT, y_offset + TOP, y_offset + H - BOTTOM);
+    let _ = writeln!(
+        out,
+        r##"<rect x="{bx0}" y="{by0}" width="{}" height="{}" fill="none" stroke="#888"/>"##,
+        bx1 - bx0,
+        by1 - by0
+    );
+    for t in ticks(x0, x1) {
+        let x = sx(t);
+        let _ = writeln!(
+            out,
+            r##"<line x1="{x:.1}" y1="{by1}" x2="{x:.1}" y2="{}" stroke="#888"/><text x="{x:.1}" y="{}" text-anchor="middle">{}</text>"##,
+            by1 + 4.0,
+            by1 + 16.0,
+            fmt_tick(t)
+        );
+    }
+    for t in ticks(y0, y1) {
+        let y = sy(t);
+        let _ = writeln!(
+            out,
+            r##"<line x1="{}" y1="{y:.1}" x2="{bx0}" y2="{y:.1}" stroke="#888"/><text x="{}" y="{:.1}" text-anchor="end">{}</text>"##,
+            bx0 - 4.0,
+            bx0 - 6.0,
+            y + 4.0,
+            fmt_tick(t)
+        );
+    }
+    let _ = writeln!(
+        out,
+        r#"<text x="{}" y="{}" text-anchor="middle">{}</text>"#,
+        (bx0 + bx1) / 2.0,
+        by1 + 32.0,
+        escape(&p.x_label)
+    );
+    let _ = writeln!(
+        out,
+        r#"<text x="14" y="{:.1}" transform="rotate(-90 14 {:.1})" text-anchor="middle">{}</text>"#,
+        (by0 + by1) / 2.0,
+        (by0 + by1) / 2.0,
+        escape(&p.y_label)
+    );
+    for m in &p.marks {
+        match m {
+            Mark::Line {
+                points,
+                color,
+                opacity,
+                width,
+            } => {
+                let pts: Vec<String> = points
+                    .iter()
+                    .filter(|(x, y)| x.is_finite() && y.is_finite())
+                    .map(|&(x, y)| format!("{:.1},{:.1}", sx(x), sy(y).clamp(by0 - 2.0, by1 + 2.0)))
+                    .collect();
+                let _ = writeln!(
+                    out,
+                    r#"<polyline fill="none" stroke="{color}" stroke-opacity="{opacity}" stroke-width="{width}" points="{}"/>"#,
+                    pts.join(" ")
+                );
+            }
+            Mark::Dots {
+                points,
+                color,
+                radius,
+            } => {
+                for &(x, y) in points
+                    .iter()
+                    .filter(|(x, y)| x.is_finite() && y.is_finite())
+                {
+                    let _ = writeln!(
+                        out,
+                        r#"<circle cx="{:.1}" cy="{:.1}" r="{radius}" fill="{color}"/>"#,
+                        sx(x),
+                        sy(y)
+                    );
+                }
+            }
+            Mark::Bars { bars, color } => {
+                for &(l, r, h) in bars {
+                    let (xl, xr, yt, yb) = (sx(l), sx(r), sy(h), sy(0.0));
+                    let _ = writeln!(
+                        out,
+                        r#"<rect x="{xl:.1}" y="{yt:.1}" width="{:.1}" height="{:.1}" fill="{color}" fill-opacity="0.7"/>"#,
+                        (xr - xl).max(0.5),
+                        (yb - yt).max(0.0)
+                    );
+                }
+            }
+        }
+    }
+    for (i, (color, label)) in p.legend.iter().enumerate() {
+        let y = by0 + 14.0 + 14.0 * i as f64;
+        let _ = writeln!(
+            out,
+            r#"<rect x="{}" y="{}" width="10" height="10" fill="{color}"/><text x="{}" y="{}">{}</text>"#,
+            bx1 - 180.0,
+            y - 9.0,
+            bx1 - 165.0,
+            y,
+            escape(label)
+        );
+    }
+    let _ = writeln!(out, "</g>");
+}
+
+fn fmt_tick(t: f64) -> String {
+    if t.abs() >= 1e4 || (t != 0.0 && t.abs() < 1e-3) {
+        format!("{t:.1e}")
+    } else {
+        let s = format!("{t:.3}");
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    }
+}
+
+/// Panels stacked vertically in one SVG document.
+pub fn render(panels: &[Panel]) -> String {
+    let mut out = String::new();
+    let height = H * panels.len().max(1) as f64;
+    let _ = writeln!(
+        out,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{W}" height="{height}" viewBox="0 0 {W} {height}">"#
+    );
+    let _ = writeln!(out, r#"<rect width="100%" height="100%" fill="white"/>"#);
+    for (i, p) in panels.iter().enumerate() {
+        panel_svg(p, i as f64 * H, &mut out);
+    }
+    out.push_str("</svg>\n");
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ticks_are_round_and_cover_the_range() {
+        assert_eq!(
+            ticks(0.0, 1.0),
+            vec![0.0, 0.2, 0.4, 0.6000000000000001, 0.8, 1.0]
+        );
+        let t = ticks(-3.2, 17.0);
+        assert!(t.first().unwrap() >= &-3.2 && t.last().unwrap() <= &17.0 && t.len() >= 4);
+    }
+
+    #[test]
+    fn a_chart_is_an_svg_with_its_marks() {
+        let p = Panel {
+            title: "a < b".into(),
+            marks: vec![
+                Mark::Line {
+                    points: vec![(0.0, 0.0), (1.0, 2.0), (2.0, f64::NAN)],
+                    color: "red",
+                    opacity: 1.0,
+                    width: 1.5,
+                },
+                Mark::Bars {
+                    bars: vec![(0.0, 0.5, 3.0)],
+                    color: "blue",
+                },
+            ],
+            ..Default::default()
+        };
+        let svg = render(&[p.clone(), p]);
+        assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
+        assert_eq!(svg.matches("<polyline").count(), 2);
+        assert!(svg.contains("a &lt; b"));
+        assert!(!svg.contains("NaN"));
+    }
+}
