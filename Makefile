@@ -93,6 +93,7 @@ demo-render:
 	$(MBRL) render trace $(RUNS)/demo/seed_0/trace.mcap --out $(REPORTS)/demo_render/loop_episodes.rrd
 	$(MBRL) render loop $(RUNS)/demo --out $(REPORTS)/demo_render/curves.rrd
 	$(MBRL) render calibration $(REPORTS)/demo_static --out $(REPORTS)/demo_render/calibration.rrd
+	$(MBRL) render futures --trace $(TRACES)/reference_acrobot_linear.parquet --models darmdn:10,pets --model-files $(MODELS)/demo_darmdn_10,$(MODELS)/demo_pets --episode 3 --start 18 --out $(REPORTS)/demo_render/futures_simulated.rrd
 	$(MBRL) render futures --trace $(TRACES)/reference_acrobot_linear.parquet --futures $(REPORTS)/demo_static/futures.mcap --models arlin,darnn,darmdn:10 --split valid --out $(REPORTS)/demo_render/futures_figure.rrd
 	@echo "recordings in $(REPORTS)/demo_render/: open one with  $(VENV)/bin/rerun $(REPORTS)/demo_render/trace.rrd"
 

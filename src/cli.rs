@@ -250,7 +250,14 @@ pub enum RenderCommand {
         trace: PathBuf,
         /// Futures file written by `mbrl eval` (reports/NAME/futures.mcap).
         #[arg(long)]
-        futures: PathBuf,
+        futures: Option<PathBuf>,
+        /// Saved models that simulate (and log to OUT.futures.mcap) the futures of listed
+        /// models that the futures file lacks.
+        #[arg(long, value_delimiter = ',')]
+        model_files: Vec<PathBuf>,
+        /// Horizon of simulated futures.
+        #[arg(long, default_value_t = 10)]
+        horizon: usize,
         /// Comma-separated model names as in the eval.
         #[arg(long, value_delimiter = ',', required = true)]
         models: Vec<String>,
@@ -710,6 +717,8 @@ pub fn run(cli: Cli) -> Result<()> {
             RenderCommand::Futures {
                 trace: path,
                 futures,
+                model_files,
+                horizon,
                 models,
                 episode,
                 start,
@@ -717,9 +726,14 @@ pub fn run(cli: Cli) -> Result<()> {
                 split,
                 out,
             } => {
+                if futures.is_none() && model_files.is_empty() {
+                    bail!("give --futures (logged by mbrl eval) and/or --model-files to simulate");
+                }
                 let n = crate::render::render_futures(&crate::render::FuturesRequest {
                     trace: &path,
-                    futures: &futures,
+                    futures: futures.as_deref(),
+                    model_files: &model_files,
+                    horizon,
                     models: &models,
                     at: episode.zip(start),
                     count,

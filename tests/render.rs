@@ -153,6 +153,49 @@ fn futures_and_loop_curves_render_too() {
         &args.iter().map(String::as_str).collect::<Vec<_>>(),
         "no futures of arlin",
     );
+    // With a saved model, futures that eval did not log are simulated, logged and drawn.
+    let model = dir.path().join("arlin_model");
+    ok(&[
+        "train",
+        "--model",
+        "arlin",
+        "--trace",
+        s(&t),
+        "--out",
+        s(&model),
+    ]);
+    let sim = dir.path().join("simulated.rrd");
+    let msg = ok(&[
+        "render",
+        "futures",
+        "--trace",
+        s(&t),
+        "--models",
+        "arlin",
+        "--model-files",
+        s(&model),
+        "--episode",
+        &ep,
+        "--start",
+        other,
+        "--count",
+        "30",
+        "--horizon",
+        "8",
+        "--out",
+        s(&sim),
+    ]);
+    assert!(msg.contains("30 futures"), "{msg}");
+    rerun_cli(&["rrd", "verify", s(&sim)]);
+    let logged_now: serde_json::Value = serde_json::from_str(&common::python(
+        "check_mcap.py",
+        &[
+            s(&dir.path().join("simulated.futures.mcap")),
+            &common::schemas_dir(),
+        ],
+    ))
+    .unwrap();
+    assert_eq!(logged_now["topics"]["/acrobot/future"], 30, "{logged_now}");
     let args = base("900");
     fails_with(
         &args.iter().map(String::as_str).collect::<Vec<_>>(),

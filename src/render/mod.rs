@@ -197,8 +197,14 @@ pub fn render_loop(runs: &[PathBuf], out: &Path) -> Result<usize> {
 /// What `render futures` draws: the logged futures of `models` from one start position.
 pub struct FuturesRequest<'a> {
     pub trace: &'a Path,
-    pub futures: &'a Path,
+    /// Futures logged by `mbrl eval`, if any.
+    pub futures: Option<&'a Path>,
     pub models: &'a [String],
+    /// Saved models (`mbrl train` files) that simulate the futures of any listed model whose
+    /// futures are not logged; what they simulate is logged to OUT.futures.mcap.
+    pub model_files: &'a [PathBuf],
+    /// Horizon of simulated futures.
+    pub horizon: usize,
     /// The start position; None: the first start logged for the first model.
     pub at: Option<(u32, usize)>,
     pub count: usize,
@@ -218,21 +224,29 @@ const SIMULATED: [u8; 4] = [255, 140, 0, 90];
 pub fn render_futures(req: &FuturesRequest<'_>) -> Result<usize> {
     let t = trace::read_trace(req.trace, ReadMode::Strict)?;
     let system = t.system()?;
-    let (meta, logged) = futures_io::read(req.futures)?;
+    let (mut logged, futures_system) = match req.futures {
+        Some(path) => {
+            let (meta, logged) = futures_io::read(path)?;
+            (logged, Some((path.to_path_buf(), meta.system)))
+        }
+        None => (vec![], None),
+    };
+    if let Some((path, sys)) = &futures_system {
+        if *sys != system.name() {
+            bail!(
+                "{}: futures of {sys}, the trace is {}",
+                path.display(),
+                system.name()
+            );
+        }
+    }
     let (episode_index, start) = match req.at {
         Some(at) => at,
         None => logged
             .iter()
-            .find(|f| {
-                req.models.first() == Some(&f.model) && req.split.is_none_or(|s| f.split == s)
-            })
+            .find(|f| req.models.first() == Some(&f.model) && req.split.is_none_or(|s| f.split == s))
             .map(|f| (f.start_episode, f.start_step as usize))
-            .with_context(|| {
-                format!(
-                    "{}: no futures of the requested model and split",
-                    req.futures.display()
-                )
-            })?,
+            .context("give --episode and --start: no logged futures of the first model to take the start from")?,
     };
     let episode = t
         .episodes
@@ -245,13 +259,69 @@ pub fn render_futures(req: &FuturesRequest<'_>) -> Result<usize> {
             episode.rows()
         );
     }
-    if meta.system != system.name() {
-        bail!(
-            "{}: futures of {}, the trace is {}",
-            req.futures.display(),
-            meta.system,
-            system.name()
-        );
+    // Simulate (and log) the futures that were not logged, with the given model files.
+    let is_logged = |name: &str, logged: &[futures_io::LoggedFuture]| {
+        logged.iter().any(|f| {
+            f.model == name
+                && f.start_episode == episode_index
+                && f.start_step as usize == start
+                && req.split.is_none_or(|s| f.split == s)
+        })
+    };
+    let missing: Vec<&String> = req
+        .models
+        .iter()
+        .filter(|m| !is_logged(m, &logged))
+        .collect();
+    if !missing.is_empty() && !req.model_files.is_empty() {
+        if start + req.horizon > episode.steps() {
+            bail!(
+                "--start {start} leaves fewer than --horizon {} steps in episode {episode_index}",
+                req.horizon
+            );
+        }
+        let mut meta = trace::RunMeta::new(system.name(), "futures", None, req.horizon);
+        meta.extra
+            .insert("train".into(), req.trace.display().to_string());
+        let log_path = out_futures_path(req.out);
+        let mut log = futures_io::FuturesWriter::create(&log_path, system, &meta)?;
+        for path in req.model_files {
+            let m = crate::model::load(path)?;
+            if !missing.contains(&&m.spec().name) {
+                continue;
+            }
+            if m.system() != system.name() {
+                bail!(
+                    "{}: a model of {}, the trace is {}",
+                    path.display(),
+                    m.system(),
+                    system.name()
+                );
+            }
+            m.reseed(0);
+            let per_start = if m.is_deterministic() { 1 } else { req.count };
+            let sims = crate::metrics::futures::simulate(
+                m.as_ref(),
+                &[episode],
+                &[(0, start)],
+                per_start,
+                req.horizon,
+            )?;
+            let split = req.split.unwrap_or("valid");
+            for f in crate::metrics::futures::to_logged(
+                &m.spec().name,
+                0,
+                split,
+                &[episode],
+                &[(0, start)],
+                &sims,
+                req.horizon,
+            ) {
+                log.write(&f)?;
+                logged.push(f);
+            }
+        }
+        log.finish()?;
     }
     let rec = recording(req.out)?;
     let names = system.observation_names();
@@ -269,10 +339,7 @@ pub fn render_futures(req: &FuturesRequest<'_>) -> Result<usize> {
             .collect();
         if mine.is_empty() {
             bail!(
-                "{}: no futures of {model} from episode {} step {} (eval logs futures only from its sampled starts; pick one it logged)",
-                req.futures.display(),
-                episode_index,
-                start
+                "no futures of {model} from episode {episode_index} step {start}: eval logs futures only from its sampled starts; pick one it logged or give --model-files to simulate them"
             );
         }
         let horizon = mine[0].actions.len();
@@ -377,4 +444,9 @@ pub fn render_calibration(report: &Path, split: &str, out: &Path) -> Result<usiz
     }
     finish(rec, out)?;
     Ok(groups.len())
+}
+
+/// Where `render futures` logs the futures it simulated itself: OUT.futures.mcap.
+pub fn out_futures_path(out: &Path) -> PathBuf {
+    out.with_extension("futures.mcap")
 }
