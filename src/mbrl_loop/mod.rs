@@ -15,7 +15,7 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
-use crate::model::{self, ModelSpec, SystemModel, Transitions};
+use crate::model::{self, ModelSpec, Transitions};
 use crate::planning::{latency_percentiles, Planner, PlannerSpec};
 use crate::policy::{derive_seed, RandomPolicy};
 use crate::rollout::{progress_bar, run_episode};
@@ -425,13 +425,4 @@ pub fn parse_seeds(s: &str) -> Result<Vec<u64>> {
                 .with_context(|| format!("--seeds {s}: '{x}' is not a seed"))
         })
         .collect()
-}
-
-/// Optional: model that a loop epoch saved.
-pub fn epoch_model(run: &Path, seed: u64, epoch: usize) -> Result<Box<dyn SystemModel>> {
-    model::load(
-        &seed_dir(run, seed)
-            .join("models")
-            .join(format!("epoch_{epoch:03}")),
-    )
 }
