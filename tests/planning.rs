@@ -314,3 +314,23 @@ fn bad_loop_requests_are_clear_errors() {
         "not a loop run folder",
     );
 }
+
+#[test]
+fn statistics_lost_after_the_trace_was_written_are_rebuilt_on_resume() {
+    let dir = tmp();
+    let run = dir.path().join("run");
+    ok(&loop_args(s(&run), "3", "6"));
+    let before = mbrl::mbrl_loop::read_epoch_rows(&run.join("seed_6/epochs.parquet")).unwrap();
+    // As if killed between writing the trace and writing the statistics.
+    mbrl::mbrl_loop::write_epoch_rows(&before[..1], &run.join("seed_6/epochs.parquet")).unwrap();
+    ok(&["loop", "--resume", s(&run)]);
+    let after = mbrl::mbrl_loop::read_epoch_rows(&run.join("epochs.parquet")).unwrap();
+    assert_eq!(after.len(), 3);
+    for (a, b) in after.iter().zip(&before) {
+        assert_eq!(
+            (a.epoch, a.mean_reward, a.steps_so_far),
+            (b.epoch, b.mean_reward, b.steps_so_far)
+        );
+        assert_eq!(a.train_s.is_some(), b.train_s.is_some());
+    }
+}

@@ -153,6 +153,35 @@ pub fn run_seed(
     }
     let mut rows = read_epoch_rows(&dir.join("epochs.parquet"))?;
     rows.retain(|r| r.epoch <= episodes.len());
+    // A kill between writing the trace and the statistics leaves an episode without its
+    // row: rebuild it from the episode and the epoch's saved model (latency is not kept).
+    for (i, e) in episodes.iter().enumerate() {
+        let epoch = i + 1;
+        if rows.iter().any(|r| r.epoch == epoch) {
+            continue;
+        }
+        let sidecar = dir.join("models").join(format!("epoch_{epoch:03}.json"));
+        let train_s = std::fs::read_to_string(&sidecar)
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .and_then(|v| v["train_seconds"].as_f64());
+        rows.push(EpochRow {
+            seed,
+            epoch,
+            mean_reward: e.mean_reward(),
+            steps_so_far: epoch * config.steps,
+            train_s: if epoch == 1 { None } else { train_s },
+            val_loss: if epoch == 1 {
+                None
+            } else {
+                model_val_loss(&sidecar)
+            },
+            plan_p50_s: None,
+            plan_p95_s: None,
+        });
+    }
+    rows.sort_by_key(|r| r.epoch);
+    write_epoch_rows(&rows, &dir.join("epochs.parquet"))?;
     let mut plans = if config.log_plans {
         let mut meta = RunMeta::new(system.name(), &config.planner, Some(seed), config.steps);
         meta.extra.insert("model".into(), config.model.clone());
