@@ -357,6 +357,23 @@ pub enum ReportCommand {
     },
 }
 
+/// What a benchmark needs to run its PyTorch peer on the reference data.
+#[derive(clap::Args, Debug)]
+pub struct PeerArgs {
+    /// The reference raw-angle linear data set (the benchmarked model learns from it).
+    #[arg(
+        long,
+        default_value = "../shared/reference-data/acrobot/linear/X_train.csv"
+    )]
+    csv: PathBuf,
+    /// Python with torch for the peer [default: $MBRL_PYTHON or ~/.cache/mbrl/venv/bin/python].
+    #[arg(long)]
+    python: Option<PathBuf>,
+    /// Folder holding the peer scripts.
+    #[arg(long, default_value = "bench")]
+    peer_dir: PathBuf,
+}
+
 #[derive(Subcommand, Debug)]
 pub enum BenchCommand {
     /// Median seconds of one RS planning step (100 × 5 × 10) with DARMDN(10), against
@@ -365,18 +382,8 @@ pub enum BenchCommand {
         /// Timed planning steps (both sides).
         #[arg(long, default_value_t = 20)]
         repeats: usize,
-        /// The reference raw-angle linear data set (the model is trained on it briefly).
-        #[arg(
-            long,
-            default_value = "../shared/reference-data/acrobot/linear/X_train.csv"
-        )]
-        csv: PathBuf,
-        /// Python with torch for the peer [default: $MBRL_PYTHON or ~/.cache/mbrl/venv/bin/python].
-        #[arg(long)]
-        python: Option<PathBuf>,
-        /// Folder holding the peer scripts.
-        #[arg(long, default_value = "bench")]
-        peer_dir: PathBuf,
+        #[command(flatten)]
+        peer: PeerArgs,
     },
     /// Seconds per DARMDN(10) training epoch on the 4,500 training transitions of the
     /// reference linear data, against bench/train_peer.py.
@@ -384,18 +391,8 @@ pub enum BenchCommand {
         /// Epochs to time (both sides).
         #[arg(long, default_value_t = 3)]
         epochs: usize,
-        /// The reference raw-angle linear data set.
-        #[arg(
-            long,
-            default_value = "../shared/reference-data/acrobot/linear/X_train.csv"
-        )]
-        csv: PathBuf,
-        /// Python with torch for the peer [default: $MBRL_PYTHON or ~/.cache/mbrl/venv/bin/python].
-        #[arg(long)]
-        python: Option<PathBuf>,
-        /// Folder holding the peer scripts.
-        #[arg(long, default_value = "bench")]
-        peer_dir: PathBuf,
+        #[command(flatten)]
+        peer: PeerArgs,
     },
 }
 
@@ -828,26 +825,26 @@ saved {}",
             }
         }
         Command::Bench { what } => match what {
-            BenchCommand::Plan {
-                repeats,
-                csv,
-                python,
-                peer_dir,
-            } => {
-                let python = python.unwrap_or_else(crate::bench::default_python);
-                let result =
-                    crate::bench::bench_plan(&csv, repeats, cli.threads, &python, &peer_dir)?;
+            BenchCommand::Plan { repeats, peer } => {
+                let python = peer.python.unwrap_or_else(crate::bench::default_python);
+                let result = crate::bench::bench_plan(
+                    &peer.csv,
+                    repeats,
+                    cli.threads,
+                    &python,
+                    &peer.peer_dir,
+                )?;
                 println!("{result}");
             }
-            BenchCommand::Train {
-                epochs,
-                csv,
-                python,
-                peer_dir,
-            } => {
-                let python = python.unwrap_or_else(crate::bench::default_python);
-                let result =
-                    crate::bench::bench_train(&csv, epochs, cli.threads, &python, &peer_dir)?;
+            BenchCommand::Train { epochs, peer } => {
+                let python = peer.python.unwrap_or_else(crate::bench::default_python);
+                let result = crate::bench::bench_train(
+                    &peer.csv,
+                    epochs,
+                    cli.threads,
+                    &python,
+                    &peer.peer_dir,
+                )?;
                 println!("{result}");
             }
         },

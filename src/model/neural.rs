@@ -306,8 +306,8 @@ impl NeuralModel {
         self.params.size()[0] / net_units(&self.net) as i64
     }
 
-    /// Standardised features [1, n, fdim] of (observation, action) rows.
-    fn feature_tensor(&self, observations: &[f64], actions: &[u8]) -> Result<Tensor> {
+    /// Standardised feature rows (n × fdim) of (observation, action) rows.
+    fn standardized_features(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f32>> {
         let d = self.observation_dim;
         if observations.len() != actions.len() * d {
             bail!(
@@ -316,11 +316,17 @@ impl NeuralModel {
                 actions.len()
             );
         }
-        let fdim = self.net.feature_dim;
-        let x = self
+        Ok(self
             .features
-            .apply(&data::features(&self.system, observations, actions, d));
-        Ok(to_tensor(&x, fdim))
+            .apply(&data::features(&self.system, observations, actions, d)))
+    }
+
+    /// Standardised features [1, n, fdim] of (observation, action) rows.
+    fn feature_tensor(&self, observations: &[f64], actions: &[u8]) -> Result<Tensor> {
+        Ok(to_tensor(
+            &self.standardized_features(observations, actions)?,
+            self.net.feature_dim,
+        ))
     }
 
     fn destandardize(&self, v: &[f32]) -> Result<Vec<f64>> {
@@ -394,18 +400,9 @@ impl NeuralModel {
     /// predictive mixtures with the model's own generator; otherwise each y^j is its mean.
     fn next_std(&self, observations: &[f64], actions: &[u8], stochastic: bool) -> Result<Vec<f32>> {
         let d = self.observation_dim;
-        if observations.len() != actions.len() * d {
-            bail!(
-                "{} observation values for {} actions (dimension {d})",
-                observations.len(),
-                actions.len()
-            );
-        }
         let n = actions.len();
         let fdim = self.net.feature_dim;
-        let x = self
-            .features
-            .apply(&data::features(&self.system, observations, actions, d));
+        let x = self.standardized_features(observations, actions)?;
         let mut rng = self.rng.borrow_mut();
         let _guard = tch::no_grad_guard();
         if !self.net.autoregressive() {
