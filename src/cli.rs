@@ -154,7 +154,7 @@ pub enum Command {
     },
     /// Train a system model on a trace and save it (NAME.safetensors + NAME.json sidecar).
     Train {
-        /// Model: arlin, darnn, darnn_det, dmdn:D, dmdn_det:D, darmdn:D, darmdn_det:D, pets, pets_det.
+        /// Model: arlin, darnn, darnn_det, dmdn:D, dmdn_det:D, darmdn:D, darmdn_det:D, pets, pets_det, gp, vae, realnvp.
         #[arg(long)]
         model: String,
         /// Training trace (.mcap or .parquet).
@@ -870,7 +870,12 @@ fn train_with_progress(
     if spec.config.family == model::Family::Arlin {
         return model::fit(spec, data, seed);
     }
-    let bar = rollout::progress_bar(spec.config.epochs as u64, "epochs");
+    let unit = if spec.config.family == model::Family::Gp {
+        "iterations"
+    } else {
+        "epochs"
+    };
+    let bar = rollout::progress_bar(spec.config.epochs as u64, unit);
     let mut report = |p: model::engine::EpochProgress<'_>| {
         let sum = |v: &[f64]| v.iter().sum::<f64>();
         let lr = p.record.lr.iter().copied().fold(f64::INFINITY, f64::min);
@@ -881,8 +886,7 @@ fn train_with_progress(
         ));
         bar.inc(1);
     };
-    let mut models =
-        model::neural::fit_many(spec, std::slice::from_ref(data), &[seed], &mut report)?;
+    let mut models = model::fit_many(spec, std::slice::from_ref(data), &[seed], &mut report)?;
     bar.finish_and_clear();
-    Ok(Box::new(models.remove(0)))
+    Ok(models.remove(0))
 }

@@ -337,3 +337,54 @@ fn eval_rejects_bad_requests_before_training() {
         "no such metric table",
     );
 }
+
+/// GP, VAE and RealNVP go through the same protocol; the table says how their densities are
+/// obtained, and the KDE-scored ones still get every density metric.
+#[test]
+fn eval_scores_gp_vae_and_realnvp_and_names_their_densities() {
+    let dir = tmp();
+    let train = import(dir.path(), "acrobot_sincos", "random");
+    let out = dir.path().join("report");
+    ok(&[
+        "eval",
+        "--models",
+        "gp,vae,realnvp",
+        "--train",
+        s(&train),
+        "--out",
+        s(&out),
+        "--folds",
+        "2",
+        "--set",
+        "epochs=3",
+        "--starts",
+        "10",
+        "--futures",
+        "5",
+        "--seed",
+        "2",
+    ]);
+    let summary: serde_json::Value = serde_json::from_str(&python(
+        "check_metrics.py",
+        &[s(&out.join("metrics.parquet"))],
+    ))
+    .unwrap();
+    assert_eq!(
+        summary["density"],
+        serde_json::json!({"gp": "exact", "vae": "kde", "realnvp": "kde"})
+    );
+    let cells = &summary["cells"];
+    for m in ["gp", "vae", "realnvp"] {
+        for metric in ["lr", "ks", "r2", "r2_L", "ks_L"] {
+            let cell = &cells[format!("{m}/{metric}")];
+            assert_eq!(cell["nulls"], 0, "{m}/{metric}: {cell}");
+        }
+        let r2 = cells[format!("{m}/r2")]["mean"].as_f64().unwrap();
+        assert!(r2 > 0.3, "{m}: one-step R2 {r2} after 3 epochs");
+    }
+    // Densities that beat the marginal Gaussian of the targets even after 3 epochs/iterations.
+    for m in ["gp", "vae", "realnvp"] {
+        let lr = cells[format!("{m}/lr")]["mean"].as_f64().unwrap();
+        assert!(lr > 1.5, "{m}: likelihood ratio {lr}");
+    }
+}

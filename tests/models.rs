@@ -167,7 +167,16 @@ fn save_then_load_gives_identical_predictions_and_bad_files_are_clear_errors() {
     let (train, test) = split(&linear_data());
     let dir = common::tmp();
     let few = test.select(&(0..200).collect::<Vec<_>>());
-    for name in ["arlin", "darnn", "dmdn:4", "darmdn:10", "pets_det"] {
+    for name in [
+        "arlin",
+        "darnn",
+        "dmdn:4",
+        "darmdn:10",
+        "pets_det",
+        "gp",
+        "vae",
+        "realnvp",
+    ] {
         let m = model::fit(&spec(name, 2), &train, 7).unwrap();
         let path = dir.path().join(name.replace(':', "_"));
         m.save(&path).unwrap();
@@ -367,4 +376,88 @@ fn bench_train_prints_both_sides_as_one_json_line() {
     assert!(mbrl > 0.0 && peer > 0.0);
     assert!((v["speedup"].as_f64().unwrap() - peer / mbrl).abs() < 1e-9);
     assert!(v["mbrl_best_val_loss"].as_f64().unwrap().is_finite());
+}
+
+/// The paper's other model families (GP, conditional VAE, RealNVP) on the same held-out
+/// episodes; the density-free ones are scored through KDEs.
+#[test]
+fn gp_vae_and_realnvp_beat_a_one_step_r2_floor() {
+    let (train, test) = split(&linear_data());
+    let mut report = vec![];
+    for (name, epochs, floor, density) in [
+        ("gp", 50, 0.85, "exact"),
+        ("vae", 15, 0.55, "kde"),
+        ("realnvp", 15, 0.55, "kde"),
+    ] {
+        let started = std::time::Instant::now();
+        // Fewer inducing points than the preset keep the test quick; the fit is still sparse.
+        let spec = ModelSpec::parse(name, &[format!("epochs={epochs}")]).unwrap();
+        let spec = if name == "gp" {
+            ModelSpec::parse(name, &[format!("epochs={epochs}"), "inducing=200".into()]).unwrap()
+        } else {
+            spec
+        };
+        let m = model::fit(&spec, &train, 3).unwrap();
+        let r2 = one_step_r2(m.as_ref(), &test);
+        report.push(format!(
+            "{name}: {r2:.4} ({:.1} s)",
+            started.elapsed().as_secs_f64()
+        ));
+        assert!(
+            r2 > floor,
+            "{name}: one-step R2 {r2:.4} below floor {floor}; all: {report:?}"
+        );
+        assert_eq!(m.density_kind(), density);
+        let few = test.select(&(0..300).collect::<Vec<_>>());
+        let cols = m.predictive(&few).unwrap().expect("a density");
+        for (j, col) in cols.iter().enumerate() {
+            for i in 0..few.len() {
+                let y = few.next[i * few.observation_dim + j];
+                let p = col.density(i, y);
+                assert!(p.is_finite() && p >= 0.0, "{name} dim {j} row {i}: p {p}");
+                let c = col.cdf(i, y);
+                assert!((0.0..=1.0).contains(&c), "{name}: cdf {c}");
+            }
+        }
+        // Scoring twice gives the same numbers (the KDE draws do not use the sampling RNG).
+        m.reseed(1);
+        let _ = m.sample(&few.observations, &few.actions).unwrap();
+        assert_eq!(m.predictive(&few).unwrap().unwrap(), cols, "{name}");
+    }
+    eprintln!("one-step R2 on held-out episodes: {report:?}");
+}
+
+/// One call draws 500 queries, a dimension at a time; the draws differ per query and follow
+/// the predictive mean and variance.
+#[test]
+fn gp_samples_500_queries_in_one_call() {
+    let (train, test) = split(&linear_data());
+    let spec = ModelSpec::parse("gp", &["epochs=30".into(), "inducing=200".into()]).unwrap();
+    let m = model::fit(&spec, &train, 2).unwrap();
+    let row = test.select(&vec![17; 500]);
+    m.reseed(9);
+    let draws = m.sample(&row.observations, &row.actions).unwrap();
+    assert_eq!(draws.len(), 500 * 4);
+    let d = 4;
+    let mean = m
+        .predict_mean(&row.observations[..d], &row.actions[..1])
+        .unwrap();
+    let cols = m.predictive(&row.select(&[0])).unwrap().unwrap();
+    // Dimension 0 is not conditioned on drawn dimensions, so its draws are N(mean, σ²).
+    let first: Vec<f64> = (0..500).map(|i| draws[i * d]).collect();
+    let mut distinct = first.clone();
+    distinct.sort_by(f64::total_cmp);
+    distinct.dedup();
+    assert_eq!(distinct.len(), 500, "every query gets its own draw");
+    let avg = first.iter().sum::<f64>() / 500.0;
+    let sd = (first.iter().map(|v| (v - avg).powi(2)).sum::<f64>() / 499.0).sqrt();
+    let sigma = cols[0].sigmas[0];
+    assert!(
+        (avg - mean[0]).abs() < 4.0 * sigma / 500f64.sqrt(),
+        "mean {avg} vs {}",
+        mean[0]
+    );
+    assert!((sd / sigma - 1.0).abs() < 0.15, "sd {sd} vs σ {sigma}");
+    m.reseed(9);
+    assert_eq!(m.sample(&row.observations, &row.actions).unwrap(), draws);
 }

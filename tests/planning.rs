@@ -334,3 +334,66 @@ fn statistics_lost_after_the_trace_was_written_are_rebuilt_on_resume() {
         assert_eq!(a.train_s.is_some(), b.train_s.is_some());
     }
 }
+
+/// GP, VAE and RealNVP drive the loop like the other families: every epoch trains one from
+/// scratch, plans with its samples, saves it, and the run's files stay consistent.
+#[test]
+fn gp_vae_and_realnvp_run_the_loop_on_both_systems() {
+    let dir = tmp();
+    for (model, system) in [
+        ("gp", "acrobot"),
+        ("vae", "acrobot_sincos"),
+        ("realnvp", "acrobot"),
+    ] {
+        let run = dir.path().join(model);
+        let msg = ok(&[
+            "loop",
+            "--system",
+            system,
+            "--model",
+            model,
+            "--set",
+            "epochs=2",
+            "--planner",
+            "rs:20",
+            "--epochs",
+            "3",
+            "--steps",
+            "25",
+            "--seeds",
+            "0..1",
+            "--out",
+            s(&run),
+        ]);
+        assert!(msg.contains("seed 0: MAR"), "{model}: {msg}");
+        let saved = run.join("seed_0/models/epoch_003");
+        let m = mbrl::model::load(&saved).unwrap();
+        assert_eq!(m.spec().name, model);
+        let t = trace::read_trace(&run.join("seed_0/trace.parquet"), ReadMode::Strict).unwrap();
+        assert_eq!(t.episodes.len(), 3);
+        assert_eq!(t.episodes[2].policy, "rs:20");
+        // The same seed replays the same run: the model's sampling is seeded per epoch.
+        let again = dir.path().join(format!("{model}_again"));
+        ok(&[
+            "loop",
+            "--system",
+            system,
+            "--model",
+            model,
+            "--set",
+            "epochs=2",
+            "--planner",
+            "rs:20",
+            "--epochs",
+            "3",
+            "--steps",
+            "25",
+            "--seeds",
+            "0..1",
+            "--out",
+            s(&again),
+        ]);
+        let u = trace::read_trace(&again.join("seed_0/trace.parquet"), ReadMode::Strict).unwrap();
+        assert_eq!(t.episodes[2].actions, u.episodes[2].actions, "{model}");
+    }
+}

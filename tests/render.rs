@@ -288,3 +288,72 @@ fn futures_and_loop_curves_render_too() {
         "no such trace",
     );
 }
+
+/// A saved RealNVP and a saved GP render simulated futures like the mixture families.
+#[test]
+fn gp_and_realnvp_futures_render_from_saved_models() {
+    let dir = tmp();
+    let t = dir.path().join("random");
+    ok(&[
+        "record",
+        "--system",
+        "acrobot",
+        "--policy",
+        "random",
+        "--episodes",
+        "2",
+        "--steps",
+        "120",
+        "--seed",
+        "3",
+        "--out",
+        s(&t),
+    ]);
+    let t = dir.path().join("random.parquet");
+    for model in ["realnvp", "gp"] {
+        let file = dir.path().join(model);
+        ok(&[
+            "train",
+            "--model",
+            model,
+            "--set",
+            "epochs=3",
+            "--trace",
+            s(&t),
+            "--out",
+            s(&file),
+        ]);
+        let rrd = dir.path().join(format!("{model}.rrd"));
+        let msg = ok(&[
+            "render",
+            "futures",
+            "--trace",
+            s(&t),
+            "--models",
+            model,
+            "--model-files",
+            s(&file),
+            "--episode",
+            "1",
+            "--start",
+            "20",
+            "--count",
+            "12",
+            "--horizon",
+            "8",
+            "--out",
+            s(&rrd),
+        ]);
+        assert!(msg.contains("12 futures"), "{model}: {msg}");
+        rerun_cli(&["rrd", "verify", s(&rrd)]);
+        let logged: serde_json::Value = serde_json::from_str(&common::python(
+            "check_mcap.py",
+            &[
+                s(&dir.path().join(format!("{model}.futures.mcap"))),
+                &common::schemas_dir(),
+            ],
+        ))
+        .unwrap();
+        assert_eq!(logged["topics"]["/acrobot/future"], 12, "{logged}");
+    }
+}

@@ -10,7 +10,7 @@ use anyhow::{bail, Context, Result};
 use super::futures::{self, Start};
 use super::table::{self, MetricRow};
 use super::{density_scores, r2};
-use crate::model::{self, Family, ModelSpec, SystemModel, Transitions};
+use crate::model::{self, ModelSpec, SystemModel, Transitions};
 use crate::policy::derive_seed;
 use crate::trace::futures_io::FuturesWriter;
 use crate::trace::{self, Episode, ReadMode, RunMeta, Trace};
@@ -137,11 +137,7 @@ impl Scorer<'_> {
         let truth: Vec<Vec<f64>> = (0..d)
             .map(|j| (0..data.len()).map(|i| data.next[i * d + j]).collect())
             .collect();
-        let density = if m.is_deterministic() {
-            "none"
-        } else {
-            "exact"
-        };
+        let density = m.density_kind();
         let mean = m.teacher_forced_mean(data)?;
         let r2_dims: Vec<f64> = (0..d)
             .map(|j| {
@@ -337,26 +333,15 @@ pub fn run(req: &EvalRequest, progress: &mut dyn FnMut(EvalEvent<'_>)) -> Result
             .collect();
         let seeds: Vec<u64> = (0..k).map(|f| derive_seed(req.seed, f as u64)).collect();
         let started = Instant::now();
-        let models: Vec<Box<dyn SystemModel>> = if spec.config.family == Family::Arlin {
-            fold_train
-                .iter()
-                .zip(&seeds)
-                .map(|(d, &s)| model::fit(spec, d, s))
-                .collect::<Result<_>>()?
-        } else {
-            let mut epoch_report = |p: model::engine::EpochProgress<'_>| {
-                progress(EvalEvent::Epoch {
-                    model: &spec.name,
-                    epoch: p.epoch + 1,
-                    epochs: p.epochs,
-                })
-            };
-            model::neural::fit_many(spec, &fold_train, &seeds, &mut epoch_report)
-                .with_context(|| format!("{}: training {}", req.train.display(), spec.name))?
-                .into_iter()
-                .map(|m| Box::new(m) as Box<dyn SystemModel>)
-                .collect()
+        let mut epoch_report = |p: model::engine::EpochProgress<'_>| {
+            progress(EvalEvent::Epoch {
+                model: &spec.name,
+                epoch: p.epoch + 1,
+                epochs: p.epochs,
+            })
         };
+        let models = model::fit_many(spec, &fold_train, &seeds, &mut epoch_report)
+            .with_context(|| format!("{}: training {}", req.train.display(), spec.name))?;
         let train_s = started.elapsed().as_secs_f64() / k as f64;
         for (f, (m, held)) in models.iter().zip(&folds).enumerate() {
             let scoring = Instant::now();

@@ -79,6 +79,11 @@ pub trait Arch {
     fn init_unit(&self, unit_in_group: usize, rng: &mut ChaCha8Rng) -> Vec<f32>;
     /// Seeds any randomness inside the forward pass (dropout).
     fn seed(&self, _seed: u64) {}
+    /// Seeds in-forward randomness from every group's seed; architectures whose noise must
+    /// not depend on the other groups of a batch (VAE) override this.
+    fn seed_groups(&self, seeds: &[u64]) {
+        self.seed(crate::policy::derive_seed(seeds[0], 0xd0d0));
+    }
     /// Initial buffers (e.g. batch-norm running statistics) of one unit.
     fn init_buffers_unit(&self) -> Vec<f32>;
     /// Mean loss of every unit ([U]) on group inputs x [G, B, in] and targets y [G, B, out];
@@ -194,7 +199,15 @@ impl Adam {
     /// after a NaN start again from step 0). Same arithmetic as torch.optim.Adam(amsgrad).
     /// `grads[i]` is the [U, …] gradient of layout entry i; reading the entries in place
     /// spares concatenating them into a flat gradient.
-    fn step(&mut self, params: &mut Tensor, layout: &Layout, grads: &[Tensor], lr: &[f64]) {
+    /// `weight_decay` adds `wd · p` to each gradient, like torch's Adam (not AdamW).
+    fn step(
+        &mut self,
+        params: &mut Tensor,
+        layout: &Layout,
+        grads: &[Tensor],
+        lr: &[f64],
+        weight_decay: f32,
+    ) {
         let len = self.m.len();
         assert!(params.is_contiguous() && params.kind() == Kind::Float && params.numel() == len);
         // SAFETY: `params` is a contiguous f32 CPU tensor of `len` elements (checked above)
@@ -226,6 +239,7 @@ impl Adam {
                     .zip(&mut self.v[r.clone()])
                     .zip(&mut self.v_max[r]);
                 for ((((p, &g), m), v), v_max) in rows {
+                    let g = g + weight_decay * *p;
                     *m = b1 * *m + (1.0 - b1) * g;
                     *v = b2 * *v + (1.0 - b2) * g * g;
                     *v_max = v_max.max(*v);
@@ -371,7 +385,7 @@ pub fn train(
         .iter()
         .map(|&s| ChaCha8Rng::seed_from_u64(s ^ 0xba7c_0000))
         .collect();
-    arch.seed(crate::policy::derive_seed(seeds[0], 0xd0d0));
+    arch.seed_groups(&seeds);
     let batch = cfg.batch.min(n_max);
     let steps = n_max.div_ceil(batch);
     let mut history = Vec::with_capacity(cfg.epochs);
@@ -409,7 +423,13 @@ pub fn train(
             );
             let losses = arch.losses(&leaves, &buffer_views, &xb, &yb, None, true);
             let grads = Tensor::run_backward(&[losses.sum(Kind::Float)], &leaves, false, false);
-            adam.step(&mut params, arch.params(), &grads, &lr);
+            adam.step(
+                &mut params,
+                arch.params(),
+                &grads,
+                &lr,
+                cfg.weight_decay as f32,
+            );
 
             loss_sum += losses.detach();
         }

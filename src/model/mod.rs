@@ -7,6 +7,8 @@
 
 pub mod data;
 pub mod engine;
+pub mod generative;
+pub mod gp;
 pub mod linear;
 pub mod mixture;
 pub mod nets;
@@ -29,6 +31,9 @@ pub enum Family {
     Dmdn,
     Darmdn,
     Pets,
+    Gp,
+    Vae,
+    Realnvp,
 }
 
 /// Hyperparameters of one model; every field can be overridden with `--set key=value`.
@@ -57,10 +62,29 @@ pub struct ModelConfig {
     pub min_lr: f64,
     /// Re-initialisations allowed per net after a NaN/inf loss before training fails.
     pub retries: usize,
+    /// L2 weight decay added to the gradient, as torch.optim.Adam's `weight_decay` (RealNVP).
+    #[serde(default)]
+    pub weight_decay: f64,
+    /// Latent dimension of the conditional VAE.
+    #[serde(default)]
+    pub latent: usize,
+    /// Affine coupling layers of RealNVP.
+    #[serde(default)]
+    pub couplings: usize,
+    /// Draws per input behind the kernel density estimates of the sampling-only models
+    /// (VAE, RealNVP per-dimension marginals) and their Monte Carlo means.
+    #[serde(default)]
+    pub kde_samples: usize,
+    /// GP: above this many training points use the sparse (SGPR) approximation.
+    #[serde(default)]
+    pub sparse_above: usize,
+    /// GP: inducing points of the sparse approximation (a random subset of the inputs).
+    #[serde(default)]
+    pub inducing: usize,
 }
 
 /// Model names accepted on the command line (`:D` sets the components where it applies).
-pub const MODEL_NAMES: [&str; 9] = [
+pub const MODEL_NAMES: [&str; 12] = [
     "arlin",
     "darnn",
     "darnn_det",
@@ -70,6 +94,9 @@ pub const MODEL_NAMES: [&str; 9] = [
     "darmdn_det:D",
     "pets",
     "pets_det",
+    "gp",
+    "vae",
+    "realnvp",
 ];
 
 fn preset_text(base: &str) -> Option<&'static str> {
@@ -83,6 +110,9 @@ fn preset_text(base: &str) -> Option<&'static str> {
         "darmdn_det" => include_str!("presets/darmdn_det.toml"),
         "pets" => include_str!("presets/pets.toml"),
         "pets_det" => include_str!("presets/pets_det.toml"),
+        "gp" => include_str!("presets/gp.toml"),
+        "vae" => include_str!("presets/vae.toml"),
+        "realnvp" => include_str!("presets/realnvp.toml"),
         _ => return None,
     })
 }
@@ -169,7 +199,7 @@ impl ModelSpec {
 
 impl ModelConfig {
     fn validate(&self) -> Result<()> {
-        let neural = self.family != Family::Arlin;
+        let neural = !matches!(self.family, Family::Arlin | Family::Gp);
         if neural && (self.layers == 0 || self.width == 0 || self.batch == 0 || self.epochs == 0) {
             bail!("layers, width, batch and epochs must be at least 1");
         }
@@ -188,6 +218,22 @@ impl ModelConfig {
         if self.components == 0 || self.members == 0 {
             bail!("components and members must be at least 1");
         }
+        if !(self.weight_decay >= 0.0 && self.weight_decay.is_finite()) {
+            bail!("weight_decay must be non-negative");
+        }
+        match self.family {
+            Family::Vae if self.latent == 0 || self.kde_samples < 2 => {
+                bail!("vae needs latent ≥ 1 and kde_samples ≥ 2")
+            }
+            Family::Realnvp if self.couplings == 0 || self.kde_samples < 2 => {
+                bail!("realnvp needs couplings ≥ 1 and kde_samples ≥ 2")
+            }
+            Family::Gp if self.inducing == 0 || self.epochs == 0 => {
+                bail!("gp needs inducing ≥ 1 and epochs (optimiser iterations) ≥ 1")
+            }
+            Family::Gp if !(self.lr > 0.0 && self.lr.is_finite()) => bail!("lr must be positive"),
+            _ => {}
+        }
         Ok(())
     }
 }
@@ -200,6 +246,15 @@ pub trait SystemModel: Send {
     /// True for the `_det` variants: no density, samples are the mean.
     fn is_deterministic(&self) -> bool {
         self.spec().config.deterministic
+    }
+    /// How [`SystemModel::predictive`] gets its densities, as the metric table says it:
+    /// `exact`, `kde` (Gaussian kernel density estimate over samples) or `none`.
+    fn density_kind(&self) -> &'static str {
+        if self.is_deterministic() {
+            "none"
+        } else {
+            "exact"
+        }
     }
     /// Per-dimension predictive mixtures of y_{t+1} given s_t and the *true* earlier
     /// dimensions (teacher forcing), one column per observation dimension. None when the
@@ -219,16 +274,43 @@ pub trait SystemModel: Send {
     fn save(&self, path: &Path) -> Result<()>;
 }
 
-/// Trains a model of `spec` on `data` (one model; cross-validation uses [`neural::fit_many`]).
+/// Trains a model of `spec` on `data`.
 pub fn fit(spec: &ModelSpec, data: &Transitions, seed: u64) -> Result<Box<dyn SystemModel>> {
+    Ok(
+        fit_many(spec, std::slice::from_ref(data), &[seed], &mut |_| {})?
+            .into_iter()
+            .next()
+            .expect("one model per data set"),
+    )
+}
+
+/// Trains one model of `spec` per data set (cross-validation folds), batched where the family
+/// allows; `seeds[k]` seeds data set k, so a set trained alone gives the same model.
+/// `progress` hears every epoch (GP: every optimiser iteration).
+pub fn fit_many(
+    spec: &ModelSpec,
+    datasets: &[Transitions],
+    seeds: &[u64],
+    progress: &mut dyn FnMut(engine::EpochProgress<'_>),
+) -> Result<Vec<Box<dyn SystemModel>>> {
+    if datasets.len() != seeds.len() {
+        bail!("fit_many needs one seed per data set");
+    }
+    fn boxed<M: SystemModel + 'static>(v: Vec<M>) -> Vec<Box<dyn SystemModel>> {
+        v.into_iter()
+            .map(|m| Box::new(m) as Box<dyn SystemModel>)
+            .collect()
+    }
     Ok(match spec.config.family {
-        Family::Arlin => Box::new(linear::ArLin::fit(spec, data)?),
-        _ => Box::new(
-            neural::fit_many(spec, std::slice::from_ref(data), &[seed], &mut |_| {})?
-                .into_iter()
-                .next()
-                .expect("one model per data set"),
-        ),
+        Family::Arlin => datasets
+            .iter()
+            .map(|d| Ok(Box::new(linear::ArLin::fit(spec, d)?) as Box<dyn SystemModel>))
+            .collect::<Result<_>>()?,
+        Family::Gp => boxed(gp::fit_many(spec, datasets, seeds, progress)?),
+        Family::Vae | Family::Realnvp => {
+            boxed(generative::fit_many(spec, datasets, seeds, progress)?)
+        }
+        _ => boxed(neural::fit_many(spec, datasets, seeds, progress)?),
     })
 }
 

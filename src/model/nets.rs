@@ -80,7 +80,9 @@ impl Net {
             Family::Darnn => NetKind::Regression,
             Family::Dmdn | Family::Pets => NetKind::JointMixture,
             Family::Darmdn => NetKind::DimMixture,
-            Family::Arlin => unreachable!("ARLin is not a neural net"),
+            Family::Arlin | Family::Gp | Family::Vae | Family::Realnvp => {
+                unreachable!("{family:?} is not a mixture-density net (callers check the family)")
+            }
         };
         let mut net = Net {
             kind,

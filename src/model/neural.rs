@@ -121,7 +121,7 @@ fn to_f64(t: &Tensor) -> Result<Vec<f64>> {
 }
 
 /// Splits rows 0..n into (train, val) at random.
-fn split(n: usize, val_fraction: f64, rng: &mut ChaCha8Rng) -> (Vec<usize>, Vec<usize>) {
+pub(crate) fn split(n: usize, val_fraction: f64, rng: &mut ChaCha8Rng) -> (Vec<usize>, Vec<usize>) {
     let mut rows: Vec<usize> = (0..n).collect();
     rows.shuffle(rng);
     let n_val = ((n as f64) * val_fraction).round() as usize;
@@ -142,8 +142,11 @@ pub fn fit_many(
     progress: &mut dyn FnMut(EpochProgress<'_>),
 ) -> Result<Vec<NeuralModel>> {
     let cfg = &spec.config;
-    if cfg.family == Family::Arlin {
-        bail!("{} is not a neural model", spec.name);
+    if matches!(
+        cfg.family,
+        Family::Arlin | Family::Gp | Family::Vae | Family::Realnvp
+    ) {
+        bail!("{} is not a mixture-density net", spec.name);
     }
     if datasets.is_empty() || datasets.len() != seeds.len() {
         bail!("fit_many needs one seed per data set");

@@ -10,6 +10,8 @@ use sha2::{Digest, Sha256};
 use tch::{Kind, Tensor};
 
 use super::data::Standardizer;
+use super::generative::GenerativeModel;
+use super::gp::{GpDim, GpModel};
 use super::linear::ArLin;
 use super::nets::Net;
 use super::neural::{NeuralModel, TrainingInfo};
@@ -109,6 +111,49 @@ pub fn save_neural(m: &NeuralModel, path: &Path) -> Result<()> {
     write(path, tensors, meta)
 }
 
+pub fn save_generative(m: &GenerativeModel, path: &Path) -> Result<()> {
+    let mut meta = sidecar(&m.spec, &m.system, m.observation_dim);
+    meta.training = Some(m.info.clone());
+    meta.train_seconds = m.info.train_seconds;
+    let tensors = vec![
+        ("params", m.params.shallow_clone()),
+        ("buffers", m.buffers.shallow_clone()),
+        ("feature_mean", f64_tensor(&m.features.mean)),
+        ("feature_std", f64_tensor(&m.features.std)),
+        ("target_mean", f64_tensor(&m.targets.mean)),
+        ("target_std", f64_tensor(&m.targets.std)),
+    ];
+    write(path, tensors, meta)
+}
+
+pub fn save_gp(m: &GpModel, path: &Path) -> Result<()> {
+    let mut meta = sidecar(&m.spec, &m.system, m.observation_dim);
+    meta.training = Some(m.info.clone());
+    meta.train_seconds = m.info.train_seconds;
+    let mut tensors: Vec<(String, Tensor)> = vec![
+        ("feature_mean".into(), f64_tensor(&m.features.mean)),
+        ("feature_std".into(), f64_tensor(&m.features.std)),
+        ("target_mean".into(), f64_tensor(&m.targets.mean)),
+        ("target_std".into(), f64_tensor(&m.targets.std)),
+    ];
+    for (j, g) in m.dims.iter().enumerate() {
+        let sparse = if g.sparse { 1.0 } else { 0.0 };
+        tensors.push((format!("gp{j}_lengthscales"), f64_tensor(&g.lengthscales)));
+        tensors.push((
+            format!("gp{j}_hyper"),
+            f64_tensor(&[g.scale, g.noise, sparse]),
+        ));
+        tensors.push((format!("gp{j}_support"), f64_tensor(&g.support)));
+        tensors.push((format!("gp{j}_weights"), f64_tensor(&g.weights)));
+        tensors.push((format!("gp{j}_cov"), f64_tensor(&g.cov)));
+    }
+    let named: Vec<(&str, Tensor)> = tensors
+        .iter()
+        .map(|(n, t)| (n.as_str(), t.shallow_clone()))
+        .collect();
+    write(path, named, meta)
+}
+
 pub fn save_arlin(m: &ArLin, path: &Path) -> Result<()> {
     let mut meta = sidecar(&m.spec, &m.system, m.observation_dim);
     meta.source_hash = Some(m.source_hash.clone());
@@ -189,6 +234,67 @@ fn load_files(weights: &Path, json: &Path) -> Result<Box<dyn SystemModel>> {
             rng: std::cell::RefCell::new(rand::SeedableRng::seed_from_u64(0)),
         }));
     }
+    let info = meta.training.clone();
+    let std_of =
+        |t: &mut Vec<(String, Tensor)>, m: &str, s: &str, width: usize| -> Result<Standardizer> {
+            let st = Standardizer {
+                mean: vec_f64(&take(t, m)?)?,
+                std: vec_f64(&take(t, s)?)?,
+            };
+            if st.mean.len() != width || st.std.len() != width {
+                bail!("{m}/{s} have the wrong width (expected {width})");
+            }
+            Ok(st)
+        };
+    let features = std_of(&mut tensors, "feature_mean", "feature_std", fdim)?;
+    let targets = std_of(&mut tensors, "target_mean", "target_std", d)?;
+    let info = info.context("model sidecar lacks 'training'")?;
+    match spec.config.family {
+        Family::Gp => {
+            let dims = (0..d)
+                .map(|j| {
+                    let hyper = vec_f64(&take(&mut tensors, &format!("gp{j}_hyper"))?)?;
+                    if hyper.len() != 3 {
+                        bail!("gp{j}_hyper has {} values, expected 3", hyper.len());
+                    }
+                    Ok(GpDim {
+                        lengthscales: vec_f64(&take(
+                            &mut tensors,
+                            &format!("gp{j}_lengthscales"),
+                        )?)?,
+                        scale: hyper[0],
+                        noise: hyper[1],
+                        sparse: hyper[2] != 0.0,
+                        support: vec_f64(&take(&mut tensors, &format!("gp{j}_support"))?)?,
+                        weights: vec_f64(&take(&mut tensors, &format!("gp{j}_weights"))?)?,
+                        cov: vec_f64(&take(&mut tensors, &format!("gp{j}_cov"))?)?,
+                    })
+                })
+                .collect::<Result<Vec<_>>>()?;
+            return Ok(Box::new(GpModel::assemble(
+                spec,
+                meta.system,
+                d,
+                features,
+                targets,
+                dims,
+                info,
+            )?));
+        }
+        Family::Vae | Family::Realnvp => {
+            return Ok(Box::new(GenerativeModel::assemble(
+                spec,
+                meta.system,
+                d,
+                take(&mut tensors, "params")?,
+                take(&mut tensors, "buffers")?,
+                features,
+                targets,
+                info,
+            )?));
+        }
+        _ => {}
+    }
     let net = Net::new(spec.config.family, fdim, d, &spec.config);
     let params = take(&mut tensors, "params")?;
     let buffers = take(&mut tensors, "buffers")?;
@@ -207,22 +313,6 @@ fn load_files(weights: &Path, json: &Path) -> Result<Box<dyn SystemModel>> {
             net.buffers().total()
         );
     }
-    let info = meta
-        .training
-        .context("neural model sidecar lacks 'training'")?;
-    let std_of =
-        |t: &mut Vec<(String, Tensor)>, m: &str, s: &str, width: usize| -> Result<Standardizer> {
-            let st = Standardizer {
-                mean: vec_f64(&take(t, m)?)?,
-                std: vec_f64(&take(t, s)?)?,
-            };
-            if st.mean.len() != width || st.std.len() != width {
-                bail!("{m}/{s} have the wrong width (expected {width})");
-            }
-            Ok(st)
-        };
-    let features = std_of(&mut tensors, "feature_mean", "feature_std", fdim)?;
-    let targets = std_of(&mut tensors, "target_mean", "target_std", d)?;
     let residual_sigma = vec_f64(&take(&mut tensors, "residual_sigma")?)?;
     Ok(Box::new(NeuralModel::assemble(
         spec,

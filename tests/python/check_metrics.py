@@ -29,6 +29,7 @@ def main(path: str) -> None:
         "models": sorted(df["model"].unique().to_list()),
         "metrics": sorted(df["metric"].unique().to_list()),
         "dimensions": sorted(df["dimension"].unique().to_list()),
+        "density": {r["model"]: r["density"] for r in df.filter(pl.col("metric") == "r2").select("model", "density").unique().to_dicts()},
         "cells": {f"{r['model']}/{r['metric']}": {"mean": r["mean"], "nulls": r["nulls"], "n": r["n"]} for r in cells.to_dicts()},
     }))
 

@@ -1,0 +1,864 @@
+//! The sampling-first system models: the conditional VAE and the conditional RealNVP.
+//!
+//! Both model the whole next observation given s_t (not dimension by dimension). RealNVP has
+//! an exact joint density; the VAE has none. For the per-dimension metrics both are scored
+//! through Gaussian kernel density estimates over `kde_samples` draws per input (Silverman
+//! bandwidth), which the metric table records as `density = kde`. They train through the
+//! batched engine, so the K cross-validation folds run as one stack of nets.
+
+use std::cell::RefCell;
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use tch::{Kind, Tensor};
+
+use super::data::{self, Standardizer, Transitions};
+use super::engine::{self, uniform_fan_in, Arch, EpochProgress, EpochRecord, GroupData, Layout};
+use super::neural::{normal, split, TrainingInfo};
+use super::{Family, MixtureColumn, ModelConfig, ModelSpec, SystemModel};
+
+const BN_EPS: f64 = 1e-5;
+const BN_MOMENTUM: f64 = 0.1;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GenKind {
+    Vae,
+    RealNvp,
+}
+
+#[derive(Clone, Copy)]
+enum Act {
+    Tanh,
+    Relu,
+}
+
+/// The stackable network of either family: parameters of U units laid out flat.
+pub struct GenNet {
+    pub kind: GenKind,
+    /// Conditioning width (the features of s_t).
+    pub cond_dim: usize,
+    pub target_dim: usize,
+    hidden: usize,
+    latent: usize,
+    couplings: usize,
+    params: Layout,
+    buffers: Layout,
+    /// Reparameterisation noise of the VAE in training, one generator per group so that a
+    /// group's run does not depend on the others in its batch.
+    noise: RefCell<Vec<ChaCha8Rng>>,
+}
+
+fn add_mlp(l: &mut Layout, prefix: &str, input: usize, hidden: usize, width: usize, out: usize) {
+    let mut fan_in = input;
+    for i in 0..hidden {
+        l.add(&format!("{prefix}_w{i}"), &[fan_in as i64, width as i64]);
+        l.add(&format!("{prefix}_b{i}"), &[1, width as i64]);
+        fan_in = width;
+    }
+    l.add(&format!("{prefix}_wout"), &[fan_in as i64, out as i64]);
+    l.add(&format!("{prefix}_bout"), &[1, out as i64]);
+}
+
+impl GenNet {
+    pub fn new(kind: GenKind, cond_dim: usize, target_dim: usize, cfg: &ModelConfig) -> Self {
+        let (hidden, width) = (cfg.layers, cfg.width);
+        let mut params = Layout::default();
+        let mut buffers = Layout::default();
+        let d = target_dim;
+        match kind {
+            GenKind::Vae => {
+                let z = cfg.latent;
+                add_mlp(&mut params, "enc", d + cond_dim, hidden, width, 2 * z);
+                add_mlp(&mut params, "dec", z + cond_dim, hidden, width, d);
+            }
+            GenKind::RealNvp => {
+                for c in 0..cfg.couplings {
+                    add_mlp(
+                        &mut params,
+                        &format!("c{c}_s"),
+                        d + cond_dim,
+                        hidden,
+                        width,
+                        d,
+                    );
+                    add_mlp(
+                        &mut params,
+                        &format!("c{c}_t"),
+                        d + cond_dim,
+                        hidden,
+                        width,
+                        d,
+                    );
+                    params.add(&format!("bn{c}_log_gamma"), &[1, d as i64]);
+                    params.add(&format!("bn{c}_beta"), &[1, d as i64]);
+                    buffers.add(&format!("bn{c}_mean"), &[1, d as i64]);
+                    buffers.add(&format!("bn{c}_var"), &[1, d as i64]);
+                }
+            }
+        }
+        GenNet {
+            kind,
+            cond_dim,
+            target_dim,
+            hidden,
+            latent: cfg.latent,
+            couplings: cfg.couplings,
+            params,
+            buffers,
+            noise: RefCell::new(vec![]),
+        }
+    }
+
+    fn p<'a>(&self, params: &'a [Tensor], name: &str) -> &'a Tensor {
+        &params[self.params.index(name)]
+    }
+
+    fn mlp(&self, params: &[Tensor], prefix: &str, x: &Tensor, act: Act) -> Tensor {
+        let mut h = x.shallow_clone();
+        for i in 0..self.hidden {
+            let w = self.p(params, &format!("{prefix}_w{i}"));
+            let b = self.p(params, &format!("{prefix}_b{i}"));
+            let z = b.baddbmm(&h, w, 1.0, 1.0);
+            h = match act {
+                Act::Tanh => z.tanh(),
+                Act::Relu => z.relu(),
+            };
+        }
+        let w = self.p(params, &format!("{prefix}_wout"));
+        self.p(params, &format!("{prefix}_bout"))
+            .baddbmm(&h, w, 1.0, 1.0)
+    }
+
+    /// Coupling c keeps the dimensions where its mask is 1 and transforms the others.
+    fn mask(&self, c: usize) -> Tensor {
+        let m: Vec<f32> = (0..self.target_dim)
+            .map(|j| ((j + c) % 2 == 0) as i32 as f32)
+            .collect();
+        Tensor::from_slice(&m).view([1, 1, self.target_dim as i64])
+    }
+
+    /// Scale and shift of coupling c from the kept dimensions `kept` and the condition.
+    fn coupling(
+        &self,
+        params: &[Tensor],
+        c: usize,
+        kept: &Tensor,
+        cond: &Tensor,
+    ) -> (Tensor, Tensor) {
+        let free = 1.0 - self.mask(c);
+        let input = Tensor::cat(&[kept, cond], 2);
+        let s = self
+            .mlp(params, &format!("c{c}_s"), &input, Act::Tanh)
+            .tanh()
+            * &free;
+        let t = self.mlp(params, &format!("c{c}_t"), &input, Act::Relu) * &free;
+        (s, t)
+    }
+
+    fn bn_stats(&self, buffers: &[Tensor], c: usize) -> (Tensor, Tensor) {
+        (
+            buffers[self.buffers.index(&format!("bn{c}_mean"))].shallow_clone(),
+            buffers[self.buffers.index(&format!("bn{c}_var"))].shallow_clone(),
+        )
+    }
+
+    /// y [U, B, d] → (z, log |det ∂z/∂y| [U, B]) given the condition [U, B, cond_dim]. In
+    /// training the batch-norm layers use (and update the running copies of) batch statistics.
+    pub fn flow_forward(
+        &self,
+        params: &[Tensor],
+        buffers: &[Tensor],
+        y: &Tensor,
+        cond: &Tensor,
+        train: bool,
+    ) -> (Tensor, Tensor) {
+        let mut h = y.shallow_clone();
+        let mut log_det = Tensor::zeros([y.size()[0], y.size()[1]], (Kind::Float, y.device()));
+        for c in 0..self.couplings {
+            let m = self.mask(c);
+            let kept = &h * &m;
+            let (s, t) = self.coupling(params, c, &kept, cond);
+            h = &kept + (1.0 - &m) * (&h * s.exp() + t);
+            log_det += s.sum_dim_intlist(2i64, false, Kind::Float);
+            let log_gamma = self.p(params, &format!("bn{c}_log_gamma"));
+            let beta = self.p(params, &format!("bn{c}_beta"));
+            let (mut run_mean, mut run_var) = self.bn_stats(buffers, c);
+            let (mean, var) = if train {
+                let mean = h.mean_dim(1i64, true, Kind::Float);
+                let var = (&h - &mean).square().mean_dim(1i64, true, Kind::Float);
+                let n = h.size()[1] as f64;
+                tch::no_grad(|| {
+                    let _ = run_mean.lerp_(&mean.detach(), BN_MOMENTUM);
+                    let unbiased = var.detach() * (n / (n - 1.0).max(1.0));
+                    let _ = run_var.lerp_(&unbiased, BN_MOMENTUM);
+                });
+                (mean, var)
+            } else {
+                (run_mean, run_var)
+            };
+            let var_eps = var + BN_EPS;
+            h = (&h - mean) * var_eps.rsqrt() * log_gamma.exp() + beta;
+            log_det += (log_gamma - var_eps.log() * 0.5).sum_dim_intlist(2i64, false, Kind::Float);
+        }
+        (h, log_det)
+    }
+
+    /// z → y, the inverse of [`GenNet::flow_forward`] with running batch-norm statistics.
+    pub fn flow_inverse(
+        &self,
+        params: &[Tensor],
+        buffers: &[Tensor],
+        z: &Tensor,
+        cond: &Tensor,
+    ) -> Tensor {
+        let mut h = z.shallow_clone();
+        for c in (0..self.couplings).rev() {
+            let log_gamma = self.p(params, &format!("bn{c}_log_gamma"));
+            let beta = self.p(params, &format!("bn{c}_beta"));
+            let (mean, var) = self.bn_stats(buffers, c);
+            h = (&h - beta) * (-log_gamma).exp() * (var + BN_EPS).sqrt() + mean;
+            let m = self.mask(c);
+            let kept = &h * &m;
+            let (s, t) = self.coupling(params, c, &kept, cond);
+            h = &kept + (1.0 - &m) * ((&h - t) * (-s).exp());
+        }
+        h
+    }
+
+    /// Exact log p(y | cond) [U, B] (standardised units), eval-mode batch norm.
+    pub fn log_prob(
+        &self,
+        params: &[Tensor],
+        buffers: &[Tensor],
+        y: &Tensor,
+        cond: &Tensor,
+    ) -> Tensor {
+        self.flow_log_prob(params, buffers, y, cond, false)
+    }
+
+    fn flow_log_prob(
+        &self,
+        params: &[Tensor],
+        buffers: &[Tensor],
+        y: &Tensor,
+        cond: &Tensor,
+        train: bool,
+    ) -> Tensor {
+        let (z, log_det) = self.flow_forward(params, buffers, y, cond, train);
+        let d = self.target_dim as f64;
+        z.square().sum_dim_intlist(2i64, false, Kind::Float) * -0.5
+            - 0.5 * d * (2.0 * std::f64::consts::PI).ln()
+            + log_det
+    }
+
+    /// VAE decoder: z [U, B, latent] and the condition → y.
+    fn decode(&self, params: &[Tensor], z: &Tensor, cond: &Tensor) -> Tensor {
+        self.mlp(params, "dec", &Tensor::cat(&[z, cond], 2), Act::Tanh)
+    }
+
+    /// Per-row VAE loss [U, B]: squared error summed over y's dimensions + KL. Training
+    /// draws z by reparameterisation; evaluation decodes the posterior mean, so that the
+    /// validation loss that picks the best weights is not noisy.
+    fn vae_rows(&self, params: &[Tensor], x: &Tensor, y: &Tensor, train: bool) -> Tensor {
+        let l = self.latent as i64;
+        let h = self.mlp(params, "enc", &Tensor::cat(&[y, x], 2), Act::Tanh);
+        let mu = h.narrow(2, 0, l);
+        let log_var = h.narrow(2, l, l);
+        let z = if train {
+            let (g, b) = (x.size()[0], x.size()[1]);
+            let mut noise = self.noise.borrow_mut();
+            if noise.is_empty() {
+                noise.push(ChaCha8Rng::seed_from_u64(0));
+            }
+            let groups = noise.len();
+            let mut eps = Vec::with_capacity((g * b * l) as usize);
+            for u in 0..g as usize {
+                let rng = &mut noise[u % groups];
+                eps.extend((0..b * l).map(|_| normal(rng)));
+            }
+            let eps = Tensor::from_slice(&eps).view([g, b, l]);
+            &mu + (&log_var * 0.5).exp() * eps
+        } else {
+            mu.shallow_clone()
+        };
+        let y_hat = self.decode(params, &z, x);
+        let recon = (y - y_hat)
+            .square()
+            .sum_dim_intlist(2i64, false, Kind::Float);
+        let kl = (mu.square() + log_var.exp() - 1.0 - &log_var).sum_dim_intlist(
+            2i64,
+            false,
+            Kind::Float,
+        ) * 0.5;
+        recon + kl
+    }
+
+    /// Standardised draws y [1, n, d] for conditions [1, n, cond_dim] from the standard
+    /// normals `noise` (n × latent for the VAE, n × d for RealNVP).
+    fn draw(&self, params: &[Tensor], buffers: &[Tensor], cond: &Tensor, noise: &[f32]) -> Tensor {
+        let n = cond.size()[1];
+        let width = match self.kind {
+            GenKind::Vae => self.latent,
+            GenKind::RealNvp => self.target_dim,
+        } as i64;
+        let z = Tensor::from_slice(noise).view([1, n, width]);
+        match self.kind {
+            GenKind::Vae => self.decode(params, &z, cond),
+            GenKind::RealNvp => self.flow_inverse(params, buffers, &z, cond),
+        }
+    }
+
+    fn noise_width(&self) -> usize {
+        match self.kind {
+            GenKind::Vae => self.latent,
+            GenKind::RealNvp => self.target_dim,
+        }
+    }
+}
+
+impl Arch for GenNet {
+    fn units_per_group(&self) -> usize {
+        1
+    }
+    fn params(&self) -> &Layout {
+        &self.params
+    }
+    fn buffers(&self) -> &Layout {
+        &self.buffers
+    }
+    fn input_dim(&self) -> usize {
+        self.cond_dim
+    }
+    fn target_dim(&self) -> usize {
+        self.target_dim
+    }
+    fn init_unit(&self, _unit: usize, rng: &mut ChaCha8Rng) -> Vec<f32> {
+        let mut out = Vec::with_capacity(self.params.total() as usize);
+        for i in 0..self.params.len() {
+            let shape = self.params.shape(i);
+            let count: i64 = shape.iter().product();
+            let name = self.params.name(i);
+            if name.starts_with("bn") {
+                // log γ = 0, β = 0: the flow starts as the identity's affine part.
+                out.extend(std::iter::repeat_n(0.0, count as usize));
+                continue;
+            }
+            // Weights are [fan_in, out]; a bias shares the fan-in of its weight.
+            let fan_in = if name.contains("_w") {
+                shape[0] as usize
+            } else {
+                let w = name.replace("_b", "_w");
+                self.params.shape(self.params.index(&w))[0] as usize
+            };
+            uniform_fan_in(rng, count as usize, fan_in, &mut out);
+        }
+        out
+    }
+    fn seed_groups(&self, seeds: &[u64]) {
+        *self.noise.borrow_mut() = seeds
+            .iter()
+            .map(|&s| ChaCha8Rng::seed_from_u64(crate::policy::derive_seed(s, 0x7ae0)))
+            .collect();
+    }
+    fn init_buffers_unit(&self) -> Vec<f32> {
+        let mut out = vec![];
+        for i in 0..self.buffers.len() {
+            let count: i64 = self.buffers.shape(i).iter().product();
+            let v = if self.buffers.name(i).ends_with("_var") {
+                1.0
+            } else {
+                0.0
+            };
+            out.extend(std::iter::repeat_n(v, count as usize));
+        }
+        out
+    }
+    fn losses(
+        &self,
+        params: &[Tensor],
+        buffers: &[Tensor],
+        x: &Tensor,
+        y: &Tensor,
+        weight: Option<&Tensor>,
+        train: bool,
+    ) -> Tensor {
+        let rows = match self.kind {
+            GenKind::Vae => self.vae_rows(params, x, y, train),
+            GenKind::RealNvp => -self.flow_log_prob(params, buffers, y, x, train),
+        };
+        match weight {
+            None => rows.mean_dim(1i64, false, Kind::Float),
+            Some(w) => {
+                (rows * w).sum_dim_intlist(1i64, false, Kind::Float)
+                    / w.sum_dim_intlist(1i64, false, Kind::Float).clamp_min(1.0)
+            }
+        }
+    }
+}
+
+/// Silverman's rule-of-thumb bandwidth factor for n one-dimensional samples, as scipy's
+/// `gaussian_kde(bw_method="silverman")`: (n · 3/4)^(−1/5), times the sample standard deviation.
+pub fn silverman_factor(n: usize) -> f64 {
+    (n as f64 * 0.75).powf(-0.2)
+}
+
+/// Per-dimension Gaussian KDEs of `draws` (n inputs × s draws × d, row-major by input then
+/// draw), one mixture column per dimension with s equal-weight components each. `floor`
+/// bounds each dimension's bandwidth from below (all draws equal would give a zero width).
+pub fn kde_columns(
+    draws: &[f64],
+    n: usize,
+    s: usize,
+    d: usize,
+    floor: &[f64],
+) -> Vec<MixtureColumn> {
+    let factor = silverman_factor(s);
+    (0..d)
+        .map(|j| {
+            let mut means = Vec::with_capacity(n * s);
+            let mut sigmas = Vec::with_capacity(n * s);
+            for i in 0..n {
+                let v: Vec<f64> = (0..s).map(|k| draws[(i * s + k) * d + j]).collect();
+                let mean = v.iter().sum::<f64>() / s as f64;
+                let var = v.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / (s as f64 - 1.0);
+                let h = (factor * var.sqrt()).max(floor[j]);
+                means.extend_from_slice(&v);
+                sigmas.extend(std::iter::repeat_n(h, s));
+            }
+            MixtureColumn {
+                k: s,
+                weights: vec![1.0 / s as f64; n * s],
+                means,
+                sigmas,
+            }
+        })
+        .collect()
+}
+
+pub struct GenerativeModel {
+    pub spec: ModelSpec,
+    pub system: String,
+    pub observation_dim: usize,
+    pub net: GenNet,
+    /// [1, P] and [1, Q]: one unit.
+    pub params: Tensor,
+    pub buffers: Tensor,
+    pub features: Standardizer,
+    pub targets: Standardizer,
+    pub info: TrainingInfo,
+    param_views: Vec<Tensor>,
+    buffer_views: Vec<Tensor>,
+    rng: RefCell<ChaCha8Rng>,
+}
+
+fn kind_of(family: Family) -> Result<GenKind> {
+    Ok(match family {
+        Family::Vae => GenKind::Vae,
+        Family::Realnvp => GenKind::RealNvp,
+        other => bail!("{other:?} is not a VAE or RealNVP"),
+    })
+}
+
+/// Fits one VAE or RealNVP per data set in one batched engine run (see
+/// [`super::fit_many`]).
+pub fn fit_many(
+    spec: &ModelSpec,
+    datasets: &[Transitions],
+    seeds: &[u64],
+    progress: &mut dyn FnMut(EpochProgress<'_>),
+) -> Result<Vec<GenerativeModel>> {
+    let cfg = &spec.config;
+    let kind = kind_of(cfg.family)?;
+    let system = datasets
+        .first()
+        .context("no data set to fit")?
+        .system
+        .clone();
+    let d = datasets[0].observation_dim;
+    let fdim = data::feature_dim(&system)?;
+    let net = GenNet::new(kind, fdim, d, cfg);
+    let started = Instant::now();
+    let mut groups = vec![];
+    let mut prepared = vec![];
+    for (data, &seed) in datasets.iter().zip(seeds) {
+        if data.system != system {
+            bail!("all data sets of one fit must be of one system");
+        }
+        if data.len() < 2 {
+            bail!("need at least 2 transitions to train, got {}", data.len());
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5b17_0000);
+        let (train_rows, val_rows) = split(data.len(), cfg.val_fraction, &mut rng);
+        let train = data.select(&train_rows);
+        let val = data.select(&val_rows);
+        let features = Standardizer::fit(
+            &data::features(&system, &train.observations, &train.actions, d),
+            fdim,
+        );
+        let targets = Standardizer::fit(&train.next, d);
+        groups.push(GroupData {
+            x_train: features.apply(&data::features(
+                &system,
+                &train.observations,
+                &train.actions,
+                d,
+            )),
+            y_train: targets.apply(&train.next),
+            x_val: features.apply(&data::features(&system, &val.observations, &val.actions, d)),
+            y_val: targets.apply(&val.next),
+            seed,
+        });
+        prepared.push((
+            features,
+            targets,
+            train.len(),
+            val.len(),
+            data.source_hash.clone(),
+            seed,
+        ));
+    }
+    let trained = engine::train(&net, &groups, cfg, progress)?;
+    let seconds = started.elapsed().as_secs_f64() / datasets.len() as f64;
+    let mut models = vec![];
+    for (k, (features, targets, n_train, n_val, source_hash, seed)) in
+        prepared.into_iter().enumerate()
+    {
+        let info = TrainingInfo {
+            seed,
+            source_hash,
+            train_transitions: n_train,
+            val_transitions: n_val,
+            train_seconds: seconds,
+            retries: vec![trained.retries[k]],
+            best_val_loss: vec![trained.best_val_loss[k]],
+            history: trained
+                .history
+                .iter()
+                .map(|r| EpochRecord {
+                    epoch: r.epoch,
+                    train_loss: vec![r.train_loss[k]],
+                    val_loss: vec![r.val_loss[k]],
+                    lr: vec![r.lr[k]],
+                })
+                .collect(),
+        };
+        models.push(GenerativeModel::assemble(
+            spec.clone(),
+            system.clone(),
+            d,
+            trained.params.narrow(0, k as i64, 1).copy(),
+            trained.buffers.narrow(0, k as i64, 1).copy(),
+            features,
+            targets,
+            info,
+        )?);
+    }
+    Ok(models)
+}
+
+impl GenerativeModel {
+    #[allow(clippy::too_many_arguments)]
+    pub fn assemble(
+        spec: ModelSpec,
+        system: String,
+        observation_dim: usize,
+        params: Tensor,
+        buffers: Tensor,
+        features: Standardizer,
+        targets: Standardizer,
+        info: TrainingInfo,
+    ) -> Result<Self> {
+        let kind = kind_of(spec.config.family)?;
+        let fdim = data::feature_dim(&system)?;
+        let net = GenNet::new(kind, fdim, observation_dim, &spec.config);
+        if params.size() != [1, net.params.total()] {
+            bail!(
+                "params have shape {:?}, the configuration needs [1, {}]",
+                params.size(),
+                net.params.total()
+            );
+        }
+        if params.size()[0] != buffers.size()[0] || buffers.size()[1] != net.buffers.total() {
+            bail!(
+                "buffers have shape {:?}, expected [1, {}]",
+                buffers.size(),
+                net.buffers.total()
+            );
+        }
+        let param_views = net.params.views(&params);
+        let buffer_views = net.buffers.views(&buffers);
+        Ok(GenerativeModel {
+            spec,
+            system,
+            observation_dim,
+            net,
+            params,
+            buffers,
+            features,
+            targets,
+            info,
+            param_views,
+            buffer_views,
+            rng: RefCell::new(ChaCha8Rng::seed_from_u64(0)),
+        })
+    }
+
+    fn condition(&self, observations: &[f64], actions: &[u8], repeat: usize) -> Result<Tensor> {
+        let d = self.observation_dim;
+        if observations.len() != actions.len() * d {
+            bail!(
+                "{} observation values for {} actions (dimension {d})",
+                observations.len(),
+                actions.len()
+            );
+        }
+        let x = self
+            .features
+            .apply(&data::features(&self.system, observations, actions, d));
+        let f = self.net.cond_dim;
+        let n = actions.len();
+        let mut rows = Vec::with_capacity(n * repeat * f);
+        for i in 0..n {
+            for _ in 0..repeat {
+                rows.extend_from_slice(&x[i * f..(i + 1) * f]);
+            }
+        }
+        Ok(Tensor::from_slice(&rows).view([1, (n * repeat) as i64, f as i64]))
+    }
+
+    /// `repeat` draws per row (row-major: row, draw, dimension), in observation units.
+    fn draws(
+        &self,
+        observations: &[f64],
+        actions: &[u8],
+        repeat: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Vec<f64>> {
+        let cond = self.condition(observations, actions, repeat)?;
+        let count = actions.len() * repeat * self.net.noise_width();
+        let noise: Vec<f32> = (0..count).map(|_| normal(rng)).collect();
+        let y = tch::no_grad(|| {
+            self.net
+                .draw(&self.param_views, &self.buffer_views, &cond, &noise)
+        });
+        let y = Vec::<f32>::try_from(y.contiguous().view([-1]))?;
+        let d = self.observation_dim;
+        let out: Vec<f64> = y
+            .iter()
+            .enumerate()
+            .map(|(i, &z)| f64::from(z) * self.targets.std[i % d] + self.targets.mean[i % d])
+            .collect();
+        if let Some(i) = out.iter().position(|v| !v.is_finite()) {
+            bail!(
+                "{}: a draw is not finite (row {})",
+                self.spec.name,
+                i / d / repeat
+            );
+        }
+        Ok(out)
+    }
+
+    /// Draws for the metrics from a generator fixed by the training seed, so that scoring a
+    /// model twice gives the same numbers whatever sampling happened in between.
+    fn scoring_draws(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>> {
+        let mut rng = ChaCha8Rng::seed_from_u64(crate::policy::derive_seed(self.info.seed, 0x6de));
+        self.draws(
+            observations,
+            actions,
+            self.spec.config.kde_samples,
+            &mut rng,
+        )
+    }
+
+    fn kde(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<MixtureColumn>> {
+        let s = self.spec.config.kde_samples;
+        let draws = self.scoring_draws(observations, actions)?;
+        let floor: Vec<f64> = self.targets.std.iter().map(|s| s * 1e-6).collect();
+        Ok(kde_columns(
+            &draws,
+            actions.len(),
+            s,
+            self.observation_dim,
+            &floor,
+        ))
+    }
+
+    /// Exact log p(next | observation, action) of RealNVP, in observation units.
+    pub fn log_density(
+        &self,
+        observations: &[f64],
+        actions: &[u8],
+        next: &[f64],
+    ) -> Result<Vec<f64>> {
+        if self.net.kind != GenKind::RealNvp {
+            bail!("{} has no exact density", self.spec.name);
+        }
+        let cond = self.condition(observations, actions, 1)?;
+        let d = self.observation_dim;
+        let y =
+            Tensor::from_slice(&self.targets.apply(next)).view([1, actions.len() as i64, d as i64]);
+        let lp = tch::no_grad(|| {
+            self.net
+                .log_prob(&self.param_views, &self.buffer_views, &y, &cond)
+        });
+        let log_jac: f64 = self.targets.std.iter().map(|s| s.ln()).sum();
+        Ok(Vec::<f32>::try_from(lp.view([-1]))?
+            .into_iter()
+            .map(|v| f64::from(v) - log_jac)
+            .collect())
+    }
+}
+
+impl SystemModel for GenerativeModel {
+    fn spec(&self) -> &ModelSpec {
+        &self.spec
+    }
+    fn system(&self) -> &str {
+        &self.system
+    }
+    fn observation_dim(&self) -> usize {
+        self.observation_dim
+    }
+    fn density_kind(&self) -> &'static str {
+        "kde"
+    }
+    fn predictive(&self, data: &Transitions) -> Result<Option<Vec<MixtureColumn>>> {
+        self.kde(&data.observations, &data.actions).map(Some)
+    }
+    fn teacher_forced_mean(&self, data: &Transitions) -> Result<Vec<f64>> {
+        self.predict_mean(&data.observations, &data.actions)
+    }
+    /// The Monte Carlo mean of the scoring draws (the KDE's own mean).
+    fn predict_mean(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>> {
+        let s = self.spec.config.kde_samples;
+        let d = self.observation_dim;
+        let draws = self.scoring_draws(observations, actions)?;
+        Ok((0..actions.len())
+            .flat_map(|i| {
+                let draws = &draws;
+                (0..d).map(move |j| {
+                    (0..s).map(|k| draws[(i * s + k) * d + j]).sum::<f64>() / s as f64
+                })
+            })
+            .collect())
+    }
+    fn sample(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>> {
+        let mut rng = self.rng.borrow_mut();
+        self.draws(observations, actions, 1, &mut rng)
+    }
+    fn reseed(&self, seed: u64) {
+        *self.rng.borrow_mut() = ChaCha8Rng::seed_from_u64(seed);
+    }
+    fn save(&self, path: &Path) -> Result<()> {
+        super::store::save_generative(self, path).with_context(|| path.display().to_string())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small(kind: &str, d: usize, cond: usize) -> (GenNet, ModelConfig) {
+        let cfg = ModelSpec::parse(kind, &[]).unwrap().config;
+        let k = kind_of(cfg.family).unwrap();
+        (GenNet::new(k, cond, d, &cfg), cfg)
+    }
+
+    #[test]
+    fn flow_inverse_undoes_forward() {
+        let (net, _) = small("realnvp", 3, 2);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let p = Tensor::from_slice(&net.init_unit(0, &mut rng)).view([1, -1]);
+        // Non-trivial batch-norm statistics, so the inverse has something to undo.
+        let b = Tensor::from_slice(&net.init_buffers_unit()).view([1, -1]) * 1.5 + 0.2;
+        let (pv, bv) = (net.params.views(&p), net.buffers.views(&b));
+        let y = Tensor::randn([1, 64, 3], (Kind::Float, tch::Device::Cpu));
+        let c = Tensor::randn([1, 64, 2], (Kind::Float, tch::Device::Cpu));
+        let (z, _) = net.flow_forward(&pv, &bv, &y, &c, false);
+        let back = net.flow_inverse(&pv, &bv, &z, &c);
+        let err: f64 = (back - y).abs().max().double_value(&[]);
+        assert!(err < 1e-4, "inverse error {err}");
+    }
+
+    /// Trains a 2-D flow on a correlated, shifted Gaussian and sums its density on a grid.
+    #[test]
+    fn flow_density_integrates_to_one_on_a_grid() {
+        let (_, mut cfg) = small("realnvp", 2, 1);
+        cfg.epochs = 30;
+        let net = GenNet::new(GenKind::RealNvp, 1, 2, &cfg);
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let n = 1000;
+        let (mut x, mut y) = (vec![], vec![]);
+        for _ in 0..n {
+            let c = normal(&mut rng);
+            let (a, b) = (normal(&mut rng), normal(&mut rng));
+            x.push(c);
+            y.extend_from_slice(&[0.5 * c + 0.6 * a, 0.8 * a + 0.4 * b * b - 0.3]);
+        }
+        let group = GroupData {
+            x_train: x.clone(),
+            y_train: y.clone(),
+            x_val: x[..100].to_vec(),
+            y_val: y[..200].to_vec(),
+            seed: 5,
+        };
+        let trained = engine::train(&net, &[group], &cfg, &mut |_| {}).unwrap();
+        let (pv, bv) = (
+            net.params.views(&trained.params),
+            net.buffers.views(&trained.buffers),
+        );
+        for cond in [-1.0f32, 0.0, 1.5] {
+            let (lo, hi, k) = (-8.0f32, 8.0f32, 321);
+            let step = (hi - lo) / (k - 1) as f32;
+            let mut grid = Vec::with_capacity(k * k * 2);
+            for a in 0..k {
+                for b in 0..k {
+                    grid.extend_from_slice(&[lo + a as f32 * step, lo + b as f32 * step]);
+                }
+            }
+            let yg = Tensor::from_slice(&grid).view([1, (k * k) as i64, 2]);
+            let cg = Tensor::full(
+                [1, (k * k) as i64, 1],
+                f64::from(cond),
+                (Kind::Float, tch::Device::Cpu),
+            );
+            let lp = tch::no_grad(|| net.log_prob(&pv, &bv, &yg, &cg));
+            let mass = lp.exp().sum(Kind::Double).double_value(&[]) * f64::from(step * step);
+            assert!((mass - 1.0).abs() < 0.02, "condition {cond}: mass {mass}");
+        }
+        let first = trained.history.first().unwrap().val_loss[0];
+        let last = trained.best_val_loss[0];
+        assert!(last < first - 0.3, "NLL did not drop: {first} → {last}");
+    }
+
+    #[test]
+    fn kde_columns_are_normalised_positive_densities() {
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let (n, s, d) = (3, 30, 2);
+        let draws: Vec<f64> = (0..n * s * d)
+            .map(|i| f64::from(normal(&mut rng)) * (1 + i % 2) as f64)
+            .collect();
+        let cols = kde_columns(&draws, n, s, d, &[1e-9, 1e-9]);
+        for col in &cols {
+            for i in 0..n {
+                let (lo, hi, k) = (-20.0, 20.0, 8001);
+                let step = (hi - lo) / (k - 1) as f64;
+                let mass: f64 = (0..k)
+                    .map(|t| col.density(i, lo + t as f64 * step))
+                    .sum::<f64>()
+                    * step;
+                assert!((mass - 1.0).abs() < 1e-6, "mass {mass}");
+                assert!(col.density(i, 0.3) > 0.0 && col.density(i, 15.0) >= 0.0);
+                assert!((col.cdf(i, 1e3) - 1.0).abs() < 1e-12);
+            }
+        }
+        // Silverman's factor as scipy computes it for 30 one-dimensional points.
+        assert!((silverman_factor(30) - 0.53650).abs() < 1e-4);
+        // Identical draws fall back to the floor width instead of a zero-width kernel.
+        let same = kde_columns(&[1.0; 30], 1, 30, 1, &[0.01]);
+        assert_eq!(same[0].sigmas[0], 0.01);
+    }
+}

@@ -1,0 +1,708 @@
+//! The Gaussian-process system model: one GP per target dimension on the autoregressive
+//! inputs (standardised features and the earlier standardised targets), ARD RBF kernel
+//! s² · exp(−½ Σ_k (x_k − x'_k)² / ℓ_k²) plus a noise level σ².
+//!
+//! Hyperparameters maximise the exact marginal likelihood, or above `sparse_above` points the
+//! SGPR (Titsias) bound with `inducing` points drawn at random from the inputs, by full-batch
+//! Adam on their logarithms; the d dimensions of one data set are optimised as one batch (the
+//! narrower inputs of early dimensions are zero-padded, and a zero column adds nothing to any
+//! distance). Both cases reduce to one predictor over support points S:
+//! mean = k(x, S) w and variance = s² − k(x, S) M k(S, x) + σ², evaluated for all queries at
+//! once, a dimension at a time.
+
+use std::cell::RefCell;
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use rand::seq::index::sample;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use tch::{Device, Kind, Tensor};
+
+use super::data::{self, Standardizer, Transitions};
+use super::engine::{EpochProgress, EpochRecord};
+use super::neural::{normal, TrainingInfo};
+use super::{MixtureColumn, ModelSpec, SystemModel};
+
+const F64: (Kind, Device) = (Kind::Double, Device::Cpu);
+/// Smallest noise variance (standardised units): keeps the exact kernel matrix invertible.
+const MIN_NOISE: f64 = 1e-6;
+/// Diagonal jitter of K(S, S) in the sparse bound, relative to s².
+const JITTER: f64 = 1e-6;
+
+/// One target dimension's fitted GP.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GpDim {
+    /// ARD lengthscales, one per input column (features, then earlier targets).
+    pub lengthscales: Vec<f64>,
+    /// Signal variance s².
+    pub scale: f64,
+    /// Noise variance σ².
+    pub noise: f64,
+    /// Support points (m × width): the training inputs, or the inducing points.
+    pub support: Vec<f64>,
+    /// m predictor weights: mean = k(x, S) w.
+    pub weights: Vec<f64>,
+    /// m × m: variance = s² − k(x, S) M k(S, x) + σ².
+    pub cov: Vec<f64>,
+    pub sparse: bool,
+}
+
+/// Tensors of one dimension's predictor, made once (planning calls it thousands of times).
+struct Predictor {
+    /// S / ℓ, [m, W].
+    scaled_support: Tensor,
+    support_sq: Tensor,
+    inv_lengthscales: Tensor,
+    weights: Tensor,
+    cov: Tensor,
+    scale: f64,
+    noise: f64,
+}
+
+impl Predictor {
+    fn new(g: &GpDim) -> Self {
+        let w = g.lengthscales.len() as i64;
+        let inv_l = Tensor::from_slice(&g.lengthscales).reciprocal();
+        let support = Tensor::from_slice(&g.support).view([-1, w]);
+        let scaled = &support * &inv_l;
+        Predictor {
+            support_sq: scaled.square().sum_dim_intlist(1i64, false, Kind::Double),
+            scaled_support: scaled,
+            inv_lengthscales: inv_l,
+            weights: Tensor::from_slice(&g.weights).view([-1, 1]),
+            cov: Tensor::from_slice(&g.cov).view([g.weights.len() as i64, -1]),
+            scale: g.scale,
+            noise: g.noise,
+        }
+    }
+
+    /// Means and variances (noise included) at the rows of x [q, W].
+    fn predict(&self, x: &Tensor) -> (Tensor, Tensor) {
+        let xs = x * &self.inv_lengthscales;
+        let sq = xs.square().sum_dim_intlist(1i64, true, Kind::Double)
+            + self.support_sq.unsqueeze(0)
+            - xs.matmul(&self.scaled_support.tr()) * 2.0;
+        let k = (sq.clamp_min(0.0) * -0.5).exp() * self.scale;
+        let mean = k.matmul(&self.weights).squeeze_dim(1);
+        let explained = (k.matmul(&self.cov) * &k).sum_dim_intlist(1i64, false, Kind::Double);
+        let var = (-explained + self.scale).clamp_min(0.0) + self.noise;
+        (mean, var)
+    }
+}
+
+pub struct GpModel {
+    pub spec: ModelSpec,
+    pub system: String,
+    pub observation_dim: usize,
+    pub features: Standardizer,
+    pub targets: Standardizer,
+    pub dims: Vec<GpDim>,
+    pub info: TrainingInfo,
+    predictors: Vec<Predictor>,
+    rng: RefCell<ChaCha8Rng>,
+}
+
+/// Batched squared distances between the rows of a [U, n, W] and b [U, m, W].
+fn sq_dist(a: &Tensor, b: &Tensor) -> Tensor {
+    let a2 = a.square().sum_dim_intlist(2i64, true, Kind::Double);
+    let b2 = b
+        .square()
+        .sum_dim_intlist(2i64, true, Kind::Double)
+        .transpose(1, 2);
+    (a2 + b2 - a.bmm(&b.transpose(1, 2)) * 2.0).clamp_min(0.0)
+}
+
+fn rbf(a: &Tensor, b: &Tensor, inv_l: &Tensor, scale: &Tensor) -> Tensor {
+    let il = inv_l.unsqueeze(1);
+    (sq_dist(&(a * &il), &(b * &il)) * -0.5).exp() * scale.view([-1, 1, 1])
+}
+
+fn eye(u: i64, n: i64) -> Tensor {
+    Tensor::eye(n, F64).unsqueeze(0).expand([u, n, n], true)
+}
+
+/// Cholesky factor of every [n, n] matrix in `k`, adding diagonal jitter where one is not
+/// positive definite (up to 1e-2 relative), an error after that.
+fn cholesky(k: &Tensor) -> Result<Tensor> {
+    let (u, n) = (k.size()[0], k.size()[1]);
+    let mut jitter = 0.0;
+    for _ in 0..6 {
+        let m = if jitter > 0.0 {
+            let mean_diag = k.diagonal(0, 1, 2).mean_dim(1i64, true, Kind::Double);
+            k + eye(u, n) * (mean_diag.unsqueeze(2) * jitter)
+        } else {
+            k.shallow_clone()
+        };
+        let (l, info) = m.linalg_cholesky_ex(false, false);
+        if info.abs().max().int64_value(&[]) == 0 {
+            return Ok(l);
+        }
+        jitter = if jitter == 0.0 { 1e-7 } else { jitter * 10.0 };
+    }
+    bail!("kernel matrix is not positive definite even with 1e-2 relative jitter")
+}
+
+/// Log-hyperparameters of U GPs being optimised.
+struct Hyper {
+    log_inv_l: Tensor,
+    log_scale: Tensor,
+    log_noise: Tensor,
+}
+
+impl Hyper {
+    fn inv_l(&self) -> Tensor {
+        self.log_inv_l.exp()
+    }
+    fn scale(&self) -> Tensor {
+        self.log_scale.exp()
+    }
+    fn noise(&self) -> Tensor {
+        self.log_noise.exp() + MIN_NOISE
+    }
+}
+
+/// Negative log marginal likelihood per point [U]: exact on x [U, n, W], y [U, n], or the
+/// SGPR bound with inducing inputs z [U, m, W].
+fn objective(h: &Hyper, x: &Tensor, y: &Tensor, z: Option<&Tensor>) -> Result<Tensor> {
+    let (u, n) = (x.size()[0], x.size()[1]);
+    let (inv_l, scale, noise) = (h.inv_l(), h.scale(), h.noise());
+    let log_2pi = (2.0 * std::f64::consts::PI).ln();
+    let yv = y.unsqueeze(2);
+    let bound = match z {
+        None => {
+            let k = rbf(x, x, &inv_l, &scale) + eye(u, n) * noise.view([-1, 1, 1]);
+            let l = cholesky(&k)?;
+            let alpha = yv.cholesky_solve(&l, false);
+            let fit = (&yv * &alpha).sum_dim_intlist([1i64, 2].as_slice(), false, Kind::Double);
+            let log_det = l
+                .diagonal(0, 1, 2)
+                .log()
+                .sum_dim_intlist(1i64, false, Kind::Double);
+            fit * -0.5 - log_det - 0.5 * n as f64 * log_2pi
+        }
+        Some(z) => {
+            let s = sparse_terms(z, x, &yv, &inv_l, &scale, &noise)?;
+            let sum = |t: Tensor| t.sum_dim_intlist([1i64, 2].as_slice(), false, Kind::Double);
+            let log_det = |l: &Tensor| {
+                l.diagonal(0, 1, 2)
+                    .log()
+                    .sum_dim_intlist(1i64, false, Kind::Double)
+                    * 2.0
+            };
+            // |Q + σ²I| = σ^{2n} |Σ⁻¹| / |K_uu| (determinant lemma).
+            let log_det_q = log_det(&s.l_sigma_inv) - log_det(&s.l_uu) + noise.log() * n as f64;
+            // yᵀ(Q + σ²I)⁻¹y = yᵀy/σ² − bᵀ Σ b / σ⁴ with b = K_uf y.
+            let sigma_b = s.kuf_y.cholesky_solve(&s.l_sigma_inv, false);
+            let fit = sum(yv.square()) / &noise - sum(&s.kuf_y * sigma_b) / noise.square();
+            // tr(Q_ff) = tr(K_uu⁻¹ Φ).
+            let trace_q = sum(s
+                .phi
+                .cholesky_solve(&s.l_uu, false)
+                .diagonal(0, 1, 2)
+                .unsqueeze(2));
+            (log_det_q + fit) * -0.5
+                - 0.5 * n as f64 * log_2pi
+                - (&scale * n as f64 - trace_q) * 0.5 / &noise
+        }
+    };
+    Ok(-bound / n as f64)
+}
+
+/// The m × m quantities of the SGPR bound and predictor: with Φ = K_uf K_fu, the posterior
+/// precision of the inducing values is Σ⁻¹ = K_uu + Φ/σ². Forming Φ by one batched matmul
+/// keeps every other operation at m × m, instead of triangular solves against the m × n
+/// K_uf.
+struct SparseTerms {
+    l_uu: Tensor,
+    l_sigma_inv: Tensor,
+    phi: Tensor,
+    /// K_uf y, [U, m, 1].
+    kuf_y: Tensor,
+}
+
+fn sparse_terms(
+    z: &Tensor,
+    x: &Tensor,
+    yv: &Tensor,
+    inv_l: &Tensor,
+    scale: &Tensor,
+    noise: &Tensor,
+) -> Result<SparseTerms> {
+    let (u, m) = (z.size()[0], z.size()[1]);
+    let kuu = rbf(z, z, inv_l, scale) + eye(u, m) * (scale * JITTER).view([-1, 1, 1]);
+    let kuf = rbf(z, x, inv_l, scale);
+    let phi = kuf.bmm(&kuf.transpose(1, 2));
+    let l_uu = cholesky(&kuu)?;
+    let l_sigma_inv = cholesky(&(&kuu + &phi / noise.view([-1, 1, 1])))?;
+    Ok(SparseTerms {
+        l_uu,
+        l_sigma_inv,
+        phi,
+        kuf_y: kuf.bmm(yv),
+    })
+}
+
+/// Plain Adam on the log-hyperparameters, the units' objectives summed (they are independent).
+#[allow(clippy::too_many_arguments)]
+fn optimise(
+    x: &Tensor,
+    y: &Tensor,
+    z: Option<&Tensor>,
+    iterations: usize,
+    lr: f64,
+    init_noise: f64,
+    progress: &mut dyn FnMut(EpochProgress<'_>),
+) -> Result<(Hyper, Vec<EpochRecord>)> {
+    let (u, w) = (x.size()[0], x.size()[2]);
+    let h = Hyper {
+        log_inv_l: Tensor::zeros([u, w], F64).set_requires_grad(true),
+        log_scale: Tensor::zeros([u], F64).set_requires_grad(true),
+        log_noise: Tensor::full([u], init_noise.ln(), F64).set_requires_grad(true),
+    };
+    let leaves = [&h.log_inv_l, &h.log_scale, &h.log_noise];
+    let mut m: Vec<Tensor> = leaves.iter().map(|t| t.zeros_like()).collect();
+    let mut v: Vec<Tensor> = leaves.iter().map(|t| t.zeros_like()).collect();
+    let mut history = Vec::with_capacity(iterations);
+    let (b1, b2, eps) = (0.9f64, 0.999f64, 1e-8);
+    for it in 0..iterations {
+        let loss = objective(&h, x, y, z)?;
+        let values = Vec::<f64>::try_from(loss.detach())?;
+        if let Some(k) = values.iter().position(|v| !v.is_finite()) {
+            bail!("GP of dimension {k}: the marginal likelihood is not finite at iteration {it}");
+        }
+        let grads = Tensor::run_backward(&[loss.sum(Kind::Double)], &leaves, false, false);
+        tch::no_grad(|| {
+            let t = (it + 1) as i32;
+            for (i, g) in grads.iter().enumerate() {
+                m[i] = &m[i] * b1 + g * (1.0 - b1);
+                v[i] = &v[i] * b2 + g.square() * (1.0 - b2);
+                let m_hat = &m[i] / (1.0 - b1.powi(t));
+                let v_hat = &v[i] / (1.0 - b2.powi(t));
+                let mut leaf = leaves[i].shallow_clone();
+                let _ = leaf.g_sub_(&(m_hat / (v_hat.sqrt() + eps) * lr));
+            }
+        });
+        let record = EpochRecord {
+            epoch: it,
+            train_loss: values.clone(),
+            val_loss: values,
+            lr: vec![lr; u as usize],
+        };
+        progress(EpochProgress {
+            epoch: it,
+            epochs: iterations,
+            record: &record,
+        });
+        history.push(record);
+    }
+    Ok((h, history))
+}
+
+/// Support, weights and variance matrix of each unit after optimisation.
+fn predictors(
+    h: &Hyper,
+    x: &Tensor,
+    y: &Tensor,
+    z: Option<&Tensor>,
+) -> Result<Vec<(Tensor, Tensor, Tensor)>> {
+    let _guard = tch::no_grad_guard();
+    let (u, n) = (x.size()[0], x.size()[1]);
+    let (inv_l, scale, noise) = (h.inv_l(), h.scale(), h.noise());
+    let yv = y.unsqueeze(2);
+    let (support, w, cov) = match z {
+        None => {
+            let k = rbf(x, x, &inv_l, &scale) + eye(u, n) * noise.view([-1, 1, 1]);
+            let l = cholesky(&k)?;
+            (
+                x.shallow_clone(),
+                yv.cholesky_solve(&l, false),
+                l.cholesky_inverse(false),
+            )
+        }
+        Some(z) => {
+            let s = sparse_terms(z, x, &yv, &inv_l, &scale, &noise)?;
+            // mean = k Σ K_uf y / σ², variance = s² − k (K_uu⁻¹ − Σ) kᵀ + σ².
+            let w = s.kuf_y.cholesky_solve(&s.l_sigma_inv, false) / noise.view([-1, 1, 1]);
+            let cov = s.l_uu.cholesky_inverse(false) - s.l_sigma_inv.cholesky_inverse(false);
+            (z.shallow_clone(), w, cov)
+        }
+    };
+    Ok((0..u)
+        .map(|i| (support.get(i), w.get(i).squeeze_dim(1), cov.get(i)))
+        .collect())
+}
+
+fn f64s(t: &Tensor) -> Result<Vec<f64>> {
+    Ok(Vec::<f64>::try_from(t.contiguous().view([-1]))?)
+}
+
+/// Fits GPs with hyperparameters (ℓ, s², σ²) to raw inputs x (n × width) and targets y, as
+/// one unit; exposed for checks on synthetic data.
+pub fn fit_dimension(
+    x: &[f64],
+    width: usize,
+    y: &[f64],
+    inducing: Option<&[usize]>,
+    iterations: usize,
+    lr: f64,
+) -> Result<GpDim> {
+    let n = y.len() as i64;
+    let xt = Tensor::from_slice(x).view([1, n, width as i64]);
+    let yt = Tensor::from_slice(y).view([1, n]);
+    let zt = inducing.map(|rows| {
+        let idx = Tensor::from_slice(&rows.iter().map(|&r| r as i64).collect::<Vec<_>>());
+        xt.index_select(1, &idx)
+    });
+    let (h, _) = optimise(&xt, &yt, zt.as_ref(), iterations, lr, 0.1, &mut |_| {})?;
+    let mut dims = finish(&h, &xt, &yt, zt.as_ref(), &[width])?;
+    Ok(dims.remove(0))
+}
+
+fn finish(
+    h: &Hyper,
+    x: &Tensor,
+    y: &Tensor,
+    z: Option<&Tensor>,
+    widths: &[usize],
+) -> Result<Vec<GpDim>> {
+    let preds = predictors(h, x, y, z)?;
+    let inv_l = f64s(&h.inv_l().detach())?;
+    let scale = f64s(&h.scale().detach())?;
+    let noise = f64s(&h.noise().detach())?;
+    let w_all = x.size()[2] as usize;
+    preds
+        .into_iter()
+        .enumerate()
+        .map(|(u, (support, weights, cov))| {
+            let width = widths[u];
+            Ok(GpDim {
+                lengthscales: inv_l[u * w_all..u * w_all + width]
+                    .iter()
+                    .map(|v| 1.0 / v)
+                    .collect(),
+                scale: scale[u],
+                noise: noise[u],
+                support: f64s(&support.narrow(1, 0, width as i64))?,
+                weights: f64s(&weights)?,
+                cov: f64s(&cov)?,
+                sparse: z.is_some(),
+            })
+        })
+        .collect()
+}
+
+/// Fits one GP model per data set (one after another; a data set's d dimensions as a batch).
+pub fn fit_many(
+    spec: &ModelSpec,
+    datasets: &[Transitions],
+    seeds: &[u64],
+    progress: &mut dyn FnMut(EpochProgress<'_>),
+) -> Result<Vec<GpModel>> {
+    let cfg = &spec.config;
+    let mut models = vec![];
+    for (data, &seed) in datasets.iter().zip(seeds) {
+        let started = Instant::now();
+        let d = data.observation_dim;
+        let system = data.system.clone();
+        let fdim = data::feature_dim(&system)?;
+        let n = data.len();
+        if n < 2 {
+            bail!("need at least 2 transitions to train, got {n}");
+        }
+        let fx = data::features(&system, &data.observations, &data.actions, d);
+        let features = Standardizer::fit(&fx, fdim);
+        let targets = Standardizer::fit(&data.next, d);
+        let xf: Vec<f64> = features.apply(&fx).into_iter().map(f64::from).collect();
+        let ys: Vec<f64> = targets
+            .apply(&data.next)
+            .into_iter()
+            .map(f64::from)
+            .collect();
+        // Unit j sees the features and targets 0..j (zero-padded to a common width).
+        let w = fdim + d - 1;
+        let mut x = vec![0.0; d * n * w];
+        let mut y = vec![0.0; d * n];
+        for j in 0..d {
+            for i in 0..n {
+                let row = &mut x[(j * n + i) * w..(j * n + i + 1) * w];
+                row[..fdim].copy_from_slice(&xf[i * fdim..(i + 1) * fdim]);
+                row[fdim..fdim + j].copy_from_slice(&ys[i * d..i * d + j]);
+                y[j * n + i] = ys[i * d + j];
+            }
+        }
+        let xt = Tensor::from_slice(&x).view([d as i64, n as i64, w as i64]);
+        let yt = Tensor::from_slice(&y).view([d as i64, n as i64]);
+        let zt = (n > cfg.sparse_above).then(|| {
+            let mut rng = ChaCha8Rng::seed_from_u64(crate::policy::derive_seed(seed, 0x1d0c));
+            let mut rows: Vec<i64> = sample(&mut rng, n, cfg.inducing.min(n))
+                .into_iter()
+                .map(|r| r as i64)
+                .collect();
+            rows.sort_unstable();
+            xt.index_select(1, &Tensor::from_slice(&rows))
+        });
+        let (h, history) = optimise(&xt, &yt, zt.as_ref(), cfg.epochs, cfg.lr, 0.1, progress)
+            .with_context(|| format!("fitting {}", spec.name))?;
+        let widths: Vec<usize> = (0..d).map(|j| fdim + j).collect();
+        let dims = finish(&h, &xt, &yt, zt.as_ref(), &widths)?;
+        let last = history
+            .last()
+            .map(|r| r.train_loss.clone())
+            .unwrap_or_default();
+        let info = TrainingInfo {
+            seed,
+            source_hash: data.source_hash.clone(),
+            train_transitions: n,
+            val_transitions: 0,
+            train_seconds: started.elapsed().as_secs_f64(),
+            retries: vec![0; d],
+            best_val_loss: last,
+            history,
+        };
+        models.push(GpModel::assemble(
+            spec.clone(),
+            system,
+            d,
+            features,
+            targets,
+            dims,
+            info,
+        )?);
+    }
+    Ok(models)
+}
+
+impl GpModel {
+    pub fn assemble(
+        spec: ModelSpec,
+        system: String,
+        observation_dim: usize,
+        features: Standardizer,
+        targets: Standardizer,
+        dims: Vec<GpDim>,
+        info: TrainingInfo,
+    ) -> Result<Self> {
+        let fdim = data::feature_dim(&system)?;
+        if dims.len() != observation_dim {
+            bail!(
+                "{} GP dimensions for {observation_dim} observation dimensions",
+                dims.len()
+            );
+        }
+        for (j, g) in dims.iter().enumerate() {
+            let m = g.weights.len();
+            if g.lengthscales.len() != fdim + j
+                || g.support.len() != m * (fdim + j)
+                || g.cov.len() != m * m
+            {
+                bail!("GP dimension {j} has inconsistent shapes");
+            }
+        }
+        let predictors = dims.iter().map(Predictor::new).collect();
+        Ok(GpModel {
+            spec,
+            system,
+            observation_dim,
+            features,
+            targets,
+            dims,
+            info,
+            predictors,
+            rng: RefCell::new(ChaCha8Rng::seed_from_u64(0)),
+        })
+    }
+
+    fn standardized_features(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>> {
+        let d = self.observation_dim;
+        if observations.len() != actions.len() * d {
+            bail!(
+                "{} observation values for {} actions (dimension {d})",
+                observations.len(),
+                actions.len()
+            );
+        }
+        Ok(self
+            .features
+            .apply(&data::features(&self.system, observations, actions, d))
+            .into_iter()
+            .map(f64::from)
+            .collect())
+    }
+
+    /// Standardised means and variances of every dimension, dimension j conditioned on the
+    /// given standardised earlier dimensions `earlier` (n × d, columns < j used). With
+    /// `draw`, earlier dimensions are instead filled in as they are drawn (or, with a `None`
+    /// generator, set to their means).
+    fn chain(
+        &self,
+        x: &[f64],
+        n: usize,
+        earlier: Option<&[f64]>,
+        mut draw: Option<&mut ChaCha8Rng>,
+    ) -> Result<(Vec<Vec<f64>>, Vec<Vec<f64>>, Vec<f64>)> {
+        let d = self.observation_dim;
+        let fdim = x.len() / n.max(1);
+        let _guard = tch::no_grad_guard();
+        let mut filled = vec![0.0; n * d];
+        let (mut means, mut vars) = (vec![], vec![]);
+        for j in 0..d {
+            let w = fdim + j;
+            let mut input = Vec::with_capacity(n * w);
+            for i in 0..n {
+                input.extend_from_slice(&x[i * fdim..(i + 1) * fdim]);
+                let prev = earlier.unwrap_or(&filled);
+                input.extend_from_slice(&prev[i * d..i * d + j]);
+            }
+            let (mean, var) =
+                self.predictors[j].predict(&Tensor::from_slice(&input).view([n as i64, w as i64]));
+            let (mean, var) = (f64s(&mean)?, f64s(&var)?);
+            for i in 0..n {
+                filled[i * d + j] = match draw.as_deref_mut() {
+                    Some(rng) => mean[i] + var[i].sqrt() * f64::from(normal(rng)),
+                    None => mean[i],
+                };
+            }
+            means.push(mean);
+            vars.push(var);
+        }
+        Ok((means, vars, filled))
+    }
+
+    fn destandardize(&self, v: &[f64]) -> Vec<f64> {
+        let d = self.observation_dim;
+        v.iter()
+            .enumerate()
+            .map(|(i, z)| z * self.targets.std[i % d] + self.targets.mean[i % d])
+            .collect()
+    }
+}
+
+impl SystemModel for GpModel {
+    fn spec(&self) -> &ModelSpec {
+        &self.spec
+    }
+    fn system(&self) -> &str {
+        &self.system
+    }
+    fn observation_dim(&self) -> usize {
+        self.observation_dim
+    }
+    fn predictive(&self, data: &Transitions) -> Result<Option<Vec<MixtureColumn>>> {
+        let x = self.standardized_features(&data.observations, &data.actions)?;
+        let earlier: Vec<f64> = self
+            .targets
+            .apply(&data.next)
+            .into_iter()
+            .map(f64::from)
+            .collect();
+        let (means, vars, _) = self.chain(&x, data.len(), Some(&earlier), None)?;
+        Ok(Some(
+            means
+                .into_iter()
+                .zip(vars)
+                .enumerate()
+                .map(|(j, (m, v))| {
+                    let (s, mu) = (self.targets.std[j], self.targets.mean[j]);
+                    MixtureColumn::gaussian(
+                        m.into_iter().map(|z| z * s + mu).collect(),
+                        v.into_iter().map(|v| v.sqrt() * s).collect(),
+                    )
+                })
+                .collect(),
+        ))
+    }
+    fn teacher_forced_mean(&self, data: &Transitions) -> Result<Vec<f64>> {
+        let cols = self.predictive(data)?.expect("GPs have densities");
+        Ok(super::neural::interleave_means(&cols))
+    }
+    fn predict_mean(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>> {
+        let x = self.standardized_features(observations, actions)?;
+        let (_, _, y) = self.chain(&x, actions.len(), None, None)?;
+        Ok(self.destandardize(&y))
+    }
+    /// All queries in one call per dimension: dimension j is drawn for every row at once,
+    /// then feeds dimension j + 1.
+    fn sample(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>> {
+        let x = self.standardized_features(observations, actions)?;
+        let mut rng = self.rng.borrow_mut();
+        let (_, _, y) = self.chain(&x, actions.len(), None, Some(&mut rng))?;
+        Ok(self.destandardize(&y))
+    }
+    fn reseed(&self, seed: u64) {
+        *self.rng.borrow_mut() = ChaCha8Rng::seed_from_u64(seed);
+    }
+    fn save(&self, path: &Path) -> Result<()> {
+        super::store::save_gp(self, path).with_context(|| path.display().to_string())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Draws a function from a known GP on 2-D inputs and checks that fitting recovers its
+    /// hyperparameters, exactly and with the sparse bound.
+    #[test]
+    fn recovers_known_hyperparameters() {
+        let (n, ls, scale, noise) = (400usize, [0.6f64, 1.5], 1.5f64, 0.05f64);
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let x: Vec<f64> = (0..n * 2)
+            .map(|_| {
+                use rand::Rng;
+                rng.random_range(-3.0..3.0)
+            })
+            .collect();
+        let xt = Tensor::from_slice(&x).view([1, n as i64, 2]);
+        let inv_l = Tensor::from_slice(&[1.0 / ls[0], 1.0 / ls[1]]).view([1, 2]);
+        let k = rbf(&xt, &xt, &inv_l, &Tensor::from_slice(&[scale])) + eye(1, n as i64) * 1e-8;
+        let l = cholesky(&k).unwrap();
+        let z: Vec<f64> = (0..n).map(|_| f64::from(normal(&mut rng))).collect();
+        let f = l.get(0).matmul(&Tensor::from_slice(&z));
+        let f = f64s(&f).unwrap();
+        let y: Vec<f64> = f
+            .iter()
+            .map(|v| v + noise.sqrt() * f64::from(normal(&mut rng)))
+            .collect();
+
+        let exact = fit_dimension(&x, 2, &y, None, 300, 5e-2).unwrap();
+        let inducing: Vec<usize> = (0..n).step_by(2).collect();
+        let sparse = fit_dimension(&x, 2, &y, Some(&inducing), 300, 5e-2).unwrap();
+        for g in [&exact, &sparse] {
+            let ratio = |a: f64, b: f64| a / b;
+            assert!(
+                (0.75..1.33).contains(&ratio(g.lengthscales[0], ls[0])),
+                "{g:?}"
+            );
+            assert!(
+                (0.7..1.43).contains(&ratio(g.lengthscales[1], ls[1])),
+                "ℓ {:?}",
+                g.lengthscales
+            );
+            assert!(
+                (0.6..1.6).contains(&ratio(g.noise, noise)),
+                "σ² {}",
+                g.noise
+            );
+            assert!(
+                (0.33..3.0).contains(&ratio(g.scale, scale)),
+                "s² {}",
+                g.scale
+            );
+        }
+        assert!(!exact.sparse && sparse.sparse && sparse.weights.len() == n / 2);
+        // The exact predictor interpolates the training targets up to the noise.
+        let p = Predictor::new(&exact);
+        let (mean, var) = p.predict(&xt.get(0));
+        let resid = (mean - Tensor::from_slice(&y))
+            .square()
+            .mean(Kind::Double)
+            .double_value(&[]);
+        assert!(resid < 2.0 * noise, "training MSE {resid}");
+        assert!(f64s(&var)
+            .unwrap()
+            .iter()
+            .all(|&v| v >= exact.noise && v < exact.noise + scale));
+    }
+}
