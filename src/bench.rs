@@ -74,6 +74,11 @@ pub fn bench_train(
     if epochs == 0 {
         bail!("--epochs must be at least 1");
     }
+    // The same training through autograd, for the record of what the hand-written step buys.
+    model::engine::use_fused_steps(false);
+    let autograd = train_seconds_per_epoch(csv, epochs, 0);
+    model::engine::use_fused_steps(true);
+    let (autograd_s, _) = autograd?;
     let (mbrl_s, val) = train_seconds_per_epoch(csv, epochs, 0)?;
     let peer = run_peer(
         python,
@@ -99,6 +104,7 @@ pub fn bench_train(
         "mbrl_s": mbrl_s,
         "peer_s": peer_s,
         "speedup": peer_s / mbrl_s,
+        "mbrl_autograd_s": autograd_s,
         "mbrl_best_val_loss": val,
         "peer_final_val_loss": peer["final_val_loss"],
     }))

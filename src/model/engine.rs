@@ -86,6 +86,18 @@ pub trait Arch {
     }
     /// Initial buffers (e.g. batch-norm running statistics) of one unit.
     fn init_buffers_unit(&self) -> Vec<f32>;
+    /// A hand-written training step for this architecture, if it has one: the same per-unit
+    /// losses as [`Arch::losses`] in training mode and the gradient of their sum per
+    /// parameter entry, without autograd.
+    fn fused_step(
+        &self,
+        _params: &[Tensor],
+        _buffers: &[Tensor],
+        _x: &Tensor,
+        _y: &Tensor,
+    ) -> Option<(Tensor, Vec<Tensor>)> {
+        None
+    }
     /// Mean loss of every unit ([U]) on group inputs x [G, B, in] and targets y [G, B, out];
     /// `weight` [G, B] masks padded rows. In training mode it may update `buffers` in place.
     fn losses(
@@ -97,6 +109,14 @@ pub trait Arch {
         weight: Option<&Tensor>,
         train: bool,
     ) -> Tensor;
+}
+
+static FUSED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(true);
+
+/// Chooses between the hand-written training steps (the default) and autograd everywhere,
+/// so that the benchmark can show both.
+pub fn use_fused_steps(enabled: bool) {
+    FUSED.store(enabled, std::sync::atomic::Ordering::Relaxed);
 }
 
 /// One group's data, already standardised: row-major f32 matrices.
@@ -421,8 +441,16 @@ pub fn train(
                 &idx.expand([g as i64, batch as i64, dout as i64], false),
                 false,
             );
-            let losses = arch.losses(&leaves, &buffer_views, &xb, &yb, None, true);
-            let grads = Tensor::run_backward(&[losses.sum(Kind::Float)], &leaves, false, false);
+            let fused = if FUSED.load(std::sync::atomic::Ordering::Relaxed) {
+                arch.fused_step(&leaves, &buffer_views, &xb, &yb)
+            } else {
+                None
+            };
+            let (losses, grads) = fused.unwrap_or_else(|| {
+                let losses = arch.losses(&leaves, &buffer_views, &xb, &yb, None, true);
+                let grads = Tensor::run_backward(&[losses.sum(Kind::Float)], &leaves, false, false);
+                (losses, grads)
+            });
             adam.step(
                 &mut params,
                 arch.params(),

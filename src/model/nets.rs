@@ -13,6 +13,8 @@ use tch::{Kind, Tensor};
 use super::engine::{uniform_fan_in, Arch, Layout};
 use super::{Family, ModelConfig};
 
+mod fused;
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum NetKind {
     /// MLP → mean, trained by MSE (DARNN).
@@ -154,7 +156,11 @@ impl Net {
 
     /// Inverted-dropout mask: 0 with probability p, else 1/(1−p).
     fn dropout_mask(&self, size: &[i64]) -> Tensor {
-        let n: i64 = size.iter().product();
+        Tensor::from_slice(&self.dropout_values(size.iter().product::<i64>() as usize)).view(size)
+    }
+
+    /// The next `n` values of the dropout mask stream.
+    fn dropout_values(&self, n: usize) -> Vec<f32> {
         let keep = 1.0 / (1.0 - self.dropout) as f32;
         let threshold = (self.dropout * (1u64 << 53) as f64) as u64;
         let mut x = self.dropout_state.get();
@@ -172,7 +178,7 @@ impl Net {
             })
             .collect();
         self.dropout_state.set(x);
-        Tensor::from_slice(&mask).view(size)
+        mask
     }
 
     pub fn autoregressive(&self) -> bool {
@@ -422,6 +428,23 @@ impl Arch for Net {
 
     fn seed(&self, seed: u64) {
         self.seed_dropout(seed);
+    }
+
+    fn fused_step(
+        &self,
+        params: &[Tensor],
+        buffers: &[Tensor],
+        x: &Tensor,
+        y: &Tensor,
+    ) -> Option<(Tensor, Vec<Tensor>)> {
+        if self.kind != NetKind::DimMixture {
+            return None;
+        }
+        let (g, b) = (x.size()[0], x.size()[1]);
+        let upg = self.units_per_group() as i64;
+        let inputs = self.unit_inputs(&Tensor::cat(&[x, y], 2));
+        let targets = y.permute([0, 2, 1]).reshape([g * upg, b, 1]);
+        Some(self.dim_mixture_step(params, buffers, &inputs, &targets))
     }
 
     fn init_buffers_unit(&self) -> Vec<f32> {
