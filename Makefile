@@ -64,7 +64,7 @@ demo-traces:
 # Stage 2 — models: a short training run of each family on the reference linear data
 # (the paper's budgets are 100–300 epochs; `mbrl train --set epochs=N` gives them).
 demo-models:
-	@for m in arlin darnn dmdn:10 darmdn:10 pets; do \
+	@for m in arlin darnn dmdn:10 darmdn:10 pets gp vae realnvp; do \
 	  $(MBRL) train --model $$m --trace $(TRACES)/reference_acrobot_linear.parquet --out $(MODELS)/demo_$${m/:/_} --set epochs=10 || exit 1; \
 	done
 
@@ -94,6 +94,7 @@ demo-render:
 	$(MBRL) render loop $(RUNS)/demo --out $(REPORTS)/demo_render/curves.rrd
 	$(MBRL) render calibration $(REPORTS)/demo_static --out $(REPORTS)/demo_render/calibration.rrd
 	$(MBRL) render futures --trace $(TRACES)/reference_acrobot_linear.parquet --models darmdn:10,pets --model-files $(MODELS)/demo_darmdn_10,$(MODELS)/demo_pets --episode 3 --start 18 --out $(REPORTS)/demo_render/futures_simulated.rrd
+	$(MBRL) render futures --trace $(TRACES)/reference_acrobot_linear.parquet --models gp,vae,realnvp --model-files $(MODELS)/demo_gp,$(MODELS)/demo_vae,$(MODELS)/demo_realnvp --episode 3 --start 18 --out $(REPORTS)/demo_render/futures_simulated_gp_vae_realnvp.rrd
 	$(MBRL) render futures --trace $(TRACES)/reference_acrobot_linear.parquet --futures $(REPORTS)/demo_static/futures.mcap --models arlin,darnn,darmdn:10 --split valid --out $(REPORTS)/demo_render/futures_figure.rrd
 	@echo "recordings in $(REPORTS)/demo_render/: open one with  $(VENV)/bin/rerun $(REPORTS)/demo_render/trace.rrd"
 
