@@ -81,6 +81,10 @@ pub struct ModelConfig {
     /// GP: inducing points of the sparse approximation (a random subset of the inputs).
     #[serde(default)]
     pub inducing: usize,
+    /// GP: initial noise variance σ², in standardised target units (s² and the lengthscales
+    /// start at 1).
+    #[serde(default)]
+    pub init_noise: f64,
 }
 
 /// Model names accepted on the command line (`:D` sets the components where it applies).
@@ -232,6 +236,9 @@ impl ModelConfig {
                 bail!("gp needs inducing ≥ 1 and epochs (optimiser iterations) ≥ 1")
             }
             Family::Gp if !(self.lr > 0.0 && self.lr.is_finite()) => bail!("lr must be positive"),
+            Family::Gp if !(self.init_noise > 0.0 && self.init_noise.is_finite()) => {
+                bail!("init_noise must be positive")
+            }
             _ => {}
         }
         Ok(())
