@@ -244,6 +244,31 @@ fn sparse_terms(
     })
 }
 
+/// Per unit, the starting noise variance among `smallest` × {1, 10, 100, 1000} with the best
+/// objective at ℓ = s² = 1. Fifty Adam steps of lr 5e-2 move log σ² by at most ~2.5, so the
+/// start must be in the right decade, and that differs by orders of magnitude between
+/// dimensions (a wrapped raw angle is far noisier than a velocity).
+fn start_noise(x: &Tensor, y: &Tensor, z: Option<&Tensor>, smallest: f64) -> Result<Vec<f64>> {
+    let _guard = tch::no_grad_guard();
+    let (u, w) = (x.size()[0], x.size()[2]);
+    let mut best = vec![(f64::INFINITY, smallest); u as usize];
+    for k in 0..4 {
+        let noise = smallest * 10f64.powi(k);
+        let h = Hyper {
+            log_inv_l: Tensor::zeros([u, w], F64),
+            log_scale: Tensor::zeros([u], F64),
+            log_noise: Tensor::full([u], (noise - MIN_NOISE).max(MIN_NOISE).ln(), F64),
+        };
+        let values = Vec::<f64>::try_from(objective(&h, x, y, z)?)?;
+        for (b, v) in best.iter_mut().zip(values) {
+            if v < b.0 {
+                *b = (v, noise);
+            }
+        }
+    }
+    Ok(best.into_iter().map(|(_, n)| n).collect())
+}
+
 /// Plain Adam on the log-hyperparameters, the units' objectives summed (they are independent).
 #[allow(clippy::too_many_arguments)]
 fn optimise(
@@ -256,10 +281,11 @@ fn optimise(
     progress: &mut dyn FnMut(EpochProgress<'_>),
 ) -> Result<(Hyper, Vec<EpochRecord>)> {
     let (u, w) = (x.size()[0], x.size()[2]);
+    let start = start_noise(x, y, z, init_noise)?;
     let h = Hyper {
         log_inv_l: Tensor::zeros([u, w], F64).set_requires_grad(true),
         log_scale: Tensor::zeros([u], F64).set_requires_grad(true),
-        log_noise: Tensor::full([u], init_noise.ln(), F64).set_requires_grad(true),
+        log_noise: Tensor::from_slice(&start).log().set_requires_grad(true),
     };
     let leaves = [&h.log_inv_l, &h.log_scale, &h.log_noise];
     let mut m: Vec<Tensor> = leaves.iter().map(|t| t.zeros_like()).collect();
