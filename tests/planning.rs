@@ -279,11 +279,21 @@ fn a_killed_loop_resumes_without_losing_or_duplicating_an_episode() {
         );
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
+    let child_pid = child.id();
     child.kill().unwrap(); // SIGKILL, possibly in the middle of a write
     child.wait().unwrap();
     let before = episodes_in(&trace_mcap);
     assert!(before < 5, "killed too late to test resuming");
+    let lock = killed.join("seed_4/lock");
+    assert!(lock.exists(), "a killed run leaves its lock behind");
+    // A live process holding the seed stops a second runner before it touches anything.
+    std::fs::write(&lock, format!("{}\n", std::process::id())).unwrap();
+    fails_with(&["loop", "--resume", s(&killed)], "is running this seed");
+    assert_eq!(episodes_in(&trace_mcap), before);
+    // The killed process's own lock is stale: resuming takes it over.
+    std::fs::write(&lock, format!("{child_pid}\n")).unwrap();
     ok(&["loop", "--resume", s(&killed)]);
+    assert!(!lock.exists(), "a finished run releases its lock");
     let a = trace::read_trace(&whole.join("seed_4/trace.parquet"), ReadMode::Strict).unwrap();
     let b = trace::read_trace(&killed.join("seed_4/trace.parquet"), ReadMode::Strict).unwrap();
     assert_eq!(b.episodes.len(), 5);

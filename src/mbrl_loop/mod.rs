@@ -120,6 +120,41 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         .with_context(|| format!("{}: cannot move into place", path.display()))
 }
 
+/// Marks a seed folder as being run by this process, so that a second `mbrl loop` on the
+/// same folder (a second terminal, a script run twice) stops instead of interleaving
+/// episodes. A lock whose process is gone (SIGKILL, a crash) is taken over.
+struct SeedLock {
+    path: PathBuf,
+}
+
+impl SeedLock {
+    fn acquire(dir: &Path) -> Result<Self> {
+        let path = dir.join("lock");
+        let own = std::process::id();
+        if let Ok(text) = std::fs::read_to_string(&path) {
+            if let Ok(pid) = text.trim().parse::<u32>() {
+                let alive = Path::new(&format!("/proc/{pid}")).exists();
+                if pid != own && alive {
+                    bail!(
+                        "{}: process {pid} is running this seed (delete {} if it is not)",
+                        dir.display(),
+                        path.display()
+                    );
+                }
+            }
+        }
+        std::fs::write(&path, format!("{own}\n"))
+            .with_context(|| format!("{}: cannot write", path.display()))?;
+        Ok(SeedLock { path })
+    }
+}
+
+impl Drop for SeedLock {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
 /// The complete episodes a seed has so far (none for a new run).
 fn existing_episodes(dir: &Path, system: &str) -> Result<Vec<Episode>> {
     let mcap = dir.join("trace.mcap");
@@ -142,6 +177,7 @@ pub fn run_seed(
     let dir = seed_dir(run, seed);
     std::fs::create_dir_all(dir.join("models"))
         .with_context(|| format!("{}: cannot create", dir.display()))?;
+    let _lock = SeedLock::acquire(&dir)?;
     let mut episodes = existing_episodes(&dir, system.name())?;
     if episodes.len() > config.epochs {
         bail!(

@@ -469,8 +469,16 @@ pub fn fit_many(
             rows.sort_unstable();
             xt.index_select(1, &Tensor::from_slice(&rows))
         });
-        let (h, history) = optimise(&xt, &yt, zt.as_ref(), cfg.epochs, cfg.lr, cfg.init_noise, progress)
-            .with_context(|| format!("fitting {}", spec.name))?;
+        let (h, history) = optimise(
+            &xt,
+            &yt,
+            zt.as_ref(),
+            cfg.epochs,
+            cfg.lr,
+            cfg.init_noise,
+            progress,
+        )
+        .with_context(|| format!("fitting {}", spec.name))?;
         let widths: Vec<usize> = (0..d).map(|j| fdim + j).collect();
         let dims = finish(&h, &xt, &yt, zt.as_ref(), &widths)?;
         let last = history
