@@ -284,6 +284,18 @@ fn a_killed_loop_resumes_without_losing_or_duplicating_an_episode() {
     child.wait().unwrap();
     let before = episodes_in(&trace_mcap);
     assert!(before < 5, "killed too late to test resuming");
+    // A run in progress can be reported: scored on the epochs it has, and marked as such.
+    let partial = ok(&[
+        "report",
+        "loop",
+        s(&killed),
+        "--out",
+        s(&dir.path().join("p.md")),
+    ]);
+    // (The statistics may lag the trace by the episode the kill interrupted.)
+    let shown = (before.saturating_sub(1)..=before)
+        .any(|e| partial.contains(&format!("| {e} of 5 (running) |")));
+    assert!(shown, "{partial}");
     let lock = killed.join("seed_4/lock");
     assert!(lock.exists(), "a killed run leaves its lock behind");
     // A live process holding the seed stops a second runner before it touches anything.

@@ -6,7 +6,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use polars::prelude::{
-    col, df, LazyFrame, ParquetWriter, PlRefPath, ScanArgsParquet, SortMultipleOptions,
+    col, concat, df, LazyFrame, ParquetWriter, PlRefPath, ScanArgsParquet, SortMultipleOptions,
+    UnionArgs,
 };
 
 use super::ci90;
@@ -57,17 +58,43 @@ pub struct RunSummary {
     pub model: String,
     pub planner: String,
     pub seeds: Vec<SeedSummary>,
+    /// N and the number of seeds the run was started with (a run in progress has fewer).
+    pub planned_epochs: usize,
+    pub planned_seeds: usize,
     /// (epoch, mean MR over seeds, 5-epoch centred running mean of that)
     pub curve: Vec<(i64, f64, f64)>,
 }
 
-/// Reads a run folder's epochs.parquet with polars.
-fn run_rows(run: &Path) -> Result<Vec<EpochRow>> {
-    let path = run.join("epochs.parquet");
-    if !path.exists() {
-        bail!("{}: no epochs.parquet (is this a loop run?)", run.display());
+/// A run's epoch rows as one lazy frame: the seeds' own `epochs.parquet` files, so that a run
+/// still in progress (whose merged file is not written yet) can be reported too.
+fn run_frame(run: &Path, seeds: &[u64]) -> Result<LazyFrame> {
+    let mut frames = vec![];
+    for &seed in seeds {
+        let path = crate::mbrl_loop::seed_dir(run, seed).join("epochs.parquet");
+        if path.exists() {
+            frames.push(LazyFrame::scan_parquet(
+                PlRefPath::try_from_path(&path)?,
+                ScanArgsParquet::default(),
+            )?);
+        }
     }
-    let df = LazyFrame::scan_parquet(PlRefPath::try_from_path(&path)?, ScanArgsParquet::default())?
+    if frames.is_empty() {
+        let path = run.join("epochs.parquet");
+        if !path.exists() {
+            bail!("{}: no epochs.parquet (is this a loop run?)", run.display());
+        }
+        frames.push(LazyFrame::scan_parquet(
+            PlRefPath::try_from_path(&path)?,
+            ScanArgsParquet::default(),
+        )?);
+    }
+    Ok(concat(frames, UnionArgs::default())?)
+}
+
+/// A run's epoch rows (seed, epoch, MR, steps), read with polars.
+fn run_rows(run: &Path, frame: LazyFrame) -> Result<Vec<EpochRow>> {
+    let path = run.join("epochs.parquet");
+    let df = frame
         .select([
             col("seed"),
             col("epoch"),
@@ -94,9 +121,8 @@ fn run_rows(run: &Path) -> Result<Vec<EpochRow>> {
         .collect())
 }
 
-fn learning_curve(run: &Path) -> Result<Vec<(i64, f64, f64)>> {
-    let path = run.join("epochs.parquet");
-    let df = LazyFrame::scan_parquet(PlRefPath::try_from_path(&path)?, ScanArgsParquet::default())?
+fn learning_curve(frame: LazyFrame) -> Result<Vec<(i64, f64, f64)>> {
+    let df = frame
         .group_by([col("epoch")])
         .agg([col("mean_reward").mean().alias("mr")])
         .sort(["epoch"], SortMultipleOptions::default())
@@ -127,11 +153,14 @@ pub fn summarize(runs: &[PathBuf], reference: Option<(f64, f64)>) -> Result<Vec<
     runs.iter()
         .map(|run| {
             let config = read_config(run)?;
-            let rows = run_rows(run)?;
+            let frame = run_frame(run, &config.seeds)?;
+            let rows = run_rows(run, frame.clone())?;
             Ok(RunSummary {
                 seeds: summarize_rows(&rows, config.steps, reference)
                     .with_context(|| run.display().to_string())?,
-                curve: learning_curve(run)?,
+                curve: learning_curve(frame)?,
+                planned_epochs: config.epochs,
+                planned_seeds: config.seeds.len(),
                 system: config.system,
                 model: config.model,
                 planner: config.planner,
@@ -156,27 +185,46 @@ pub fn render(runs: &[RunSummary]) -> String {
             .iter()
             .filter_map(|x| x.mrcp.map(|v| v as f64))
             .collect();
+        // One value has no spread to show.
+        let pm = |sd: f64, n: usize, scale: f64| {
+            if n < 2 {
+                String::new()
+            } else {
+                format!(" ± {:.0}", ci90(sd, n) * scale)
+            }
+        };
         let mrcp = if reached.is_empty() {
             "never".to_string()
         } else {
             let (mm, msd) = crate::planning::recipes::sample_mean_std(&reached);
-            format!("{mm:.0} ± {:.0}", ci90(msd, reached.len()))
+            format!("{mm:.0}{}", pm(msd, reached.len(), 1.0))
         };
-        let epochs = r.seeds.iter().map(|x| x.epochs).min().unwrap_or(0);
+        let lo = r.seeds.iter().map(|x| x.epochs).min().unwrap_or(0);
+        let hi = r.seeds.iter().map(|x| x.epochs).max().unwrap_or(0);
+        let complete = lo == r.planned_epochs && r.seeds.len() == r.planned_seeds;
+        let epochs = match (complete, lo == hi) {
+            (true, _) => lo.to_string(),
+            (false, true) => format!("{lo} of {} (running)", r.planned_epochs),
+            (false, false) => format!("{lo}–{hi} of {} (running)", r.planned_epochs),
+        };
+        let seeds = if r.seeds.len() == r.planned_seeds {
+            r.seeds.len().to_string()
+        } else {
+            format!("{} of {}", r.seeds.len(), r.planned_seeds)
+        };
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {epochs} | {:.0} ± {:.0} | {mrcp} | {}/{} |",
+            "| {} | {} | {} | {seeds} | {epochs} | {:.0}{} | {mrcp} | {}/{} |",
             r.system,
             r.model,
             r.planner,
-            r.seeds.len(),
             m * 1e3,
-            ci90(sd, rm.len()) * 1e3,
+            pm(sd, rm.len(), 1e3),
             reached.len(),
             r.seeds.len()
         );
     }
-    let _ = writeln!(s, "\nRMAR = (MAR − MAR_ran) / (MAR_opt − MAR_ran), MAR over epochs ≥ N/2; MRCP(70) in system steps, over the seeds that reached it.");
+    let _ = writeln!(s, "\nRMAR = (MAR − MAR_ran) / (MAR_opt − MAR_ran), MAR over epochs ≥ N/2; MRCP(70) in system steps, over the seeds that reached it. A run still in progress is scored on the epochs it has (N = epochs done).");
     s
 }
 
