@@ -244,31 +244,6 @@ fn sparse_terms(
     })
 }
 
-/// Per unit, the starting noise variance among `smallest` × {1, 10, 100, 1000} with the best
-/// objective at ℓ = s² = 1. Fifty Adam steps of lr 5e-2 move log σ² by at most ~2.5, so the
-/// start must be in the right decade, and that differs by orders of magnitude between
-/// dimensions (a wrapped raw angle is far noisier than a velocity).
-fn start_noise(x: &Tensor, y: &Tensor, z: Option<&Tensor>, smallest: f64) -> Result<Vec<f64>> {
-    let _guard = tch::no_grad_guard();
-    let (u, w) = (x.size()[0], x.size()[2]);
-    let mut best = vec![(f64::INFINITY, smallest); u as usize];
-    for k in 0..4 {
-        let noise = smallest * 10f64.powi(k);
-        let h = Hyper {
-            log_inv_l: Tensor::zeros([u, w], F64),
-            log_scale: Tensor::zeros([u], F64),
-            log_noise: Tensor::full([u], (noise - MIN_NOISE).max(MIN_NOISE).ln(), F64),
-        };
-        let values = Vec::<f64>::try_from(objective(&h, x, y, z)?)?;
-        for (b, v) in best.iter_mut().zip(values) {
-            if v < b.0 {
-                *b = (v, noise);
-            }
-        }
-    }
-    Ok(best.into_iter().map(|(_, n)| n).collect())
-}
-
 /// Plain Adam on the log-hyperparameters, the units' objectives summed (they are independent).
 #[allow(clippy::too_many_arguments)]
 fn optimise(
@@ -277,11 +252,14 @@ fn optimise(
     z: Option<&Tensor>,
     iterations: usize,
     lr: f64,
-    init_noise: f64,
+    start_noise: &[f64],
     progress: &mut dyn FnMut(EpochProgress<'_>),
 ) -> Result<(Hyper, Vec<EpochRecord>)> {
     let (u, w) = (x.size()[0], x.size()[2]);
-    let start = start_noise(x, y, z, init_noise)?;
+    let start: Vec<f64> = start_noise
+        .iter()
+        .map(|n| (n - MIN_NOISE).max(MIN_NOISE))
+        .collect();
     let h = Hyper {
         log_inv_l: Tensor::zeros([u, w], F64).set_requires_grad(true),
         log_scale: Tensor::zeros([u], F64).set_requires_grad(true),
@@ -381,7 +359,7 @@ pub fn fit_dimension(
         let idx = Tensor::from_slice(&rows.iter().map(|&r| r as i64).collect::<Vec<_>>());
         xt.index_select(1, &idx)
     });
-    let (h, _) = optimise(&xt, &yt, zt.as_ref(), iterations, lr, 0.1, &mut |_| {})?;
+    let (h, _) = optimise(&xt, &yt, zt.as_ref(), iterations, lr, &[0.1], &mut |_| {})?;
     let mut dims = finish(&h, &xt, &yt, zt.as_ref(), &[width])?;
     Ok(dims.remove(0))
 }
@@ -475,16 +453,17 @@ pub fn fit_many(
             zt.as_ref(),
             cfg.epochs,
             cfg.lr,
-            cfg.init_noise,
+            &vec![cfg.init_noise; d],
             progress,
         )
         .with_context(|| format!("fitting {}", spec.name))?;
+        let final_loss = {
+            let _guard = tch::no_grad_guard();
+            Vec::<f64>::try_from(objective(&h, &xt, &yt, zt.as_ref())?)?
+        };
         let widths: Vec<usize> = (0..d).map(|j| fdim + j).collect();
         let dims = finish(&h, &xt, &yt, zt.as_ref(), &widths)?;
-        let last = history
-            .last()
-            .map(|r| r.train_loss.clone())
-            .unwrap_or_default();
+        let last = final_loss;
         let info = TrainingInfo {
             seed,
             source_hash: data.source_hash.clone(),

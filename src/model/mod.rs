@@ -81,8 +81,8 @@ pub struct ModelConfig {
     /// GP: inducing points of the sparse approximation (a random subset of the inputs).
     #[serde(default)]
     pub inducing: usize,
-    /// GP: smallest starting noise variance σ² (standardised target units); each dimension
-    /// starts at the best of init_noise × {1, 10, 100, 1000} (s² and the lengthscales at 1).
+    /// GP: starting noise variance σ², in standardised target units (s² and the lengthscales
+    /// start at 1).
     #[serde(default)]
     pub init_noise: f64,
 }
