@@ -119,6 +119,17 @@ pub fn use_fused_steps(enabled: bool) {
     FUSED.store(enabled, std::sync::atomic::Ordering::Relaxed);
 }
 
+/// Per-unit mean of per-row losses [U, B]; `weight` [U, B] masks padded rows.
+pub fn mean_rows(rows: Tensor, weight: Option<&Tensor>) -> Tensor {
+    match weight {
+        None => rows.mean_dim(1i64, false, Kind::Float),
+        Some(w) => {
+            (rows * w).sum_dim_intlist(1i64, false, Kind::Float)
+                / w.sum_dim_intlist(1i64, false, Kind::Float).clamp_min(1.0)
+        }
+    }
+}
+
 /// One group's data, already standardised: row-major f32 matrices.
 pub struct GroupData {
     pub x_train: Vec<f32>,

@@ -17,7 +17,7 @@ use tch::{Kind, Tensor};
 
 use super::data::{self, Standardizer, Transitions};
 use super::engine::{self, uniform_fan_in, Arch, EpochProgress, EpochRecord, GroupData, Layout};
-use super::neural::{normal, split, TrainingInfo};
+use super::neural::{normal, Split, TrainingInfo};
 use super::{Family, MixtureColumn, ModelConfig, ModelSpec, SystemModel};
 
 const BN_EPS: f64 = 1e-5;
@@ -389,13 +389,7 @@ impl Arch for GenNet {
             GenKind::Vae => self.vae_rows(params, x, y, train),
             GenKind::RealNvp => -self.flow_log_prob(params, buffers, y, x, train),
         };
-        match weight {
-            None => rows.mean_dim(1i64, false, Kind::Float),
-            Some(w) => {
-                (rows * w).sum_dim_intlist(1i64, false, Kind::Float)
-                    / w.sum_dim_intlist(1i64, false, Kind::Float).clamp_min(1.0)
-            }
-        }
+        engine::mean_rows(rows, weight)
     }
 }
 
@@ -484,33 +478,21 @@ pub fn fit_many(
     let mut groups = vec![];
     let mut prepared = vec![];
     for (data, &seed) in datasets.iter().zip(seeds) {
-        if data.system != system {
-            bail!("all data sets of one fit must be of one system");
-        }
-        if data.len() < 2 {
-            bail!("need at least 2 transitions to train, got {}", data.len());
-        }
-        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5b17_0000);
-        let (train_rows, val_rows) = split(data.len(), cfg.val_fraction, &mut rng);
-        let train = data.select(&train_rows);
-        let val = data.select(&val_rows);
-        let features = Standardizer::fit(
-            &data::features(&system, &train.observations, &train.actions, d),
-            fdim,
-        );
-        let targets = Standardizer::fit(&train.next, d);
+        let sp = Split::new(data, &system, cfg.val_fraction, seed)?;
         groups.push(GroupData {
-            x_train: features.apply(&data::features(
-                &system,
-                &train.observations,
-                &train.actions,
-                d,
-            )),
-            y_train: targets.apply(&train.next),
-            x_val: features.apply(&data::features(&system, &val.observations, &val.actions, d)),
-            y_val: targets.apply(&val.next),
+            x_train: sp.inputs(&sp.train),
+            y_train: sp.targets.apply(&sp.train.next),
+            x_val: sp.inputs(&sp.val),
+            y_val: sp.targets.apply(&sp.val.next),
             seed,
         });
+        let Split {
+            train,
+            val,
+            features,
+            targets,
+            ..
+        } = sp;
         prepared.push((
             features,
             targets,

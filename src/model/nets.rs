@@ -486,16 +486,12 @@ impl Arch for Net {
             if train { Pass::Train } else { Pass::Eval },
         );
         let rows = self.row_losses(&heads, &targets);
-        match weight {
-            None => rows.mean_dim(1i64, false, Kind::Float),
-            Some(w) => {
-                let w = w
-                    .unsqueeze(1)
-                    .expand([g, upg, b], false)
-                    .reshape([g * upg, b]);
-                (rows * &w).sum_dim_intlist(1i64, false, Kind::Float)
-                    / w.sum_dim_intlist(1i64, false, Kind::Float).clamp_min(1.0)
-            }
-        }
+        // Every unit of a group shares the group's row mask.
+        let w = weight.map(|w| {
+            w.unsqueeze(1)
+                .expand([g, upg, b], false)
+                .reshape([g * upg, b])
+        });
+        super::engine::mean_rows(rows, w.as_ref())
     }
 }

@@ -121,7 +121,7 @@ fn to_f64(t: &Tensor) -> Result<Vec<f64>> {
 }
 
 /// Splits rows 0..n into (train, val) at random.
-pub(crate) fn split(n: usize, val_fraction: f64, rng: &mut ChaCha8Rng) -> (Vec<usize>, Vec<usize>) {
+fn split(n: usize, val_fraction: f64, rng: &mut ChaCha8Rng) -> (Vec<usize>, Vec<usize>) {
     let mut rows: Vec<usize> = (0..n).collect();
     rows.shuffle(rng);
     let n_val = ((n as f64) * val_fraction).round() as usize;
@@ -130,6 +130,56 @@ pub(crate) fn split(n: usize, val_fraction: f64, rng: &mut ChaCha8Rng) -> (Vec<u
     let mut train = rows[n_val..].to_vec();
     train.sort_unstable();
     (train, val)
+}
+
+/// A data set as every trained family sees it: checked, split at random into training and
+/// validation rows, with the standardisers fitted on the training rows.
+pub(crate) struct Split {
+    pub train: Transitions,
+    pub val: Transitions,
+    pub features: Standardizer,
+    pub targets: Standardizer,
+    /// The generator after the split (PETS draws its bootstrap resamples from it).
+    pub rng: ChaCha8Rng,
+}
+
+impl Split {
+    pub(crate) fn new(
+        data: &Transitions,
+        system: &str,
+        val_fraction: f64,
+        seed: u64,
+    ) -> Result<Self> {
+        if data.system != system {
+            bail!("all data sets of one fit must be of one system");
+        }
+        if data.len() < 2 {
+            bail!("need at least 2 transitions to train, got {}", data.len());
+        }
+        let d = data.observation_dim;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5b17_0000);
+        let (train_rows, val_rows) = split(data.len(), val_fraction, &mut rng);
+        let train = data.select(&train_rows);
+        let val = data.select(&val_rows);
+        let fx = data::features(system, &train.observations, &train.actions, d);
+        Ok(Split {
+            features: Standardizer::fit(&fx, data::feature_dim(system)?),
+            targets: Standardizer::fit(&train.next, d),
+            train,
+            val,
+            rng,
+        })
+    }
+
+    /// Standardised feature rows of `t`.
+    pub(crate) fn inputs(&self, t: &Transitions) -> Vec<f32> {
+        self.features.apply(&data::features(
+            &t.system,
+            &t.observations,
+            &t.actions,
+            t.observation_dim,
+        ))
+    }
 }
 
 /// Fits one model per data set, all in one batched training run. `seeds[k]` seeds data set
@@ -165,19 +215,13 @@ pub fn fit_many(
     let mut groups = Vec::new();
     let mut prepared = Vec::new();
     for (data, &seed) in datasets.iter().zip(seeds) {
-        if data.system != system {
-            bail!("all data sets of one fit must be of one system");
-        }
-        if data.len() < 2 {
-            bail!("need at least 2 transitions to train, got {}", data.len());
-        }
-        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5b17_0000);
-        let (train_rows, val_rows) = split(data.len(), cfg.val_fraction, &mut rng);
-        let train = data.select(&train_rows);
-        let val = data.select(&val_rows);
-        let fx = data::features(&system, &train.observations, &train.actions, d);
-        let features = Standardizer::fit(&fx, fdim);
-        let targets = Standardizer::fit(&train.next, d);
+        let Split {
+            train,
+            val,
+            features,
+            targets,
+            mut rng,
+        } = Split::new(data, &system, cfg.val_fraction, seed)?;
         let xv = features.apply(&data::features(&system, &val.observations, &val.actions, d));
         let yv = targets.apply(&val.next);
         for m in 0..members {
