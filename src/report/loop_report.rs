@@ -178,10 +178,22 @@ pub fn render(runs: &[RunSummary]) -> String {
     );
     let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
     for r in runs {
-        let rm: Vec<f64> = r.seeds.iter().map(|x| x.rmar).collect();
-        let (m, sd) = crate::planning::recipes::sample_mean_std(&rm);
-        let reached: Vec<f64> = r
+        // Once a seed has finished, the seeds still running would pull the mean towards
+        // their early epochs: score the finished ones and count the others apart.
+        let finished: Vec<&SeedSummary> = r
             .seeds
+            .iter()
+            .filter(|x| x.epochs == r.planned_epochs)
+            .collect();
+        let scored: Vec<&SeedSummary> = if finished.is_empty() {
+            r.seeds.iter().collect()
+        } else {
+            finished
+        };
+        let unscored = r.seeds.len() - scored.len();
+        let rm: Vec<f64> = scored.iter().map(|x| x.rmar).collect();
+        let (m, sd) = crate::planning::recipes::sample_mean_std(&rm);
+        let reached: Vec<f64> = scored
             .iter()
             .filter_map(|x| x.mrcp.map(|v| v as f64))
             .collect();
@@ -199,19 +211,21 @@ pub fn render(runs: &[RunSummary]) -> String {
             let (mm, msd) = crate::planning::recipes::sample_mean_std(&reached);
             format!("{mm:.0}{}", pm(msd, reached.len(), 1.0))
         };
-        let lo = r.seeds.iter().map(|x| x.epochs).min().unwrap_or(0);
-        let hi = r.seeds.iter().map(|x| x.epochs).max().unwrap_or(0);
-        let complete = lo == r.planned_epochs && r.seeds.len() == r.planned_seeds;
-        let epochs = match (complete, lo == hi) {
+        let lo = scored.iter().map(|x| x.epochs).min().unwrap_or(0);
+        let hi = scored.iter().map(|x| x.epochs).max().unwrap_or(0);
+        let epochs = match (lo == r.planned_epochs, lo == hi) {
             (true, _) => lo.to_string(),
             (false, true) => format!("{lo} of {} (running)", r.planned_epochs),
             (false, false) => format!("{lo}–{hi} of {} (running)", r.planned_epochs),
         };
-        let seeds = if r.seeds.len() == r.planned_seeds {
-            r.seeds.len().to_string()
+        let mut seeds = if scored.len() == r.planned_seeds {
+            scored.len().to_string()
         } else {
-            format!("{} of {}", r.seeds.len(), r.planned_seeds)
+            format!("{} of {}", scored.len(), r.planned_seeds)
         };
+        if unscored > 0 {
+            let _ = write!(seeds, " (+{unscored} running, not scored)");
+        }
         let _ = writeln!(
             s,
             "| {} | {} | {} | {seeds} | {epochs} | {:.0}{} | {mrcp} | {}/{} |",
@@ -221,10 +235,10 @@ pub fn render(runs: &[RunSummary]) -> String {
             m * 1e3,
             pm(sd, rm.len(), 1e3),
             reached.len(),
-            r.seeds.len()
+            scored.len()
         );
     }
-    let _ = writeln!(s, "\nRMAR = (MAR − MAR_ran) / (MAR_opt − MAR_ran), MAR over epochs ≥ N/2; MRCP(70) in system steps, over the seeds that reached it. A run still in progress is scored on the epochs it has (N = epochs done).");
+    let _ = writeln!(s, "\nRMAR = (MAR − MAR_ran) / (MAR_opt − MAR_ran), MAR over epochs ≥ N/2; MRCP(70) in system steps, over the seeds that reached it. Seeds still running are not scored once a seed of the same run has finished; a run with no finished seed is scored on the epochs it has (N = epochs done).");
     s
 }
 
@@ -304,4 +318,59 @@ pub fn curves_svg(runs: &[RunSummary]) -> String {
         marks,
         legend,
     }])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn seed(seed: u64, epochs: usize, rmar: f64, mrcp: Option<usize>) -> SeedSummary {
+        SeedSummary {
+            seed,
+            epochs,
+            mar: 0.0,
+            rmar,
+            mrcp,
+        }
+    }
+
+    fn run(seeds: Vec<SeedSummary>) -> RunSummary {
+        RunSummary {
+            system: "acrobot".into(),
+            model: "darmdn:10".into(),
+            planner: "rs:100".into(),
+            seeds,
+            planned_epochs: 100,
+            planned_seeds: 3,
+            curve: vec![],
+        }
+    }
+
+    #[test]
+    fn running_seeds_are_left_out_once_one_has_finished() {
+        let table = render(&[
+            run(vec![
+                seed(0, 100, 0.9, Some(2000)),
+                seed(1, 100, 0.8, Some(3000)),
+                seed(2, 15, 0.1, None),
+            ]),
+            run(vec![seed(0, 40, 0.5, None), seed(1, 30, 0.7, Some(1000))]),
+        ]);
+        let ci = ci90(
+            crate::planning::recipes::sample_mean_std(&[0.9, 0.8]).1,
+            2,
+        );
+        let want = format!(
+            "| acrobot | darmdn:10 | rs:100 | 2 of 3 (+1 running, not scored) | 100 | 850 ± {:.0} |",
+            ci * 1e3
+        );
+        assert!(table.contains(&want), "{table}");
+        assert!(table.contains("| 2/2 |"), "{table}");
+        // No seed finished: all of them are scored on what they have.
+        assert!(
+            table.contains("| 2 of 3 | 30–40 of 100 (running) | 600 ± "),
+            "{table}"
+        );
+        assert!(table.contains("| 1000 | 1/2 |"), "{table}");
+    }
 }
