@@ -252,18 +252,16 @@ fn optimise(
     z: Option<&Tensor>,
     iterations: usize,
     lr: f64,
-    start_noise: &[f64],
+    init_noise: f64,
     progress: &mut dyn FnMut(EpochProgress<'_>),
 ) -> Result<(Hyper, Vec<EpochRecord>)> {
     let (u, w) = (x.size()[0], x.size()[2]);
-    let start: Vec<f64> = start_noise
-        .iter()
-        .map(|n| (n - MIN_NOISE).max(MIN_NOISE))
-        .collect();
     let h = Hyper {
         log_inv_l: Tensor::zeros([u, w], F64).set_requires_grad(true),
         log_scale: Tensor::zeros([u], F64).set_requires_grad(true),
-        log_noise: Tensor::from_slice(&start).log().set_requires_grad(true),
+        log_noise: Tensor::full([u], (init_noise - MIN_NOISE).max(MIN_NOISE), F64)
+            .log()
+            .set_requires_grad(true),
     };
     let leaves = [&h.log_inv_l, &h.log_scale, &h.log_noise];
     let mut m: Vec<Tensor> = leaves.iter().map(|t| t.zeros_like()).collect();
@@ -359,7 +357,7 @@ pub fn fit_dimension(
         let idx = Tensor::from_slice(&rows.iter().map(|&r| r as i64).collect::<Vec<_>>());
         xt.index_select(1, &idx)
     });
-    let (h, _) = optimise(&xt, &yt, zt.as_ref(), iterations, lr, &[0.1], &mut |_| {})?;
+    let (h, _) = optimise(&xt, &yt, zt.as_ref(), iterations, lr, 0.1, &mut |_| {})?;
     let mut dims = finish(&h, &xt, &yt, zt.as_ref(), &[width])?;
     Ok(dims.remove(0))
 }
@@ -453,7 +451,7 @@ pub fn fit_many(
             zt.as_ref(),
             cfg.epochs,
             cfg.lr,
-            &vec![cfg.init_noise; d],
+            cfg.init_noise,
             progress,
         )
         .with_context(|| format!("fitting {}", spec.name))?;
@@ -463,7 +461,6 @@ pub fn fit_many(
         };
         let widths: Vec<usize> = (0..d).map(|j| fdim + j).collect();
         let dims = finish(&h, &xt, &yt, zt.as_ref(), &widths)?;
-        let last = final_loss;
         let info = TrainingInfo {
             seed,
             source_hash: data.source_hash.clone(),
@@ -471,7 +468,7 @@ pub fn fit_many(
             val_transitions: 0,
             train_seconds: started.elapsed().as_secs_f64(),
             retries: vec![0; d],
-            best_val_loss: last,
+            best_val_loss: final_loss,
             history,
         };
         models.push(GpModel::assemble(

@@ -215,15 +215,16 @@ pub fn fit_many(
     let mut groups = Vec::new();
     let mut prepared = Vec::new();
     for (data, &seed) in datasets.iter().zip(seeds) {
+        let sp = Split::new(data, &system, cfg.val_fraction, seed)?;
+        let xv = sp.inputs(&sp.val);
+        let yv = sp.targets.apply(&sp.val.next);
         let Split {
             train,
             val,
             features,
             targets,
             mut rng,
-        } = Split::new(data, &system, cfg.val_fraction, seed)?;
-        let xv = features.apply(&data::features(&system, &val.observations, &val.actions, d));
-        let yv = targets.apply(&val.next);
+        } = sp;
         for m in 0..members {
             let rows: Vec<usize> = if members > 1 {
                 (0..train.len())

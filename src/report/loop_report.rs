@@ -356,10 +356,7 @@ mod tests {
             ]),
             run(vec![seed(0, 40, 0.5, None), seed(1, 30, 0.7, Some(1000))]),
         ]);
-        let ci = ci90(
-            crate::planning::recipes::sample_mean_std(&[0.9, 0.8]).1,
-            2,
-        );
+        let ci = ci90(crate::planning::recipes::sample_mean_std(&[0.9, 0.8]).1, 2);
         let want = format!(
             "| acrobot | darmdn:10 | rs:100 | 2 of 3 (+1 running, not scored) | 100 | 850 ± {:.0} |",
             ci * 1e3
