@@ -20,6 +20,10 @@ pub struct SeedSummary {
     pub mar: f64,
     pub rmar: f64,
     pub mrcp: Option<usize>,
+    /// Model training time of the last epoch (the most data), when the run logged it.
+    pub last_train_s: Option<f64>,
+    /// Median over epochs of the per-episode p50 planning latency.
+    pub plan_p50_s: Option<f64>,
 }
 
 /// Per-seed MAR, RMAR and MRCP(70) of a run's rows; `reference` overrides (MAR_ran, MAR_opt).
@@ -42,12 +46,16 @@ pub fn summarize_rows(
             }
             let mr: Vec<f64> = mine.iter().map(|r| r.mean_reward).collect();
             let m = mar(&mr);
+            let mut latencies: Vec<f64> = mine.iter().filter_map(|r| r.plan_p50_s).collect();
+            latencies.sort_by(f64::total_cmp);
             Ok(SeedSummary {
                 seed,
                 epochs: mr.len(),
                 mar: m,
                 rmar: rmar(m, ran, opt),
                 mrcp: mrcp(&mr, steps, 0.7, ran, opt),
+                last_train_s: mine.last().and_then(|r| r.train_s),
+                plan_p50_s: latencies.get(latencies.len() / 2).copied(),
             })
         })
         .collect()
@@ -61,6 +69,8 @@ pub struct RunSummary {
     /// N and the number of seeds the run was started with (a run in progress has fewer).
     pub planned_epochs: usize,
     pub planned_seeds: usize,
+    /// System steps per epoch (T).
+    pub steps: usize,
     /// (epoch, mean MR over seeds, 5-epoch centred running mean of that)
     pub curve: Vec<(i64, f64, f64)>,
 }
@@ -91,7 +101,8 @@ fn run_frame(run: &Path, seeds: &[u64]) -> Result<LazyFrame> {
     Ok(concat(frames, UnionArgs::default())?)
 }
 
-/// A run's epoch rows (seed, epoch, MR, steps), read with polars.
+/// A run's epoch rows (seed, epoch, MR, steps, training time, planning latency), read with
+/// polars.
 fn run_rows(run: &Path, frame: LazyFrame) -> Result<Vec<EpochRow>> {
     let path = run.join("epochs.parquet");
     let df = frame
@@ -100,6 +111,8 @@ fn run_rows(run: &Path, frame: LazyFrame) -> Result<Vec<EpochRow>> {
             col("epoch"),
             col("mean_reward"),
             col("steps_so_far"),
+            col("train_s"),
+            col("plan_p50_s"),
         ])
         .collect()
         .with_context(|| path.display().to_string())?;
@@ -107,15 +120,17 @@ fn run_rows(run: &Path, frame: LazyFrame) -> Result<Vec<EpochRow>> {
     let epoch = df.column("epoch")?.i64()?.clone();
     let mr = df.column("mean_reward")?.f64()?.clone();
     let steps = df.column("steps_so_far")?.i64()?.clone();
+    let train = df.column("train_s")?.f64()?.clone();
+    let plan = df.column("plan_p50_s")?.f64()?.clone();
     Ok((0..df.height())
         .map(|i| EpochRow {
             seed: seed.get(i).unwrap_or(0) as u64,
             epoch: epoch.get(i).unwrap_or(0) as usize,
             mean_reward: mr.get(i).unwrap_or(f64::NAN),
             steps_so_far: steps.get(i).unwrap_or(0) as usize,
-            train_s: None,
+            train_s: train.get(i),
             val_loss: None,
-            plan_p50_s: None,
+            plan_p50_s: plan.get(i),
             plan_p95_s: None,
         })
         .collect())
@@ -161,6 +176,7 @@ pub fn summarize(runs: &[PathBuf], reference: Option<(f64, f64)>) -> Result<Vec<
                 curve: learning_curve(frame)?,
                 planned_epochs: config.epochs,
                 planned_seeds: config.seeds.len(),
+                steps: config.steps,
                 system: config.system,
                 model: config.model,
                 planner: config.planner,
@@ -239,7 +255,44 @@ pub fn render(runs: &[RunSummary]) -> String {
         );
     }
     let _ = writeln!(s, "\nRMAR = (MAR − MAR_ran) / (MAR_opt − MAR_ran), MAR over epochs ≥ N/2; MRCP(70) in system steps, over the seeds that reached it. Seeds still running are not scored once a seed of the same run has finished; a run with no finished seed is scored on the epochs it has (N = epochs done).");
+    render_seeds(&mut s, runs);
     s
+}
+
+/// Every seed on its own, so a wide CI can be traced to the seed behind it, with the cost of
+/// its last epoch (the most data) and its typical planning latency.
+fn render_seeds(s: &mut String, runs: &[RunSummary]) {
+    let _ = writeln!(s, "\n## Per seed\n");
+    let _ = writeln!(
+        s,
+        "| system | model | planner | seed | epochs | MAR | RMAR/1e-3 | MRCP(70) | last epoch: steps, train s | plan p50 ms |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
+    let or_dash = |v: Option<String>| v.unwrap_or_else(|| "–".to_string());
+    for r in runs {
+        for x in &r.seeds {
+            let running = if x.epochs < r.planned_epochs {
+                " (running)"
+            } else {
+                ""
+            };
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} | {} | {}{running} | {:.4} | {:.0} | {} | {}, {} | {} |",
+                r.system,
+                r.model,
+                r.planner,
+                x.seed,
+                x.epochs,
+                x.mar,
+                x.rmar * 1e3,
+                x.mrcp.map_or("never".to_string(), |v| v.to_string()),
+                x.epochs * r.steps,
+                or_dash(x.last_train_s.map(|t| format!("{t:.1}"))),
+                or_dash(x.plan_p50_s.map(|t| format!("{:.1}", t * 1e3))),
+            );
+        }
+    }
 }
 
 /// Writes the learning curves (run, epoch, mean MR over seeds, its 5-epoch running mean).
@@ -331,6 +384,8 @@ mod tests {
             mar: 0.0,
             rmar,
             mrcp,
+            last_train_s: Some(epochs as f64),
+            plan_p50_s: Some(0.025),
         }
     }
 
@@ -342,6 +397,7 @@ mod tests {
             seeds,
             planned_epochs: 100,
             planned_seeds: 3,
+            steps: 200,
             curve: vec![],
         }
     }
@@ -369,5 +425,14 @@ mod tests {
             "{table}"
         );
         assert!(table.contains("| 1000 | 1/2 |"), "{table}");
+        // The per-seed table lists every seed, running ones marked, with its own scores.
+        assert!(
+            table.contains("| acrobot | darmdn:10 | rs:100 | 2 | 15 (running) | 0.0000 | 100 | never | 3000, 15.0 | 25.0 |"),
+            "{table}"
+        );
+        assert!(
+            table.contains("| acrobot | darmdn:10 | rs:100 | 0 | 100 | 0.0000 | 900 | 2000 | 20000, 100.0 | 25.0 |"),
+            "{table}"
+        );
     }
 }
