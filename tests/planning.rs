@@ -293,13 +293,24 @@ fn a_killed_loop_resumes_without_losing_or_duplicating_an_episode() {
         s(&dir.path().join("p.md")),
     ]);
     // (The statistics may lag the trace by the episode the kill interrupted.)
-    let shown = (before.saturating_sub(1)..=before)
-        .any(|e| partial.contains(&format!("| {e} of 5 (running) |")));
+    let shown = (before.saturating_sub(1)..=before).any(|e| {
+        partial.contains(&format!("| {e} of 5 (unfinished) |"))
+            && partial.contains(&format!("| 4 | {e} (stopped) |"))
+    });
     assert!(shown, "{partial}");
     let lock = killed.join("seed_4/lock");
     assert!(lock.exists(), "a killed run leaves its lock behind");
-    // A live process holding the seed stops a second runner before it touches anything.
+    // A live process holding the seed: the report says it is running, and a second runner
+    // stops before it touches anything.
     std::fs::write(&lock, format!("{}\n", std::process::id())).unwrap();
+    let live = ok(&[
+        "report",
+        "loop",
+        s(&killed),
+        "--out",
+        s(&dir.path().join("p.md")),
+    ]);
+    assert!(live.contains(" (running) |"), "{live}");
     fails_with(&["loop", "--resume", s(&killed)], "is running this seed");
     assert_eq!(episodes_in(&trace_mcap), before);
     // The killed process's own lock is stale: resuming takes it over.

@@ -131,22 +131,25 @@ impl SeedLock {
     fn acquire(dir: &Path) -> Result<Self> {
         let path = dir.join("lock");
         let own = std::process::id();
-        if let Ok(text) = std::fs::read_to_string(&path) {
-            if let Ok(pid) = text.trim().parse::<u32>() {
-                let alive = Path::new(&format!("/proc/{pid}")).exists();
-                if pid != own && alive {
-                    bail!(
-                        "{}: process {pid} is running this seed (delete {} if it is not)",
-                        dir.display(),
-                        path.display()
-                    );
-                }
-            }
+        if let Some(pid) = running_pid(dir).filter(|&pid| pid != own) {
+            bail!(
+                "{}: process {pid} is running this seed (delete {} if it is not)",
+                dir.display(),
+                path.display()
+            );
         }
         std::fs::write(&path, format!("{own}\n"))
             .with_context(|| format!("{}: cannot write", path.display()))?;
         Ok(SeedLock { path })
     }
+}
+
+/// The process that holds a seed folder's lock, if it is still alive: a seed with fewer
+/// epochs than planned is either being run now or was stopped and waits for `--resume`.
+pub fn running_pid(seed_dir: &Path) -> Option<u32> {
+    let text = std::fs::read_to_string(seed_dir.join("lock")).ok()?;
+    let pid = text.trim().parse::<u32>().ok()?;
+    Path::new(&format!("/proc/{pid}")).exists().then_some(pid)
 }
 
 impl Drop for SeedLock {

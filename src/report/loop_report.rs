@@ -24,6 +24,8 @@ pub struct SeedSummary {
     pub last_train_s: Option<f64>,
     /// Median over epochs of the per-episode p50 planning latency.
     pub plan_p50_s: Option<f64>,
+    /// A live process holds the seed's lock (set by `summarize`; rows alone cannot tell).
+    pub running: bool,
 }
 
 /// Per-seed MAR, RMAR and MRCP(70) of a run's rows; `reference` overrides (MAR_ran, MAR_opt).
@@ -56,6 +58,7 @@ pub fn summarize_rows(
                 mrcp: mrcp(&mr, steps, 0.7, ran, opt),
                 last_train_s: mine.last().and_then(|r| r.train_s),
                 plan_p50_s: latencies.get(latencies.len() / 2).copied(),
+                running: false,
             })
         })
         .collect()
@@ -170,9 +173,14 @@ pub fn summarize(runs: &[PathBuf], reference: Option<(f64, f64)>) -> Result<Vec<
             let config = read_config(run)?;
             let frame = run_frame(run, &config.seeds)?;
             let rows = run_rows(run, frame.clone())?;
+            let mut seeds = summarize_rows(&rows, config.steps, reference)
+                .with_context(|| run.display().to_string())?;
+            for x in &mut seeds {
+                x.running = crate::mbrl_loop::running_pid(&crate::mbrl_loop::seed_dir(run, x.seed))
+                    .is_some();
+            }
             Ok(RunSummary {
-                seeds: summarize_rows(&rows, config.steps, reference)
-                    .with_context(|| run.display().to_string())?,
+                seeds,
                 curve: learning_curve(frame)?,
                 planned_epochs: config.epochs,
                 planned_seeds: config.seeds.len(),
@@ -194,7 +202,7 @@ pub fn render(runs: &[RunSummary]) -> String {
     );
     let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
     for r in runs {
-        // Once a seed has finished, the seeds still running would pull the mean towards
+        // Once a seed has finished, the unfinished seeds would pull the mean towards
         // their early epochs: score the finished ones and count the others apart.
         let finished: Vec<&SeedSummary> = r
             .seeds
@@ -231,8 +239,8 @@ pub fn render(runs: &[RunSummary]) -> String {
         let hi = scored.iter().map(|x| x.epochs).max().unwrap_or(0);
         let epochs = match (lo == r.planned_epochs, lo == hi) {
             (true, _) => lo.to_string(),
-            (false, true) => format!("{lo} of {} (running)", r.planned_epochs),
-            (false, false) => format!("{lo}–{hi} of {} (running)", r.planned_epochs),
+            (false, true) => format!("{lo} of {} (unfinished)", r.planned_epochs),
+            (false, false) => format!("{lo}–{hi} of {} (unfinished)", r.planned_epochs),
         };
         let mut seeds = if scored.len() == r.planned_seeds {
             scored.len().to_string()
@@ -240,7 +248,7 @@ pub fn render(runs: &[RunSummary]) -> String {
             format!("{} of {}", scored.len(), r.planned_seeds)
         };
         if unscored > 0 {
-            let _ = write!(seeds, " (+{unscored} running, not scored)");
+            let _ = write!(seeds, " (+{unscored} unfinished, not scored)");
         }
         let _ = writeln!(
             s,
@@ -254,7 +262,7 @@ pub fn render(runs: &[RunSummary]) -> String {
             scored.len()
         );
     }
-    let _ = writeln!(s, "\nRMAR = (MAR − MAR_ran) / (MAR_opt − MAR_ran), MAR over epochs ≥ N/2; MRCP(70) in system steps, over the seeds that reached it. Seeds still running are not scored once a seed of the same run has finished; a run with no finished seed is scored on the epochs it has (N = epochs done).");
+    let _ = writeln!(s, "\nRMAR = (MAR − MAR_ran) / (MAR_opt − MAR_ran), MAR over epochs ≥ N/2; MRCP(70) in system steps, over the seeds that reached it. Unfinished seeds (fewer epochs than planned) are not scored once a seed of the same run has finished; a run with no finished seed is scored on the epochs it has (N = epochs done). In the per-seed table, \"running\" means a live process holds the seed's lock and \"stopped\" that it waits for `mbrl loop --resume`.");
     render_seeds(&mut s, runs);
     s
 }
@@ -271,10 +279,10 @@ fn render_seeds(s: &mut String, runs: &[RunSummary]) {
     let or_dash = |v: Option<String>| v.unwrap_or_else(|| "–".to_string());
     for r in runs {
         for x in &r.seeds {
-            let running = if x.epochs < r.planned_epochs {
-                " (running)"
-            } else {
-                ""
+            let running = match (x.epochs < r.planned_epochs, x.running) {
+                (false, _) => "",
+                (true, true) => " (running)",
+                (true, false) => " (stopped)",
             };
             let _ = writeln!(
                 s,
@@ -386,6 +394,7 @@ mod tests {
             mrcp,
             last_train_s: Some(epochs as f64),
             plan_p50_s: Some(0.025),
+            running: false,
         }
     }
 
@@ -403,31 +412,42 @@ mod tests {
     }
 
     #[test]
-    fn running_seeds_are_left_out_once_one_has_finished() {
+    fn unfinished_seeds_are_left_out_once_one_has_finished() {
+        let live = SeedSummary {
+            running: true,
+            ..seed(1, 30, 0.7, Some(1000))
+        };
         let table = render(&[
             run(vec![
                 seed(0, 100, 0.9, Some(2000)),
                 seed(1, 100, 0.8, Some(3000)),
                 seed(2, 15, 0.1, None),
             ]),
-            run(vec![seed(0, 40, 0.5, None), seed(1, 30, 0.7, Some(1000))]),
+            run(vec![seed(0, 40, 0.5, None), live]),
         ]);
         let ci = ci90(crate::planning::recipes::sample_mean_std(&[0.9, 0.8]).1, 2);
         let want = format!(
-            "| acrobot | darmdn:10 | rs:100 | 2 of 3 (+1 running, not scored) | 100 | 850 ± {:.0} |",
+            "| acrobot | darmdn:10 | rs:100 | 2 of 3 (+1 unfinished, not scored) | 100 | 850 ± {:.0} |",
             ci * 1e3
         );
         assert!(table.contains(&want), "{table}");
         assert!(table.contains("| 2/2 |"), "{table}");
         // No seed finished: all of them are scored on what they have.
         assert!(
-            table.contains("| 2 of 3 | 30–40 of 100 (running) | 600 ± "),
+            table.contains("| 2 of 3 | 30–40 of 100 (unfinished) | 600 ± "),
             "{table}"
         );
         assert!(table.contains("| 1000 | 1/2 |"), "{table}");
-        // The per-seed table lists every seed, running ones marked, with its own scores.
+        // The per-seed table lists every seed, unfinished ones marked running or stopped,
+        // with its own scores.
         assert!(
-            table.contains("| acrobot | darmdn:10 | rs:100 | 2 | 15 (running) | 0.0000 | 100 | never | 3000, 15.0 | 25.0 |"),
+            table.contains(
+                "| acrobot | darmdn:10 | rs:100 | 1 | 30 (running) | 0.0000 | 700 | 1000 |"
+            ),
+            "{table}"
+        );
+        assert!(
+            table.contains("| acrobot | darmdn:10 | rs:100 | 2 | 15 (stopped) | 0.0000 | 100 | never | 3000, 15.0 | 25.0 |"),
             "{table}"
         );
         assert!(
