@@ -285,13 +285,16 @@ fn a_killed_loop_resumes_without_losing_or_duplicating_an_episode() {
     let before = episodes_in(&trace_mcap);
     assert!(before < 5, "killed too late to test resuming");
     // A run in progress can be reported: scored on the epochs it has, and marked as such.
-    let partial = ok(&[
-        "report",
-        "loop",
-        s(&killed),
-        "--out",
-        s(&dir.path().join("p.md")),
-    ]);
+    let report = || {
+        ok(&[
+            "report",
+            "loop",
+            s(&killed),
+            "--out",
+            s(&dir.path().join("p.md")),
+        ])
+    };
+    let partial = report();
     // (The statistics may lag the trace by the episode the kill interrupted.)
     let shown = (before.saturating_sub(1)..=before).any(|e| {
         partial.contains(&format!("| {e} of 5 (unfinished) |"))
@@ -303,13 +306,7 @@ fn a_killed_loop_resumes_without_losing_or_duplicating_an_episode() {
     // A live process holding the seed: the report says it is running, and a second runner
     // stops before it touches anything.
     std::fs::write(&lock, format!("{}\n", std::process::id())).unwrap();
-    let live = ok(&[
-        "report",
-        "loop",
-        s(&killed),
-        "--out",
-        s(&dir.path().join("p.md")),
-    ]);
+    let live = report();
     assert!(live.contains(" (running) |"), "{live}");
     fails_with(&["loop", "--resume", s(&killed)], "is running this seed");
     assert_eq!(episodes_in(&trace_mcap), before);
