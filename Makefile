@@ -47,6 +47,7 @@ bench: build
 # Stage 1 — traces: record random-policy runs of both systems, import the reference data,
 # and check every trace against the simulator.
 demo-traces:
+	$(MBRL) systems
 	$(MBRL) record --system acrobot --policy random --episodes 10 --steps 500 --seed 0 --out $(TRACES)/random_acrobot
 	$(MBRL) record --system acrobot_sincos --policy random --episodes 10 --steps 500 --seed 0 --out $(TRACES)/random_acrobot_sincos
 	$(MBRL) replay $(TRACES)/random_acrobot.mcap
@@ -59,6 +60,10 @@ demo-traces:
 	$(MBRL) import $(REFERENCE_DATA)/acrobot/real_traces_rs_true_dynamics.csv --system acrobot --policy true-rs:100 --out $(TRACES)/reference_acrobot_real_rs
 	$(MBRL) replay $(TRACES)/reference_acrobot_real_random.mcap --each-step
 	$(MBRL) replay $(TRACES)/reference_acrobot_real_rs.mcap --each-step
+	@for sys in pendulum cartpole mountaincar_continuous; do \
+	  $(MBRL) record --system $$sys --policy random --episodes 5 --steps 200 --seed 0 --out $(TRACES)/random_$$sys || exit 1; \
+	  $(MBRL) replay $(TRACES)/random_$$sys.mcap || exit 1; \
+	done
 	$(MBRL) info $(TRACES)/random_acrobot.parquet
 
 # Stage 2 — models: a short training run of each family on the reference linear data
@@ -78,6 +83,8 @@ demo-eval:
 # set made with the paper's "linear" recipe.
 demo-plan:
 	$(MBRL) optimum --system acrobot --planner rs:100 --episodes 5 --steps 200
+	$(MBRL) optimum --system pendulum --planner cem:100 --episodes 5 --steps 200
+	$(MBRL) optimum --system cartpole --planner rs:100 --episodes 5 --steps 500
 	$(MBRL) dataset linear --system acrobot --seed 0 --out $(TRACES)/made_linear --train-episodes 2 --test-episodes 2 --steps 200
 
 # Stage 5 — a short MBRL loop (3 epochs, a small budget) and its Table-3 report.

@@ -130,7 +130,7 @@ pub fn plan_seconds_per_step(
     use crate::policy::Policy;
     planner.begin_episode(0);
     let start = trace.episodes[0].observations[0].clone();
-    let mut action = 0;
+    let mut action = vec![];
     for _ in 0..2 {
         action = planner.plan(&start)?;
     }
@@ -139,7 +139,8 @@ pub fn plan_seconds_per_step(
         action = planner.plan(&start)?;
     }
     let (p50, _) = crate::planning::latency_percentiles(&planner.latencies);
-    Ok((p50, action))
+    // Acrobot's actions are indices, as the peer reports them.
+    Ok((p50, action[0] as usize))
 }
 
 pub fn bench_plan(

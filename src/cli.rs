@@ -28,7 +28,7 @@ pub struct Cli {
 pub enum Command {
     /// Run a policy on a real system and log the episodes to NAME.mcap and NAME.parquet.
     Record {
-        /// System to run: acrobot (raw angles) or acrobot_sincos.
+        /// System to run (`mbrl systems` lists them).
         #[arg(long, value_parser = system_name)]
         system: String,
         /// Policy: random, rs:N / cem:N (planning with --model), true-rs:N / true-cem:N
@@ -226,6 +226,17 @@ pub enum Command {
         #[arg(long)]
         recover: bool,
     },
+    /// List the built-in systems with their specifications.
+    Systems {
+        /// Print each spec as one JSON line instead.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write the JSON Schemas of our MCAP messages for every built-in system into a folder.
+    Schemas {
+        #[arg(long, default_value = "schemas")]
+        out: PathBuf,
+    },
 }
 
 #[derive(Subcommand, Debug)]
@@ -396,7 +407,12 @@ pub enum BenchCommand {
     },
 }
 
+/// A built-in system, or `gym:ENV_ID` (described by the bridge when the command runs, so that
+/// its failures are reported as one line like every other error).
 fn system_name(s: &str) -> Result<String, String> {
+    if s.starts_with(system::gym::PREFIX) {
+        return Ok(s.to_string());
+    }
     system::by_name(s)
         .map(|_| s.to_string())
         .map_err(|e| e.to_string())
@@ -500,6 +516,7 @@ pub fn run(cli: Cli) -> Result<()> {
                     "steps": steps,
                     "mean_reward": o.mean_reward,
                     "ci90": o.ci90,
+                    "mean_steps": o.mean_steps,
                 })
             );
         }
@@ -543,7 +560,9 @@ pub fn run(cli: Cli) -> Result<()> {
                 return Ok(());
             }
             let rows = crate::mbrl_loop::run_all(&run, &config, jobs)?;
-            let summary = crate::report::loop_report::summarize_rows(&rows, config.steps, None)?;
+            let reference = crate::report::loop_report::reference_of(&config.system, None, None)?;
+            let summary =
+                crate::report::loop_report::summarize_rows(&rows, config.steps, reference)?;
             for s in summary {
                 println!(
                     "seed {}: MAR {:.4}  RMAR {:.4}  MRCP(70) {}",
@@ -591,7 +610,13 @@ pub fn run(cli: Cli) -> Result<()> {
             recover,
         } => {
             let t = trace::read_trace(&path, read_mode(recover))?;
-            let system = t.system()?;
+            let system = t.system()?.simulator().with_context(|| {
+                format!(
+                    "{}: {} has no simulator of ours to replay on",
+                    path.display(),
+                    t.meta.system
+                )
+            })?;
             let mode = if each_step {
                 ReplayMode::EachStep
             } else {
@@ -768,12 +793,8 @@ pub fn run(cli: Cli) -> Result<()> {
                     mar_random,
                     mar_optimum,
                 } => {
-                    use crate::mbrl_loop::metrics::{MAR_OPTIMUM, MAR_RANDOM};
-                    let reference = Some((
-                        mar_random.unwrap_or(MAR_RANDOM),
-                        mar_optimum.unwrap_or(MAR_OPTIMUM),
-                    ));
-                    let summary = crate::report::loop_report::summarize(&runs, reference)?;
+                    let summary =
+                        crate::report::loop_report::summarize(&runs, mar_random, mar_optimum)?;
                     let mut text = crate::report::loop_report::render(&summary);
                     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
                         std::fs::create_dir_all(dir)?;
@@ -848,6 +869,26 @@ saved {}",
                 println!("{result}");
             }
         },
+        Command::Systems { json } => {
+            for system in system::BUILT_IN {
+                if json {
+                    println!("{}", system.spec().to_json());
+                } else {
+                    println!("{}\n", system.spec().describe());
+                }
+            }
+        }
+        Command::Schemas { out } => {
+            std::fs::create_dir_all(&out)
+                .with_context(|| format!("{}: cannot create", out.display()))?;
+            let specs: Vec<_> = system::BUILT_IN.iter().map(|s| s.spec()).collect();
+            for (name, text) in trace::schema::files(&specs) {
+                let path = out.join(name);
+                std::fs::write(&path, text)
+                    .with_context(|| format!("{}: cannot write", path.display()))?;
+                println!("wrote {}", path.display());
+            }
+        }
         Command::Info {
             trace: path,
             recover,
@@ -855,7 +896,14 @@ saved {}",
             let t = trace::read_trace(&path, read_mode(recover))?;
             let system = t.system()?;
             println!("{}", path.display());
-            print!("{}", trace::summary::render(&t, system.observation_names()));
+            print!(
+                "{}",
+                trace::summary::render(&t, &system.spec().observation_names())
+            );
+            println!(
+                "spec          {}",
+                system.spec().describe().replace('\n', "\n              ")
+            );
         }
     }
     Ok(())

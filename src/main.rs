@@ -12,6 +12,11 @@ fn main() {
     keep_freed_memory();
     // A bug must still read as one line, not a backtrace, so users can report it.
     std::panic::set_hook(Box::new(|info| {
+        // `println!` panics when the reader of stdout went away (`mbrl systems | head -1`):
+        // that is the reader's choice, not an error, so end quietly as other Unix tools do.
+        if info.to_string().contains("Broken pipe") {
+            std::process::exit(0);
+        }
         eprintln!("mbrl: internal error: {info}");
     }));
     let cli = mbrl::cli::Cli::parse();

@@ -3,11 +3,11 @@
 //! Every episode draws its reset and its policy randomness from seeds derived from
 //! (run seed, episode index), so any single episode can be reproduced on its own.
 
-use anyhow::{bail, Result};
+use anyhow::Result;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::system::{random_action, State};
+use crate::system::{random_action, ActionSpace};
 
 /// Mixes a run seed with a stream index (SplitMix64 finaliser): distinct, stable sub-seeds.
 pub fn derive_seed(seed: u64, stream: u64) -> u64 {
@@ -34,20 +34,21 @@ pub trait Policy {
     fn name(&self) -> String;
     /// Called before each episode with the episode's own seed.
     fn begin_episode(&mut self, seed: u64);
-    /// The action for `observation`; planners fail when their model does.
-    fn act(&mut self, observation: &[f64], state: &State) -> Result<usize>;
+    /// The action for `observation` (`[index]` for a discrete space, the input values for a
+    /// box); planners fail when their model does.
+    fn act(&mut self, observation: &[f64], state: &[f64]) -> Result<Vec<f64>>;
 }
 
-/// Uniform over the action indices: the paper's random policy.
+/// Uniform over the action indices (the paper's random policy), or uniform in the box.
 pub struct RandomPolicy {
-    action_count: usize,
+    space: ActionSpace,
     rng: ChaCha8Rng,
 }
 
 impl RandomPolicy {
-    pub fn new(action_count: usize) -> Self {
+    pub fn new(space: &ActionSpace) -> Self {
         RandomPolicy {
-            action_count,
+            space: space.clone(),
             rng: ChaCha8Rng::seed_from_u64(0),
         }
     }
@@ -60,21 +61,8 @@ impl Policy for RandomPolicy {
     fn begin_episode(&mut self, seed: u64) {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
     }
-    fn act(&mut self, _observation: &[f64], _state: &State) -> Result<usize> {
-        Ok(random_action(&mut self.rng, self.action_count))
-    }
-}
-
-pub const POLICY_NAMES: [&str; 1] = ["random"];
-
-/// Builds a policy from its command-line name.
-pub fn by_name(name: &str, action_count: usize) -> Result<Box<dyn Policy>> {
-    match name {
-        "random" => Ok(Box::new(RandomPolicy::new(action_count))),
-        other => bail!(
-            "unknown policy '{other}' (known: {})",
-            POLICY_NAMES.join(", ")
-        ),
+    fn act(&mut self, _observation: &[f64], _state: &[f64]) -> Result<Vec<f64>> {
+        Ok(random_action(&mut self.rng, &self.space))
     }
 }
 
@@ -91,21 +79,30 @@ mod tests {
 
     #[test]
     fn random_policy_uses_every_action() {
-        let mut p = RandomPolicy::new(3);
+        let space = ActionSpace::Discrete {
+            name: "torque".into(),
+            values: vec![-1.0, 0.0, 1.0],
+        };
+        let mut p = RandomPolicy::new(&space);
         p.begin_episode(1);
         let mut seen = [0; 3];
         for _ in 0..300 {
-            seen[p.act(&[], &[0.0; 4]).unwrap()] += 1;
+            seen[p.act(&[], &[0.0; 4]).unwrap()[0] as usize] += 1;
         }
         assert!(seen.iter().all(|&c| c > 70), "{seen:?}");
     }
 
     #[test]
-    fn unknown_policy_is_an_error() {
-        assert!(by_name("greedy", 3)
-            .err()
-            .unwrap()
-            .to_string()
-            .contains("greedy"));
+    fn random_box_actions_cover_the_box() {
+        let space = ActionSpace::Box {
+            names: vec!["torque".into()],
+            low: vec![-2.0],
+            high: vec![2.0],
+        };
+        let mut p = RandomPolicy::new(&space);
+        p.begin_episode(1);
+        let draws: Vec<f64> = (0..500).map(|_| p.act(&[], &[]).unwrap()[0]).collect();
+        assert!(draws.iter().all(|v| (-2.0..=2.0).contains(v)));
+        assert!(draws.iter().any(|&v| v < -1.9) && draws.iter().any(|&v| v > 1.9));
     }
 }

@@ -2,14 +2,15 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::policy::{self, Policy};
-use crate::system::{Env, System};
+use crate::system::System;
 use crate::trace::{Episode, RunMeta, TraceWriter, SOURCE_REAL};
 
-/// One episode of `steps` steps from a seeded reset.
+/// One episode from a seeded reset: `steps` steps, or fewer when the system terminates the
+/// episode or its spec's episode limit truncates it.
 pub fn run_episode(
     system: &'static dyn System,
     policy: &mut dyn Policy,
@@ -18,8 +19,24 @@ pub fn run_episode(
     epoch: i64,
     steps: usize,
 ) -> Result<Episode> {
-    let mut env = Env::new(system);
-    let mut obs = env.reset(policy::reset_seed(run_seed, index));
+    let mut env = system.environment()?;
+    run_episode_in(env.as_mut(), system, policy, run_seed, index, epoch, steps)
+}
+
+#[allow(clippy::too_many_arguments)]
+/// [`run_episode`] on an environment that is already running (a bridged environment is
+/// started once per recording, not once per episode).
+pub fn run_episode_in(
+    env: &mut dyn crate::system::Environment,
+    system: &'static dyn System,
+    policy: &mut dyn Policy,
+    run_seed: u64,
+    index: u32,
+    epoch: i64,
+    steps: usize,
+) -> Result<Episode> {
+    let reset_seed = policy::reset_seed(run_seed, index);
+    let mut obs = env.reset(reset_seed)?;
     policy.begin_episode(policy::policy_seed(run_seed, index));
     let mut e = Episode {
         index,
@@ -30,15 +47,32 @@ pub fn run_episode(
         states: Vec::with_capacity(steps + 1),
         actions: Vec::with_capacity(steps),
         rewards: Vec::with_capacity(steps),
+        terminated: false,
+        reset_seed: Some(reset_seed),
     };
     for _ in 0..steps {
-        let action = policy.act(&obs, &env.state())?;
+        let state = env.state();
+        let action = policy.act(&obs, &state)?;
+        system.spec().action.check(&action).with_context(|| {
+            format!(
+                "{}: policy {} chose a bad action",
+                system.name(),
+                policy.name()
+            )
+        })?;
         e.observations.push(obs);
-        e.states.push(env.state());
-        let (next, reward) = env.step(action);
-        e.actions.push(action as u8);
-        e.rewards.push(reward);
-        obs = next;
+        e.states.push(state);
+        let step = env.step(&action)?;
+        e.actions.push(action);
+        e.rewards.push(step.reward);
+        obs = step.observation;
+        if step.terminated {
+            e.terminated = true;
+            break;
+        }
+        if step.truncated {
+            break;
+        }
     }
     e.observations.push(obs);
     e.states.push(env.state());
@@ -63,9 +97,11 @@ pub fn record(req: RecordRequest<'_>) -> Result<(PathBuf, PathBuf)> {
         req.steps,
     );
     let mut writer = TraceWriter::create(req.out, meta)?;
+    let mut env = req.system.environment()?;
     let bar = progress_bar(u64::from(req.episodes), "episodes");
     for index in 0..req.episodes {
-        let e = run_episode(
+        let e = run_episode_in(
+            env.as_mut(),
             req.system,
             req.policy,
             req.seed,

@@ -243,9 +243,9 @@ fn bad_arguments_are_clear_errors() {
         ],
         "unknown policy 'greedy'",
     );
-    let (success, _, stderr) = common::run(&["record", "--system", "cartpole", "--out", s(&out)]);
+    let (success, _, stderr) = common::run(&["record", "--system", "segway", "--out", s(&out)]);
     assert!(
-        !success && stderr.contains("unknown system 'cartpole'"),
+        !success && stderr.contains("unknown system 'segway'"),
         "{stderr}"
     );
     let (success, _, stderr) = common::run(&["record", "--bogus"]);

@@ -2,22 +2,22 @@
 
 mod common;
 
-use mbrl::system::{self, System};
+use mbrl::system::{self, Simulator, System};
 use mbrl::trace::csv_io;
 
 /// Steps from every row of a reference file with its action; returns the max deviation from
 /// the next row over all observables, and the number of transitions checked.
 fn max_one_step_deviation(system_name: &str, set: &str) -> (f64, usize) {
     let trace = csv_io::import(&common::reference_csv(system_name, set), system_name, set).unwrap();
-    let system = system::by_name(system_name).unwrap();
+    let system = system::simulator_by_name(system_name).unwrap();
     let (mut worst, mut n) = (0.0f64, 0);
     for e in &trace.episodes {
-        for (t, &a) in e.actions.iter().enumerate() {
-            let next = system.observation_of(&system.step(&e.states[t], a as usize));
+        for (t, a) in e.actions.iter().enumerate() {
+            let next = system.observation_of(&system.step(&e.states[t], a));
             for (sim, rec) in next.iter().zip(&e.observations[t + 1]) {
                 worst = worst.max((sim - rec).abs());
             }
-            let reward = system.reward(&e.observations[t + 1]);
+            let reward = system.reward(&e.observations[t], a, &e.observations[t + 1]);
             worst = worst.max((reward - e.rewards[t]).abs());
             n += 1;
         }
@@ -42,12 +42,12 @@ fn reproduces_every_reference_transition() {
 #[test]
 fn matches_gymnasium_acrobot() {
     let csv = common::python("gym_steps.py", &["400", "11"]);
-    let system = system::Acrobot;
+    let system = system::acrobot::Acrobot;
     let mut n = 0;
     for line in csv.lines() {
         let v: Vec<f64> = line.split(',').map(|x| x.parse().unwrap()).collect();
         let state = [v[0], v[1], v[2], v[3]];
-        let next = system.step(&state, v[4] as usize);
+        let next = system.step(&state, &[v[4]]);
         for j in 0..4 {
             assert!(
                 (next[j] - v[5 + j]).abs() <= 1e-9,

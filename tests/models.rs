@@ -28,23 +28,7 @@ fn spec(name: &str, epochs: usize) -> ModelSpec {
     ModelSpec::parse(name, &[format!("epochs={epochs}")]).unwrap()
 }
 
-/// Mean over dimensions of 1 − MSE/variance of the one-step mean prediction.
-fn one_step_r2(m: &dyn SystemModel, test: &Transitions) -> f64 {
-    let pred = m.predict_mean(&test.observations, &test.actions).unwrap();
-    let d = test.observation_dim;
-    (0..d)
-        .map(|j| {
-            let truth: Vec<f64> = (0..test.len()).map(|i| test.next[i * d + j]).collect();
-            let mean = truth.iter().sum::<f64>() / truth.len() as f64;
-            let var = truth.iter().map(|v| (v - mean).powi(2)).sum::<f64>();
-            let sse: f64 = (0..test.len())
-                .map(|i| (pred[i * d + j] - truth[i]).powi(2))
-                .sum();
-            1.0 - sse / var
-        })
-        .sum::<f64>()
-        / d as f64
-}
+use common::one_step_r2;
 
 #[test]
 fn every_model_beats_a_one_step_r2_floor() {

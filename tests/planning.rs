@@ -45,7 +45,7 @@ fn planners_on_the_true_dynamics_beat_random_by_far() {
 
 #[test]
 fn planning_with_a_model_that_is_the_true_dynamics_equals_planning_on_them() {
-    let sys = system::by_name("acrobot").unwrap();
+    let sys = system::simulator_by_name("acrobot").unwrap();
     let truth = TrueDynamics::new(sys);
     let mut on_model = Planner::new(PlannerSpec::parse("rs:40").unwrap(), &truth, sys);
     let mut on_truth = Planner::new(PlannerSpec::parse("true-rs:40").unwrap(), &truth, sys);

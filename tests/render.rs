@@ -31,7 +31,8 @@ fn a_trace_recording_holds_the_links_and_the_signals() {
     rerun_cli(&["rrd", "verify", s(&rrd)]);
     let printed = rerun_cli(&["rrd", "print", s(&rrd)]);
     for path in [
-        "/acrobot/links",
+        "/acrobot_sincos/links",
+        "/action/torque",
         "/observation/cos_theta_1",
         "/observation/theta_dot_2",
         "/action",

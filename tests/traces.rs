@@ -187,7 +187,10 @@ fn import_export_import_is_exact_for_every_reference_csv() {
         let mut lines = text.lines();
         let header: Vec<&str> = lines.next().unwrap().split(',').collect();
         let row: Vec<&str> = lines.next().unwrap().split(',').collect();
-        let names = mbrl::system::by_name(system).unwrap().observation_names();
+        let names = mbrl::system::by_name(system)
+            .unwrap()
+            .spec()
+            .observation_names();
         for (j, name) in names.iter().enumerate() {
             let col = header.iter().position(|h| h == name).unwrap();
             assert_eq!(
@@ -207,7 +210,7 @@ fn replay_is_exact_on_recorded_traces_and_detects_tampering() {
     assert!(out.contains("cos_theta_1"), "{out}");
     // A trace whose actions were changed no longer replays.
     let mut t = trace::read_trace(&base.with_extension("mcap"), ReadMode::Strict).unwrap();
-    t.episodes[1].actions[10] = (t.episodes[1].actions[10] + 1) % 3;
+    t.episodes[1].actions[10][0] = (t.episodes[1].actions[10][0] + 1.0) % 3.0;
     let tampered = dir.path().join("tampered");
     trace::write_trace(&t, &tampered).unwrap();
     common::fails_with(

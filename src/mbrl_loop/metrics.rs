@@ -1,9 +1,6 @@
 //! Dynamic metrics of an MBRL run: MR per epoch, MAR, RMAR and MRCP(70).
-
-/// Mean reward of the random policy on the Acrobot (the reference random traces).
-pub const MAR_RANDOM: f64 = 0.11874351302961099;
-/// Mean reward of random shooting (n=100, L=10) on the true dynamics (the reference traces).
-pub const MAR_OPTIMUM: f64 = 2.084043129118557;
+//!
+//! The reference scores (MAR_ran, MAR_opt) belong to each system's spec.
 
 /// MAR: mean of MR over epochs τ ≥ N/2 (1-based epochs, N = the number of epochs).
 pub fn mar(mr: &[f64]) -> f64 {
@@ -39,6 +36,7 @@ pub fn mrcp(mr: &[f64], steps: usize, p: f64, mar_random: f64, mar_optimum: f64)
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::system::acrobot::{MAR_OPTIMUM, MAR_RANDOM};
 
     #[test]
     fn mar_averages_the_second_half() {

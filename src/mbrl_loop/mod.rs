@@ -38,7 +38,9 @@ pub struct LoopConfig {
 
 impl LoopConfig {
     pub fn validate(&self) -> Result<()> {
-        system::by_name(&self.system)?;
+        if let Some(why) = system::by_name(&self.system)?.planning_refused() {
+            bail!("the loop plans with a learned model: {why}");
+        }
         let spec = ModelSpec::parse(&self.model, &self.overrides)?;
         let planner = PlannerSpec::parse(&self.planner)?;
         if planner.on_true_dynamics {
@@ -232,13 +234,14 @@ pub fn run_seed(
     for epoch in episodes.len() + 1..=config.epochs {
         let index = (epoch - 1) as u32;
         let (episode, row) = if epoch == 1 {
-            let mut random = RandomPolicy::new(system.action_count());
+            let mut random = RandomPolicy::new(&system.spec().action);
             let e = run_episode(system, &mut random, seed, index, epoch as i64, config.steps)?;
             let row = EpochRow {
                 seed,
                 epoch,
                 mean_reward: e.mean_reward(),
-                steps_so_far: config.steps,
+                // Episodes of terminating systems can end early: count the steps taken.
+                steps_so_far: e.steps(),
                 train_s: None,
                 val_loss: None,
                 plan_p50_s: None,
@@ -292,7 +295,7 @@ pub fn run_seed(
                 seed,
                 epoch,
                 mean_reward: e.mean_reward(),
-                steps_so_far: epoch * config.steps,
+                steps_so_far: episodes.iter().map(|e| e.steps()).sum::<usize>() + e.steps(),
                 train_s: Some(train_s),
                 val_loss,
                 plan_p50_s: Some(p50),

@@ -88,7 +88,7 @@ fn dataset_name(path: &Path) -> String {
 struct Scorer<'a> {
     system: &'a str,
     dataset: &'a str,
-    names: &'a [&'static str],
+    names: Vec<&'a str>,
     req: &'a EvalRequest,
     rows: Vec<MetricRow>,
     calibration: Vec<table::CalibrationRow>,
@@ -160,12 +160,13 @@ impl Scorer<'_> {
                 });
             }
         }
-        let dims = self
+        let dims: Vec<String> = self
             .names
             .iter()
             .map(|s| s.to_string())
-            .chain(["all".to_string()]);
-        for (j, dim) in dims.enumerate() {
+            .chain(["all".to_string()])
+            .collect();
+        for (j, dim) in dims.into_iter().enumerate() {
             let r2v = if j < d {
                 r2_dims[j]
             } else {
@@ -228,12 +229,13 @@ impl Scorer<'_> {
             futures_log.write(&f)?;
         }
         futures_log.flush()?;
-        let dims = self
+        let dims: Vec<String> = self
             .names
             .iter()
             .map(|s| s.to_string())
-            .chain(["all".to_string()]);
-        for (j, dim) in dims.enumerate() {
+            .chain(["all".to_string()])
+            .collect();
+        for (j, dim) in dims.into_iter().enumerate() {
             let pick = |v: &Vec<f64>| {
                 if j < d {
                     v[j]
@@ -316,7 +318,7 @@ pub fn run(req: &EvalRequest, progress: &mut dyn FnMut(EvalEvent<'_>)) -> Result
     let mut scorer = Scorer {
         system: system.name(),
         dataset: &dataset,
-        names: system.observation_names(),
+        names: system.spec().observation_names(),
         req,
         rows: vec![],
         calibration: vec![],

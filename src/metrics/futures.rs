@@ -66,9 +66,13 @@ pub fn simulate(
     };
     record(&mut paths, &obs);
     for h in 0..horizon {
-        let actions: Vec<u8> = starts
+        let actions: Vec<f64> = starts
             .iter()
-            .flat_map(|&(e, s)| std::iter::repeat_n(episodes[e].actions[s + h], per_start))
+            .flat_map(|&(e, s)| {
+                std::iter::repeat_n(&episodes[e].actions[s + h], per_start)
+                    .flatten()
+                    .copied()
+            })
             .collect();
         obs = if model.is_deterministic() {
             model.predict_mean(&obs, &actions)?

@@ -1,9 +1,9 @@
 //! Training data for system models: transitions cut from traces, the paper's feature
-//! extractor, and standardisation.
+//! extractor (driven by the observables' kinds in the system's spec), and standardisation.
 
 use anyhow::{bail, Result};
 
-use crate::system;
+use crate::system::{self, ObservableKind, SystemSpec};
 use crate::trace::Trace;
 
 /// (observation, action) → next observation, never across an episode boundary.
@@ -13,7 +13,9 @@ pub struct Transitions {
     pub observation_dim: usize,
     /// n × d, row-major.
     pub observations: Vec<f64>,
-    pub actions: Vec<u8>,
+    /// n × action_dim, row-major: the index of a discrete action, the values of a box action.
+    pub actions: Vec<f64>,
+    pub action_dim: usize,
     /// n × d, row-major.
     pub next: Vec<f64>,
     /// Episode index of each transition (for per-episode cross-validation).
@@ -33,16 +35,17 @@ impl Transitions {
             observation_dim: d,
             observations: vec![],
             actions: vec![],
+            action_dim: system.spec().action_dim(),
             next: vec![],
             episode: vec![],
             step: vec![],
             source_hash: trace.content_hash(),
         };
         for e in &trace.episodes {
-            for (s, &a) in e.actions.iter().enumerate() {
+            for (s, a) in e.actions.iter().enumerate() {
                 t.observations.extend_from_slice(&e.observations[s]);
                 t.next.extend_from_slice(&e.observations[s + 1]);
-                t.actions.push(a);
+                t.actions.extend_from_slice(a);
                 t.episode.push(e.index);
                 t.step.push(s as u32);
             }
@@ -54,10 +57,13 @@ impl Transitions {
     }
 
     pub fn len(&self) -> usize {
-        self.actions.len()
+        self.episode.len()
     }
     pub fn is_empty(&self) -> bool {
-        self.actions.is_empty()
+        self.episode.is_empty()
+    }
+    pub fn action(&self, i: usize) -> &[f64] {
+        &self.actions[i * self.action_dim..(i + 1) * self.action_dim]
     }
     pub fn observation(&self, i: usize) -> &[f64] {
         &self.observations[i * self.observation_dim..(i + 1) * self.observation_dim]
@@ -73,7 +79,8 @@ impl Transitions {
             system: self.system.clone(),
             observation_dim: d,
             observations: Vec::with_capacity(rows.len() * d),
-            actions: Vec::with_capacity(rows.len()),
+            actions: Vec::with_capacity(rows.len() * self.action_dim),
+            action_dim: self.action_dim,
             next: Vec::with_capacity(rows.len() * d),
             episode: Vec::with_capacity(rows.len()),
             step: Vec::with_capacity(rows.len()),
@@ -82,7 +89,7 @@ impl Transitions {
         for &i in rows {
             t.observations.extend_from_slice(self.observation(i));
             t.next.extend_from_slice(self.next_observation(i));
-            t.actions.push(self.actions[i]);
+            t.actions.extend_from_slice(self.action(i));
             t.episode.push(self.episode[i]);
             t.step.push(self.step[i]);
         }
@@ -108,40 +115,67 @@ impl Transitions {
     }
 }
 
-/// Width of the feature vector s_t (including the action index) for a system.
+/// Width of the feature vector s_t (including the action) for a system.
 pub fn feature_dim(system: &str) -> Result<usize> {
-    Ok(match system {
-        "acrobot" => 9,
-        "acrobot_sincos" => 7,
-        other => {
-            system::by_name(other)?;
-            bail!("no feature extractor for system '{other}'")
-        }
-    })
+    Ok(spec_feature_dim(system::by_name(system)?.spec()))
 }
 
-/// The paper's features: raw angles → [θ1, sin θ1, cos θ1, θ2, sin θ2, cos θ2, θ̇1, θ̇2, a];
-/// sincos → the observation and a. Appends to `out`.
-pub fn push_features(system: &str, observation: &[f64], action: u8, out: &mut Vec<f64>) {
-    if system == "acrobot" {
-        let [t1, t2, d1, d2] = [
-            observation[0],
-            observation[1],
-            observation[2],
-            observation[3],
-        ];
-        out.extend_from_slice(&[t1, t1.sin(), t1.cos(), t2, t2.sin(), t2.cos(), d1, d2]);
-    } else {
-        out.extend_from_slice(observation);
+fn spec_feature_dim(spec: &SystemSpec) -> usize {
+    let observed: usize = spec
+        .observables
+        .iter()
+        .map(|o| match o.kind {
+            ObservableKind::Angle => 3,
+            _ => 1,
+        })
+        .sum();
+    observed + spec.action_dim()
+}
+
+/// The paper's features, by observable kind: an `angle` θ gives [θ, sin θ, cos θ], any other
+/// kind its value; then the action (a discrete index as a number, the values of a box). Raw
+/// Acrobot: [θ1, sin θ1, cos θ1, θ2, sin θ2, cos θ2, θ̇1, θ̇2, a]. Appends to `out`.
+pub fn push_features(spec: &SystemSpec, observation: &[f64], action: &[f64], out: &mut Vec<f64>) {
+    for (o, &v) in spec.observables.iter().zip(observation) {
+        match o.kind {
+            ObservableKind::Angle => out.extend_from_slice(&[v, v.sin(), v.cos()]),
+            _ => out.push(v),
+        }
     }
-    out.push(f64::from(action));
+    out.extend_from_slice(action);
+}
+
+/// The number of rows in a batch of (observation, action) pairs, checking that both hold the
+/// same number of rows for the system's observation and action dimensions.
+pub fn batch_rows(system: &str, observations: &[f64], actions: &[f64], d: usize) -> Result<usize> {
+    let da = system::by_name(system)?.spec().action_dim();
+    let n = observations.len() / d.max(1);
+    if observations.len() != n * d || actions.len() != n * da {
+        bail!(
+            "{} observation values (dimension {d}) for {} action values (dimension {da})",
+            observations.len(),
+            actions.len()
+        );
+    }
+    Ok(n)
 }
 
 /// Feature rows (n × feature_dim) for many (observation, action) pairs.
-pub fn features(system: &str, observations: &[f64], actions: &[u8], d: usize) -> Vec<f64> {
-    let mut out = Vec::with_capacity(actions.len() * 9);
-    for (i, &a) in actions.iter().enumerate() {
-        push_features(system, &observations[i * d..(i + 1) * d], a, &mut out);
+pub fn features(system: &str, observations: &[f64], actions: &[f64], d: usize) -> Vec<f64> {
+    // Every model checks its system with `feature_dim` when it is fitted or loaded.
+    let spec = match system::by_name(system) {
+        Ok(s) => s.spec(),
+        Err(e) => panic!("features of an unknown system: {e}"),
+    };
+    let (n, da) = (observations.len() / d, spec.action_dim());
+    let mut out = Vec::with_capacity(n * spec_feature_dim(spec));
+    for i in 0..n {
+        push_features(
+            spec,
+            &observations[i * d..(i + 1) * d],
+            &actions[i * da..(i + 1) * da],
+            &mut out,
+        );
     }
     out
 }
@@ -201,7 +235,11 @@ mod tests {
     #[test]
     fn raw_features_follow_the_paper() {
         let mut out = vec![];
-        push_features("acrobot", &[0.5, -1.0, 2.0, 3.0], 2, &mut out);
+        let spec = system::by_name("acrobot").unwrap().spec();
+        push_features(spec, &[0.5, -1.0, 2.0, 3.0], &[2.0], &mut out);
+        assert_eq!(feature_dim("acrobot").unwrap(), 9);
+        assert_eq!(feature_dim("acrobot_sincos").unwrap(), 7);
+        assert_eq!(feature_dim("pendulum").unwrap(), 4);
         assert_eq!(out.len(), 9);
         assert_eq!(out[0], 0.5);
         assert_eq!(out[1], 0.5f64.sin());

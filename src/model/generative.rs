@@ -588,20 +588,14 @@ impl GenerativeModel {
         })
     }
 
-    fn condition(&self, observations: &[f64], actions: &[u8], repeat: usize) -> Result<Tensor> {
+    fn condition(&self, observations: &[f64], actions: &[f64], repeat: usize) -> Result<Tensor> {
         let d = self.observation_dim;
-        if observations.len() != actions.len() * d {
-            bail!(
-                "{} observation values for {} actions (dimension {d})",
-                observations.len(),
-                actions.len()
-            );
-        }
+        data::batch_rows(&self.system, observations, actions, d)?;
         let x = self
             .features
             .apply(&data::features(&self.system, observations, actions, d));
         let f = self.net.cond_dim;
-        let n = actions.len();
+        let n = observations.len() / d;
         let mut rows = Vec::with_capacity(n * repeat * f);
         for i in 0..n {
             for _ in 0..repeat {
@@ -615,12 +609,12 @@ impl GenerativeModel {
     fn draws(
         &self,
         observations: &[f64],
-        actions: &[u8],
+        actions: &[f64],
         repeat: usize,
         rng: &mut ChaCha8Rng,
     ) -> Result<Vec<f64>> {
         let cond = self.condition(observations, actions, repeat)?;
-        let count = actions.len() * repeat * self.net.noise_width();
+        let count = observations.len() / self.observation_dim * repeat * self.net.noise_width();
         let noise: Vec<f32> = (0..count).map(|_| normal(rng)).collect();
         let y = tch::no_grad(|| {
             self.net
@@ -645,7 +639,7 @@ impl GenerativeModel {
 
     /// Draws for the metrics from a generator fixed by the training seed, so that scoring a
     /// model twice gives the same numbers whatever sampling happened in between.
-    fn scoring_draws(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>> {
+    fn scoring_draws(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
         let mut rng = ChaCha8Rng::seed_from_u64(crate::policy::derive_seed(self.info.seed, 0x6de));
         self.draws(
             observations,
@@ -655,13 +649,13 @@ impl GenerativeModel {
         )
     }
 
-    fn kde(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<MixtureColumn>> {
+    fn kde(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<MixtureColumn>> {
         let s = self.spec.config.kde_samples;
         let draws = self.scoring_draws(observations, actions)?;
         let floor: Vec<f64> = self.targets.std.iter().map(|s| s * 1e-6).collect();
         Ok(kde_columns(
             &draws,
-            actions.len(),
+            observations.len() / self.observation_dim,
             s,
             self.observation_dim,
             &floor,
@@ -672,7 +666,7 @@ impl GenerativeModel {
     pub fn log_density(
         &self,
         observations: &[f64],
-        actions: &[u8],
+        actions: &[f64],
         next: &[f64],
     ) -> Result<Vec<f64>> {
         if self.net.kind != GenKind::RealNvp {
@@ -680,8 +674,11 @@ impl GenerativeModel {
         }
         let cond = self.condition(observations, actions, 1)?;
         let d = self.observation_dim;
-        let y =
-            Tensor::from_slice(&self.targets.apply(next)).view([1, actions.len() as i64, d as i64]);
+        let y = Tensor::from_slice(&self.targets.apply(next)).view([
+            1,
+            (observations.len() / d) as i64,
+            d as i64,
+        ]);
         let lp = tch::no_grad(|| {
             self.net
                 .log_prob(&self.param_views, &self.buffer_views, &y, &cond)
@@ -714,11 +711,11 @@ impl SystemModel for GenerativeModel {
         self.predict_mean(&data.observations, &data.actions)
     }
     /// The Monte Carlo mean of the scoring draws (the KDE's own mean).
-    fn predict_mean(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>> {
+    fn predict_mean(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
         let s = self.spec.config.kde_samples;
         let d = self.observation_dim;
         let draws = self.scoring_draws(observations, actions)?;
-        Ok((0..actions.len())
+        Ok((0..observations.len() / d)
             .flat_map(|i| {
                 let draws = &draws;
                 (0..d).map(move |j| {
@@ -727,7 +724,7 @@ impl SystemModel for GenerativeModel {
             })
             .collect())
     }
-    fn sample(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>> {
+    fn sample(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
         let mut rng = self.rng.borrow_mut();
         self.draws(observations, actions, 1, &mut rng)
     }

@@ -524,15 +524,9 @@ impl GpModel {
         })
     }
 
-    fn standardized_features(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>> {
+    fn standardized_features(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
         let d = self.observation_dim;
-        if observations.len() != actions.len() * d {
-            bail!(
-                "{} observation values for {} actions (dimension {d})",
-                observations.len(),
-                actions.len()
-            );
-        }
+        data::batch_rows(&self.system, observations, actions, d)?;
         Ok(self
             .features
             .apply(&data::features(&self.system, observations, actions, d))
@@ -627,17 +621,22 @@ impl SystemModel for GpModel {
         let cols = self.predictive(data)?.expect("GPs have densities");
         Ok(super::neural::interleave_means(&cols))
     }
-    fn predict_mean(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>> {
+    fn predict_mean(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
         let x = self.standardized_features(observations, actions)?;
-        let (_, _, y) = self.chain(&x, actions.len(), None, None)?;
+        let (_, _, y) = self.chain(&x, observations.len() / self.observation_dim, None, None)?;
         Ok(self.destandardize(&y))
     }
     /// All queries in one call per dimension: dimension j is drawn for every row at once,
     /// then feeds dimension j + 1.
-    fn sample(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>> {
+    fn sample(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
         let x = self.standardized_features(observations, actions)?;
         let mut rng = self.rng.borrow_mut();
-        let (_, _, y) = self.chain(&x, actions.len(), None, Some(&mut rng))?;
+        let (_, _, y) = self.chain(
+            &x,
+            observations.len() / self.observation_dim,
+            None,
+            Some(&mut rng),
+        )?;
         Ok(self.destandardize(&y))
     }
     fn reseed(&self, seed: u64) {

@@ -65,6 +65,16 @@ pub fn least_squares(a: &[f64], m: usize, n: usize, b: &[f64]) -> Result<Vec<f64
     Ok(x)
 }
 
+/// The minimum-norm least-squares solution of `a x ≈ b` (LAPACK's SVD-based `gelsd` through
+/// libtorch, as `numpy.linalg.lstsq`): for designs whose columns are exactly dependent, as
+/// CartPole's Euler step makes the next position a linear function of the state.
+pub fn least_squares_min_norm(a: &[f64], m: usize, n: usize, b: &[f64]) -> Result<Vec<f64>> {
+    let a = tch::Tensor::from_slice(a).view([m as i64, n as i64]);
+    let b = tch::Tensor::from_slice(b).view([m as i64, 1]);
+    let (x, _, _, _) = a.f_linalg_lstsq(&b, None, "gelsd")?;
+    Ok(Vec::<f64>::try_from(x.view([-1]))?)
+}
+
 /// Regressor row of dimension j: [1, s_t, y^1, …, y^{j−1}].
 fn regressors(features: &[f64], previous: &[f64], out: &mut Vec<f64>) {
     out.clear();
@@ -93,7 +103,10 @@ impl ArLin {
                 a.extend_from_slice(&row);
                 b.push(next[j]);
             }
-            let x = least_squares(&a, n, p, &b)?;
+            // Householder QR keeps the paper's numbers; an exactly dependent design (a
+            // linear system such as CartPole's kinematics) gets the minimum-norm solution.
+            let x =
+                least_squares(&a, n, p, &b).or_else(|_| least_squares_min_norm(&a, n, p, &b))?;
             let rss: f64 = (0..n)
                 .map(|i| {
                     let pred: f64 = a[i * p..(i + 1) * p]
@@ -134,18 +147,22 @@ impl ArLin {
     fn step(
         &self,
         observations: &[f64],
-        actions: &[u8],
+        actions: &[f64],
         mut noise: Option<&mut dyn FnMut() -> f64>,
     ) -> Vec<f64> {
         let d = self.observation_dim;
         let mut out = Vec::with_capacity(observations.len());
         let mut feats = vec![];
-        for (i, &a) in actions.iter().enumerate() {
+        let spec = crate::system::by_name(&self.system)
+            .expect("checked when the model was made")
+            .spec();
+        let da = spec.action_dim();
+        for i in 0..observations.len() / d {
             feats.clear();
             data::push_features(
-                &self.system,
+                spec,
                 &observations[i * d..(i + 1) * d],
-                a,
+                &actions[i * da..(i + 1) * da],
                 &mut feats,
             );
             let start = out.len();
@@ -201,11 +218,11 @@ impl SystemModel for ArLin {
         Ok(super::neural::interleave_means(&self.columns(data)?))
     }
 
-    fn predict_mean(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>> {
+    fn predict_mean(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
         Ok(self.step(observations, actions, None))
     }
 
-    fn sample(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>> {
+    fn sample(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
         if self.spec.config.deterministic {
             return self.predict_mean(observations, actions);
         }
@@ -246,5 +263,16 @@ mod tests {
     fn least_squares_rejects_dependent_columns() {
         let a = [1.0, 2.0, 2.0, 4.0, 3.0, 6.0];
         assert!(least_squares(&a, 3, 2, &[1.0, 2.0, 3.0]).is_err());
+    }
+
+    #[test]
+    fn dependent_columns_get_the_minimum_norm_solution() {
+        // Every x with x1 + 2 x2 = 1 fits exactly; the shortest is (1, 2) / 5.
+        let a = [1.0, 2.0, 2.0, 4.0, 3.0, 6.0];
+        let x = least_squares_min_norm(&a, 3, 2, &[1.0, 2.0, 3.0]).unwrap();
+        assert!(
+            (x[0] - 0.2).abs() < 1e-12 && (x[1] - 0.4).abs() < 1e-12,
+            "{x:?}"
+        );
     }
 }

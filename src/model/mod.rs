@@ -271,10 +271,10 @@ pub trait SystemModel: Send {
     /// `_det` variants the mean they predict with.
     fn teacher_forced_mean(&self, data: &Transitions) -> Result<Vec<f64>>;
     /// Mean prediction of the next observations of N rows (`observations`: N × d).
-    fn predict_mean(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>>;
+    fn predict_mean(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>>;
     /// One draw of the next observations of N rows, dimension by dimension, from the model's
     /// own generator (see [`SystemModel::reseed`]): the same seed gives the same draws.
-    fn sample(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>>;
+    fn sample(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>>;
     /// Restarts the sampling generator from `seed`.
     fn reseed(&self, _seed: u64) {}
     /// Writes `PATH.safetensors` and the `PATH.json` sidecar.

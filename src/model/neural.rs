@@ -355,22 +355,16 @@ impl NeuralModel {
     }
 
     /// Standardised feature rows (n × fdim) of (observation, action) rows.
-    fn standardized_features(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f32>> {
+    fn standardized_features(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f32>> {
         let d = self.observation_dim;
-        if observations.len() != actions.len() * d {
-            bail!(
-                "{} observation values for {} actions (dimension {d})",
-                observations.len(),
-                actions.len()
-            );
-        }
+        data::batch_rows(&self.system, observations, actions, d)?;
         Ok(self
             .features
             .apply(&data::features(&self.system, observations, actions, d)))
     }
 
     /// Standardised features [1, n, fdim] of (observation, action) rows.
-    fn feature_tensor(&self, observations: &[f64], actions: &[u8]) -> Result<Tensor> {
+    fn feature_tensor(&self, observations: &[f64], actions: &[f64]) -> Result<Tensor> {
         Ok(to_tensor(
             &self.standardized_features(observations, actions)?,
             self.net.feature_dim,
@@ -446,9 +440,14 @@ impl NeuralModel {
     /// Autoregressive next observations (standardised, n × d row-major): dimension j's unit
     /// sees the features and the already drawn y^1..y^{j−1}. `stochastic` draws from the
     /// predictive mixtures with the model's own generator; otherwise each y^j is its mean.
-    fn next_std(&self, observations: &[f64], actions: &[u8], stochastic: bool) -> Result<Vec<f32>> {
+    fn next_std(
+        &self,
+        observations: &[f64],
+        actions: &[f64],
+        stochastic: bool,
+    ) -> Result<Vec<f32>> {
         let d = self.observation_dim;
-        let n = actions.len();
+        let n = observations.len() / d;
         let fdim = self.net.feature_dim;
         let x = self.standardized_features(observations, actions)?;
         let mut rng = self.rng.borrow_mut();
@@ -643,7 +642,7 @@ impl SystemModel for NeuralModel {
         Ok(interleave_means(&self.columns(data)?))
     }
 
-    fn predict_mean(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>> {
+    fn predict_mean(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
         let y = self.next_std(observations, actions, false)?;
         self.destandardize(&y)
     }
@@ -652,7 +651,7 @@ impl SystemModel for NeuralModel {
         *self.rng.borrow_mut() = ChaCha8Rng::seed_from_u64(seed);
     }
 
-    fn sample(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>> {
+    fn sample(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
         let stochastic = !self.spec.config.deterministic;
         let y = self.next_std(observations, actions, stochastic)?;
         self.destandardize(&y)

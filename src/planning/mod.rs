@@ -1,5 +1,7 @@
-//! Planners over discrete actions: random shooting and the cross-entropy method, planning
-//! through a learned system model or through the true dynamics, re-planning every step.
+//! Planners: random shooting and the cross-entropy method, planning through a learned system
+//! model or through the true dynamics, re-planning every step, over discrete action spaces
+//! (the paper's categorical CEM) and box action spaces (the Gaussian CEM, clipped to the box).
+//! Rollouts stop paying rewards once the system's termination rule fires.
 
 use std::time::Instant;
 
@@ -9,17 +11,17 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::model::{MixtureColumn, ModelSpec, SystemModel, Transitions};
 use crate::policy::Policy;
-use crate::system::{State, System};
+use crate::system::{ActionSpace, Simulator, System};
 
 /// The true dynamics as a (deterministic) system model: planning on it is planning on the
 /// real system, through the same code path as a learned model.
 pub struct TrueDynamics {
-    system: &'static dyn System,
+    system: &'static dyn Simulator,
     spec: ModelSpec,
 }
 
 impl TrueDynamics {
-    pub fn new(system: &'static dyn System) -> Self {
+    pub fn new(system: &'static dyn Simulator) -> Self {
         let mut spec = ModelSpec::parse("darnn_det", &[]).expect("preset");
         spec.name = "true-dynamics".into();
         TrueDynamics { system, spec }
@@ -45,21 +47,21 @@ impl SystemModel for TrueDynamics {
     fn teacher_forced_mean(&self, data: &Transitions) -> Result<Vec<f64>> {
         self.predict_mean(&data.observations, &data.actions)
     }
-    fn predict_mean(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>> {
+    fn predict_mean(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
         let d = self.observation_dim();
-        let mut states: Vec<State> = observations
+        let mut states: Vec<f64> = observations
             .chunks(d)
-            .map(|o| self.system.state_from_observation(o))
+            .flat_map(|o| self.system.state_from_observation(o))
             .collect();
-        let acts: Vec<usize> = actions.iter().map(|&a| a as usize).collect();
-        self.system.step_batch(&mut states, &acts);
+        self.system.step_batch(&mut states, actions);
         let mut out = vec![0.0; observations.len()];
-        for (s, o) in states.iter().zip(out.chunks_mut(d)) {
+        let ds = self.system.spec().state_dim();
+        for (s, o) in states.chunks(ds).zip(out.chunks_mut(d)) {
             self.system.observe(s, o);
         }
         Ok(out)
     }
-    fn sample(&self, observations: &[f64], actions: &[u8]) -> Result<Vec<f64>> {
+    fn sample(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
         self.predict_mean(observations, actions)
     }
     fn save(&self, _path: &std::path::Path) -> Result<()> {
@@ -135,6 +137,10 @@ impl PlannerSpec {
     }
 }
 
+/// One planning step's record for debugging logs: the observation planned from, the
+/// particle-mean trajectory of the chosen sequence, and its actions.
+pub type PlanRecord = (Vec<f64>, Vec<Vec<f64>>, Vec<Vec<f64>>);
+
 /// A planner bound to the model it plans with; usable as a recording policy.
 pub struct Planner<'a> {
     pub spec: PlannerSpec,
@@ -144,10 +150,19 @@ pub struct Planner<'a> {
     rng: ChaCha8Rng,
     /// Seconds of each planning step so far (for latency statistics).
     pub latencies: Vec<f64>,
-    /// With `keep_plans`, every step's (observation, predicted mean trajectory of the chosen
-    /// sequence, its actions), for debugging logs.
+    /// With `keep_plans`, every step's [`PlanRecord`].
     pub keep_plans: bool,
-    pub plans: Vec<(Vec<f64>, Vec<Vec<f64>>, Vec<u8>)>,
+    pub plans: Vec<PlanRecord>,
+}
+
+/// An action sequence: `horizon` actions of `action_dim` values each, row-major.
+type Sequence = Vec<f64>;
+
+/// A standard normal draw (Box–Muller); used only by the Gaussian CEM.
+fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
+    let u1: f64 = 1.0 - rng.random::<f64>();
+    let u2: f64 = rng.random();
+    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
 }
 
 impl<'a> Planner<'a> {
@@ -166,25 +181,37 @@ impl<'a> Planner<'a> {
         }
     }
 
-    /// Returns for each sequence the mean over particles of its summed rewards, and the
-    /// particle-mean trajectory of each sequence.
+    fn action_dim(&self) -> usize {
+        self.system.spec().action_dim()
+    }
+
+    /// Returns for each sequence the mean over particles of its summed rewards (a particle
+    /// whose rollout terminated earns nothing more), and the particle-mean trajectory of
+    /// each sequence.
     fn evaluate(
         &self,
         observation: &[f64],
-        sequences: &[Vec<u8>],
+        sequences: &[Sequence],
     ) -> Result<(Vec<f64>, Vec<Vec<Vec<f64>>>)> {
         let d = observation.len();
+        let da = self.action_dim();
         let p = self.particles;
         let rows = sequences.len() * p;
+        let terminates = self.system.spec().terminates;
+        let mut alive = vec![true; rows];
         let mut obs: Vec<f64> = observation.iter().copied().cycle().take(rows * d).collect();
         let mut totals = vec![0.0; sequences.len()];
         let mut mean_paths = vec![vec![]; sequences.len()];
         for h in 0..self.spec.horizon {
-            let actions: Vec<u8> = sequences
+            let actions: Vec<f64> = sequences
                 .iter()
-                .flat_map(|s| std::iter::repeat_n(s[h], p))
+                .flat_map(|s| {
+                    std::iter::repeat_n(&s[h * da..(h + 1) * da], p)
+                        .flatten()
+                        .copied()
+                })
                 .collect();
-            obs = if self.model.is_deterministic() {
+            let next = if self.model.is_deterministic() {
                 self.model.predict_mean(&obs, &actions)?
             } else {
                 self.model.sample(&obs, &actions)?
@@ -192,31 +219,49 @@ impl<'a> Planner<'a> {
             for (i, path) in mean_paths.iter_mut().enumerate() {
                 let mut mean = vec![0.0; d];
                 for k in 0..p {
-                    let row = &obs[(i * p + k) * d..(i * p + k + 1) * d];
-                    totals[i] += self.system.reward(row) / p as f64;
+                    let r = i * p + k;
+                    let row = &next[r * d..(r + 1) * d];
+                    if alive[r] {
+                        let (before, action) =
+                            (&obs[r * d..(r + 1) * d], &actions[r * da..(r + 1) * da]);
+                        totals[i] += self.system.reward(before, action, row) / p as f64;
+                        if terminates && self.system.terminated(row) {
+                            alive[r] = false;
+                        }
+                    }
                     for (m, v) in mean.iter_mut().zip(row) {
                         *m += v / p as f64;
                     }
                 }
                 path.push(mean);
             }
+            obs = next;
         }
         Ok((totals, mean_paths))
     }
 
-    fn random_sequences(&mut self, n: usize) -> Vec<Vec<u8>> {
-        let a = self.system.action_count();
+    fn random_sequences(&mut self, n: usize) -> Vec<Sequence> {
+        let space = &self.system.spec().action;
+        let horizon = self.spec.horizon;
         (0..n)
-            .map(|_| {
-                (0..self.spec.horizon)
-                    .map(|_| self.rng.random_range(0..a) as u8)
-                    .collect()
+            .map(|_| match space {
+                ActionSpace::Discrete { values, .. } => (0..horizon)
+                    .map(|_| self.rng.random_range(0..values.len()) as f64)
+                    .collect(),
+                ActionSpace::Box { low, high, .. } => (0..horizon)
+                    .flat_map(|_| {
+                        low.iter()
+                            .zip(high)
+                            .map(|(&l, &u)| self.rng.random_range(l..=u))
+                            .collect::<Vec<f64>>()
+                    })
+                    .collect(),
             })
             .collect()
     }
 
     /// The first action of the best sequence found from `observation`.
-    pub fn plan(&mut self, observation: &[f64]) -> Result<usize> {
+    pub fn plan(&mut self, observation: &[f64]) -> Result<Vec<f64>> {
         let started = Instant::now();
         let (best, path) = match self.spec.method {
             Method::RandomShooting => {
@@ -225,45 +270,75 @@ impl<'a> Planner<'a> {
                 let i = argmax(&scores);
                 (seqs[i].clone(), paths[i].clone())
             }
-            Method::Cem => self.cem(observation)?,
+            Method::Cem => match &self.system.spec().action {
+                ActionSpace::Discrete { values, .. } => {
+                    self.categorical_cem(observation, values.len())?
+                }
+                ActionSpace::Box { low, high, .. } => {
+                    let (low, high) = (low.clone(), high.clone());
+                    self.gaussian_cem(observation, &low, &high)?
+                }
+            },
         };
         self.latencies.push(started.elapsed().as_secs_f64());
-        let first = best[0] as usize;
+        let da = self.action_dim();
+        let first = best[..da].to_vec();
         if self.keep_plans {
-            self.plans.push((observation.to_vec(), path, best));
+            let actions = best.chunks(da).map(<[f64]>::to_vec).collect();
+            self.plans.push((observation.to_vec(), path, actions));
         }
         Ok(first)
     }
 
-    fn cem(&mut self, observation: &[f64]) -> Result<(Vec<u8>, Vec<Vec<f64>>)> {
-        let a = self.system.action_count();
-        let (l, per_iter) = (
-            self.spec.horizon,
-            self.spec.sequences / self.spec.cem_iterations,
-        );
+    /// Population per iteration and elite size of the CEM.
+    fn cem_sizes(&self) -> (usize, usize) {
+        let per_iter = self.spec.sequences / self.spec.cem_iterations;
         // An elite as large as the population would select nothing: keep at most half.
         let elite = self.spec.cem_elite.min(per_iter / 2).max(1);
+        (per_iter, elite)
+    }
+
+    /// Scores a population and keeps the best sequence seen; returns the rank order.
+    fn rank(
+        &self,
+        observation: &[f64],
+        seqs: &[Sequence],
+        best: &mut Option<(f64, Sequence, Vec<Vec<f64>>)>,
+    ) -> Result<Vec<usize>> {
+        let (scores, paths) = self.evaluate(observation, seqs)?;
+        let mut order: Vec<usize> = (0..seqs.len()).collect();
+        order.sort_by(|&i, &j| scores[j].total_cmp(&scores[i]).then(i.cmp(&j)));
+        if best.as_ref().is_none_or(|b| scores[order[0]] > b.0) {
+            *best = Some((
+                scores[order[0]],
+                seqs[order[0]].clone(),
+                paths[order[0]].clone(),
+            ));
+        }
+        Ok(order)
+    }
+
+    /// The paper's CEM over discrete actions: a categorical distribution per step, refitted
+    /// to the elite's action frequencies.
+    fn categorical_cem(
+        &mut self,
+        observation: &[f64],
+        a: usize,
+    ) -> Result<(Sequence, Vec<Vec<f64>>)> {
+        let l = self.spec.horizon;
+        let (per_iter, elite) = self.cem_sizes();
         let mut probs = vec![vec![1.0 / a as f64; a]; l];
-        let mut best: Option<(f64, Vec<u8>, Vec<Vec<f64>>)> = None;
+        let mut best = None;
         for _ in 0..self.spec.cem_iterations {
-            let seqs: Vec<Vec<u8>> = (0..per_iter)
+            let seqs: Vec<Sequence> = (0..per_iter)
                 .map(|_| {
                     probs
                         .iter()
-                        .map(|p| categorical(&mut self.rng, p) as u8)
+                        .map(|p| categorical(&mut self.rng, p) as f64)
                         .collect()
                 })
                 .collect();
-            let (scores, paths) = self.evaluate(observation, &seqs)?;
-            let mut order: Vec<usize> = (0..seqs.len()).collect();
-            order.sort_by(|&i, &j| scores[j].total_cmp(&scores[i]).then(i.cmp(&j)));
-            if best.as_ref().is_none_or(|b| scores[order[0]] > b.0) {
-                best = Some((
-                    scores[order[0]],
-                    seqs[order[0]].clone(),
-                    paths[order[0]].clone(),
-                ));
-            }
+            let order = self.rank(observation, &seqs, &mut best)?;
             for (h, p) in probs.iter_mut().enumerate() {
                 let mut freq = vec![0.0; a];
                 for &i in &order[..elite] {
@@ -272,6 +347,49 @@ impl<'a> Planner<'a> {
                 for (old, new) in p.iter_mut().zip(freq) {
                     *old = self.spec.cem_smoothing * *old + (1.0 - self.spec.cem_smoothing) * new;
                 }
+            }
+        }
+        let (_, seq, path) = best.expect("at least one iteration");
+        Ok((seq, path))
+    }
+
+    /// The Gaussian CEM over a box: a mean and standard deviation per step and input,
+    /// starting at the box's centre and half-width, samples clipped to the box, refitted to
+    /// the elite with the same smoothing as the categorical CEM.
+    fn gaussian_cem(
+        &mut self,
+        observation: &[f64],
+        low: &[f64],
+        high: &[f64],
+    ) -> Result<(Sequence, Vec<Vec<f64>>)> {
+        let (l, da) = (self.spec.horizon, low.len());
+        let (per_iter, elite) = self.cem_sizes();
+        let mut mean: Vec<f64> = (0..l * da)
+            .map(|k| (low[k % da] + high[k % da]) / 2.0)
+            .collect();
+        let mut std: Vec<f64> = (0..l * da)
+            .map(|k| (high[k % da] - low[k % da]) / 2.0)
+            .collect();
+        let mut best = None;
+        for _ in 0..self.spec.cem_iterations {
+            let seqs: Vec<Sequence> = (0..per_iter)
+                .map(|_| {
+                    (0..l * da)
+                        .map(|k| {
+                            let v = mean[k] + std[k] * standard_normal(&mut self.rng);
+                            v.clamp(low[k % da], high[k % da])
+                        })
+                        .collect()
+                })
+                .collect();
+            let order = self.rank(observation, &seqs, &mut best)?;
+            let alpha = self.spec.cem_smoothing;
+            for k in 0..l * da {
+                let values: Vec<f64> = order[..elite].iter().map(|&i| seqs[i][k]).collect();
+                let m = values.iter().sum::<f64>() / elite as f64;
+                let var = values.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / elite as f64;
+                mean[k] = alpha * mean[k] + (1.0 - alpha) * m;
+                std[k] = alpha * std[k] + (1.0 - alpha) * var.sqrt();
             }
         }
         let (_, seq, path) = best.expect("at least one iteration");
@@ -309,7 +427,7 @@ impl Policy for Planner<'_> {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
         self.model.reseed(crate::policy::derive_seed(seed, 7));
     }
-    fn act(&mut self, observation: &[f64], _state: &State) -> Result<usize> {
+    fn act(&mut self, observation: &[f64], _state: &[f64]) -> Result<Vec<f64>> {
         self.plan(observation)
     }
 }
@@ -337,7 +455,7 @@ pub fn with_policy<R>(
         if model.is_some() {
             bail!("--model is only for planner policies (rs:N, cem:N)");
         }
-        return f(&mut crate::policy::RandomPolicy::new(system.action_count()));
+        return f(&mut crate::policy::RandomPolicy::new(&system.spec().action));
     }
     let spec = PlannerSpec::parse(name).map_err(|_| {
         anyhow::anyhow!("unknown policy '{name}' (known: random, rs:N, cem:N with --model, true-rs:N, true-cem:N)")
@@ -346,8 +464,14 @@ pub fn with_policy<R>(
         if model.is_some() {
             bail!("policy {name} plans on the true dynamics and takes no --model");
         }
-        let truth = TrueDynamics::new(system);
+        let simulator = system.simulator().with_context(|| {
+            format!("policy {name}: {} has no simulator of ours, so there are no true dynamics to plan on (true-* planners are for the built-in systems)", system.name())
+        })?;
+        let truth = TrueDynamics::new(simulator);
         return f(&mut Planner::new(spec, &truth, system));
+    }
+    if let Some(why) = system.planning_refused() {
+        bail!("policy {name}: {why}");
     }
     let path = model.with_context(|| {
         format!("policy {name} plans with a learned model: give --model models/NAME")

@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 
 use super::{with_policy, Planner, PlannerSpec, TrueDynamics};
 use crate::model::{self, ModelSpec, Transitions};
@@ -18,6 +18,9 @@ pub struct Optimum {
     pub mean_reward: f64,
     pub ci90: f64,
     pub per_episode: Vec<f64>,
+    /// Mean steps per episode: shorter than asked where the system terminated episodes (for
+    /// CartPole, whose every step pays 1, the length is the score that tells planners apart).
+    pub mean_steps: f64,
 }
 
 /// Mean reward ± 90 % CI of a planner on the true dynamics over `episodes` seeded episodes.
@@ -30,7 +33,13 @@ pub fn optimum(
     out: Option<&Path>,
 ) -> Result<Optimum> {
     let spec = PlannerSpec::parse(planner)?;
-    let truth = TrueDynamics::new(system);
+    let simulator = system.simulator().with_context(|| {
+        format!(
+            "{}: optimum plans on the true dynamics, which only the built-in systems have",
+            system.name()
+        )
+    })?;
+    let truth = TrueDynamics::new(simulator);
     let mut p = Planner::new(
         PlannerSpec {
             on_true_dynamics: true,
@@ -49,6 +58,7 @@ pub fn optimum(
         eps.push(e);
     }
     bar.finish_and_clear();
+    let mean_steps = eps.iter().map(|e| e.steps() as f64).sum::<f64>() / eps.len().max(1) as f64;
     if let Some(out) = out {
         let meta = trace::RunMeta::new(system.name(), &p.spec.name(), Some(seed), steps);
         trace::write_trace(
@@ -61,6 +71,7 @@ pub fn optimum(
     }
     let (mean, std) = sample_mean_std(&per_episode);
     Ok(Optimum {
+        mean_steps,
         planner: p.spec.name(),
         episodes: per_episode.len(),
         mean_reward: mean,
@@ -103,7 +114,7 @@ pub fn linear_dataset(
         PathBuf::from(s)
     };
     let random = name("_random");
-    let mut policy = crate::policy::RandomPolicy::new(system.action_count());
+    let mut policy = crate::policy::RandomPolicy::new(&system.spec().action);
     rollout::record(RecordRequest {
         system,
         policy: &mut policy,

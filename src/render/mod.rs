@@ -1,20 +1,20 @@
 //! Rerun recordings (`.rrd` files) of what the other stages logged: a trace as the moving
-//! acrobot with its signals, and loop learning curves.
+//! system with its signals, and loop learning curves.
 //!
 //! Entity paths are a documented interface (the tests check them with the `rerun` CLI):
-//! - `render trace`: `acrobot/links` (the two links as a line strip), `observation/<name>`,
-//!   `action`, `reward`, `episode` (scalars); timeline `step` (row in the trace).
+//! - `render trace`: `<system>/links` (the system's sketch as a line strip, e.g. the acrobot's
+//!   two links), `observation/<name>`, `action/<input>` (the applied input), `reward`,
+//!   `episode` (scalars); timeline `step` (row in the trace).
 //! - `render loop`: `curves/<run>/seed_<s>` (MR per epoch), `curves/<run>/mean` (5-epoch
-//!   centred running mean over seeds), `curves/reference/mar_opt` and `.../mar_ran`;
-//!   timeline `epoch`.
+//!   centred running mean over seeds), and, for systems with reference scores,
+//!   `curves/reference/mar_opt` and `.../mar_ran`; timeline `epoch`.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 
-use crate::mbrl_loop::metrics::{MAR_OPTIMUM, MAR_RANDOM};
 use crate::mbrl_loop::{read_config, read_epoch_rows};
-use crate::system::State;
+use crate::system::System;
 use crate::trace::{self, futures_io, Episode, ReadMode, Trace};
 
 fn recording(out: &Path) -> Result<rerun::RecordingStream> {
@@ -34,22 +34,8 @@ fn finish(rec: rerun::RecordingStream, out: &Path) -> Result<()> {
     Ok(())
 }
 
-/// Pivot, elbow and tip of the acrobot (links of length 1, y up, hanging down at rest).
-pub fn link_points(s: &State) -> [[f32; 2]; 3] {
-    let elbow = [s[0].sin(), -s[0].cos()];
-    let tip = [
-        elbow[0] + (s[0] + s[1]).sin(),
-        elbow[1] - (s[0] + s[1]).cos(),
-    ];
-    [
-        [0.0, 0.0],
-        [elbow[0] as f32, elbow[1] as f32],
-        [tip[0] as f32, tip[1] as f32],
-    ]
-}
-
 /// Episodes to draw from a trace file, or from a futures file (each future an episode).
-fn episodes_of(path: &Path) -> Result<(String, Vec<String>, Vec<Episode>)> {
+fn episodes_of(path: &Path) -> Result<(&'static dyn System, Vec<Episode>)> {
     let as_trace = trace::read_trace(path, ReadMode::Strict);
     let futures = match &as_trace {
         Err(_) if path.extension().is_some_and(|e| e == "mcap") => futures_io::read(path).ok(),
@@ -61,9 +47,11 @@ fn episodes_of(path: &Path) -> Result<(String, Vec<String>, Vec<Episode>)> {
             .into_iter()
             .enumerate()
             .map(|(i, f)| {
-                let rewards = f.observations[1..]
-                    .iter()
-                    .map(|o| system.reward(o))
+                let rewards = f
+                    .observations
+                    .windows(2)
+                    .zip(&f.actions)
+                    .map(|(o, a)| system.reward(&o[0], a, &o[1]))
                     .collect();
                 trace::episode_from_observations(
                     system,
@@ -74,29 +62,23 @@ fn episodes_of(path: &Path) -> Result<(String, Vec<String>, Vec<Episode>)> {
                     f.observations,
                     f.actions,
                     rewards,
+                    false,
                 )
             })
             .collect();
-        let names = system
-            .observation_names()
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
-        return Ok((meta.system, names, episodes));
+        return Ok((system, episodes));
     }
     let t: Trace = as_trace?;
-    let system = t.system()?;
-    let names = system
-        .observation_names()
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-    Ok((t.meta.system, names, t.episodes))
+    Ok((t.system()?, t.episodes))
 }
 
 /// Renders a trace (or the futures of a futures file) into `out`; returns the rows drawn.
 pub fn render_trace(path: &Path, out: &Path, max_episodes: Option<usize>) -> Result<usize> {
-    let (_system, names, episodes) = episodes_of(path)?;
+    let (system, episodes) = episodes_of(path)?;
+    let spec = system.spec();
+    let names = spec.observation_names();
+    let inputs = spec.action.names();
+    let sketch_path = format!("{}/links", system.name());
     if episodes.is_empty() {
         bail!("{}: no episodes to draw", path.display());
     }
@@ -105,16 +87,18 @@ pub fn render_trace(path: &Path, out: &Path, max_episodes: Option<usize>) -> Res
     for e in episodes.iter().take(max_episodes.unwrap_or(usize::MAX)) {
         for (t, obs) in e.observations.iter().enumerate() {
             rec.set_time_sequence("step", row);
-            rec.log(
-                "acrobot/links",
-                &rerun::LineStrips2D::new([link_points(&e.states[t])]),
-            )?;
+            let sketch = system.sketch(&e.states[t]);
+            if !sketch.is_empty() {
+                rec.log(sketch_path.as_str(), &rerun::LineStrips2D::new([sketch]))?;
+            }
             for (name, v) in names.iter().zip(obs) {
                 rec.log(format!("observation/{name}"), &rerun::Scalars::new([*v]))?;
             }
             rec.log("episode", &rerun::Scalars::new([f64::from(e.index)]))?;
             if let (Some(a), Some(r)) = (e.actions.get(t), e.rewards.get(t)) {
-                rec.log("action", &rerun::Scalars::new([f64::from(*a)]))?;
+                for (input, v) in inputs.iter().zip(spec.action.applied(a)) {
+                    rec.log(format!("action/{input}"), &rerun::Scalars::new([v]))?;
+                }
                 rec.log("reward", &rerun::Scalars::new([*r]))?;
             }
             row += 1;
@@ -137,8 +121,10 @@ pub fn render_loop(runs: &[PathBuf], out: &Path) -> Result<usize> {
     }
     let rec = recording(out)?;
     let mut max_epoch = 0;
+    let mut reference = None;
     for run in runs {
         let config = read_config(run)?;
+        reference = reference.or(crate::system::by_name(&config.system)?.spec().reference);
         let rows = read_epoch_rows(&run.join("epochs.parquet"))?;
         if rows.is_empty() {
             bail!("{}: no finished epochs", run.display());
@@ -179,15 +165,16 @@ pub fn render_loop(runs: &[PathBuf], out: &Path) -> Result<usize> {
             )?;
         }
     }
-    for e in 1..=max_epoch {
+    for e in (1..=max_epoch).filter(|_| reference.is_some()) {
+        let r = reference.expect("filtered");
         rec.set_time_sequence("epoch", e as i64);
         rec.log(
             "curves/reference/mar_opt",
-            &rerun::Scalars::new([MAR_OPTIMUM]),
+            &rerun::Scalars::new([r.mar_optimum]),
         )?;
         rec.log(
             "curves/reference/mar_ran",
-            &rerun::Scalars::new([MAR_RANDOM]),
+            &rerun::Scalars::new([r.mar_random]),
         )?;
     }
     finish(rec, out)?;
@@ -324,7 +311,7 @@ pub fn render_futures(req: &FuturesRequest<'_>) -> Result<usize> {
         log.finish()?;
     }
     let rec = recording(req.out)?;
-    let names = system.observation_names();
+    let names = system.spec().observation_names();
     let mut drawn = 0;
     for model in req.models {
         let mine: Vec<_> = logged

@@ -11,7 +11,7 @@ use polars::prelude::{
 };
 
 use super::ci90;
-use crate::mbrl_loop::metrics::{mar, mrcp, rmar, MAR_OPTIMUM, MAR_RANDOM};
+use crate::mbrl_loop::metrics::{mar, mrcp, rmar};
 use crate::mbrl_loop::{read_config, EpochRow};
 
 pub struct SeedSummary {
@@ -28,13 +28,14 @@ pub struct SeedSummary {
     pub running: bool,
 }
 
-/// Per-seed MAR, RMAR and MRCP(70) of a run's rows; `reference` overrides (MAR_ran, MAR_opt).
+/// Per-seed MAR, RMAR and MRCP(70) of a run's rows, against `reference` = (MAR_ran,
+/// MAR_opt); without reference scores RMAR is NaN and MRCP(70) undefined (None).
 pub fn summarize_rows(
     rows: &[EpochRow],
     steps: usize,
     reference: Option<(f64, f64)>,
 ) -> Result<Vec<SeedSummary>> {
-    let (ran, opt) = reference.unwrap_or((MAR_RANDOM, MAR_OPTIMUM));
+    let (ran, opt) = reference.unwrap_or((f64::NAN, f64::NAN));
     let mut seeds: Vec<u64> = rows.iter().map(|r| r.seed).collect();
     seeds.sort_unstable();
     seeds.dedup();
@@ -55,7 +56,7 @@ pub fn summarize_rows(
                 epochs: mr.len(),
                 mar: m,
                 rmar: rmar(m, ran, opt),
-                mrcp: mrcp(&mr, steps, 0.7, ran, opt),
+                mrcp: reference.and_then(|_| mrcp(&mr, steps, 0.7, ran, opt)),
                 last_train_s: mine.last().and_then(|r| r.train_s),
                 plan_p50_s: latencies.get(latencies.len() / 2).copied(),
                 running: false,
@@ -76,6 +77,8 @@ pub struct RunSummary {
     pub steps: usize,
     /// (epoch, mean MR over seeds, 5-epoch centred running mean of that)
     pub curve: Vec<(i64, f64, f64)>,
+    /// (MAR_ran, MAR_opt) the run was scored against, if its system has them.
+    pub reference: Option<(f64, f64)>,
 }
 
 /// A run's epoch rows as one lazy frame: the seeds' own `epochs.parquet` files, so that a run
@@ -164,7 +167,32 @@ fn learning_curve(frame: LazyFrame) -> Result<Vec<(i64, f64, f64)>> {
         .collect())
 }
 
-pub fn summarize(runs: &[PathBuf], reference: Option<(f64, f64)>) -> Result<Vec<RunSummary>> {
+/// The reference scores of a system: its own (MAR_ran, MAR_opt), each replaceable by an
+/// override; None when the system has none and no override gives both.
+pub fn reference_of(
+    system: &str,
+    mar_random: Option<f64>,
+    mar_optimum: Option<f64>,
+) -> Result<Option<(f64, f64)>> {
+    let own = crate::system::by_name(system)?.spec().reference;
+    Ok(
+        match (
+            mar_random.or(own.map(|r| r.mar_random)),
+            mar_optimum.or(own.map(|r| r.mar_optimum)),
+        ) {
+            (Some(ran), Some(opt)) => Some((ran, opt)),
+            _ => None,
+        },
+    )
+}
+
+/// Summaries of loop runs, each scored against its system's reference scores (or the
+/// overrides).
+pub fn summarize(
+    runs: &[PathBuf],
+    mar_random: Option<f64>,
+    mar_optimum: Option<f64>,
+) -> Result<Vec<RunSummary>> {
     if runs.is_empty() {
         bail!("no run folder given");
     }
@@ -173,6 +201,7 @@ pub fn summarize(runs: &[PathBuf], reference: Option<(f64, f64)>) -> Result<Vec<
             let config = read_config(run)?;
             let frame = run_frame(run, &config.seeds)?;
             let rows = run_rows(run, frame.clone())?;
+            let reference = reference_of(&config.system, mar_random, mar_optimum)?;
             let mut seeds = summarize_rows(&rows, config.steps, reference)
                 .with_context(|| run.display().to_string())?;
             for x in &mut seeds {
@@ -185,6 +214,7 @@ pub fn summarize(runs: &[PathBuf], reference: Option<(f64, f64)>) -> Result<Vec<
                 planned_epochs: config.epochs,
                 planned_seeds: config.seeds.len(),
                 steps: config.steps,
+                reference,
                 system: config.system,
                 model: config.model,
                 planner: config.planner,
@@ -229,7 +259,10 @@ pub fn render(runs: &[RunSummary]) -> String {
                 format!(" ± {:.0}", ci90(sd, n) * scale)
             }
         };
-        let mrcp = if reached.is_empty() {
+        let no_reference = rm.iter().any(|v| v.is_nan());
+        let mrcp = if no_reference {
+            "n/a".to_string()
+        } else if reached.is_empty() {
             "never".to_string()
         } else {
             let (mm, msd) = crate::planning::recipes::sample_mean_std(&reached);
@@ -250,14 +283,27 @@ pub fn render(runs: &[RunSummary]) -> String {
         if unscored > 0 {
             let _ = write!(seeds, " (+{unscored} unfinished, not scored)");
         }
+        let rmar = if no_reference {
+            let mars: Vec<f64> = scored.iter().map(|x| x.mar).collect();
+            let (mm, msd) = crate::planning::recipes::sample_mean_std(&mars);
+            let spread = if mars.len() < 2 {
+                String::new()
+            } else {
+                format!(" ± {:.3}", ci90(msd, mars.len()))
+            };
+            format!(
+                "n/a: {} has no reference scores (MAR {mm:.3}{spread})",
+                r.system
+            )
+        } else {
+            format!("{:.0}{}", m * 1e3, pm(sd, rm.len(), 1e3))
+        };
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {seeds} | {epochs} | {:.0}{} | {mrcp} | {}/{} |",
+            "| {} | {} | {} | {seeds} | {epochs} | {rmar} | {mrcp} | {}/{} |",
             r.system,
             r.model,
             r.planner,
-            m * 1e3,
-            pm(sd, rm.len(), 1e3),
             reached.len(),
             scored.len()
         );
@@ -286,15 +332,23 @@ fn render_seeds(s: &mut String, runs: &[RunSummary]) {
             };
             let _ = writeln!(
                 s,
-                "| {} | {} | {} | {} | {}{running} | {:.4} | {:.0} | {} | {}, {} | {} |",
+                "| {} | {} | {} | {} | {}{running} | {:.4} | {} | {} | {}, {} | {} |",
                 r.system,
                 r.model,
                 r.planner,
                 x.seed,
                 x.epochs,
                 x.mar,
-                x.rmar * 1e3,
-                x.mrcp.map_or("never".to_string(), |v| v.to_string()),
+                if r.reference.is_some() {
+                    format!("{:.0}", x.rmar * 1e3)
+                } else {
+                    "n/a".to_string()
+                },
+                match (r.reference, x.mrcp) {
+                    (None, _) => "n/a".to_string(),
+                    (Some(_), None) => "never".to_string(),
+                    (Some(_), Some(v)) => v.to_string(),
+                },
                 x.epochs * r.steps,
                 or_dash(x.last_train_s.map(|t| format!("{t:.1}"))),
                 or_dash(x.plan_p50_s.map(|t| format!("{:.1}", t * 1e3))),
@@ -341,20 +395,23 @@ pub fn curves_svg(runs: &[RunSummary]) -> String {
         .flat_map(|r| r.curve.iter().map(|c| c.0))
         .max()
         .unwrap_or(1) as f64;
-    let mut marks = vec![
-        Mark::Line {
-            points: vec![(1.0, MAR_OPTIMUM), (last, MAR_OPTIMUM)],
-            color: "#000000",
-            opacity: 0.5,
-            width: 1.0,
-        },
-        Mark::Line {
-            points: vec![(1.0, MAR_RANDOM), (last, MAR_RANDOM)],
-            color: "#888888",
-            opacity: 0.5,
-            width: 1.0,
-        },
-    ];
+    let mut marks = vec![];
+    if let Some((ran, opt)) = runs.iter().find_map(|r| r.reference) {
+        marks.extend([
+            Mark::Line {
+                points: vec![(1.0, opt), (last, opt)],
+                color: "#000000",
+                opacity: 0.5,
+                width: 1.0,
+            },
+            Mark::Line {
+                points: vec![(1.0, ran), (last, ran)],
+                color: "#888888",
+                opacity: 0.5,
+                width: 1.0,
+            },
+        ]);
+    }
     let mut legend = vec![];
     for (i, r) in runs.iter().enumerate() {
         let color = COLORS[i % COLORS.len()];
@@ -408,6 +465,7 @@ mod tests {
             planned_seeds: 3,
             steps: 200,
             curve: vec![],
+            reference: Some((0.1, 2.0)),
         }
     }
 

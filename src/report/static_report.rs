@@ -292,7 +292,7 @@ pub fn figures(dir: &Path, split: &str) -> Result<Vec<String>> {
         let trace_path = meta.extra.get("train").map(PathBuf::from);
         if let Some(trace) = trace_path.filter(|p| p.exists()) {
             let t = crate::trace::read_trace(&trace, crate::trace::ReadMode::Strict)?;
-            let names = t.system()?.observation_names();
+            let names = t.system()?.spec().observation_names();
             let mut models: Vec<String> = logged
                 .iter()
                 .filter(|f| f.split == split)

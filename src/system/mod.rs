@@ -1,204 +1,244 @@
 //! Real systems: what can be observed, how it moves, and what it pays.
 //!
-//! A [`System`] is stateless (dynamics, observation map, reward); [`Env`] adds the one mutable
-//! state that a real rollout needs. Planners use [`System::step_batch`] on many states at once.
+//! A [`System`] is stateless: its [`SystemSpec`] (spaces, timing, episode rules), its dynamics,
+//! observation map and reward. [`Env`] adds the one mutable state and the step count that a
+//! real rollout needs, and returns gymnasium-style [`Step`]s. Planners use
+//! [`System::step_batch`] on many states at once. Adding a system is one file here and one
+//! line in [`BUILT_IN`].
 
 pub mod acrobot;
+pub mod cartpole;
+pub mod gym;
+pub mod mountaincar;
+pub mod pendulum;
+pub mod spec;
 
 use anyhow::{bail, Result};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
+use rand::Rng;
 
-pub use acrobot::State;
+pub use spec::{ActionSpace, Observable, ObservableKind, ReferenceScores, SystemSpec};
 
-/// Names of the four full-state components, shared by both Acrobot observations.
-pub const STATE_NAMES: [&str; 4] = ["theta_1", "theta_2", "theta_dot_1", "theta_dot_2"];
-
+/// What every stage knows of a system: its spec, its reward and termination rule (planners
+/// apply them to predicted observations), and, for the built-in systems, the simulator.
 pub trait System: Send + Sync {
+    fn spec(&self) -> &SystemSpec;
     /// The system's identifier in files and on the command line.
-    fn name(&self) -> &'static str;
-    fn observation_names(&self) -> &'static [&'static str];
-    fn state_names(&self) -> &'static [&'static str] {
-        &STATE_NAMES
+    fn name(&self) -> &str {
+        &self.spec().name
     }
-    fn action_count(&self) -> usize;
-    /// The physical input applied for an action index.
-    fn torque(&self, action: usize) -> f64;
-    /// A fresh initial state; the same seed gives the same state.
-    fn initial_state(&self, seed: u64) -> State;
-    fn step(&self, state: &State, action: usize) -> State;
-    /// Steps every state in place with its own action.
-    fn step_batch(&self, states: &mut [State], actions: &[usize]) {
-        assert_eq!(states.len(), actions.len(), "one action per state");
-        for (s, &a) in states.iter_mut().zip(actions) {
-            *s = self.step(s, a);
+    /// The reward of the step `observation` —`action`→ `next`.
+    fn reward(&self, observation: &[f64], action: &[f64], next: &[f64]) -> f64;
+    /// True when reaching `observation` ends the episode (gymnasium's `terminated`).
+    fn terminated(&self, _observation: &[f64]) -> bool {
+        false
+    }
+    /// The full state behind an observation (exact for raw values, atan2 for sin/cos pairs);
+    /// a system whose state is hidden logs its observation as the state.
+    fn state_from_observation(&self, observation: &[f64]) -> Vec<f64> {
+        observation.to_vec()
+    }
+    /// A line strip that draws the system in `state` (x right, y up), for `render`; empty
+    /// when the system has no picture.
+    fn sketch(&self, _state: &[f64]) -> Vec<[f32; 2]> {
+        vec![]
+    }
+    /// The simulator of a built-in system; None for a system stepped elsewhere (a bridged
+    /// gymnasium environment).
+    fn simulator(&self) -> Option<&dyn Simulator> {
+        None
+    }
+    /// Why a planner cannot score predicted futures of this system (None: it can).
+    fn planning_refused(&self) -> Option<String> {
+        None
+    }
+    /// A fresh environment to run episodes on.
+    fn environment(&'static self) -> Result<Box<dyn Environment>> {
+        match self.simulator() {
+            Some(simulator) => Ok(Box::new(Env::new(simulator))),
+            None => bail!("{}: no environment to run", self.name()),
         }
     }
-    /// Writes the observation of `state` into `out` (length = observation_names().len()).
-    fn observe(&self, state: &State, out: &mut [f64]);
-    /// The full state behind an observation (exact for raw angles, atan2 for sin/cos).
-    fn state_from_observation(&self, observation: &[f64]) -> State;
-    /// The reward obtained on arriving at `observation`.
-    fn reward(&self, observation: &[f64]) -> f64;
-
     fn observation_dim(&self) -> usize {
-        self.observation_names().len()
+        self.spec().observation_dim()
     }
-    fn observation_of(&self, state: &State) -> Vec<f64> {
+}
+
+/// The dynamics of a built-in system, stepped statelessly: planners on the true dynamics and
+/// `replay` use them on any state.
+pub trait Simulator: System {
+    /// A fresh initial state; the same seed gives the same state.
+    fn initial_state(&self, seed: u64) -> Vec<f64>;
+    /// Advances `state` in place by one control step under `action` (an index for a discrete
+    /// space, the input values for a box).
+    fn advance(&self, state: &mut [f64], action: &[f64]);
+    /// Writes the observation of `state` into `out` (length = the spec's observation dim).
+    fn observe(&self, state: &[f64], out: &mut [f64]);
+
+    /// Steps every state (rows of `states`, state_dim each) with its own action (rows of
+    /// `actions`, action_dim each), in place.
+    fn step_batch(&self, states: &mut [f64], actions: &[f64]) {
+        let (ds, da) = (self.spec().state_dim(), self.spec().action_dim());
+        assert_eq!(
+            states.len() / ds,
+            actions.len() / da,
+            "one action per state"
+        );
+        for (s, a) in states.chunks_mut(ds).zip(actions.chunks(da)) {
+            self.advance(s, a);
+        }
+    }
+    /// The state after one step from `state` under `action`.
+    fn step(&self, state: &[f64], action: &[f64]) -> Vec<f64> {
+        let mut next = state.to_vec();
+        self.advance(&mut next, action);
+        next
+    }
+    fn observation_of(&self, state: &[f64]) -> Vec<f64> {
         let mut out = vec![0.0; self.observation_dim()];
         self.observe(state, &mut out);
         out
     }
 }
 
-/// Acrobot observed by its raw angles: [θ1, θ2, θ̇1, θ̇2].
-#[derive(Debug, Clone, Copy, Default)]
-pub struct Acrobot;
-
-/// Acrobot observed as [cos θ1, sin θ1, cos θ2, sin θ2, θ̇1, θ̇2] (Gym's order).
-#[derive(Debug, Clone, Copy, Default)]
-pub struct AcrobotSincos;
-
-fn acrobot_initial_state(seed: u64) -> State {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    std::array::from_fn(|_| rng.random_range(-0.1..=0.1))
+/// A running system that episodes are played on: ours (a simulator and its state) or a
+/// bridged gymnasium environment.
+pub trait Environment {
+    /// Starts an episode from `seed` and returns its first observation.
+    fn reset(&mut self, seed: u64) -> Result<Vec<f64>>;
+    /// Applies `action`.
+    fn step(&mut self, action: &[f64]) -> Result<Step>;
+    /// The current full state (a hidden state: the observation).
+    fn state(&self) -> Vec<f64>;
 }
 
-impl System for Acrobot {
-    fn name(&self) -> &'static str {
-        "acrobot"
-    }
-    fn observation_names(&self) -> &'static [&'static str] {
-        &STATE_NAMES
-    }
-    fn action_count(&self) -> usize {
-        acrobot::TORQUES.len()
-    }
-    fn torque(&self, action: usize) -> f64 {
-        acrobot::TORQUES[action]
-    }
-    fn initial_state(&self, seed: u64) -> State {
-        acrobot_initial_state(seed)
-    }
-    fn step(&self, state: &State, action: usize) -> State {
-        acrobot::step(state, acrobot::TORQUES[action])
-    }
-    fn observe(&self, state: &State, out: &mut [f64]) {
-        out.copy_from_slice(state);
-    }
-    fn state_from_observation(&self, observation: &[f64]) -> State {
-        [
-            observation[0],
-            observation[1],
-            observation[2],
-            observation[3],
-        ]
-    }
-    fn reward(&self, observation: &[f64]) -> f64 {
-        acrobot::reward_of_angles(observation[0], observation[1])
-    }
-}
-
-const SINCOS_NAMES: [&str; 6] = [
-    "cos_theta_1",
-    "sin_theta_1",
-    "cos_theta_2",
-    "sin_theta_2",
-    "theta_dot_1",
-    "theta_dot_2",
+/// Every built-in system, by name. A new system is one module and one line here.
+pub const BUILT_IN: [&'static dyn Simulator; 5] = [
+    &acrobot::Acrobot,
+    &acrobot::AcrobotSincos,
+    &pendulum::Pendulum,
+    &cartpole::CartPole,
+    &mountaincar::MountainCarContinuous,
 ];
 
-impl System for AcrobotSincos {
-    fn name(&self) -> &'static str {
-        "acrobot_sincos"
-    }
-    fn observation_names(&self) -> &'static [&'static str] {
-        &SINCOS_NAMES
-    }
-    fn action_count(&self) -> usize {
-        acrobot::TORQUES.len()
-    }
-    fn torque(&self, action: usize) -> f64 {
-        acrobot::TORQUES[action]
-    }
-    fn initial_state(&self, seed: u64) -> State {
-        acrobot_initial_state(seed)
-    }
-    fn step(&self, state: &State, action: usize) -> State {
-        acrobot::step(state, acrobot::TORQUES[action])
-    }
-    fn observe(&self, state: &State, out: &mut [f64]) {
-        out.copy_from_slice(&[
-            state[0].cos(),
-            state[0].sin(),
-            state[1].cos(),
-            state[1].sin(),
-            state[2],
-            state[3],
-        ]);
-    }
-    fn state_from_observation(&self, o: &[f64]) -> State {
-        [o[1].atan2(o[0]), o[3].atan2(o[2]), o[4], o[5]]
-    }
-    fn reward(&self, o: &[f64]) -> f64 {
-        // cos(θ1 + θ2) = cos θ1 cos θ2 − sin θ1 sin θ2: no angle recovery needed.
-        2.0 - o[0] - (o[0] * o[2] - o[1] * o[3])
-    }
+pub fn system_names() -> Vec<&'static str> {
+    BUILT_IN.iter().map(|s| s.name()).collect()
 }
 
-pub const SYSTEM_NAMES: [&str; 2] = ["acrobot", "acrobot_sincos"];
-
-/// Looks a system up by its file/CLI name.
+/// Looks a system up by its file/CLI name: a built-in one, or `gym:ENV_ID` (a gymnasium
+/// environment through the bridge, described on first use).
 pub fn by_name(name: &str) -> Result<&'static dyn System> {
-    match name {
-        "acrobot" => Ok(&Acrobot),
-        "acrobot_sincos" => Ok(&AcrobotSincos),
-        other => bail!(
-            "unknown system '{other}' (known: {})",
-            SYSTEM_NAMES.join(", ")
+    if let Some(env_id) = name.strip_prefix(gym::PREFIX) {
+        return Ok(gym::by_env_id(env_id)?);
+    }
+    Ok(simulator_by_name(name)?)
+}
+
+/// Looks a built-in system (one with a simulator) up by name.
+pub fn simulator_by_name(name: &str) -> Result<&'static dyn Simulator> {
+    match BUILT_IN.iter().find(|s| s.name() == name) {
+        Some(s) => Ok(*s),
+        None if name.starts_with(gym::PREFIX) => bail!(
+            "{name} is a bridged gymnasium environment: this needs a built-in system ({})",
+            system_names().join(", ")
+        ),
+        None => bail!(
+            "unknown system '{name}' (known: {}, or gym:ENV_ID for a gymnasium environment)",
+            system_names().join(", ")
         ),
     }
 }
 
-/// A system with its current state: the thing a policy acts on.
+/// What one step of a real system returns (gymnasium's contract).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Step {
+    pub observation: Vec<f64>,
+    pub reward: f64,
+    /// The system ended the episode (a failure or a goal state).
+    pub terminated: bool,
+    /// The episode limit of the spec was reached.
+    pub truncated: bool,
+}
+
+/// A simulator with its current state: the thing a policy acts on.
 pub struct Env {
-    system: &'static dyn System,
-    state: State,
+    system: &'static dyn Simulator,
+    state: Vec<f64>,
+    observation: Vec<f64>,
+    steps: usize,
 }
 
 impl Env {
-    pub fn new(system: &'static dyn System) -> Self {
+    pub fn new(system: &'static dyn Simulator) -> Self {
         Env {
             system,
-            state: [0.0; 4],
+            state: vec![0.0; system.spec().state_dim()],
+            observation: vec![0.0; system.observation_dim()],
+            steps: 0,
         }
     }
-    pub fn system(&self) -> &'static dyn System {
+    pub fn system(&self) -> &'static dyn Simulator {
         self.system
     }
     /// Draws a new initial state from `seed` and returns its observation.
     pub fn reset(&mut self, seed: u64) -> Vec<f64> {
         self.state = self.system.initial_state(seed);
-        self.system.observation_of(&self.state)
+        self.observation = self.system.observation_of(&self.state);
+        self.steps = 0;
+        self.observation.clone()
     }
-    /// Applies `action`; returns the new observation and the reward obtained on reaching it.
-    pub fn step(&mut self, action: usize) -> (Vec<f64>, f64) {
-        self.state = self.system.step(&self.state, action);
-        let obs = self.system.observation_of(&self.state);
-        let reward = self.system.reward(&obs);
-        (obs, reward)
+    /// Applies `action`: the new observation, the reward of the step, and whether the episode
+    /// ended.
+    pub fn step(&mut self, action: &[f64]) -> Step {
+        self.system.advance(&mut self.state, action);
+        let next = self.system.observation_of(&self.state);
+        let reward = self.system.reward(&self.observation, action, &next);
+        self.steps += 1;
+        let terminated = self.system.terminated(&next);
+        let truncated = self
+            .system
+            .spec()
+            .episode_limit
+            .is_some_and(|l| self.steps >= l);
+        self.observation = next.clone();
+        Step {
+            observation: next,
+            reward,
+            terminated,
+            truncated,
+        }
     }
-    pub fn state(&self) -> State {
-        self.state
+    pub fn state(&self) -> &[f64] {
+        &self.state
     }
-    pub fn set_state(&mut self, state: State) {
+    pub fn set_state(&mut self, state: Vec<f64>) {
+        self.observation = self.system.observation_of(&state);
         self.state = state;
     }
 }
 
-/// Uniform random action index (the paper's random policy).
-pub fn random_action(rng: &mut impl Rng, action_count: usize) -> usize {
-    rng.random_range(0..action_count)
+impl Environment for Env {
+    fn reset(&mut self, seed: u64) -> Result<Vec<f64>> {
+        Ok(Env::reset(self, seed))
+    }
+    fn step(&mut self, action: &[f64]) -> Result<Step> {
+        Ok(Env::step(self, action))
+    }
+    fn state(&self) -> Vec<f64> {
+        self.state.clone()
+    }
+}
+
+/// A uniformly random action: an index for a discrete space (the paper's random policy),
+/// independent uniform values for a box.
+pub fn random_action(rng: &mut impl Rng, space: &ActionSpace) -> Vec<f64> {
+    match space {
+        ActionSpace::Discrete { values, .. } => vec![rng.random_range(0..values.len()) as f64],
+        ActionSpace::Box { low, high, .. } => low
+            .iter()
+            .zip(high)
+            .map(|(&l, &h)| rng.random_range(l..=h))
+            .collect(),
+    }
 }
 
 #[cfg(test)]
@@ -206,45 +246,57 @@ mod tests {
     use super::*;
 
     #[test]
-    fn sincos_reward_equals_raw_reward() {
-        let s = [0.7, -2.1, 0.3, 1.0];
-        let raw = Acrobot.reward(&Acrobot.observation_of(&s));
-        let sc = AcrobotSincos.reward(&AcrobotSincos.observation_of(&s));
-        assert!((raw - sc).abs() < 1e-12, "{raw} vs {sc}");
-    }
-
-    #[test]
-    fn sincos_state_round_trips() {
-        let s = [2.9, -0.4, -3.0, 7.5];
-        let back = AcrobotSincos.state_from_observation(&AcrobotSincos.observation_of(&s));
-        for i in 0..4 {
-            assert!((s[i] - back[i]).abs() < 1e-14);
+    fn names_are_unique_and_found() {
+        let names = system_names();
+        for n in &names {
+            assert_eq!(by_name(n).unwrap().name(), *n);
+            assert_eq!(names.iter().filter(|m| m == &n).count(), 1);
         }
     }
 
     #[test]
-    fn reset_is_seeded_and_in_range() {
-        let a = Acrobot.initial_state(7);
-        assert_eq!(a, Acrobot.initial_state(7));
-        assert_ne!(a, Acrobot.initial_state(8));
-        assert!(a.iter().all(|v| v.abs() <= 0.1));
+    fn unknown_system_is_an_error() {
+        let err = by_name("cartpole2").err().unwrap().to_string();
+        assert!(err.contains("cartpole2") && err.contains("acrobot_sincos"));
     }
 
     #[test]
     fn batch_step_equals_single_steps() {
-        let mut batch = vec![[0.1, 0.2, 0.3, 0.4], [-1.0, 2.0, 3.0, -4.0]];
-        let expected: Vec<State> = batch
-            .iter()
-            .zip([0, 2])
-            .map(|(s, a)| Acrobot.step(s, a))
-            .collect();
-        Acrobot.step_batch(&mut batch, &[0, 2]);
-        assert_eq!(batch, expected);
+        for system in BUILT_IN {
+            let spec = system.spec();
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+            let states: Vec<Vec<f64>> = (0..4).map(|i| system.initial_state(i)).collect();
+            let actions: Vec<Vec<f64>> = (0..4)
+                .map(|_| random_action(&mut rng, &spec.action))
+                .collect();
+            let expected: Vec<f64> = states
+                .iter()
+                .zip(&actions)
+                .flat_map(|(s, a)| system.step(s, a))
+                .collect();
+            let mut batch: Vec<f64> = states.concat();
+            system.step_batch(&mut batch, &actions.concat());
+            assert_eq!(batch, expected, "{}", system.name());
+        }
     }
 
+    use rand::SeedableRng;
+
     #[test]
-    fn unknown_system_is_an_error() {
-        let err = by_name("cartpole").err().unwrap().to_string();
-        assert!(err.contains("cartpole") && err.contains("acrobot_sincos"));
+    fn every_observation_has_the_spec_dimension_and_maps_back() {
+        for system in BUILT_IN {
+            let s = system.initial_state(11);
+            assert_eq!(s.len(), system.spec().state_dim(), "{}", system.name());
+            let o = system.observation_of(&s);
+            assert_eq!(o.len(), system.observation_dim());
+            let back = system.state_from_observation(&o);
+            for (a, b) in s.iter().zip(&back) {
+                assert!(
+                    (a - b).abs() < 1e-12,
+                    "{}: {s:?} vs {back:?}",
+                    system.name()
+                );
+            }
+        }
     }
 }

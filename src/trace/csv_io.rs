@@ -1,10 +1,13 @@
 //! The reference CSV format of the paper authors' benchmark, in and out.
 //!
-//! One row per step; `torque` holds the action index; after each episode a row carries the
-//! last observation with empty `torque` and `reward`; `restart` = 1 on an episode's first row
-//! (`is_done` plays that role in `real_traces_rs_true_dynamics.csv`); `fake_ts` and a leading
-//! unnamed index column carry no information and are ignored. Export writes floats in their
-//! shortest round-trip form, so re-importing an export gives identical numbers.
+//! One row per step; the action column (`torque` for Acrobot) holds the action index, or, for
+//! a box action space, one column per input holds its value; after each episode a row carries
+//! the last observation with empty action and `reward`; `restart` = 1 on an episode's first
+//! row (`is_done` plays that role in `real_traces_rs_true_dynamics.csv`); systems that can
+//! terminate add a `terminated` column (1 on the row whose step ended the episode); `fake_ts`
+//! and a leading unnamed index column carry no information and are ignored. Export writes
+//! floats in their shortest round-trip form, so re-importing an export gives identical
+//! numbers.
 
 use std::fmt::Write as _;
 use std::io::Write as _;
@@ -18,8 +21,9 @@ use crate::system::{self, System};
 /// Where each needed field sits in a CSV row.
 struct Layout {
     observation: Vec<usize>,
-    torque: usize,
+    action: Vec<usize>,
     reward: usize,
+    terminated: Option<usize>,
     restart: usize,
     epoch: usize,
     width: usize,
@@ -29,10 +33,18 @@ fn layout(header: &[&str], system: &dyn System) -> Result<Layout> {
     let find = |name: &str| header.iter().position(|h| *h == name);
     let mut missing = vec![];
     let mut observation = vec![];
-    for n in system.observation_names() {
-        match find(n) {
-            Some(i) => observation.push(i),
-            None => missing.push(n.to_string()),
+    let spec = system.spec();
+    let action_names = spec.action.names();
+    let mut action = vec![];
+    for (names, out) in [
+        (spec.observation_names(), &mut observation),
+        (action_names.clone(), &mut action),
+    ] {
+        for n in names {
+            match find(n) {
+                Some(i) => out.push(i),
+                None => missing.push(n.to_string()),
+            }
         }
     }
     let mut need = |names: &[&str]| -> usize {
@@ -41,26 +53,29 @@ fn layout(header: &[&str], system: &dyn System) -> Result<Layout> {
             usize::MAX
         })
     };
-    let torque = need(&["torque"]);
     let reward = need(&["reward"]);
     let restart = need(&["restart", "is_done"]);
     let epoch = need(&["epoch_id"]);
-    let known: Vec<&str> = system
-        .observation_names()
-        .iter()
-        .copied()
-        .chain([
-            "torque", "reward", "restart", "is_done", "epoch_id", "fake_ts", "",
-        ])
-        .collect();
+    let terminated = find("terminated").filter(|_| spec.terminates);
+    let mut known: Vec<&str> = spec.observation_names();
+    known.extend(&action_names);
+    known.extend(["reward", "restart", "is_done", "epoch_id", "fake_ts", ""]);
+    if spec.terminates {
+        known.push("terminated");
+    }
     let unexpected: Vec<&&str> = header.iter().filter(|h| !known.contains(h)).collect();
     if !missing.is_empty() || !unexpected.is_empty() {
-        let other = system::SYSTEM_NAMES
-            .iter()
-            .filter(|s| **s != system.name())
+        let other = system::system_names()
+            .into_iter()
+            .filter(|s| *s != system.name())
             .find(|s| {
                 system::by_name(s)
-                    .map(|o| o.observation_names().iter().all(|n| header.contains(n)))
+                    .map(|o| {
+                        o.spec()
+                            .observation_names()
+                            .iter()
+                            .all(|n| header.contains(n))
+                    })
                     .unwrap_or(false)
             });
         let hint = other
@@ -73,8 +88,9 @@ fn layout(header: &[&str], system: &dyn System) -> Result<Layout> {
     }
     Ok(Layout {
         observation,
-        torque,
+        action,
         reward,
+        terminated,
         restart,
         epoch,
         width: header.len(),
@@ -115,10 +131,12 @@ fn parse(text: &str, system_name: &str, policy: &str) -> Result<Trace> {
         None => bail!("empty file (no header)"),
     };
     let lay = layout(&header, system)?;
-    let names = system.observation_names();
+    let spec = system.spec();
+    let names = spec.observation_names();
+    let action_names = spec.action.names();
     let mut episodes: Vec<Episode> = vec![];
-    // (epoch, observations, actions, rewards) of the episode being read
-    let mut open: Option<(i64, Vec<Vec<f64>>, Vec<u8>, Vec<f64>)> = None;
+    // (epoch, observations, actions, rewards, terminated) of the episode being read
+    let mut open: Option<(i64, Vec<Vec<f64>>, Vec<Vec<f64>>, Vec<f64>, bool)> = None;
     for (i, raw) in lines {
         let line = i + 1;
         let raw = raw.trim_end_matches('\r');
@@ -136,7 +154,7 @@ fn parse(text: &str, system_name: &str, policy: &str) -> Result<Trace> {
         let obs: Vec<f64> = lay
             .observation
             .iter()
-            .zip(names)
+            .zip(&names)
             .map(|(&c, n)| parse_number(fields[c], n, line))
             .collect::<Result<_>>()?;
         let restart = parse_flag(fields[lay.restart], header[lay.restart], line)?;
@@ -150,18 +168,21 @@ fn parse(text: &str, system_name: &str, policy: &str) -> Result<Trace> {
                 if epoch.fract() != 0.0 {
                     bail!("line {line}: epoch_id {epoch} is not an integer");
                 }
-                open = Some((epoch as i64, vec![], vec![], vec![]));
+                open = Some((epoch as i64, vec![], vec![], vec![], false));
             }
             (Some(_), false) => {}
         }
-        let (_, observations, actions, rewards) = open.as_mut().expect("opened above");
+        let (_, observations, actions, rewards, terminated) = open.as_mut().expect("opened above");
         observations.push(obs);
-        let torque = fields[lay.torque].trim();
-        if torque.is_empty() {
+        let first_action = fields[lay.action[0]].trim();
+        if first_action.is_empty() {
             if !fields[lay.reward].trim().is_empty() {
-                bail!("line {line}: final row of an episode (empty torque) has a reward");
+                bail!(
+                    "line {line}: final row of an episode (empty {}) has a reward",
+                    action_names[0]
+                );
             }
-            let (epoch, observations, actions, rewards) = open.take().expect("open");
+            let (epoch, observations, actions, rewards, terminated) = open.take().expect("open");
             let e = episode_from_observations(
                 system,
                 episodes.len() as u32,
@@ -171,22 +192,28 @@ fn parse(text: &str, system_name: &str, policy: &str) -> Result<Trace> {
                 observations,
                 actions,
                 rewards,
+                terminated,
             );
             validate_episode(system, &e).with_context(|| format!("line {line}"))?;
             episodes.push(e);
         } else {
-            let a = parse_number(torque, "torque", line)?;
-            if a.fract() != 0.0 || a < 0.0 || a as usize >= system.action_count() {
-                bail!(
-                    "line {line}: torque {a} is not an action index 0..{}",
-                    system.action_count() - 1
-                );
+            let a: Vec<f64> = lay
+                .action
+                .iter()
+                .zip(&action_names)
+                .map(|(&c, n)| parse_number(fields[c], n, line))
+                .collect::<Result<_>>()?;
+            if let Err(e) = spec.action.check(&a) {
+                bail!("line {line}: {e}");
             }
-            actions.push(a as u8);
+            actions.push(a);
             rewards.push(parse_number(fields[lay.reward], "reward", line)?);
+            if let Some(c) = lay.terminated {
+                *terminated = parse_flag(fields[c], "terminated", line)?;
+            }
         }
     }
-    if let Some((_, observations, _, _)) = open {
+    if let Some((_, observations, ..)) = open {
         bail!(
             "the file ends inside an episode ({} rows without the final empty-torque row)",
             observations.len()
@@ -206,11 +233,22 @@ pub fn export(trace: &Trace, path: &Path) -> Result<()> {
     let system = trace.system()?;
     let mut out = String::new();
     out.push_str("fake_ts,");
-    for n in system.observation_names() {
+    let spec = system.spec();
+    for n in spec
+        .observation_names()
+        .into_iter()
+        .chain(spec.action.names())
+    {
         out.push_str(n);
         out.push(',');
     }
-    out.push_str("torque,reward,restart,epoch_id\n");
+    out.push_str("reward,restart,epoch_id");
+    out.push_str(if spec.terminates {
+        ",terminated\n"
+    } else {
+        "\n"
+    });
+    let empty_action = ",".repeat(spec.action_dim());
     let mut row_counter = 0u64;
     for e in &trace.episodes {
         for (row, obs) in e.observations.iter().enumerate() {
@@ -219,12 +257,35 @@ pub fn export(trace: &Trace, path: &Path) -> Result<()> {
                 write!(out, "{v:?},").expect("string");
             }
             match (e.actions.get(row), e.rewards.get(row)) {
-                (Some(a), Some(r)) => write!(out, "{:?},{r:?},", f64::from(*a)),
-                _ => write!(out, ",,"),
+                (Some(a), Some(r)) => {
+                    for v in a {
+                        write!(out, "{v:?},").expect("string");
+                    }
+                    write!(out, "{r:?},")
+                }
+                _ => write!(out, "{empty_action},"),
             }
             .expect("string");
             let restart = if row == 0 { 1.0 } else { 0.0 };
-            writeln!(out, "{restart:?},{:?}", e.epoch as f64).expect("string");
+            write!(out, "{restart:?},{:?}", e.epoch as f64).expect("string");
+            if spec.terminates {
+                let ended = e.terminated && row + 1 == e.steps();
+                write!(
+                    out,
+                    ",{}",
+                    if row < e.steps() {
+                        if ended {
+                            "1.0"
+                        } else {
+                            "0.0"
+                        }
+                    } else {
+                        ""
+                    }
+                )
+                .expect("string");
+            }
+            out.push('\n');
             row_counter += 1;
         }
     }
@@ -255,7 +316,7 @@ t,0.01,0.0,0.0,0.0,,,0.0,0.0
     fn parses_episodes_and_final_rows() {
         let t = parse(RAW, "acrobot", "random").unwrap();
         assert_eq!(t.episodes.len(), 2);
-        assert_eq!(t.episodes[0].actions, vec![1, 2]);
+        assert_eq!(t.episodes[0].actions, vec![vec![1.0], vec![2.0]]);
         assert_eq!(t.episodes[0].observations[2], vec![0.12, 0.22, 0.32, 0.42]);
         assert_eq!(t.episodes[1].rewards, vec![0.1]);
         assert_eq!(t.meta.episode_length, 0, "episodes of unequal length");

@@ -13,16 +13,16 @@ use serde_json::{json, Map, Value};
 use sha2::{Digest, Sha256};
 
 use super::mcap_io::{self, RUN_METADATA};
-use super::{RunMeta, STEP_NS};
-use crate::system::System;
+use super::schema;
+use super::RunMeta;
+use crate::system::{ActionSpace, System};
 
-pub fn future_schema(system: &str) -> Result<(String, &'static str)> {
-    let text = match system {
-        "acrobot" => include_str!("../../schemas/acrobot.future.schema.json"),
-        "acrobot_sincos" => include_str!("../../schemas/acrobot_sincos.future.schema.json"),
-        other => bail!("no future schema for system '{other}'"),
-    };
-    Ok((format!("mbrl.{system}.Future"), text))
+/// The future schema's name and text for a system.
+pub fn future_schema(system: &dyn System) -> (String, String) {
+    (
+        schema::future_schema_name(system.name()),
+        schema::text(&schema::future_schema(system.spec())),
+    )
 }
 
 pub fn future_topic(system: &str) -> String {
@@ -42,7 +42,8 @@ pub struct LoggedFuture {
     pub index: u32,
     /// horizon + 1 observations; [0] is the recorded start.
     pub observations: Vec<Vec<f64>>,
-    pub actions: Vec<u8>,
+    /// The recorded actions followed, as in [`crate::trace::Episode::actions`].
+    pub actions: Vec<Vec<f64>>,
 }
 
 pub struct FuturesWriter {
@@ -57,9 +58,9 @@ pub struct FuturesWriter {
 impl FuturesWriter {
     /// Writes to `path` directly (the file is a log of the evaluation as it runs).
     pub fn create(path: &Path, system: &'static dyn System, meta: &RunMeta) -> Result<Self> {
-        let (name, text) = future_schema(system.name())?;
+        let (name, text) = future_schema(system);
         let (writer, channels) =
-            mcap_io::open_writer(path, meta, &[(&name, text, &future_topic(system.name()))])?;
+            mcap_io::open_writer(path, meta, &[(&name, &text, &future_topic(system.name()))])?;
         Ok(FuturesWriter {
             writer,
             path: path.to_path_buf(),
@@ -71,7 +72,8 @@ impl FuturesWriter {
     }
 
     pub fn write(&mut self, f: &LoggedFuture) -> Result<()> {
-        let names = self.system.observation_names();
+        let spec = self.system.spec();
+        let names = spec.observation_names();
         let observations: Map<String, Value> = names
             .iter()
             .enumerate()
@@ -82,7 +84,15 @@ impl FuturesWriter {
                 )
             })
             .collect();
-        let time_ns = u64::from(f.start_step) * STEP_NS;
+        let time_ns = u64::from(f.start_step) * spec.step_ns();
+        let actions: Vec<Value> = f
+            .actions
+            .iter()
+            .map(|a| match spec.action {
+                ActionSpace::Discrete { .. } => json!(a[0] as u64),
+                ActionSpace::Box { .. } => json!(a),
+            })
+            .collect();
         let message = json!({
             "source": format!("model:{}", f.model),
             "model": f.model,
@@ -94,7 +104,7 @@ impl FuturesWriter {
             "horizon": f.actions.len(),
             "time_ns": time_ns,
             "observations": observations,
-            "actions": f.actions,
+            "actions": actions,
         });
         let data = serde_json::to_vec(&message)?;
         self.hasher.update(&data);
@@ -150,11 +160,12 @@ fn get_str(v: &Value, k: &str) -> Result<String> {
 
 fn parse_future(system: &dyn System, v: &Value) -> Result<LoggedFuture> {
     let obs = get(v, "observations")?;
-    let columns: Vec<Vec<f64>> = system
+    let spec = system.spec();
+    let columns: Vec<Vec<f64>> = spec
         .observation_names()
         .iter()
         .map(|n| {
-            obs.get(*n)
+            obs.get(n)
                 .and_then(Value::as_array)
                 .with_context(|| format!("observations lack '{n}'"))?
                 .iter()
@@ -169,14 +180,24 @@ fn parse_future(system: &dyn System, v: &Value) -> Result<LoggedFuture> {
     if columns.iter().any(|c| c.len() != rows) {
         bail!("observation arrays differ in length");
     }
-    let actions: Vec<u8> = get(v, "actions")?
+    let actions: Vec<Vec<f64>> = get(v, "actions")?
         .as_array()
         .context("'actions' is not an array")?
         .iter()
         .map(|a| {
-            a.as_u64()
-                .map(|a| a as u8)
-                .context("action is not an integer")
+            let action = match &spec.action {
+                ActionSpace::Discrete { .. } => {
+                    vec![a.as_u64().context("action is not an integer")? as f64]
+                }
+                ActionSpace::Box { .. } => a
+                    .as_array()
+                    .context("action is not an array")?
+                    .iter()
+                    .map(|x| x.as_f64().context("action holds a non-number"))
+                    .collect::<Result<_>>()?,
+            };
+            spec.action.check(&action)?;
+            Ok(action)
         })
         .collect::<Result<_>>()?;
     if actions.len() + 1 != rows {
@@ -245,7 +266,7 @@ fn read_inner(path: &Path) -> Result<(RunMeta, Vec<LoggedFuture>)> {
                 let system = crate::system::by_name(&m.system)?;
                 let (id, schema) =
                     channel.context("not an mbrl futures file: no future channel")?;
-                let (expected, _) = future_schema(&m.system)?;
+                let expected = schema::future_schema_name(&m.system);
                 if schemas.get(&schema) != Some(&expected) {
                     bail!(
                         "future channel uses schema {:?}, expected '{expected}'",

@@ -1,4 +1,5 @@
-//! MCAP storage of traces: JSON messages under the JSON Schemas of `schemas/`.
+//! MCAP storage of traces: JSON messages under JSON Schemas generated from the system's
+//! specification (see [`super::schema`]; `schemas/` holds copies).
 //!
 //! Topics: `/<system>/step` (one message per row) and `/<system>/episode` (one summary per
 //! finished episode, written after its steps, which is what marks an episode complete when a
@@ -14,22 +15,47 @@ use anyhow::{anyhow, bail, Context, Result};
 use mcap::records::{MessageHeader, Metadata, Record};
 use serde_json::{json, Map, Value};
 
-use super::{validate_episode, Episode, ReadMode, RunMeta, Trace, STEP_NS};
-use crate::system::{self, State, System};
+use super::schema::{self, EPISODE_SCHEMA_NAME};
+use super::{validate_episode, Episode, ReadMode, RunMeta, Trace};
+use crate::system::{self, ActionSpace, System};
 
 pub const PROFILE: &str = "mbrl";
 pub const RUN_METADATA: &str = "mbrl.run";
 pub const RUN_END_METADATA: &str = "mbrl.run_end";
-const EPISODE_SCHEMA: &str = include_str!("../../schemas/episode.schema.json");
 
 /// The step schema's name and text for a system.
-pub fn step_schema(system: &str) -> Result<(String, &'static str)> {
-    let text = match system {
-        "acrobot" => include_str!("../../schemas/acrobot.step.schema.json"),
-        "acrobot_sincos" => include_str!("../../schemas/acrobot_sincos.step.schema.json"),
-        other => bail!("no step schema for system '{other}'"),
+pub fn step_schema(system: &dyn System) -> (String, String) {
+    (
+        schema::step_schema_name(system.name()),
+        schema::text(&schema::step_schema(system.spec())),
+    )
+}
+
+/// An action as a message field: the index of a discrete space, the named inputs of a box.
+pub fn action_json(space: &ActionSpace, action: &[f64]) -> Value {
+    match space {
+        ActionSpace::Discrete { .. } => json!(action[0] as u64),
+        ActionSpace::Box { names, .. } => {
+            let names: Vec<&str> = names.iter().map(String::as_str).collect();
+            named(&names, action)
+        }
+    }
+}
+
+/// Reads an action field back (the inverse of [`action_json`]), checked against the space.
+pub fn action_from_json(space: &ActionSpace, v: &Value) -> Result<Vec<f64>> {
+    let action = match space {
+        ActionSpace::Discrete { .. } => vec![v
+            .as_u64()
+            .with_context(|| format!("action {v} is not a valid action index"))?
+            as f64],
+        ActionSpace::Box { names, .. } => {
+            let names: Vec<&str> = names.iter().map(String::as_str).collect();
+            values_named(v, &names).context("action")?
+        }
     };
-    Ok((format!("mbrl.{system}.Step"), text))
+    space.check(&action)?;
+    Ok(action)
 }
 
 pub fn step_topic(system: &str) -> String {
@@ -109,15 +135,16 @@ pub struct McapTraceWriter {
 
 impl McapTraceWriter {
     pub fn create(path: &Path, system: &'static dyn System, meta: &RunMeta) -> Result<Self> {
-        let (step_name, step_text) = step_schema(system.name())?;
+        let (step_name, step_text) = step_schema(system);
+        let episode_text = schema::text(&schema::episode_schema());
         let (writer, channels) = open_writer(
             path,
             meta,
             &[
-                (&step_name, step_text, &step_topic(system.name())),
+                (&step_name, &step_text, &step_topic(system.name())),
                 (
-                    "mbrl.Episode",
-                    EPISODE_SCHEMA,
+                    EPISODE_SCHEMA_NAME,
+                    &episode_text,
                     &episode_topic(system.name()),
                 ),
             ],
@@ -151,28 +178,33 @@ impl McapTraceWriter {
 
     /// Writes the episode's rows and its summary, then flushes so the episode survives a kill.
     pub fn write_episode(&mut self, e: &Episode, first_row: u64) -> Result<()> {
-        let names = self.system.observation_names();
-        let state_names = self.system.state_names();
+        let spec = self.system.spec();
+        let step_ns = spec.step_ns();
+        let names = spec.observation_names();
+        let state_names = spec.state_names();
         for row in 0..e.rows() {
-            let time_ns = (first_row + row as u64) * STEP_NS;
-            let action = e.actions.get(row).copied();
+            let time_ns = (first_row + row as u64) * step_ns;
+            let action = e.actions.get(row);
+            let flag = |value: bool| action.map(|_| row + 1 == e.steps() && value);
             let message = json!({
                 "episode": e.index,
                 "epoch": e.epoch,
                 "step": row,
                 "time_ns": time_ns,
                 "restart": row == 0,
-                "observation": named(names, &e.observations[row]),
-                "state": named(state_names, &e.states[row]),
-                "action": action,
-                "torque": action.map(|a| self.system.torque(a as usize)),
+                "observation": named(&names, &e.observations[row]),
+                "state": named(&state_names, &e.states[row]),
+                "action": action.map(|a| action_json(&spec.action, a)),
+                "applied": action.map(|a| named(&spec.action.names(), &spec.action.applied(a))),
                 "reward": e.rewards.get(row),
+                "terminated": flag(e.terminated),
+                "truncated": flag(!e.terminated),
                 "policy": e.policy,
                 "source": e.source,
             });
             self.publish(self.step_channel, time_ns, &message)?;
         }
-        let last_time_ns = (first_row + e.rows() as u64 - 1) * STEP_NS;
+        let last_time_ns = (first_row + e.rows() as u64 - 1) * step_ns;
         let summary = json!({
             "episode": e.index,
             "epoch": e.epoch,
@@ -181,8 +213,10 @@ impl McapTraceWriter {
             "source": e.source,
             "total_reward": e.rewards.iter().sum::<f64>(),
             "mean_reward": e.mean_reward(),
-            "first_time_ns": first_row * STEP_NS,
+            "first_time_ns": first_row * step_ns,
             "last_time_ns": last_time_ns,
+            "terminated": e.terminated,
+            "reset_seed": e.reset_seed,
         });
         self.publish(self.episode_channel, last_time_ns, &summary)?;
         self.writer
@@ -300,7 +334,16 @@ pub fn read(path: &Path, mode: ReadMode) -> Result<Trace> {
             reader.episodes.len()
         );
     }
-    reader.into_trace(complete)
+    // A writer that failed midway still closes the file (the mcap crate finishes it on
+    // drop), but without the `mbrl.run_end` record: that is an unfinished trace too.
+    let finished = complete && reader.content_hash.is_some();
+    if complete && !finished && mode == ReadMode::Strict {
+        bail!(
+            "unfinished trace: the writer stopped before its '{RUN_END_METADATA}' record; {} complete episode(s) are recoverable with --recover",
+            reader.episodes.len()
+        );
+    }
+    reader.into_trace(finished)
 }
 
 #[derive(Default)]
@@ -353,7 +396,7 @@ impl TraceReader {
         let system = self.system.ok_or_else(|| {
             anyhow!("not an mbrl trace: no '{RUN_METADATA}' metadata before the messages")
         })?;
-        let (expected, _) = step_schema(system.name())?;
+        let expected = schema::step_schema_name(system.name());
         for (id, (topic, schema, encoding)) in &self.channels {
             let schema = self.schemas.get(schema).map(String::as_str).unwrap_or("");
             if *topic == step_topic(system.name()) {
@@ -362,8 +405,8 @@ impl TraceReader {
                 }
                 self.step_channel = Some(*id);
             } else if *topic == episode_topic(system.name()) {
-                if schema != "mbrl.Episode" || encoding != "json" {
-                    bail!("channel {topic} uses schema '{schema}' ({encoding}), expected 'mbrl.Episode' (json)");
+                if schema != EPISODE_SCHEMA_NAME || encoding != "json" {
+                    bail!("channel {topic} uses schema '{schema}' ({encoding}), expected '{EPISODE_SCHEMA_NAME}' (json)");
                 }
                 self.episode_channel = Some(*id);
             }
@@ -418,6 +461,8 @@ impl TraceReader {
                     states: vec![],
                     actions: vec![],
                     rewards: vec![],
+                    terminated: false,
+                    reset_seed: None,
                 },
                 next_row: 0,
                 has_final_row: false,
@@ -435,29 +480,27 @@ impl TraceReader {
                 pending.next_row
             );
         }
-        let obs = values_named(field(v, "observation")?, system.observation_names())
+        let spec = system.spec();
+        let obs = values_named(field(v, "observation")?, &spec.observation_names())
             .with_context(|| format!("{}: observation", ctx()))?;
-        let state = values_named(field(v, "state")?, system.state_names())
+        let state = values_named(field(v, "state")?, &spec.state_names())
             .with_context(|| format!("{}: state", ctx()))?;
         pending.episode.observations.push(obs);
-        pending
-            .episode
-            .states
-            .push(State::try_from(state.as_slice()).expect("4 names"));
+        pending.episode.states.push(state);
         match field(v, "action")? {
             Value::Null => pending.has_final_row = true,
             a => {
-                let action = a
-                    .as_u64()
-                    .filter(|&a| (a as usize) < system.action_count())
-                    .with_context(|| {
-                        format!("{}: action {a} is not a valid action index", ctx())
-                    })?;
+                let action = action_from_json(&spec.action, a).with_context(ctx)?;
                 let reward = field(v, "reward")?.as_f64().with_context(|| {
                     format!("{}: a step with an action needs a numeric reward", ctx())
                 })?;
-                pending.episode.actions.push(action as u8);
+                pending.episode.actions.push(action);
                 pending.episode.rewards.push(reward);
+                // Older traces have no flags: their episodes never terminated.
+                pending.episode.terminated = v
+                    .get("terminated")
+                    .and_then(Value::as_bool)
+                    .unwrap_or(false);
             }
         }
         pending.next_row += 1;
@@ -474,6 +517,8 @@ impl TraceReader {
         if pending.episode.index != index || !pending.has_final_row {
             bail!("summary of episode {index} arrived before the episode's final row");
         }
+        let mut pending = pending;
+        pending.episode.reset_seed = v.get("reset_seed").and_then(Value::as_u64);
         validate_episode(system, &pending.episode)?;
         self.episodes.push(pending.episode);
         Ok(())

@@ -10,6 +10,7 @@ pub mod futures_io;
 pub mod mcap_io;
 pub mod parquet_io;
 pub mod replay;
+pub mod schema;
 pub mod summary;
 
 use std::collections::BTreeMap;
@@ -18,10 +19,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use sha2::{Digest, Sha256};
 
-use crate::system::{self, State, System};
-
-/// Log time between two consecutive rows of a run (the Acrobot's control period).
-pub const STEP_NS: u64 = 200_000_000;
+use crate::system::{self, System, SystemSpec};
 /// Bumped when the on-disk layout changes incompatibly.
 pub const FORMAT_VERSION: &str = "1";
 pub const SOURCE_REAL: &str = "real";
@@ -37,12 +35,19 @@ pub struct Episode {
     pub source: String,
     /// T+1 observations, in the system's observation order.
     pub observations: Vec<Vec<f64>>,
-    /// T+1 full states.
-    pub states: Vec<State>,
-    /// T action indices.
-    pub actions: Vec<u8>,
+    /// T+1 full states, in the system's state order.
+    pub states: Vec<Vec<f64>>,
+    /// T actions: `[index]` for a discrete action space, the input values for a box.
+    pub actions: Vec<Vec<f64>>,
     /// T rewards, each obtained after the action of the same row.
     pub rewards: Vec<f64>,
+    /// The last step ended the episode by the system's own rule (gymnasium's `terminated`);
+    /// otherwise the episode was cut at its length (`truncated`).
+    pub terminated: bool,
+    /// The seed the environment was reset with (None for imported data): with the logged
+    /// actions it reproduces the episode, in gymnasium too for a bridged system. Provenance,
+    /// not content: the content hash leaves it out.
+    pub reset_seed: Option<u64>,
 }
 
 impl Episode {
@@ -98,6 +103,9 @@ impl RunMeta {
         m.insert("mbrl_version".into(), self.mbrl_version.clone());
         m.insert("created_at".into(), self.created_at.clone());
         m.insert("format_version".into(), FORMAT_VERSION.into());
+        if let Ok(system) = system::by_name(&self.system) {
+            m.insert("spec".into(), system.spec().to_json());
+        }
         if !content_hash.is_empty() {
             m.insert("content_hash".into(), content_hash.into());
         }
@@ -156,7 +164,11 @@ impl Trace {
         self.episodes.iter().map(Episode::rows).sum()
     }
     pub fn content_hash(&self) -> String {
-        let mut h = ContentHasher::new(&self.meta.system);
+        let spec = match self.system() {
+            Ok(s) => s.spec(),
+            Err(_) => return String::new(),
+        };
+        let mut h = ContentHasher::new(spec);
         for e in &self.episodes {
             h.add_episode(e);
         }
@@ -167,7 +179,8 @@ impl Trace {
 /// Checks an episode against its system: shapes, finiteness, non-emptiness, action range.
 /// Errors say which episode and row is wrong; callers prefix the file name.
 pub fn validate_episode(system: &dyn System, e: &Episode) -> Result<()> {
-    let d = system.observation_dim();
+    let spec = system.spec();
+    let d = spec.observation_dim();
     let ep = e.index;
     if e.actions.is_empty() {
         bail!("episode {ep} has no steps (an episode needs at least one action)");
@@ -187,7 +200,7 @@ pub fn validate_episode(system: &dyn System, e: &Episode) -> Result<()> {
             e.actions.len()
         );
     }
-    let names = system.observation_names();
+    let names = spec.observation_names();
     for (row, obs) in e.observations.iter().enumerate() {
         if obs.len() != d {
             bail!(
@@ -201,22 +214,26 @@ pub fn validate_episode(system: &dyn System, e: &Episode) -> Result<()> {
         }
     }
     for (row, s) in e.states.iter().enumerate() {
+        if s.len() != spec.state_dim() {
+            bail!(
+                "episode {ep} step {row}: {} state values, system {} has {}",
+                s.len(),
+                system.name(),
+                spec.state_dim()
+            );
+        }
         if let Some(j) = s.iter().position(|v| !v.is_finite()) {
             bail!(
                 "episode {ep} step {row}: state {} is {}",
-                system.state_names()[j],
+                spec.state[j],
                 s[j]
             );
         }
     }
-    for (row, &a) in e.actions.iter().enumerate() {
-        if a as usize >= system.action_count() {
-            bail!(
-                "episode {ep} step {row}: action {a} out of range (system {} has {} actions)",
-                system.name(),
-                system.action_count()
-            );
-        }
+    for (row, a) in e.actions.iter().enumerate() {
+        spec.action
+            .check(a)
+            .with_context(|| format!("episode {ep} step {row} (system {})", system.name()))?;
     }
     if let Some(row) = e.rewards.iter().position(|v| !v.is_finite()) {
         bail!("episode {ep} step {row}: reward is {}", e.rewards[row]);
@@ -226,17 +243,26 @@ pub fn validate_episode(system: &dyn System, e: &Episode) -> Result<()> {
 
 /// SHA-256 over the data (not the creation time), fed episode by episode so that streaming
 /// writers can compute it as they go.
-pub struct ContentHasher(Sha256);
+///
+/// Discrete actions are hashed as one byte per index and a `terminated` flag only when set, so
+/// that the hashes of traces made before box actions and termination existed stay valid.
+pub struct ContentHasher {
+    hash: Sha256,
+    discrete: bool,
+}
 
 impl ContentHasher {
-    pub fn new(system: &str) -> Self {
+    pub fn new(spec: &SystemSpec) -> Self {
         let mut h = Sha256::new();
         h.update(b"mbrl-trace-v1\0");
-        h.update(system.as_bytes());
-        ContentHasher(h)
+        h.update(spec.name.as_bytes());
+        ContentHasher {
+            hash: h,
+            discrete: spec.action.is_discrete(),
+        }
     }
     pub fn add_episode(&mut self, e: &Episode) {
-        let h = &mut self.0;
+        let h = &mut self.hash;
         h.update(b"\0episode");
         h.update(e.index.to_le_bytes());
         h.update(e.epoch.to_le_bytes());
@@ -250,13 +276,24 @@ impl ContentHasher {
                 h.update(v.to_bits().to_le_bytes());
             }
         }
-        h.update(&e.actions);
+        for a in &e.actions {
+            if self.discrete {
+                h.update([a[0] as u8]);
+            } else {
+                for v in a {
+                    h.update(v.to_bits().to_le_bytes());
+                }
+            }
+        }
         for r in &e.rewards {
             h.update(r.to_bits().to_le_bytes());
         }
+        if e.terminated {
+            h.update(b"\0terminated");
+        }
     }
     pub fn finish(self) -> String {
-        self.0
+        self.hash
             .finalize()
             .iter()
             .map(|b| format!("{b:02x}"))
@@ -371,7 +408,7 @@ impl TraceWriter {
         let parquet = parquet_io::ParquetTraceWriter::create(&partial(&paths.1), system, &meta)?;
         Ok(TraceWriter {
             system,
-            hasher: ContentHasher::new(&meta.system),
+            hasher: ContentHasher::new(system.spec()),
             mcap,
             parquet,
             next_row: 0,
@@ -448,8 +485,9 @@ pub fn episode_from_observations(
     policy: &str,
     source: &str,
     observations: Vec<Vec<f64>>,
-    actions: Vec<u8>,
+    actions: Vec<Vec<f64>>,
     rewards: Vec<f64>,
+    terminated: bool,
 ) -> Episode {
     let states = observations
         .iter()
@@ -464,6 +502,8 @@ pub fn episode_from_observations(
         states,
         actions,
         rewards,
+        terminated,
+        reset_seed: None,
     }
 }
 

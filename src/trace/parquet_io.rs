@@ -1,8 +1,11 @@
 //! Parquet mirror of a trace: one row per step, zstd, run metadata as key-value metadata.
 //!
-//! Column names follow the reference CSVs: the observation's names, `torque` (the action
-//! *index*, as in those files), `reward`, `restart`; plus `episode`, `epoch_id`, `step`,
-//! `time_ns`, `state_*` (the full state), `applied_torque` (N·m), `policy` and `source`.
+//! Column names follow the reference CSVs: the observation's names, the action column
+//! (discrete spaces: the action *index* under the action's name, `torque` for Acrobot as in
+//! those files), `reward`, `restart`; plus `episode`, `epoch_id`, `step`, `time_ns`,
+//! `state_*` (the full state), `applied_<name>` (the input a discrete index applies; a box
+//! action has one column per input holding the applied value), `terminated` and `truncated`
+//! (set on the row of an episode's last action), `policy` and `source'.
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -11,6 +14,7 @@ use std::sync::Arc;
 use anyhow::{bail, Context, Result};
 use arrow::array::{
     Array, ArrayRef, BooleanArray, Float64Array, Int64Array, RecordBatch, StringArray, UInt32Array,
+    UInt64Array,
 };
 use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
@@ -19,14 +23,19 @@ use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
 
-use super::{validate_episode, Episode, RunMeta, Trace, STEP_NS};
-use crate::system::{self, State, System};
+use super::{validate_episode, Episode, RunMeta, Trace};
+use crate::system::{self, ActionSpace, System};
 
 /// Prefix of our key-value metadata keys (Arrow keeps its own `ARROW:schema` beside them).
 pub const META_PREFIX: &str = "mbrl.";
 
 pub fn state_column(name: &str) -> String {
     format!("state_{name}")
+}
+
+/// The column of the input a discrete action index applies (`applied_torque`).
+pub fn applied_column(name: &str) -> String {
+    format!("applied_{name}")
 }
 
 /// The exact column layout of a system's trace table, in order.
@@ -38,16 +47,29 @@ pub fn arrow_schema(system: &dyn System) -> SchemaRef {
         Field::new("time_ns", DataType::Int64, false),
         Field::new("restart", DataType::Boolean, false),
     ];
-    for n in system.observation_names() {
-        fields.push(Field::new(*n, DataType::Float64, false));
+    let spec = system.spec();
+    for n in spec.observation_names() {
+        fields.push(Field::new(n, DataType::Float64, false));
     }
-    for n in system.state_names() {
+    for n in spec.state_names() {
         fields.push(Field::new(state_column(n), DataType::Float64, false));
     }
+    match &spec.action {
+        ActionSpace::Discrete { name, .. } => fields.extend([
+            Field::new(name, DataType::Int64, true),
+            Field::new(applied_column(name), DataType::Float64, true),
+        ]),
+        ActionSpace::Box { names, .. } => {
+            for n in names {
+                fields.push(Field::new(n, DataType::Float64, true));
+            }
+        }
+    }
     fields.extend([
-        Field::new("torque", DataType::Int64, true),
-        Field::new("applied_torque", DataType::Float64, true),
         Field::new("reward", DataType::Float64, true),
+        Field::new("terminated", DataType::Boolean, true),
+        Field::new("truncated", DataType::Boolean, true),
+        Field::new("reset_seed", DataType::UInt64, true),
         Field::new("policy", DataType::Utf8, false),
         Field::new("source", DataType::Utf8, false),
     ]);
@@ -111,12 +133,14 @@ fn episode_batch(
     first_row: u64,
 ) -> Result<RecordBatch> {
     let rows = e.rows();
+    let spec = system.spec();
+    let step_ns = spec.step_ns();
     let mut columns: Vec<ArrayRef> = vec![
         Arc::new(UInt32Array::from(vec![e.index; rows])),
         Arc::new(Int64Array::from(vec![e.epoch; rows])),
         Arc::new(UInt32Array::from_iter_values(0..rows as u32)),
         Arc::new(Int64Array::from_iter_values(
-            (0..rows as u64).map(|r| ((first_row + r) * STEP_NS) as i64),
+            (0..rows as u64).map(|r| ((first_row + r) * step_ns) as i64),
         )),
         Arc::new(BooleanArray::from_iter((0..rows).map(|r| Some(r == 0)))),
     ];
@@ -125,22 +149,42 @@ fn episode_batch(
             e.observations.iter().map(|o| o[j]),
         )));
     }
-    for j in 0..4 {
+    for j in 0..spec.state_dim() {
         columns.push(Arc::new(Float64Array::from_iter_values(
             e.states.iter().map(|s| s[j]),
         )));
     }
-    let action = |r: usize| e.actions.get(r).copied();
+    let action = |r: usize| e.actions.get(r);
+    match &spec.action {
+        ActionSpace::Discrete { .. } => columns.extend([
+            Arc::new(Int64Array::from_iter(
+                (0..rows).map(|r| action(r).map(|a| a[0] as i64)),
+            )) as ArrayRef,
+            Arc::new(Float64Array::from_iter(
+                (0..rows).map(|r| action(r).map(|a| spec.action.applied(a)[0])),
+            )),
+        ]),
+        ActionSpace::Box { names, .. } => {
+            for j in 0..names.len() {
+                columns.push(Arc::new(Float64Array::from_iter(
+                    (0..rows).map(|r| action(r).map(|a| a[j])),
+                )));
+            }
+        }
+    }
+    let last_action = e.steps() - 1;
+    let flag = |r: usize, value: bool| (r < e.steps()).then_some(r == last_action && value);
     columns.extend([
-        Arc::new(Int64Array::from_iter(
-            (0..rows).map(|r| action(r).map(i64::from)),
-        )) as ArrayRef,
-        Arc::new(Float64Array::from_iter(
-            (0..rows).map(|r| action(r).map(|a| system.torque(a as usize))),
-        )),
         Arc::new(Float64Array::from_iter(
             (0..rows).map(|r| e.rewards.get(r).copied()),
+        )) as ArrayRef,
+        Arc::new(BooleanArray::from_iter(
+            (0..rows).map(|r| flag(r, e.terminated)),
         )),
+        Arc::new(BooleanArray::from_iter(
+            (0..rows).map(|r| flag(r, !e.terminated)),
+        )),
+        Arc::new(UInt64Array::from(vec![e.reset_seed; rows])),
         Arc::new(StringArray::from(vec![e.policy.as_str(); rows])),
         Arc::new(StringArray::from(vec![e.source.as_str(); rows])),
     ]);
@@ -200,13 +244,20 @@ fn check_columns(actual: &arrow::datatypes::Fields, expected: &SchemaRef) -> Res
         |f: &arrow::datatypes::Fields| f.iter().map(|f| f.name().clone()).collect::<Vec<_>>();
     let have = names(actual);
     let want = names(expected.fields());
-    let missing: Vec<_> = want.iter().filter(|n| !have.contains(n)).collect();
+    // Traces written before episodes could terminate lack the two flag columns.
+    let optional = ["terminated", "truncated", "reset_seed"];
+    let missing: Vec<_> = want
+        .iter()
+        .filter(|n| !have.contains(n) && !optional.contains(&n.as_str()))
+        .collect();
     let extra: Vec<_> = have.iter().filter(|n| !want.contains(n)).collect();
     if !missing.is_empty() || !extra.is_empty() {
         bail!("wrong columns: missing {missing:?}, unexpected {extra:?}");
     }
     for f in expected.fields() {
-        let got = actual.find(f.name()).expect("checked above").1;
+        let Some((_, got)) = actual.find(f.name()) else {
+            continue;
+        };
         if got.data_type() != f.data_type() {
             bail!(
                 "column '{}' has type {}, expected {}",
@@ -244,17 +295,25 @@ fn append_rows(
     let step = column::<UInt32Array>(batch, "step")?;
     let restart = column::<BooleanArray>(batch, "restart")?;
     let obs_cols: Vec<&Float64Array> = system
+        .spec()
         .observation_names()
         .iter()
         .map(|n| column::<Float64Array>(batch, n))
         .collect::<Result<_>>()?;
-    let state_cols: Vec<&Float64Array> = system
+    let spec = system.spec();
+    let state_cols: Vec<&Float64Array> = spec
         .state_names()
         .iter()
         .map(|n| column::<Float64Array>(batch, &state_column(n)))
         .collect::<Result<_>>()?;
-    let torque = column::<Int64Array>(batch, "torque")?;
+    let action = ActionColumns::of(batch, &spec.action)?;
     let reward = column::<Float64Array>(batch, "reward")?;
+    let terminated = batch
+        .column_by_name("terminated")
+        .and_then(|c| c.as_any().downcast_ref::<BooleanArray>());
+    let reset_seed = batch
+        .column_by_name("reset_seed")
+        .and_then(|c| c.as_any().downcast_ref::<UInt64Array>());
     let policy = column::<StringArray>(batch, "policy")?;
     let source = column::<StringArray>(batch, "source")?;
     for r in 0..batch.num_rows() {
@@ -289,6 +348,8 @@ fn append_rows(
                 states: vec![],
                 actions: vec![],
                 rewards: vec![],
+                terminated: false,
+                reset_seed: reset_seed.and_then(|c| (!c.is_null(r)).then(|| c.value(r))),
             });
         }
         let e = open
@@ -301,31 +362,65 @@ fn append_rows(
                 e.rows()
             );
         }
-        for (n, c) in system.observation_names().iter().zip(&obs_cols) {
+        for (n, c) in spec.observation_names().iter().zip(&obs_cols) {
             required(*c, n, r)?;
         }
-        for (n, c) in system.state_names().iter().zip(&state_cols) {
+        for (n, c) in spec.state_names().iter().zip(&state_cols) {
             required(*c, n, r)?;
         }
         e.observations
             .push(obs_cols.iter().map(|c| c.value(r)).collect());
-        let state: Vec<f64> = state_cols.iter().map(|c| c.value(r)).collect();
         e.states
-            .push(State::try_from(state.as_slice()).expect("4 state columns"));
-        if torque.is_null(r) {
-            // The final row: close the episode.
-            episodes.push(open.take().expect("open episode"));
-        } else {
-            let a = torque.value(r);
-            if a < 0 || a as usize >= system.action_count() {
-                bail!("episode {index} step {row}: torque (action index) {a} out of range");
+            .push(state_cols.iter().map(|c| c.value(r)).collect());
+        match action.row(r) {
+            None => {
+                // The final row: close the episode.
+                episodes.push(open.take().expect("open episode"));
             }
-            if reward.is_null(r) {
-                bail!("episode {index} step {row}: a step with an action needs a reward");
+            Some(a) => {
+                spec.action
+                    .check(&a)
+                    .with_context(|| format!("episode {index} step {row}"))?;
+                if reward.is_null(r) {
+                    bail!("episode {index} step {row}: a step with an action needs a reward");
+                }
+                e.actions.push(a);
+                e.rewards.push(reward.value(r));
+                e.terminated = terminated.is_some_and(|t| !t.is_null(r) && t.value(r));
             }
-            e.actions.push(a as u8);
-            e.rewards.push(reward.value(r));
         }
     }
     Ok(())
+}
+
+/// The action columns of a batch: the index column of a discrete space, or one value column
+/// per input of a box. A row without an action (null) is an episode's final row.
+enum ActionColumns<'a> {
+    Discrete(&'a Int64Array),
+    Box(Vec<&'a Float64Array>),
+}
+
+impl<'a> ActionColumns<'a> {
+    fn of(batch: &'a RecordBatch, space: &ActionSpace) -> Result<Self> {
+        Ok(match space {
+            ActionSpace::Discrete { name, .. } => {
+                ActionColumns::Discrete(column::<Int64Array>(batch, name)?)
+            }
+            ActionSpace::Box { names, .. } => ActionColumns::Box(
+                names
+                    .iter()
+                    .map(|n| column::<Float64Array>(batch, n))
+                    .collect::<Result<_>>()?,
+            ),
+        })
+    }
+
+    fn row(&self, r: usize) -> Option<Vec<f64>> {
+        match self {
+            ActionColumns::Discrete(c) => (!c.is_null(r)).then(|| vec![c.value(r) as f64]),
+            ActionColumns::Box(cols) => {
+                (!cols[0].is_null(r)).then(|| cols.iter().map(|c| c.value(r)).collect())
+            }
+        }
+    }
 }

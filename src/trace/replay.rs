@@ -1,6 +1,6 @@
 //! Checking a logged trace against the simulator by re-running its recorded actions.
 
-use crate::system::System;
+use crate::system::Simulator;
 use crate::trace::Trace;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -29,7 +29,7 @@ impl ReplayReport {
     }
 }
 
-pub fn replay(trace: &Trace, system: &dyn System, mode: ReplayMode) -> ReplayReport {
+pub fn replay(trace: &Trace, system: &dyn Simulator, mode: ReplayMode) -> ReplayReport {
     let d = system.observation_dim();
     let mut max_deviation = vec![0.0f64; d];
     let mut max_reward_deviation = 0.0f64;
@@ -38,13 +38,12 @@ pub fn replay(trace: &Trace, system: &dyn System, mode: ReplayMode) -> ReplayRep
     let mut transitions = 0;
     let mut obs = vec![0.0; d];
     for e in &trace.episodes {
-        let mut state = e.states[0];
-        for (t, &a) in e.actions.iter().enumerate() {
-            let from = match mode {
-                ReplayMode::Episode => state,
-                ReplayMode::EachStep => e.states[t],
-            };
-            state = system.step(&from, a as usize);
+        let mut state = e.states[0].clone();
+        for (t, a) in e.actions.iter().enumerate() {
+            if mode == ReplayMode::EachStep {
+                state.clone_from(&e.states[t]);
+            }
+            system.advance(&mut state, a);
             system.observe(&state, &mut obs);
             for (j, (sim, rec)) in obs.iter().zip(&e.observations[t + 1]).enumerate() {
                 let dev = (sim - rec).abs();
@@ -54,13 +53,14 @@ pub fn replay(trace: &Trace, system: &dyn System, mode: ReplayMode) -> ReplayRep
                     worst = (e.index, t + 1);
                 }
             }
-            let reward = system.reward(&obs);
+            let reward = system.reward(&e.observations[t], a, &obs);
             max_reward_deviation = max_reward_deviation.max((reward - e.rewards[t]).abs());
             transitions += 1;
         }
     }
     ReplayReport {
         observation_names: system
+            .spec()
             .observation_names()
             .iter()
             .map(|s| s.to_string())

@@ -119,3 +119,21 @@ pub fn rerun_cli(args: &[&str]) -> String {
     assert!(out.status.success(), "rerun {args:?} failed:\n{text}");
     text
 }
+
+/// Mean over dimensions of 1 − MSE/variance of the one-step mean prediction.
+pub fn one_step_r2(m: &dyn mbrl::model::SystemModel, test: &mbrl::model::Transitions) -> f64 {
+    let pred = m.predict_mean(&test.observations, &test.actions).unwrap();
+    let d = test.observation_dim;
+    (0..d)
+        .map(|j| {
+            let truth: Vec<f64> = (0..test.len()).map(|i| test.next[i * d + j]).collect();
+            let mean = truth.iter().sum::<f64>() / truth.len() as f64;
+            let var = truth.iter().map(|v| (v - mean).powi(2)).sum::<f64>();
+            let sse: f64 = (0..test.len())
+                .map(|i| (pred[i * d + j] - truth[i]).powi(2))
+                .sum();
+            1.0 - sse / var
+        })
+        .sum::<f64>()
+        / d as f64
+}

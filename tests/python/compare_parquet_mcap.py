@@ -11,22 +11,49 @@ import pyarrow.parquet as pq
 from mcap.reader import make_reader
 
 
+def system_spec(path):
+    """The system specification the trace carries in its `mbrl.run` metadata."""
+    with open(path, "rb") as f:
+        for record in make_reader(f).iter_metadata():
+            if record.name == "mbrl.run":
+                return json.loads(record.metadata["spec"])
+    sys.exit(f"{path}: no mbrl.run metadata with a spec")
+
+
+def action_columns(spec, m):
+    """The Parquet action columns of one step message, after the spec's action space."""
+    space = spec["action"]
+    if space["type"] == "discrete":
+        name = space["name"]
+        applied = None if m["applied"] is None else m["applied"][name]
+        return {name: m["action"], f"applied_{name}": applied}
+    return {n: (None if m["action"] is None else m["action"][n]) for n in space["names"]}
+
+
 def rows_from_mcap(path):
+    spec = system_spec(path)
     rows = []
+    reset_seeds = {}
     with open(path, "rb") as f:
         for _schema, channel, message in make_reader(f).iter_messages():
+            if channel.topic.endswith("/episode"):
+                summary = json.loads(message.data)
+                reset_seeds[summary["episode"]] = summary["reset_seed"]
             if not channel.topic.endswith("/step"):
                 continue
             m = json.loads(message.data)
             row = {
                 "episode": m["episode"], "epoch_id": m["epoch"], "step": m["step"],
-                "time_ns": m["time_ns"], "restart": m["restart"],
-                "torque": m["action"], "applied_torque": m["torque"], "reward": m["reward"],
+                "time_ns": m["time_ns"], "restart": m["restart"], "reward": m["reward"],
+                "terminated": m["terminated"], "truncated": m["truncated"],
                 "policy": m["policy"], "source": m["source"],
             }
+            row.update(action_columns(spec, m))
             row.update({k: float(v) for k, v in m["observation"].items()})
             row.update({f"state_{k}": float(v) for k, v in m["state"].items()})
             rows.append(row)
+    for row in rows:  # the episode summary, written after the steps, holds the reset seed
+        row["reset_seed"] = reset_seeds[row["episode"]]
     return rows
 
 

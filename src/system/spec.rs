@@ -1,0 +1,319 @@
+//! The system specification: what a system's observations and actions are, how often it is
+//! stepped and when its episodes end. Every later stage (traces, schemas, features, models,
+//! planners, reports) takes sizes, names and timing from here, and the spec travels inside
+//! each trace's metadata so that a file explains itself.
+
+use anyhow::{bail, Result};
+use serde::{Deserialize, Serialize};
+
+/// How an observable is represented, which decides its model features.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase", tag = "kind", content = "classes")]
+pub enum ObservableKind {
+    /// A real number, fed to models as is.
+    Real,
+    /// An angle in radians: models see [θ, sin θ, cos θ] (the paper's raw-angle features).
+    Angle,
+    /// 0 or 1.
+    Binary,
+    /// One of `n` classes, coded 0..n.
+    Categorical(u32),
+}
+
+impl ObservableKind {
+    pub fn label(&self) -> String {
+        match self {
+            ObservableKind::Real => "real".into(),
+            ObservableKind::Angle => "angle".into(),
+            ObservableKind::Binary => "binary".into(),
+            ObservableKind::Categorical(n) => format!("categorical({n})"),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Observable {
+    pub name: String,
+    #[serde(flatten)]
+    pub kind: ObservableKind,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub low: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub high: Option<f64>,
+}
+
+impl Observable {
+    pub fn real(name: &str) -> Self {
+        Observable {
+            name: name.into(),
+            kind: ObservableKind::Real,
+            low: None,
+            high: None,
+        }
+    }
+    pub fn angle(name: &str) -> Self {
+        Observable {
+            kind: ObservableKind::Angle,
+            ..Observable::real(name)
+        }
+    }
+    pub fn bounded(mut self, low: f64, high: f64) -> Self {
+        self.low = Some(low);
+        self.high = Some(high);
+        self
+    }
+}
+
+/// What a policy may send to the system.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase", tag = "type")]
+pub enum ActionSpace {
+    /// A choice among fixed inputs: the action is an index into `values`, the applied input
+    /// `values[index]` (Acrobot: index 0/1/2 → torque −1/0/+1 N·m).
+    Discrete { name: String, values: Vec<f64> },
+    /// A vector of continuous inputs, one per name, each within [low, high].
+    Box {
+        names: Vec<String>,
+        low: Vec<f64>,
+        high: Vec<f64>,
+    },
+}
+
+impl ActionSpace {
+    /// Numbers per action: 1 for a discrete space (the index), one per input for a box.
+    pub fn dim(&self) -> usize {
+        match self {
+            ActionSpace::Discrete { .. } => 1,
+            ActionSpace::Box { names, .. } => names.len(),
+        }
+    }
+    /// The applied input names (discrete: the one input the index selects).
+    pub fn names(&self) -> Vec<&str> {
+        match self {
+            ActionSpace::Discrete { name, .. } => vec![name.as_str()],
+            ActionSpace::Box { names, .. } => names.iter().map(String::as_str).collect(),
+        }
+    }
+    pub fn is_discrete(&self) -> bool {
+        matches!(self, ActionSpace::Discrete { .. })
+    }
+    /// Number of discrete actions (None for a box).
+    pub fn count(&self) -> Option<usize> {
+        match self {
+            ActionSpace::Discrete { values, .. } => Some(values.len()),
+            ActionSpace::Box { .. } => None,
+        }
+    }
+    /// The physical inputs applied for an action (discrete: looks the index up).
+    pub fn applied(&self, action: &[f64]) -> Vec<f64> {
+        match self {
+            ActionSpace::Discrete { values, .. } => vec![values[action[0] as usize]],
+            ActionSpace::Box { .. } => action.to_vec(),
+        }
+    }
+    /// Checks one action: a valid index, or finite values inside the box.
+    pub fn check(&self, action: &[f64]) -> Result<()> {
+        if action.len() != self.dim() {
+            bail!(
+                "an action has {} values, the action space {}",
+                action.len(),
+                self.dim()
+            );
+        }
+        match self {
+            ActionSpace::Discrete { values, .. } => {
+                let a = action[0];
+                if a.fract() != 0.0 || a < 0.0 || a as usize >= values.len() {
+                    bail!("action {a} is not an action index 0..{}", values.len() - 1);
+                }
+            }
+            ActionSpace::Box { names, low, high } => {
+                for (j, v) in action.iter().enumerate() {
+                    if !(low[j]..=high[j]).contains(v) {
+                        bail!(
+                            "action {} = {v} is outside [{}, {}]",
+                            names[j],
+                            low[j],
+                            high[j]
+                        );
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+    /// Clips a box action into its bounds (a discrete action is returned unchanged).
+    pub fn clip(&self, action: &mut [f64]) {
+        if let ActionSpace::Box { low, high, .. } = self {
+            for (j, v) in action.iter_mut().enumerate() {
+                *v = v.clamp(low[j], high[j]);
+            }
+        }
+    }
+    pub fn describe(&self) -> String {
+        match self {
+            ActionSpace::Discrete { name, values } => format!(
+                "discrete {name} ∈ {{{}}}",
+                values
+                    .iter()
+                    .map(|v| format!("{v}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+            ActionSpace::Box { names, low, high } => format!(
+                "box {}",
+                names
+                    .iter()
+                    .enumerate()
+                    .map(|(j, n)| format!("{n} ∈ [{}, {}]", low[j], high[j]))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        }
+    }
+}
+
+/// Mean reward per step of the random policy and of the best known planner on the true
+/// dynamics: the two ends of the RMAR scale.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ReferenceScores {
+    pub mar_random: f64,
+    pub mar_optimum: f64,
+    /// Where the two numbers come from.
+    #[serde(skip)]
+    pub source: &'static str,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SystemSpec {
+    /// The system's identifier in files and on the command line.
+    pub name: String,
+    /// Seconds between two control steps (the log time between two rows).
+    pub dt: f64,
+    pub observables: Vec<Observable>,
+    /// Names of the full state's components (what `step` advances); may equal the observables.
+    pub state: Vec<String>,
+    pub action: ActionSpace,
+    /// Steps after which an episode is truncated (gymnasium's TimeLimit), if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub episode_limit: Option<usize>,
+    /// True when the system can end an episode on its own (`terminated`).
+    #[serde(default)]
+    pub terminates: bool,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference: Option<ReferenceScores>,
+}
+
+impl SystemSpec {
+    pub fn observation_dim(&self) -> usize {
+        self.observables.len()
+    }
+    pub fn state_dim(&self) -> usize {
+        self.state.len()
+    }
+    pub fn action_dim(&self) -> usize {
+        self.action.dim()
+    }
+    pub fn observation_names(&self) -> Vec<&str> {
+        self.observables.iter().map(|o| o.name.as_str()).collect()
+    }
+    pub fn state_names(&self) -> Vec<&str> {
+        self.state.iter().map(String::as_str).collect()
+    }
+    /// Log time between two rows, in nanoseconds.
+    pub fn step_ns(&self) -> u64 {
+        (self.dt * 1e9).round() as u64
+    }
+
+    /// The spec as one JSON line, for trace metadata.
+    pub fn to_json(&self) -> String {
+        serde_json::to_string(self).expect("a spec always serialises")
+    }
+    pub fn from_json(text: &str) -> Result<Self> {
+        Ok(serde_json::from_str(text)?)
+    }
+
+    /// A multi-line human description (`mbrl systems`, `mbrl info`).
+    pub fn describe(&self) -> String {
+        let obs: Vec<String> = self
+            .observables
+            .iter()
+            .map(|o| {
+                let bounds = match (o.low, o.high) {
+                    (Some(l), Some(h)) => format!(" ∈ [{l:.4}, {h:.4}]"),
+                    _ => String::new(),
+                };
+                format!("{} ({}{bounds})", o.name, o.kind.label())
+            })
+            .collect();
+        let limit = self
+            .episode_limit
+            .map_or("none".to_string(), |l| format!("{l} steps"));
+        let reference = self.reference.map_or("none".to_string(), |r| {
+            format!(
+                "MAR_ran {:.4}, MAR_opt {:.4} ({})",
+                r.mar_random, r.mar_optimum, r.source
+            )
+        });
+        format!(
+            "{}\n  dt: {} s\n  observation: {}\n  state: {}\n  action: {}\n  episode limit: {limit}\n  terminates: {}\n  reference scores: {reference}",
+            self.name,
+            self.dt,
+            obs.join(", "),
+            self.state.join(", "),
+            self.action.describe(),
+            if self.terminates { "yes" } else { "no" },
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spec() -> SystemSpec {
+        SystemSpec {
+            name: "demo".into(),
+            dt: 0.05,
+            observables: vec![
+                Observable::angle("theta"),
+                Observable::real("omega").bounded(-8.0, 8.0),
+            ],
+            state: vec!["theta".into(), "omega".into()],
+            action: ActionSpace::Box {
+                names: vec!["torque".into()],
+                low: vec![-2.0],
+                high: vec![2.0],
+            },
+            episode_limit: Some(200),
+            terminates: false,
+            reference: None,
+        }
+    }
+
+    #[test]
+    fn spec_round_trips_through_json() {
+        let s = spec();
+        assert_eq!(SystemSpec::from_json(&s.to_json()).unwrap(), s);
+        assert_eq!(s.step_ns(), 50_000_000);
+    }
+
+    #[test]
+    fn actions_are_checked_against_the_space() {
+        let s = spec();
+        assert!(s.action.check(&[1.5]).is_ok());
+        assert!(s
+            .action
+            .check(&[2.5])
+            .unwrap_err()
+            .to_string()
+            .contains("torque"));
+        let d = ActionSpace::Discrete {
+            name: "force".into(),
+            values: vec![-10.0, 10.0],
+        };
+        assert!(d.check(&[1.0]).is_ok());
+        assert!(d.check(&[2.0]).is_err() && d.check(&[0.5]).is_err());
+        assert_eq!(d.applied(&[1.0]), vec![10.0]);
+    }
+}
