@@ -48,6 +48,24 @@ fn bridged_episodes_replay_exactly_in_gymnasium() {
         assert_eq!(v["steps"], t.total_steps(), "{env}");
         let parquet = trace::read_trace(&base.with_extension("parquet"), ReadMode::Strict).unwrap();
         assert_eq!(parquet, t, "{env}: MCAP and Parquet differ");
+        // The trace describes itself: reading it needs no bridge (and no Python at all).
+        for ext in ["mcap", "parquet"] {
+            let out = common::mbrl()
+                .args(["info", s(&base.with_extension(ext))])
+                .env("MBRL_PYTHON", "/nonexistent/python")
+                .output()
+                .unwrap();
+            assert!(
+                out.status.success(),
+                "{}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            let text = String::from_utf8_lossy(&out.stdout);
+            assert!(
+                text.contains(&format!("gym:{env}")) && text.contains("obs_0"),
+                "{text}"
+            );
+        }
     }
 }
 

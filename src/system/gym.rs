@@ -358,6 +358,27 @@ impl Environment for GymEnv {
 /// The bridged systems described so far in this process (a spec costs a bridge start).
 static DESCRIBED: Mutex<Vec<&'static GymSystem>> = Mutex::new(Vec::new());
 
+/// The bridged system a trace's embedded spec describes: no bridge is started, so reading,
+/// training on and scoring a bridged trace need neither gymnasium nor the environment.
+pub fn from_spec(spec: SystemSpec) -> Result<&'static GymSystem> {
+    let env_id = spec
+        .name
+        .strip_prefix(PREFIX)
+        .with_context(|| format!("'{}' is not a gym:ENV_ID system", spec.name))?
+        .to_string();
+    let mut known = DESCRIBED.lock().expect("registry lock");
+    if let Some(s) = known.iter().find(|s| s.env_id == env_id) {
+        return Ok(*s);
+    }
+    let system: &'static GymSystem = Box::leak(Box::new(GymSystem {
+        reward: known_reward(&env_id),
+        env_id,
+        spec,
+    }));
+    known.push(system);
+    Ok(system)
+}
+
 /// The bridged system `gym:ENV_ID`, described once per process.
 pub fn by_env_id(env_id: &str) -> Result<&'static GymSystem> {
     let mut known = DESCRIBED.lock().expect("registry lock");

@@ -368,7 +368,8 @@ impl TraceReader {
         match record {
             Record::Metadata(m) if m.name == RUN_METADATA => {
                 let meta = RunMeta::from_map(&m.metadata)?;
-                self.system = Some(system::by_name(&meta.system)?);
+                let spec = m.metadata.get("spec").map(String::as_str);
+                self.system = Some(system::by_name_with_spec(&meta.system, spec)?);
                 self.meta = Some(meta);
             }
             Record::Metadata(m) if m.name == RUN_END_METADATA => {

@@ -211,7 +211,7 @@ pub fn read(path: &Path) -> Result<Trace> {
         bail!("not an mbrl trace: no '{META_PREFIX}*' key-value metadata");
     }
     let meta = RunMeta::from_map(&kv)?;
-    let system = system::by_name(&meta.system)?;
+    let system = system::by_name_with_spec(&meta.system, kv.get("spec").map(String::as_str))?;
     check_columns(&builder.schema().fields, &arrow_schema(system))?;
     let reader = builder.build()?;
     let mut episodes: Vec<Episode> = Vec::new();
