@@ -8,7 +8,7 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use serde_json::{json, Value};
 
-use crate::model::{self, ModelSpec, Transitions};
+use crate::model::{self, ModelSpec, TrainOptions, Transitions};
 use crate::trace::csv_io;
 
 /// The project virtualenv's Python: `$MBRL_PYTHON`, else `~/.cache/mbrl/venv/bin/python`.
@@ -46,7 +46,12 @@ pub fn run_peer(python: &Path, script: &Path, args: &[String]) -> Result<Value> 
 /// Seconds per DARMDN(10) training epoch on the 4,500-transition training split of `csv`
 /// (10 % validation), with the epoch's validation pass and schedule step included, as the
 /// peer counts it.
-pub fn train_seconds_per_epoch(csv: &Path, epochs: usize, seed: u64) -> Result<(f64, f64)> {
+pub fn train_seconds_per_epoch(
+    csv: &Path,
+    epochs: usize,
+    seed: u64,
+    options: &TrainOptions,
+) -> Result<(f64, f64)> {
     let trace = csv_io::import(csv, "acrobot", "linear")?;
     let data = Transitions::from_trace(&trace)?;
     let spec = ModelSpec::parse("darmdn:10", &[format!("epochs={epochs}")])?;
@@ -58,9 +63,18 @@ pub fn train_seconds_per_epoch(csv: &Path, epochs: usize, seed: u64) -> Result<(
         first_epoch_end.get_or_insert(now);
         last_epoch_end = now;
     };
-    let models = model::neural::fit_many(&spec, std::slice::from_ref(&data), &[seed], &mut note)?;
+    let models = model::fit_many(
+        &spec,
+        std::slice::from_ref(&data),
+        &[seed],
+        options,
+        &mut note,
+    )?;
     let per_epoch = (last_epoch_end - started).as_secs_f64() / epochs as f64;
-    let val = models[0].info.best_val_loss.iter().sum::<f64>();
+    let val = models[0]
+        .training()
+        .context("DARMDN keeps a training record")?
+        .total_best_val_loss();
     Ok((per_epoch, val))
 }
 
@@ -75,11 +89,9 @@ pub fn bench_train(
         bail!("--epochs must be at least 1");
     }
     // The same training through autograd, for the record of what the hand-written step buys.
-    model::engine::use_fused_steps(false);
-    let autograd = train_seconds_per_epoch(csv, epochs, 0);
-    model::engine::use_fused_steps(true);
-    let (autograd_s, _) = autograd?;
-    let (mbrl_s, val) = train_seconds_per_epoch(csv, epochs, 0)?;
+    let autograd = TrainOptions { fused_steps: false };
+    let (autograd_s, _) = train_seconds_per_epoch(csv, epochs, 0, &autograd)?;
+    let (mbrl_s, val) = train_seconds_per_epoch(csv, epochs, 0, &TrainOptions::default())?;
     let peer = run_peer(
         python,
         &peer_dir.join("train_peer.py"),

@@ -1,8 +1,11 @@
 //! mbrl: micro-data model-based reinforcement learning around MCAP trace logs.
 //!
-//! Modules follow the data flow: [`system`] (real dynamics) → [`policy`] and [`rollout`]
-//! (acting and logging) → [`trace`] (the data model and its files) → later stages; [`cli`] is
-//! a thin layer on top.
+//! Modules follow the data flow, each importing only earlier ones: [`system`] (real
+//! dynamics) → [`trace`] (the data model and its files) → [`policy`] and [`rollout`] (acting
+//! and logging) → [`model`] (learned
+//! system models) → [`metrics`] (static metrics and simulated futures) → [`planning`] →
+//! [`mbrl_loop`] → [`render`] and [`report`]; [`seeds`] and [`stats`] are the small shared
+//! utilities every stage may use, and [`cli`] is a thin layer on top.
 
 pub mod bench;
 pub mod cli;
@@ -14,5 +17,7 @@ pub mod policy;
 pub mod render;
 pub mod report;
 pub mod rollout;
+pub mod seeds;
+pub mod stats;
 pub mod system;
 pub mod trace;

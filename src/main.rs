@@ -1,8 +1,11 @@
 //! Entry point: parse the command line, run it, and turn any error into one line on stderr.
 
+use std::process::ExitCode;
+
+use clap::error::ErrorKind;
 use clap::Parser;
 
-fn main() {
+fn main() -> ExitCode {
     // MKL's default code paths depend on buffer alignment, so identical inputs can give
     // results that differ in the last bits from run to run; conditional numerical
     // reproducibility keeps "same seed, same trace" true for the learned models too.
@@ -19,11 +22,34 @@ fn main() {
         }
         eprintln!("mbrl: internal error: {info}");
     }));
-    let cli = mbrl::cli::Cli::parse();
-    if let Err(e) = mbrl::cli::run(cli) {
-        eprintln!("error: {e:#}");
-        std::process::exit(1);
+    let cli = match mbrl::cli::Cli::try_parse() {
+        Ok(cli) => cli,
+        // A bad flag value reads as one line, like every other error: clap's first line
+        // already names the flag, the value and why (the hint lines after it add nothing).
+        Err(e) if matches!(e.kind(), ErrorKind::InvalidValue | ErrorKind::ValueValidation) => {
+            let text = e.render().to_string();
+            eprintln!("{}", text.lines().next().unwrap_or("error: bad command line"));
+            return ExitCode::from(2);
+        }
+        Err(e) => e.exit(),
+    };
+    match mbrl::cli::run(cli) {
+        Ok(code) => code,
+        Err(e) if is_broken_pipe(&e) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
     }
+}
+
+/// An error whose cause is a closed standard output (written through a writer rather than
+/// `println!`).
+fn is_broken_pipe(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+    })
 }
 
 /// Tells glibc's allocator to keep freed memory instead of returning it to the kernel.

@@ -1,33 +1,12 @@
-//! Policies that choose actions on a real system, and the seeding scheme they share.
-//!
-//! Every episode draws its reset and its policy randomness from seeds derived from
-//! (run seed, episode index), so any single episode can be reproduced on its own.
+//! Policies that choose actions on a real system. Each episode's policy randomness comes
+//! from its own sub-seed ([`crate::seeds::policy_seed`]), so an episode can be reproduced on
+//! its own.
 
 use anyhow::Result;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::system::{random_action, ActionSpace};
-
-/// Mixes a run seed with a stream index (SplitMix64 finaliser): distinct, stable sub-seeds.
-pub fn derive_seed(seed: u64, stream: u64) -> u64 {
-    let mut z = seed
-        ^ stream
-            .wrapping_mul(0x9E37_79B9_7F4A_7C15)
-            .wrapping_add(0xD1B5_4A32_D192_ED03);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
-/// Sub-seed of an episode's reset.
-pub fn reset_seed(run_seed: u64, episode: u32) -> u64 {
-    derive_seed(run_seed, 2 * u64::from(episode))
-}
-/// Sub-seed of an episode's policy randomness.
-pub fn policy_seed(run_seed: u64, episode: u32) -> u64 {
-    derive_seed(run_seed, 2 * u64::from(episode) + 1)
-}
 
 pub trait Policy {
     /// The name written into traces (`random`, `rs:100`, …).
@@ -69,13 +48,6 @@ impl Policy for RandomPolicy {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn sub_seeds_differ_and_are_stable() {
-        assert_ne!(reset_seed(0, 0), policy_seed(0, 0));
-        assert_ne!(reset_seed(0, 1), reset_seed(1, 0));
-        assert_eq!(derive_seed(42, 7), derive_seed(42, 7));
-    }
 
     #[test]
     fn random_policy_uses_every_action() {

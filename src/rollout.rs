@@ -5,7 +5,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::policy::{self, Policy};
+use crate::policy::Policy;
+use crate::seeds;
 use crate::system::System;
 use crate::trace::{Episode, RunMeta, TraceWriter, SOURCE_REAL};
 
@@ -35,9 +36,9 @@ pub fn run_episode_in(
     epoch: i64,
     steps: usize,
 ) -> Result<Episode> {
-    let reset_seed = policy::reset_seed(run_seed, index);
+    let reset_seed = seeds::reset_seed(run_seed, index);
     let mut obs = env.reset(reset_seed)?;
-    policy.begin_episode(policy::policy_seed(run_seed, index));
+    policy.begin_episode(seeds::policy_seed(run_seed, index));
     let mut e = Episode {
         index,
         epoch,

@@ -278,6 +278,7 @@ fn a_failed_run_keeps_the_previous_trace() {
     let dir = tmp();
     let good = recorded(dir.path(), "2");
     let before = std::fs::read(good.with_extension("mcap")).unwrap();
+    let before_parquet = std::fs::read(good.with_extension("parquet")).unwrap();
     // Importing a bad file to the same name must not touch the existing trace.
     let bad = dir.path().join("bad.csv");
     std::fs::write(&bad, "fake_ts,theta_1\n").unwrap();
@@ -286,5 +287,21 @@ fn a_failed_run_keeps_the_previous_trace() {
         "bad.csv",
     );
     assert_eq!(std::fs::read(good.with_extension("mcap")).unwrap(), before);
+    // A good file whose writing fails half way (the Parquet side cannot be created, after
+    // the MCAP side has started): the writers work on temporary files, so both files of
+    // the previous trace survive, byte for byte.
+    let blocker = dir.path().join(format!(
+        "{}.parquet.partial",
+        good.file_name().unwrap().to_str().unwrap()
+    ));
+    std::fs::create_dir(&blocker).unwrap();
+    let csv = common::reference_csv("acrobot", "linear");
+    fails_with(
+        &["import", s(&csv), "--system", "acrobot", "--out", s(&good)],
+        "parquet",
+    );
+    assert_eq!(std::fs::read(good.with_extension("mcap")).unwrap(), before);
+    assert_eq!(std::fs::read(good.with_extension("parquet")).unwrap(), before_parquet);
+    std::fs::remove_dir(&blocker).unwrap();
     assert!(trace::read_trace(&good.with_extension("parquet"), ReadMode::Strict).is_ok());
 }

@@ -2,7 +2,7 @@
 
 mod common;
 
-use mbrl::system::{self, Simulator, System};
+use mbrl::system::{self, Simulator};
 use mbrl::trace::csv_io;
 
 /// Steps from every row of a reference file with its action; returns the max deviation from

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use common::{fails_with, ok, python, s, tmp};
 use mbrl::metrics::eval::fold_episodes;
-use mbrl::metrics::{futures, r2};
+use mbrl::metrics::r2;
 use mbrl::trace::{self, futures_io, ReadMode};
 
 fn import(dir: &Path, system: &str, set: &str) -> std::path::PathBuf {
@@ -176,7 +176,6 @@ fn eval_writes_a_polars_readable_table_and_the_futures_it_scored() {
         (from_logs - rows).abs() < 1e-12,
         "logged futures give R2(L) {from_logs}, table says {rows}"
     );
-    let _ = futures::pick_starts;
 
     // The report aggregates with polars into the paper's table.
     let report = ok(&["report", "static", s(&out)]);

@@ -2,8 +2,15 @@
 
 mod common;
 
-use mbrl::model::{self, neural, ModelSpec, SystemModel, Transitions};
+use mbrl::model::families::mdn;
+use mbrl::model::{self, Density, Dynamics, ModelSpec, Predictive, TrainOptions, Transitions};
 use mbrl::trace::csv_io;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+fn rng(seed: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(seed)
+}
 
 fn linear_data() -> Transitions {
     let trace = csv_io::import(
@@ -25,7 +32,13 @@ fn split(data: &Transitions) -> (Transitions, Transitions) {
 }
 
 fn spec(name: &str, epochs: usize) -> ModelSpec {
-    ModelSpec::parse(name, &[format!("epochs={epochs}")]).unwrap()
+    // ARLin is closed-form: it has no epochs to set.
+    let overrides = if name == "arlin" {
+        vec![]
+    } else {
+        vec![format!("epochs={epochs}")]
+    };
+    ModelSpec::parse(name, &overrides).unwrap()
 }
 
 use common::one_step_r2;
@@ -56,7 +69,8 @@ fn every_model_beats_a_one_step_r2_floor() {
         );
         assert_eq!(m.is_deterministic(), name.contains("_det"));
         let predictive = m.predictive(&test).unwrap();
-        assert_eq!(predictive.is_none(), name.contains("_det"), "{name}");
+        assert_eq!(predictive == Predictive::None, name.contains("_det"), "{name}");
+        assert_eq!(predictive.density(), m.density(), "{name}");
     }
     eprintln!("one-step R2 on held-out episodes: {report:?}");
 }
@@ -65,7 +79,7 @@ fn every_model_beats_a_one_step_r2_floor() {
 fn arlin_matches_numpy_least_squares() {
     let csv = common::reference_csv("acrobot", "linear");
     let data = linear_data();
-    let arlin = model::linear::ArLin::fit(&spec("arlin", 1), &data).unwrap();
+    let arlin = model::families::arlin::ArLin::fit(&spec("arlin", 1), &data).unwrap();
     let reference: serde_json::Value =
         serde_json::from_str(&common::python("arlin_lstsq.py", &[csv.to_str().unwrap()])).unwrap();
     assert_eq!(reference["transitions"], data.len());
@@ -92,14 +106,15 @@ fn deterministic_samples_are_means_and_pets_members_differ() {
     let few = test.select(&(0..50).collect::<Vec<_>>());
     for name in ["darmdn_det:10", "dmdn_det:3", "darnn_det", "pets_det"] {
         let m = model::fit(&spec(name, 2), &train, 3).unwrap();
-        let a = m.sample(&few.observations, &few.actions).unwrap();
+        let a = m.sample(&few.observations, &few.actions, &mut rng(0)).unwrap();
         let b = m.predict_mean(&few.observations, &few.actions).unwrap();
         assert_eq!(a, b, "{name}: samples must equal means");
     }
-    let pets = neural::fit_many(
+    let pets = mdn::fit_many(
         &spec("pets", 3),
         std::slice::from_ref(&train),
         &[3],
+        &TrainOptions::default(),
         &mut |_| {},
     )
     .unwrap();
@@ -133,12 +148,13 @@ fn samples_follow_the_predictive_distribution() {
     let n = 4000;
     for name in ["arlin", "darnn", "dmdn:5", "darmdn:10", "pets"] {
         let m = model::fit(&spec(name, 5), &train, 5).unwrap();
-        m.reseed(11);
+        let mut draws_rng = rng(11);
         for row in [3usize, 400] {
             let one = test.select(&vec![row; n]);
-            let draws = m.sample(&one.observations, &one.actions).unwrap();
+            let draws = m.sample(&one.observations, &one.actions, &mut draws_rng).unwrap();
             let first: Vec<f64> = draws.chunks(4).map(|c| c[0]).collect();
-            let predictive = m.predictive(&test.select(&[row])).unwrap().unwrap();
+            let predictive = m.predictive(&test.select(&[row])).unwrap();
+            let predictive = predictive.columns().unwrap();
             let d = ks(first, |y| predictive[0].cdf(0, y));
             // 1.95/√n is the 0.1 % critical value.
             assert!(d < 1.95 / (n as f64).sqrt(), "{name} row {row}: KS {d:.4}");
@@ -162,7 +178,7 @@ fn save_then_load_gives_identical_predictions_and_bad_files_are_clear_errors() {
         "realnvp",
     ] {
         let m = model::fit(&spec(name, 2), &train, 7).unwrap();
-        let path = dir.path().join(name.replace(':', "_"));
+        let path = dir.path().join(m.spec().name.file_stem());
         m.save(&path).unwrap();
         let back = model::load(&path).unwrap();
         assert_eq!(back.spec(), m.spec());
@@ -171,13 +187,9 @@ fn save_then_load_gives_identical_predictions_and_bad_files_are_clear_errors() {
             m.predict_mean(&few.observations, &few.actions).unwrap(),
             "{name}"
         );
-        if let Some(p) = m.predictive(&few).unwrap() {
-            assert_eq!(back.predictive(&few).unwrap().unwrap(), p, "{name}");
-        }
-        m.reseed(5);
-        let s1 = m.sample(&few.observations, &few.actions).unwrap();
-        back.reseed(5);
-        let s2 = back.sample(&few.observations, &few.actions).unwrap();
+        assert_eq!(back.predictive(&few).unwrap(), m.predictive(&few).unwrap(), "{name}");
+        let s1 = m.sample(&few.observations, &few.actions, &mut rng(5)).unwrap();
+        let s2 = back.sample(&few.observations, &few.actions, &mut rng(5)).unwrap();
         assert_eq!(s1, s2, "{name}: same seed, same samples");
         // The Python safetensors reader sees the same file.
         let summary: serde_json::Value =
@@ -217,17 +229,20 @@ fn batched_training_equals_training_each_model_alone() {
     for name in ["darmdn:10", "dmdn:3", "darnn", "pets"] {
         // Dropout masks come from one stream per run, so equality needs dropout off.
         let spec = ModelSpec::parse(name, &["epochs=3".into(), "dropout=0.0".into()]).unwrap();
-        let both = neural::fit_many(
+        let options = TrainOptions::default();
+        let both = mdn::fit_many(
             &spec,
             &[fold_a.clone(), fold_b.clone()],
             &[21, 22],
+            &options,
             &mut |_| {},
         )
         .unwrap();
-        let alone_a =
-            neural::fit_many(&spec, std::slice::from_ref(&fold_a), &[21], &mut |_| {}).unwrap();
-        let alone_b =
-            neural::fit_many(&spec, std::slice::from_ref(&fold_b), &[22], &mut |_| {}).unwrap();
+        let alone = |fold: &Transitions, seed| {
+            mdn::fit_many(&spec, std::slice::from_ref(fold), &[seed], &options, &mut |_| {})
+                .unwrap()
+        };
+        let (alone_a, alone_b) = (alone(&fold_a, 21), alone(&fold_b, 22));
         for (batched, alone) in [(&both[0], &alone_a[0]), (&both[1], &alone_b[0])] {
             // The per-epoch losses of every net agree; final weights are the best-validation
             // epoch's, which a last-bit difference in a near tie could move, so they are not
@@ -306,7 +321,7 @@ fn train_command_writes_a_model_and_rejects_bad_requests() {
         &[
             "train", "--model", "dmdn", "--trace", t, "--out", o, "--set", "wdith=3",
         ],
-        "unknown key 'wdith'",
+        "dmdn has no key 'wdith'",
     );
     common::fails_with(
         &[
@@ -342,6 +357,7 @@ fn bench_train_prints_both_sides_as_one_json_line() {
     let csv = common::reference_csv("acrobot", "linear");
     let peer_dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("bench");
     let python = std::env::var("MBRL_PYTHON").expect("MBRL_PYTHON (run through make test)");
+    let started = std::time::Instant::now();
     let out = common::ok(&[
         "bench",
         "train",
@@ -357,8 +373,12 @@ fn bench_train_prints_both_sides_as_one_json_line() {
     assert_eq!(out.trim().lines().count(), 1, "{out}");
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     let (mbrl, peer) = (v["mbrl_s"].as_f64().unwrap(), v["peer_s"].as_f64().unwrap());
-    assert!(mbrl > 0.0 && peer > 0.0);
-    assert!((v["speedup"].as_f64().unwrap() - peer / mbrl).abs() < 1e-9);
+    // Timed from outside: the process ran the autograd epoch, the fused epoch and the peer's
+    // epoch one after another, so their reported times fit inside its wall-clock time.
+    let wall = started.elapsed().as_secs_f64();
+    let autograd = v["mbrl_autograd_s"].as_f64().unwrap();
+    assert!(mbrl > 0.0 && peer > 0.0 && autograd > 0.0);
+    assert!(mbrl + autograd + peer < wall, "{mbrl} + {autograd} + {peer} ≥ {wall} s");
     assert!(v["mbrl_best_val_loss"].as_f64().unwrap().is_finite());
 }
 
@@ -369,9 +389,9 @@ fn gp_vae_and_realnvp_beat_a_one_step_r2_floor() {
     let (train, test) = split(&linear_data());
     let mut report = vec![];
     for (name, epochs, floor, density) in [
-        ("gp", 50, 0.85, "exact"),
-        ("vae", 15, 0.55, "kde"),
-        ("realnvp", 15, 0.55, "kde"),
+        ("gp", 50, 0.85, Density::Exact),
+        ("vae", 15, 0.55, Density::Kde),
+        ("realnvp", 15, 0.55, Density::Kde),
     ] {
         let started = std::time::Instant::now();
         // Fewer inducing points than the preset keep the test quick; the fit is still sparse.
@@ -391,9 +411,11 @@ fn gp_vae_and_realnvp_beat_a_one_step_r2_floor() {
             r2 > floor,
             "{name}: one-step R2 {r2:.4} below floor {floor}; all: {report:?}"
         );
-        assert_eq!(m.density_kind(), density);
+        assert_eq!(m.density(), density);
         let few = test.select(&(0..300).collect::<Vec<_>>());
-        let cols = m.predictive(&few).unwrap().expect("a density");
+        let predictive = m.predictive(&few).unwrap();
+        assert_eq!(predictive.density(), density);
+        let cols = predictive.columns().expect("a density").to_vec();
         for (j, col) in cols.iter().enumerate() {
             for i in 0..few.len() {
                 let y = few.next[i * few.observation_dim + j];
@@ -404,9 +426,8 @@ fn gp_vae_and_realnvp_beat_a_one_step_r2_floor() {
             }
         }
         // Scoring twice gives the same numbers (the KDE draws do not use the sampling RNG).
-        m.reseed(1);
-        let _ = m.sample(&few.observations, &few.actions).unwrap();
-        assert_eq!(m.predictive(&few).unwrap().unwrap(), cols, "{name}");
+        let _ = m.sample(&few.observations, &few.actions, &mut rng(1)).unwrap();
+        assert_eq!(m.predictive(&few).unwrap().columns().unwrap(), &cols[..], "{name}");
     }
     eprintln!("one-step R2 on held-out episodes: {report:?}");
 }
@@ -419,14 +440,14 @@ fn gp_samples_500_queries_in_one_call() {
     let spec = ModelSpec::parse("gp", &["epochs=30".into(), "inducing=200".into()]).unwrap();
     let m = model::fit(&spec, &train, 2).unwrap();
     let row = test.select(&vec![17; 500]);
-    m.reseed(9);
-    let draws = m.sample(&row.observations, &row.actions).unwrap();
+    let draws = m.sample(&row.observations, &row.actions, &mut rng(9)).unwrap();
     assert_eq!(draws.len(), 500 * 4);
     let d = 4;
     let mean = m
         .predict_mean(&row.observations[..d], &row.actions[..1])
         .unwrap();
-    let cols = m.predictive(&row.select(&[0])).unwrap().unwrap();
+    let predictive = m.predictive(&row.select(&[0])).unwrap();
+    let cols = predictive.columns().unwrap();
     // Dimension 0 is not conditioned on drawn dimensions, so its draws are N(mean, σ²).
     let first: Vec<f64> = (0..500).map(|i| draws[i * d]).collect();
     let mut distinct = first.clone();
@@ -442,6 +463,5 @@ fn gp_samples_500_queries_in_one_call() {
         mean[0]
     );
     assert!((sd / sigma - 1.0).abs() < 0.15, "sd {sd} vs σ {sigma}");
-    m.reseed(9);
-    assert_eq!(m.sample(&row.observations, &row.actions).unwrap(), draws);
+    assert_eq!(m.sample(&row.observations, &row.actions, &mut rng(9)).unwrap(), draws);
 }

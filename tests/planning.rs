@@ -5,7 +5,9 @@ mod common;
 use std::path::Path;
 
 use common::{fails_with, ok, python, s, tmp};
+use mbrl::model::Dynamics;
 use mbrl::planning::{Planner, PlannerSpec, TrueDynamics};
+use rand_chacha::ChaCha8Rng;
 use mbrl::rollout::run_episode;
 use mbrl::system;
 use mbrl::trace::{self, ReadMode};
@@ -14,19 +16,23 @@ use mbrl::trace::{self, ReadMode};
 fn planners_on_the_true_dynamics_beat_random_by_far() {
     let sys = system::by_name("acrobot").unwrap();
     for planner in ["rs:100", "cem:500"] {
-        let o = mbrl::planning::recipes::optimum(sys, planner, 2, 100, 3, None).unwrap();
+        let spec = PlannerSpec::parse(planner).unwrap();
+        let o = mbrl::planning::recipes::optimum(sys, &spec, 2, 100, 3, None).unwrap();
         assert!(
             o.mean_reward > 1.0,
             "{planner}: mean reward {}",
             o.mean_reward
         );
     }
-    let random = mbrl::planning::recipes::optimum(sys, "rs:1", 2, 100, 3, None).unwrap();
+    let one = PlannerSpec::parse("rs:1").unwrap();
+    let random = mbrl::planning::recipes::optimum(sys, &one, 2, 100, 3, None).unwrap();
     assert!(
         random.mean_reward < 0.6,
         "one random sequence is a random policy: {}",
         random.mean_reward
     );
+    let dir = tmp();
+    let episodes = dir.path().join("optimum");
     let out = ok(&[
         "optimum",
         "--system",
@@ -34,25 +40,66 @@ fn planners_on_the_true_dynamics_beat_random_by_far() {
         "--planner",
         "rs:50",
         "--episodes",
-        "2",
+        "3",
         "--steps",
         "60",
+        "--out",
+        s(&episodes),
     ]);
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     assert!(v["mean_reward"].as_f64().unwrap() > 0.25, "{v}");
-    assert!(v["ci90"].as_f64().unwrap() >= 0.0);
+    // The printed mean and CI are those polars computes from the episodes written.
+    let parquet = episodes.with_extension("parquet");
+    let want: serde_json::Value =
+        serde_json::from_str(&python("optimum_ci.py", &[s(&parquet)])).unwrap();
+    assert_eq!(want["episodes"], 3);
+    for key in ["mean_reward", "ci90"] {
+        let (got, want) = (v[key].as_f64().unwrap(), want[key].as_f64().unwrap());
+        assert!((got - want).abs() <= 1e-12 * want.abs().max(1.0), "{key}: {got} vs {want}");
+    }
+    assert!(v["ci90"].as_f64().unwrap() > 0.0, "three different episodes: {v}");
+}
+
+/// The true dynamics stepped one state at a time through `Simulator::step`: an independent
+/// path to the batched `step_batch` that `TrueDynamics` uses.
+struct StepByStep(&'static dyn system::Simulator);
+
+impl Dynamics for StepByStep {
+    fn observation_dim(&self) -> usize {
+        self.0.observation_dim()
+    }
+    fn is_deterministic(&self) -> bool {
+        true
+    }
+    fn predict_mean(&self, observations: &[f64], actions: &[f64]) -> anyhow::Result<Vec<f64>> {
+        let (d, da) = (self.observation_dim(), self.0.spec().action_dim());
+        Ok(observations
+            .chunks(d)
+            .zip(actions.chunks(da))
+            .flat_map(|(o, a)| {
+                let next = self.0.step(&self.0.state_from_observation(o), a);
+                self.0.observation_of(&next)
+            })
+            .collect())
+    }
+    fn sample(&self, o: &[f64], a: &[f64], _: &mut ChaCha8Rng) -> anyhow::Result<Vec<f64>> {
+        self.predict_mean(o, a)
+    }
 }
 
 #[test]
 fn planning_with_a_model_that_is_the_true_dynamics_equals_planning_on_them() {
     let sys = system::simulator_by_name("acrobot").unwrap();
     let truth = TrueDynamics::new(sys);
-    let mut on_model = Planner::new(PlannerSpec::parse("rs:40").unwrap(), &truth, sys);
+    let independent = StepByStep(sys);
+    let mut on_model = Planner::new(PlannerSpec::parse("rs:40").unwrap(), &independent, sys);
     let mut on_truth = Planner::new(PlannerSpec::parse("true-rs:40").unwrap(), &truth, sys);
     let a = run_episode(sys, &mut on_model, 9, 0, 0, 80).unwrap();
     let b = run_episode(sys, &mut on_truth, 9, 0, 0, 80).unwrap();
     assert_eq!(a.actions, b.actions);
     assert_eq!(a.observations, b.observations);
+    // A planner beats random by far on Acrobot: the equality above is not two idle policies.
+    assert!(a.mean_reward() > 0.5, "{}", a.mean_reward());
     // Through the CLI: the same seed gives the same trace content.
     let dir = tmp();
     for name in ["a", "b"] {
@@ -398,7 +445,7 @@ fn gp_vae_and_realnvp_run_the_loop_on_both_systems() {
         assert!(msg.contains("seed 0: MAR"), "{model}: {msg}");
         let saved = run.join("seed_0/models/epoch_003");
         let m = mbrl::model::load(&saved).unwrap();
-        assert_eq!(m.spec().name, model);
+        assert_eq!(m.spec().name.to_string(), model);
         let t = trace::read_trace(&run.join("seed_0/trace.parquet"), ReadMode::Strict).unwrap();
         assert_eq!(t.episodes.len(), 3);
         assert_eq!(t.episodes[2].policy, "rs:20");

@@ -4,7 +4,7 @@
 
 mod common;
 
-use mbrl::system::{self, Simulator, System};
+use mbrl::system;
 
 /// Steps our system from every row gymnasium printed; returns (transitions, terminations,
 /// worst state deviation, worst reward deviation).
@@ -340,7 +340,8 @@ fn every_family_trains_and_predicts_on_every_new_system() {
             let spec = ModelSpec::parse(name, &overrides).unwrap();
             let m =
                 model::fit(&spec, &train, 1).unwrap_or_else(|e| panic!("{system} {name}: {e:#}"));
-            let draws = m.sample(&test.observations, &test.actions).unwrap();
+            let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1);
+            let draws = m.sample(&test.observations, &test.actions, &mut rng).unwrap();
             assert_eq!(draws.len(), test.observations.len(), "{system} {name}");
             assert!(draws.iter().all(|v| v.is_finite()), "{system} {name}");
             let r2 = common::one_step_r2(m.as_ref(), &test);

@@ -257,9 +257,19 @@ fn info_reports_episodes_ranges_and_metadata() {
 
 #[test]
 fn help_explains_every_subcommand() {
-    for sub in ["record", "import", "export", "replay", "info"] {
+    // Each subcommand's help names the flags that are its own.
+    for (sub, flags) in [
+        ("record", &["--system", "--policy", "--episodes", "--out"][..]),
+        ("import", &["--system", "--policy", "--out"]),
+        ("export", &["--csv", "--recover"]),
+        ("replay", &["--tolerance", "--each-step", "--recover"]),
+        ("info", &["--recover"]),
+    ] {
         let out = ok(&[sub, "--help"]);
-        assert!(out.contains("--"), "{sub}: {out}");
+        for flag in flags {
+            assert!(out.contains(flag), "{sub} --help lacks {flag}: {out}");
+        }
+        assert!(!out.contains("--tolerance") || sub == "replay", "{sub}: {out}");
     }
     let out = ok(&["record", "--help"]);
     assert!(

@@ -23,13 +23,9 @@ pub fn rmar(mar: f64, mar_random: f64, mar_optimum: f64) -> f64 {
 /// epoch averages the epochs within ±2 that exist.
 pub fn mrcp(mr: &[f64], steps: usize, p: f64, mar_random: f64, mar_optimum: f64) -> Option<usize> {
     let threshold = mar_random + p * (mar_optimum - mar_random);
-    (0..mr.len())
-        .find(|&i| {
-            let lo = i.saturating_sub(2);
-            let hi = (i + 2).min(mr.len() - 1);
-            let window = &mr[lo..=hi];
-            window.iter().sum::<f64>() / window.len() as f64 > threshold
-        })
+    crate::stats::five_epoch_mean(mr)
+        .iter()
+        .position(|&smooth| smooth > threshold)
         .map(|i| (i + 1) * steps)
 }
 

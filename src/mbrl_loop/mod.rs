@@ -17,7 +17,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::model::{self, ModelSpec, Transitions};
 use crate::planning::{latency_percentiles, Planner, PlannerSpec};
-use crate::policy::{derive_seed, RandomPolicy};
+use crate::policy::RandomPolicy;
+use crate::seeds::derive_seed;
 use crate::rollout::{progress_bar, run_episode};
 use crate::system;
 use crate::trace::futures_io::{FuturesWriter, LoggedFuture};
@@ -201,22 +202,20 @@ pub fn run_seed(
         if rows.iter().any(|r| r.epoch == epoch) {
             continue;
         }
-        let sidecar = dir.join("models").join(format!("epoch_{epoch:03}.json"));
-        let train_s = std::fs::read_to_string(&sidecar)
+        // The saved model's sidecar holds its training time and losses.
+        let sidecar = model::store::read_sidecar(&dir.join("models").join(format!("epoch_{epoch:03}")))
             .ok()
-            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-            .and_then(|v| v["train_seconds"].as_f64());
+            .filter(|_| epoch > 1);
         rows.push(EpochRow {
             seed,
             epoch,
             mean_reward: e.mean_reward(),
             steps_so_far: epoch * config.steps,
-            train_s: if epoch == 1 { None } else { train_s },
-            val_loss: if epoch == 1 {
-                None
-            } else {
-                model_val_loss(&sidecar)
-            },
+            train_s: sidecar.as_ref().map(|s| s.train_seconds),
+            val_loss: sidecar
+                .as_ref()
+                .and_then(|s| s.training.as_ref())
+                .map(model::TrainingInfo::total_best_val_loss),
             plan_p50_s: None,
             plan_p95_s: None,
         });
@@ -261,8 +260,7 @@ pub fn run_seed(
                 })?;
             let train_s = started.elapsed().as_secs_f64();
             m.save(&dir.join("models").join(format!("epoch_{epoch:03}")))?;
-            let val_loss =
-                model_val_loss(&dir.join("models").join(format!("epoch_{epoch:03}.json")));
+            let val_loss = m.training().map(model::TrainingInfo::total_best_val_loss);
             let mut planner = Planner::new(planner_spec.clone(), m.as_ref(), system);
             planner.keep_plans = plans.is_some();
             let e = run_episode(
@@ -321,13 +319,6 @@ pub fn run_seed(
         p.finish()?;
     }
     Ok(rows)
-}
-
-fn model_val_loss(sidecar: &Path) -> Option<f64> {
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(sidecar).ok()?).ok()?;
-    let losses = v["training"]["best_val_loss"].as_array()?;
-    Some(losses.iter().filter_map(serde_json::Value::as_f64).sum())
 }
 
 /// Runs every seed of the run (one after another, or `jobs` child processes at a time; each
@@ -481,6 +472,29 @@ pub fn read_epoch_rows(path: &Path) -> Result<Vec<EpochRow>> {
 }
 
 /// `0..3` → [0, 1, 2]; `0,4,7` → [0, 4, 7]; `5` → [5].
+/// Every epoch row of a run: the per-seed files where they exist (so that a run still in
+/// progress, whose merged file is not written yet, can be read too), else the merged
+/// `RUN/epochs.parquet`. The one reader of a run's statistics.
+pub fn read_run_rows(run: &Path, seeds: &[u64]) -> Result<Vec<EpochRow>> {
+    let mut rows = vec![];
+    let mut found = false;
+    for &seed in seeds {
+        let path = seed_dir(run, seed).join("epochs.parquet");
+        if path.exists() {
+            found = true;
+            rows.extend(read_epoch_rows(&path)?);
+        }
+    }
+    if !found {
+        let path = run.join("epochs.parquet");
+        if !path.exists() {
+            bail!("{}: no epochs.parquet (is this a loop run?)", run.display());
+        }
+        rows = read_epoch_rows(&path)?;
+    }
+    Ok(rows)
+}
+
 pub fn parse_seeds(s: &str) -> Result<Vec<u64>> {
     if let Some((a, b)) = s.split_once("..") {
         let (a, b): (u64, u64) = (a.trim().parse()?, b.trim().parse()?);

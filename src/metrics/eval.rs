@@ -6,19 +6,21 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 
 use super::futures::{self, Start};
 use super::table::{self, MetricRow};
 use super::{density_scores, r2};
 use crate::model::{self, ModelSpec, SystemModel, Transitions};
-use crate::policy::derive_seed;
+use crate::seeds::derive_seed;
 use crate::trace::futures_io::FuturesWriter;
 use crate::trace::{self, Episode, ReadMode, RunMeta, Trace};
 
 pub struct EvalRequest {
-    pub models: Vec<String>,
-    /// `--set` overrides applied to every model.
-    pub overrides: Vec<String>,
+    /// The models, resolved (with their `--set` overrides) before anything is trained: a
+    /// typo in the last name must not cost the first's training.
+    pub models: Vec<ModelSpec>,
     pub train: PathBuf,
     pub test: Option<PathBuf>,
     /// Output folder: metrics.parquet and futures.mcap.
@@ -132,12 +134,12 @@ impl Scorer<'_> {
         episodes: Option<&[&Episode]>,
         futures_log: &mut FuturesWriter,
     ) -> Result<()> {
-        let name = m.spec().name.clone();
+        let name = m.spec().name.to_string();
         let d = data.observation_dim;
         let truth: Vec<Vec<f64>> = (0..d)
             .map(|j| (0..data.len()).map(|i| data.next[i * d + j]).collect())
             .collect();
-        let density = m.density_kind();
+        let density = m.density().as_str();
         let mean = m.teacher_forced_mean(data)?;
         let r2_dims: Vec<f64> = (0..d)
             .map(|j| {
@@ -146,8 +148,8 @@ impl Scorer<'_> {
             })
             .collect();
         let predictive = m.predictive(data)?;
-        let scores = predictive.as_ref().map(|cols| density_scores(cols, &truth));
-        if let Some(cols) = &predictive {
+        let scores = predictive.columns().map(|cols| density_scores(cols, &truth));
+        if let Some(cols) = predictive.columns() {
             for (j, (col, y)) in cols.iter().zip(&truth).enumerate() {
                 let mut cdf: Vec<f64> = y.iter().enumerate().map(|(i, &v)| col.cdf(i, v)).collect();
                 cdf.sort_by(f64::total_cmp);
@@ -222,8 +224,8 @@ impl Scorer<'_> {
         } else {
             self.req.futures_per_start
         };
-        m.reseed(derive_seed(self.req.seed, 1000 + fold as u64));
-        let sims = futures::simulate(m, episodes, &starts, per_start, horizon)?;
+        let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(self.req.seed, 1000 + fold as u64));
+        let sims = futures::simulate(m, episodes, &starts, per_start, horizon, &mut rng)?;
         let h = futures::score(episodes, &starts, &sims, horizon);
         for f in futures::to_logged(&name, fold as u32, split, episodes, &starts, &sims, horizon) {
             futures_log.write(&f)?;
@@ -283,12 +285,7 @@ pub fn run(req: &EvalRequest, progress: &mut dyn FnMut(EvalEvent<'_>)) -> Result
     if req.horizon == 0 || req.starts == 0 || req.futures_per_start == 0 {
         bail!("--horizon, --starts and --futures must be at least 1");
     }
-    // Resolve every model first: a typo in the last name must not cost the first's training.
-    let specs: Vec<ModelSpec> = req
-        .models
-        .iter()
-        .map(|m| ModelSpec::parse(m, &req.overrides))
-        .collect::<Result<_>>()?;
+    let specs = &req.models;
     let train_trace = trace::read_trace(&req.train, ReadMode::Strict)?;
     let train_data =
         Transitions::from_trace(&train_trace).with_context(|| req.train.display().to_string())?;
@@ -312,7 +309,8 @@ pub fn run(req: &EvalRequest, progress: &mut dyn FnMut(EvalEvent<'_>)) -> Result
     let mut meta = RunMeta::new(system.name(), "futures", Some(req.seed), req.horizon);
     meta.extra
         .insert("train".into(), req.train.display().to_string());
-    meta.extra.insert("models".into(), req.models.join(","));
+    let names: Vec<String> = specs.iter().map(|s| s.name.to_string()).collect();
+    meta.extra.insert("models".into(), names.join(","));
     let mut futures_log = FuturesWriter::create(&futures_path, system, &meta)?;
     let dataset = dataset_name(&req.train);
     let mut scorer = Scorer {
@@ -324,9 +322,10 @@ pub fn run(req: &EvalRequest, progress: &mut dyn FnMut(EvalEvent<'_>)) -> Result
         calibration: vec![],
     };
 
-    for spec in &specs {
+    for spec in specs {
+        let name = spec.name.to_string();
         progress(EvalEvent::ModelStarted {
-            model: &spec.name,
+            model: &name,
             folds: k,
         });
         let fold_train: Vec<Transitions> = folds
@@ -337,13 +336,13 @@ pub fn run(req: &EvalRequest, progress: &mut dyn FnMut(EvalEvent<'_>)) -> Result
         let started = Instant::now();
         let mut epoch_report = |p: model::engine::EpochProgress<'_>| {
             progress(EvalEvent::Epoch {
-                model: &spec.name,
+                model: &name,
                 epoch: p.epoch + 1,
                 epochs: p.epochs,
             })
         };
-        let models = model::fit_many(spec, &fold_train, &seeds, &mut epoch_report)
-            .with_context(|| format!("{}: training {}", req.train.display(), spec.name))?;
+        let models = model::fit_many(spec, &fold_train, &seeds, &model::TrainOptions::default(), &mut epoch_report)
+            .with_context(|| format!("{}: training {name}", req.train.display()))?;
         let train_s = started.elapsed().as_secs_f64() / k as f64;
         for (f, (m, held)) in models.iter().zip(&folds).enumerate() {
             let scoring = Instant::now();
@@ -370,7 +369,7 @@ pub fn run(req: &EvalRequest, progress: &mut dyn FnMut(EvalEvent<'_>)) -> Result
             }
             let test_s = scoring.elapsed().as_secs_f64();
             scorer.push(
-                &spec.name,
+                &name,
                 f,
                 "train",
                 "all",
@@ -380,7 +379,7 @@ pub fn run(req: &EvalRequest, progress: &mut dyn FnMut(EvalEvent<'_>)) -> Result
                 "none",
             );
             scorer.push(
-                &spec.name,
+                &name,
                 f,
                 "valid",
                 "all",
@@ -390,7 +389,7 @@ pub fn run(req: &EvalRequest, progress: &mut dyn FnMut(EvalEvent<'_>)) -> Result
                 "none",
             );
             progress(EvalEvent::FoldScored {
-                model: &spec.name,
+                model: &name,
                 fold: f,
             });
         }

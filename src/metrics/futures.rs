@@ -1,5 +1,6 @@
 //! Long-horizon metrics R2(L) and KS(L) from futures simulated by a model along recorded
-//! actions, all starts and futures advanced together in one batched call per horizon step.
+//! actions, all starts and futures advanced together in one batched call per horizon step;
+//! and simulating (and logging) the futures a figure needs that `eval` did not log.
 
 use anyhow::{bail, Result};
 use rand::seq::SliceRandom;
@@ -7,9 +8,12 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use super::{ks_statistic, r2};
-use crate::model::SystemModel;
-use crate::trace::futures_io::LoggedFuture;
-use crate::trace::Episode;
+use std::path::{Path, PathBuf};
+
+use crate::model::Dynamics;
+use crate::system::System;
+use crate::trace::futures_io::{FuturesWriter, LoggedFuture};
+use crate::trace::{Episode, RunMeta};
 
 /// A start position: (index into the episode slice, step).
 pub type Start = (usize, usize);
@@ -37,14 +41,15 @@ pub fn pick_starts(
     Ok(candidates)
 }
 
-/// Futures of every start, `per_start` each (1 for deterministic models): returns
-/// `[start][future][h]` observations, h = 0..=horizon.
+/// Futures of every start, `per_start` each (1 for deterministic models), the model's draws
+/// taken from `rng`: returns `[start][future][h]` observations, h = 0..=horizon.
 pub fn simulate(
-    model: &dyn SystemModel,
+    model: &dyn Dynamics,
     episodes: &[&Episode],
     starts: &[Start],
     per_start: usize,
     horizon: usize,
+    rng: &mut ChaCha8Rng,
 ) -> Result<Vec<Vec<Vec<Vec<f64>>>>> {
     let d = model.observation_dim();
     let rows = starts.len() * per_start;
@@ -74,11 +79,7 @@ pub fn simulate(
                     .copied()
             })
             .collect();
-        obs = if model.is_deterministic() {
-            model.predict_mean(&obs, &actions)?
-        } else {
-            model.sample(&obs, &actions)?
-        };
+        obs = model.step(&obs, &actions, rng)?;
         record(&mut paths, &obs);
     }
     Ok(paths)
@@ -151,4 +152,82 @@ pub fn to_logged(
         }
     }
     out
+}
+
+/// Futures to simulate from one start with saved models, for the models that have none
+/// logged there.
+pub struct MissingFutures<'a> {
+    /// The trace the episode comes from (named in the log's metadata).
+    pub trace: &'a Path,
+    pub system: &'static dyn System,
+    pub episode: &'a Episode,
+    pub start: usize,
+    /// Model names (as in the metric tables) whose futures are missing.
+    pub models: &'a [&'a str],
+    /// Saved models; those whose name is not in `models` are skipped.
+    pub model_files: &'a [PathBuf],
+    pub horizon: usize,
+    /// Futures per start of a stochastic model (1 for a deterministic one).
+    pub per_start: usize,
+    /// The split the futures are logged under.
+    pub split: &'a str,
+    /// The futures MCAP written.
+    pub log: &'a Path,
+}
+
+/// Simulates the missing futures with every matching model file (the model's draws seeded
+/// by 0) and logs them to `req.log`; returns them.
+pub fn simulate_missing(req: &MissingFutures<'_>) -> Result<Vec<LoggedFuture>> {
+    if req.start + req.horizon > req.episode.steps() {
+        bail!(
+            "--start {} leaves fewer than --horizon {} steps in episode {}",
+            req.start,
+            req.horizon,
+            req.episode.index
+        );
+    }
+    let mut meta = RunMeta::new(req.system.name(), "futures", None, req.horizon);
+    meta.extra
+        .insert("train".into(), req.trace.display().to_string());
+    let mut log = FuturesWriter::create(req.log, req.system, &meta)?;
+    let mut simulated = vec![];
+    for path in req.model_files {
+        let m = crate::model::load(path)?;
+        let name = m.spec().name.to_string();
+        if !req.models.contains(&name.as_str()) {
+            continue;
+        }
+        if m.system() != req.system.name() {
+            bail!(
+                "{}: a model of {}, the trace is {}",
+                path.display(),
+                m.system(),
+                req.system.name()
+            );
+        }
+        let per_start = if m.is_deterministic() { 1 } else { req.per_start };
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let sims = simulate(
+            m.as_ref(),
+            &[req.episode],
+            &[(0, req.start)],
+            per_start,
+            req.horizon,
+            &mut rng,
+        )?;
+        for f in to_logged(
+            &name,
+            0,
+            req.split,
+            &[req.episode],
+            &[(0, req.start)],
+            &sims,
+            req.horizon,
+        ) {
+            log.write(&f)?;
+            simulated.push(f);
+        }
+    }
+    log.finish()?;
+    Ok(simulated)
 }

@@ -13,7 +13,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
-use super::ModelConfig;
+use super::config::ModelConfig;
 
 /// Named slices of a per-unit flat vector.
 #[derive(Debug, Clone, Default)]
@@ -82,7 +82,7 @@ pub trait Arch {
     /// Seeds in-forward randomness from every group's seed; architectures whose noise must
     /// not depend on the other groups of a batch (VAE) override this.
     fn seed_groups(&self, seeds: &[u64]) {
-        self.seed(crate::policy::derive_seed(seeds[0], 0xd0d0));
+        self.seed(crate::seeds::derive_seed(seeds[0], 0xd0d0));
     }
     /// Initial buffers (e.g. batch-norm running statistics) of one unit.
     fn init_buffers_unit(&self) -> Vec<f32>;
@@ -109,14 +109,6 @@ pub trait Arch {
         weight: Option<&Tensor>,
         train: bool,
     ) -> Tensor;
-}
-
-static FUSED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(true);
-
-/// Chooses between the hand-written training steps (the default) and autograd everywhere,
-/// so that the benchmark can show both.
-pub fn use_fused_steps(enabled: bool) {
-    FUSED.store(enabled, std::sync::atomic::Ordering::Relaxed);
 }
 
 /// Per-unit mean of per-row losses [U, B]; `weight` [U, B] masks padded rows.
@@ -336,97 +328,158 @@ fn init_buffers(arch: &dyn Arch, units: usize) -> Tensor {
     Tensor::from_slice(&all).view([units as i64, q])
 }
 
-/// Trains every group's units together for `cfg.epochs` epochs and keeps, per unit, the
-/// parameters of its best validation epoch.
-pub fn train(
-    arch: &dyn Arch,
-    groups: &[GroupData],
-    cfg: &ModelConfig,
-    progress: &mut dyn FnMut(EpochProgress<'_>),
-) -> Result<Trained> {
-    let g = groups.len();
-    let upg = arch.units_per_group();
-    let units = g * upg;
-    let (din, dout) = (arch.input_dim(), arch.target_dim());
-    let n_train: Vec<usize> = groups.iter().map(|d| d.x_train.len() / din).collect();
-    if n_train.contains(&0) {
-        bail!("a training set is empty");
+/// Options of a training run that are not part of a model's configuration: they change how
+/// the numbers are computed, never which model is asked for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TrainOptions {
+    /// Use the hand-written training steps where an architecture has them (the default);
+    /// `false` runs autograd everywhere, so that the benchmark can show both.
+    pub fused_steps: bool,
+}
+
+impl Default for TrainOptions {
+    fn default() -> Self {
+        TrainOptions { fused_steps: true }
     }
-    let n_max = *n_train.iter().max().expect("groups");
-    let (x_train, _) = stack_padded(
-        &groups
-            .iter()
-            .map(|d| d.x_train.as_slice())
-            .collect::<Vec<_>>(),
-        din,
-        n_max,
-    );
-    let (y_train, _) = stack_padded(
-        &groups
-            .iter()
-            .map(|d| d.y_train.as_slice())
-            .collect::<Vec<_>>(),
-        dout,
-        n_max,
-    );
-    let has_val = groups.iter().all(|d| !d.x_val.is_empty());
-    let nv_max = groups
-        .iter()
-        .map(|d| d.x_val.len() / din)
-        .max()
-        .unwrap_or(0);
-    let (x_val, val_weight) = stack_padded(
-        &groups
-            .iter()
-            .map(|d| d.x_val.as_slice())
-            .collect::<Vec<_>>(),
-        din,
-        nv_max.max(1),
-    );
-    let (y_val, _) = stack_padded(
-        &groups
-            .iter()
-            .map(|d| d.y_val.as_slice())
-            .collect::<Vec<_>>(),
-        dout,
-        nv_max.max(1),
-    );
+}
 
-    let seeds: Vec<u64> = groups.iter().map(|d| d.seed).collect();
-    // The flat tensors own the storage; the per-entry leaves are views of it, so autograd
-    // yields one gradient per entry (no scatter into a flat gradient) while the optimiser
-    // and the best-weights bookkeeping act on the flat tensor in a few operations.
-    let mut params = init_params(arch, &seeds);
-    let mut buffers = init_buffers(arch, units);
-    let leaves: Vec<Tensor> = arch
-        .params()
-        .views(&params)
-        .into_iter()
-        .map(|v| v.detach().set_requires_grad(true))
-        .collect();
-    let buffer_views = arch.buffers().views(&buffers);
-    let mut best_params = params.copy();
-    let mut best_buffers = buffers.copy();
-    let mut adam = Adam::new(&params);
-    let mut lr = vec![cfg.lr; units];
-    let mut plateaus = vec![Plateau::new(); units];
-    let mut best_val = vec![f64::INFINITY; units];
-    let mut retries = vec![0usize; units];
-    let mut rngs: Vec<ChaCha8Rng> = seeds
-        .iter()
-        .map(|&s| ChaCha8Rng::seed_from_u64(s ^ 0xba7c_0000))
-        .collect();
-    arch.seed_groups(&seeds);
-    let batch = cfg.batch.min(n_max);
-    let steps = n_max.div_ceil(batch);
-    let mut history = Vec::with_capacity(cfg.epochs);
+/// The training sets of all groups stacked and padded to one length, and the validation sets
+/// likewise with a mask of their real rows.
+struct Stacked {
+    x_train: Tensor,
+    y_train: Tensor,
+    n_train: Vec<usize>,
+    x_val: Tensor,
+    y_val: Tensor,
+    val_weight: Tensor,
+    has_val: bool,
+}
 
-    for epoch in 0..cfg.epochs {
+impl Stacked {
+    fn new(arch: &dyn Arch, groups: &[GroupData]) -> Result<Self> {
+        let (din, dout) = (arch.input_dim(), arch.target_dim());
+        let n_train: Vec<usize> = groups.iter().map(|d| d.x_train.len() / din).collect();
+        if n_train.contains(&0) {
+            bail!("a training set is empty");
+        }
+        let n_max = *n_train.iter().max().expect("groups");
+        let stack = |pick: fn(&GroupData) -> &[f32], width: usize, n: usize| {
+            stack_padded(&groups.iter().map(pick).collect::<Vec<_>>(), width, n)
+        };
+        let (x_train, _) = stack(|d| &d.x_train, din, n_max);
+        let (y_train, _) = stack(|d| &d.y_train, dout, n_max);
+        let nv_max = groups
+            .iter()
+            .map(|d| d.x_val.len() / din)
+            .max()
+            .unwrap_or(0)
+            .max(1);
+        let (x_val, val_weight) = stack(|d| &d.x_val, din, nv_max);
+        let (y_val, _) = stack(|d| &d.y_val, dout, nv_max);
+        Ok(Stacked {
+            x_train,
+            y_train,
+            n_train,
+            x_val,
+            y_val,
+            val_weight,
+            has_val: groups.iter().all(|d| !d.x_val.is_empty()),
+        })
+    }
+
+    fn n_max(&self) -> usize {
+        *self.n_train.iter().max().expect("groups")
+    }
+}
+
+/// The state of one batched training run: every unit's weights, optimiser, schedule and
+/// best-so-far copy.
+struct Run<'a> {
+    arch: &'a dyn Arch,
+    cfg: &'a ModelConfig,
+    options: TrainOptions,
+    data: Stacked,
+    seeds: Vec<u64>,
+    units: usize,
+    /// The flat tensors own the storage; the per-entry leaves are views of it, so autograd
+    /// yields one gradient per entry (no scatter into a flat gradient) while the optimiser
+    /// and the best-weights bookkeeping act on the flat tensor in a few operations.
+    params: Tensor,
+    buffers: Tensor,
+    leaves: Vec<Tensor>,
+    buffer_views: Vec<Tensor>,
+    best_params: Tensor,
+    best_buffers: Tensor,
+    adam: Adam,
+    lr: Vec<f64>,
+    plateaus: Vec<Plateau>,
+    best_val: Vec<f64>,
+    retries: Vec<usize>,
+    /// Each group's minibatch order.
+    rngs: Vec<ChaCha8Rng>,
+}
+
+impl<'a> Run<'a> {
+    fn new(
+        arch: &'a dyn Arch,
+        groups: &[GroupData],
+        cfg: &'a ModelConfig,
+        options: TrainOptions,
+    ) -> Result<Self> {
+        let data = Stacked::new(arch, groups)?;
+        let units = groups.len() * arch.units_per_group();
+        let seeds: Vec<u64> = groups.iter().map(|d| d.seed).collect();
+        let params = init_params(arch, &seeds);
+        let buffers = init_buffers(arch, units);
+        let leaves: Vec<Tensor> = arch
+            .params()
+            .views(&params)
+            .into_iter()
+            .map(|v| v.detach().set_requires_grad(true))
+            .collect();
+        let buffer_views = arch.buffers().views(&buffers);
+        let rngs = seeds
+            .iter()
+            .map(|&s| ChaCha8Rng::seed_from_u64(s ^ 0xba7c_0000))
+            .collect();
+        arch.seed_groups(&seeds);
+        Ok(Run {
+            arch,
+            cfg,
+            options,
+            best_params: params.copy(),
+            best_buffers: buffers.copy(),
+            adam: Adam::new(&params),
+            lr: vec![cfg.lr; units],
+            plateaus: vec![Plateau::new(); units],
+            best_val: vec![f64::INFINITY; units],
+            retries: vec![0usize; units],
+            data,
+            seeds,
+            units,
+            params,
+            buffers,
+            leaves,
+            buffer_views,
+            rngs,
+        })
+    }
+
+    /// One pass over every group's training set in minibatches; the mean training loss of
+    /// each unit.
+    fn epoch(&mut self) -> Result<Vec<f64>> {
+        let arch = self.arch;
+        let g = self.seeds.len();
+        let (din, dout) = (arch.input_dim(), arch.target_dim());
+        let n_max = self.data.n_max();
+        let batch = self.cfg.batch.min(n_max);
+        let steps = n_max.div_ceil(batch);
         // Every group walks its own permutation; shorter sets wrap around.
         let mut index = Vec::with_capacity(steps * g * batch);
-        let perms: Vec<Vec<i64>> = rngs
+        let perms: Vec<Vec<i64>> = self
+            .rngs
             .iter_mut()
-            .zip(&n_train)
+            .zip(&self.data.n_train)
             .map(|(rng, &n)| {
                 let mut p: Vec<i64> = (0..n as i64).collect();
                 p.shuffle(rng);
@@ -434,121 +487,179 @@ pub fn train(
             })
             .collect();
         for s in 0..steps {
-            for (p, &n) in perms.iter().zip(&n_train) {
+            for (p, &n) in perms.iter().zip(&self.data.n_train) {
                 index.extend((0..batch).map(|b| p[(s * batch + b) % n]));
             }
         }
         let index = Tensor::from_slice(&index).view([steps as i64, g as i64, batch as i64, 1]);
-        let mut loss_sum = Tensor::zeros([units as i64], (Kind::Float, tch::Device::Cpu));
+        let mut loss_sum = Tensor::zeros([self.units as i64], (Kind::Float, tch::Device::Cpu));
         for s in 0..steps {
             let idx = index.get(s as i64);
-            let xb = x_train.gather(
+            let xb = self.data.x_train.gather(
                 1,
                 &idx.expand([g as i64, batch as i64, din as i64], false),
                 false,
             );
-            let yb = y_train.gather(
+            let yb = self.data.y_train.gather(
                 1,
                 &idx.expand([g as i64, batch as i64, dout as i64], false),
                 false,
             );
-            let fused = if FUSED.load(std::sync::atomic::Ordering::Relaxed) {
-                arch.fused_step(&leaves, &buffer_views, &xb, &yb)
+            let fused = if self.options.fused_steps {
+                arch.fused_step(&self.leaves, &self.buffer_views, &xb, &yb)
             } else {
                 None
             };
             let (losses, grads) = fused.unwrap_or_else(|| {
-                let losses = arch.losses(&leaves, &buffer_views, &xb, &yb, None, true);
-                let grads = Tensor::run_backward(&[losses.sum(Kind::Float)], &leaves, false, false);
+                let losses = arch.losses(&self.leaves, &self.buffer_views, &xb, &yb, None, true);
+                let grads =
+                    Tensor::run_backward(&[losses.sum(Kind::Float)], &self.leaves, false, false);
                 (losses, grads)
             });
-            adam.step(
-                &mut params,
+            self.adam.step(
+                &mut self.params,
                 arch.params(),
                 &grads,
-                &lr,
-                cfg.weight_decay as f32,
+                &self.lr,
+                self.cfg.weight_decay as f32,
             );
-
             loss_sum += losses.detach();
         }
-        let train_loss: Vec<f64> = Vec::<f32>::try_from(loss_sum / steps as f64)?
+        Ok(Vec::<f32>::try_from(loss_sum / steps as f64)?
             .into_iter()
             .map(f64::from)
-            .collect();
-        let val_loss: Vec<f64> = if has_val {
-            let v = tch::no_grad(|| {
-                arch.losses(
-                    &leaves,
-                    &buffer_views,
-                    &x_val,
-                    &y_val,
-                    Some(&val_weight),
-                    false,
-                )
-            });
-            Vec::<f32>::try_from(v)?
-                .into_iter()
-                .map(f64::from)
-                .collect()
-        } else {
-            train_loss.clone()
-        };
-        // Keep each unit's best weights; restart units whose loss blew up.
-        let mut improved = vec![false; units];
-        for u in 0..units {
+            .collect())
+    }
+
+    /// Validation loss of each unit (its training loss when there is no validation split).
+    fn validate(&self, train_loss: &[f64]) -> Result<Vec<f64>> {
+        if !self.data.has_val {
+            return Ok(train_loss.to_vec());
+        }
+        let v = tch::no_grad(|| {
+            self.arch.losses(
+                &self.leaves,
+                &self.buffer_views,
+                &self.data.x_val,
+                &self.data.y_val,
+                Some(&self.data.val_weight),
+                false,
+            )
+        });
+        Ok(Vec::<f32>::try_from(v)?
+            .into_iter()
+            .map(f64::from)
+            .collect())
+    }
+
+    /// Restarts unit `u` from fresh weights after a NaN/inf loss, or fails once it has used
+    /// its retries.
+    fn restart_diverged(&mut self, u: usize) -> Result<()> {
+        let upg = self.arch.units_per_group();
+        self.retries[u] += 1;
+        if self.retries[u] > self.cfg.retries {
+            bail!(
+                "training diverged: net {} of data set {} had a NaN/inf loss after {} re-initialisations (try a lower lr)",
+                u % upg,
+                u / upg,
+                self.cfg.retries
+            );
+        }
+        restart_unit(
+            self.arch,
+            &mut self.params,
+            &mut self.buffers,
+            &mut self.adam,
+            u,
+            upg,
+            self.seeds[u / upg],
+            self.retries[u],
+        );
+        self.lr[u] = self.cfg.lr;
+        self.plateaus[u] = Plateau::new();
+        Ok(())
+    }
+
+    /// Copies the weights of the units in `improved` into the best-so-far copy.
+    fn keep_best(&mut self, improved: &[bool]) {
+        if !improved.iter().any(|&b| b) {
+            return;
+        }
+        let mask = Tensor::from_slice(
+            &improved
+                .iter()
+                .map(|&b| b as i64 as f32)
+                .collect::<Vec<_>>(),
+        )
+        .view([-1, 1])
+        .gt(0.5);
+        tch::no_grad(|| {
+            self.best_params = self.params.where_self(&mask, &self.best_params);
+            if self.buffers.size()[1] > 0 {
+                self.best_buffers = self.buffers.where_self(&mask, &self.best_buffers);
+            }
+        });
+    }
+
+    /// After an epoch: restart diverged units, note improvements, step each schedule, and
+    /// keep the improved weights.
+    fn conclude_epoch(&mut self, train_loss: &[f64], val_loss: &[f64]) -> Result<()> {
+        let mut improved = vec![false; self.units];
+        for u in 0..self.units {
             let (t, v) = (train_loss[u], val_loss[u]);
             if !t.is_finite() || !v.is_finite() {
-                retries[u] += 1;
-                if retries[u] > cfg.retries {
-                    bail!(
-                        "training diverged: net {} of data set {} had a NaN/inf loss after {} re-initialisations (try a lower lr)",
-                        u % upg,
-                        u / upg,
-                        cfg.retries
-                    );
-                }
-                restart_unit(
-                    arch,
-                    &mut params,
-                    &mut buffers,
-                    &mut adam,
-                    u,
-                    upg,
-                    seeds[u / upg],
-                    retries[u],
-                );
-                lr[u] = cfg.lr;
-                plateaus[u] = Plateau::new();
+                self.restart_diverged(u)?;
                 continue;
             }
-            if v < best_val[u] {
-                best_val[u] = v;
+            if v < self.best_val[u] {
+                self.best_val[u] = v;
                 improved[u] = true;
             }
-            lr[u] = plateaus[u].step(v, lr[u], cfg);
+            self.lr[u] = self.plateaus[u].step(v, self.lr[u], self.cfg);
         }
-        if improved.iter().any(|&b| b) {
-            let mask = Tensor::from_slice(
-                &improved
-                    .iter()
-                    .map(|&b| b as i64 as f32)
-                    .collect::<Vec<_>>(),
-            )
-            .view([-1, 1])
-            .gt(0.5);
-            tch::no_grad(|| {
-                best_params = params.where_self(&mask, &best_params);
-                if buffers.size()[1] > 0 {
-                    best_buffers = buffers.where_self(&mask, &best_buffers);
-                }
-            });
+        self.keep_best(&improved);
+        Ok(())
+    }
+
+    fn finish(self, history: Vec<EpochRecord>) -> Result<Trained> {
+        let upg = self.arch.units_per_group();
+        if let Some(u) = self.best_val.iter().position(|v| !v.is_finite()) {
+            bail!(
+                "training failed: net {} of data set {} never reached a finite validation loss",
+                u % upg,
+                u / upg
+            );
         }
+        Ok(Trained {
+            params: self.best_params,
+            buffers: self.best_buffers,
+            history,
+            retries: self.retries,
+            best_val_loss: self.best_val,
+        })
+    }
+}
+
+/// Trains every group's units together for `cfg.epochs` epochs and keeps, per unit, the
+/// parameters of its best validation epoch.
+pub fn train(
+    arch: &dyn Arch,
+    groups: &[GroupData],
+    cfg: &ModelConfig,
+    options: &TrainOptions,
+    progress: &mut dyn FnMut(EpochProgress<'_>),
+) -> Result<Trained> {
+    let mut run = Run::new(arch, groups, cfg, *options)?;
+    let mut history = Vec::with_capacity(cfg.epochs);
+    for epoch in 0..cfg.epochs {
+        let train_loss = run.epoch()?;
+        let val_loss = run.validate(&train_loss)?;
+        run.conclude_epoch(&train_loss, &val_loss)?;
         let record = EpochRecord {
             epoch,
             train_loss,
             val_loss,
-            lr: lr.clone(),
+            lr: run.lr.clone(),
         };
         progress(EpochProgress {
             epoch,
@@ -557,20 +668,7 @@ pub fn train(
         });
         history.push(record);
     }
-    if let Some(u) = best_val.iter().position(|v| !v.is_finite()) {
-        bail!(
-            "training failed: net {} of data set {} never reached a finite validation loss",
-            u % upg,
-            u / upg
-        );
-    }
-    Ok(Trained {
-        params: best_params,
-        buffers: best_buffers,
-        history,
-        retries,
-        best_val_loss: best_val,
-    })
+    run.finish(history)
 }
 
 #[allow(clippy::too_many_arguments)]

@@ -1,7 +1,26 @@
 //! One-dimensional Gaussian mixtures, one per row: the per-dimension predictive distributions
-//! that the metrics stage scores (log-density, CDF, mean).
+//! that the metrics stage scores (log-density, CDF, mean), and the standard normal draws the
+//! models sample them with.
 
 use std::f64::consts::{PI, SQRT_2};
+
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+
+/// A standard normal draw (Box–Muller), as every model samples its noise.
+pub fn normal(rng: &mut ChaCha8Rng) -> f32 {
+    let u1: f64 = rng.random::<f64>().max(f64::MIN_POSITIVE);
+    let u2: f64 = rng.random();
+    ((-2.0 * u1.ln()).sqrt() * (2.0 * PI * u2).cos()) as f32
+}
+
+/// Row-major n × d means from per-dimension mixtures.
+pub fn interleave_means(columns: &[MixtureColumn]) -> Vec<f64> {
+    let n = columns.first().map_or(0, MixtureColumn::len);
+    (0..n)
+        .flat_map(|i| columns.iter().map(move |c| c.mean(i)))
+        .collect()
+}
 
 /// n mixtures of k components each, stored row-major (row i owns `i*k .. (i+1)*k`).
 #[derive(Debug, Clone, PartialEq)]

@@ -11,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
 use super::engine::{uniform_fan_in, Arch, Layout};
-use super::{Family, ModelConfig};
+use super::config::{Family, ModelConfig};
 
 mod fused;
 
@@ -73,7 +73,7 @@ pub struct Net {
     /// [d_y, feature_dim + d_y]: which inputs each autoregressive unit sees.
     mask: Tensor,
     /// xorshift64* state for dropout masks (cheaper than torch's bernoulli on CPU).
-    dropout_state: std::cell::Cell<u64>,
+    dropout_state: std::sync::atomic::AtomicU64,
 }
 
 impl Net {
@@ -97,7 +97,7 @@ impl Net {
             params: Layout::default(),
             buffers: Layout::default(),
             mask: Tensor::zeros([1], (Kind::Float, tch::Device::Cpu)),
-            dropout_state: std::cell::Cell::new(0x9E37_79B9_7F4A_7C15),
+            dropout_state: std::sync::atomic::AtomicU64::new(0x9E37_79B9_7F4A_7C15),
         };
         let (inp, w, d) = (
             net.unit_input_dim() as i64,
@@ -151,7 +151,7 @@ impl Net {
 
     /// Seeds the dropout masks (training reseeds it so that a run is reproducible).
     pub fn seed_dropout(&self, seed: u64) {
-        self.dropout_state.set(seed | 1);
+        self.dropout_state.store(seed | 1, std::sync::atomic::Ordering::Relaxed);
     }
 
     /// Inverted-dropout mask: 0 with probability p, else 1/(1−p).
@@ -163,7 +163,7 @@ impl Net {
     fn dropout_values(&self, n: usize) -> Vec<f32> {
         let keep = 1.0 / (1.0 - self.dropout) as f32;
         let threshold = (self.dropout * (1u64 << 53) as f64) as u64;
-        let mut x = self.dropout_state.get();
+        let mut x = self.dropout_state.load(std::sync::atomic::Ordering::Relaxed);
         let mask: Vec<f32> = (0..n)
             .map(|_| {
                 x ^= x >> 12;
@@ -177,7 +177,7 @@ impl Net {
                 }
             })
             .collect();
-        self.dropout_state.set(x);
+        self.dropout_state.store(x, std::sync::atomic::Ordering::Relaxed);
         mask
     }
 

@@ -1,6 +1,9 @@
 //! Model files: weights as `NAME.safetensors`, everything else in the `NAME.json` sidecar
 //! (configuration, training data hash, seed, per-epoch losses, training time, and the
 //! weights' SHA-256 so that a corrupted or swapped weight file is caught on load).
+//!
+//! This module knows only the file format; each family says which tensors it writes and how
+//! it rebuilds itself from them (`model::families`).
 
 use std::path::{Path, PathBuf};
 
@@ -9,30 +12,52 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use tch::{Kind, Tensor};
 
+use super::config::ModelSpec;
 use super::data::Standardizer;
-use super::generative::GenerativeModel;
-use super::gp::{GpDim, GpModel};
-use super::linear::ArLin;
-use super::nets::Net;
-use super::neural::{NeuralModel, TrainingInfo};
-use super::{Family, ModelSpec, SystemModel};
+use super::training::TrainingInfo;
 
 pub const FORMAT: &str = "mbrl-model-v1";
 
 #[derive(Debug, Serialize, Deserialize)]
-struct Sidecar {
-    format: String,
-    model: ModelSpec,
-    system: String,
-    observation_dim: usize,
-    weights_sha256: String,
-    mbrl_version: String,
-    created_at: String,
-    /// Neural models only.
-    training: Option<TrainingInfo>,
+pub struct Sidecar {
+    pub format: String,
+    pub model: ModelSpec,
+    pub system: String,
+    pub observation_dim: usize,
+    pub weights_sha256: String,
+    pub mbrl_version: String,
+    pub created_at: String,
+    /// Trained families only.
+    pub training: Option<TrainingInfo>,
     /// ARLin only.
-    source_hash: Option<String>,
-    train_seconds: f64,
+    pub source_hash: Option<String>,
+    pub train_seconds: f64,
+}
+
+impl Sidecar {
+    /// The sidecar of a model of `spec` on `system` with `observation_dim` outputs; the
+    /// weights' hash is filled in by [`write`].
+    pub fn new(spec: &ModelSpec, system: &str, observation_dim: usize) -> Self {
+        Sidecar {
+            format: FORMAT.into(),
+            model: spec.clone(),
+            system: system.into(),
+            observation_dim,
+            weights_sha256: String::new(),
+            mbrl_version: env!("CARGO_PKG_VERSION").into(),
+            created_at: crate::trace::now_rfc3339(),
+            training: None,
+            source_hash: None,
+            train_seconds: 0.0,
+        }
+    }
+
+    pub fn trained(spec: &ModelSpec, system: &str, observation_dim: usize, info: &TrainingInfo) -> Self {
+        let mut s = Sidecar::new(spec, system, observation_dim);
+        s.training = Some(info.clone());
+        s.train_seconds = info.train_seconds;
+        s
+    }
 }
 
 /// `models/NAME` (with or without an extension) → (`NAME.safetensors`, `NAME.json`).
@@ -58,18 +83,14 @@ fn sha256_file(path: &Path) -> Result<String> {
         .collect())
 }
 
-fn f64_tensor(v: &[f64]) -> Tensor {
-    Tensor::from_slice(v)
-}
-
-fn write(path: &Path, tensors: Vec<(&str, Tensor)>, mut sidecar: Sidecar) -> Result<()> {
+pub fn write(path: &Path, tensors: &[(String, Tensor)], mut sidecar: Sidecar) -> Result<()> {
     let (weights, json) = model_paths(path);
     if let Some(dir) = weights.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("{}: cannot create folder", dir.display()))?;
     }
     let tmp_weights = crate::trace::partial(&weights);
-    Tensor::write_safetensors(&tensors, &tmp_weights)
+    Tensor::write_safetensors(tensors, &tmp_weights)
         .with_context(|| format!("{}: cannot write weights", weights.display()))?;
     sidecar.weights_sha256 = sha256_file(&tmp_weights)?;
     let tmp_json = crate::trace::partial(&json);
@@ -80,249 +101,99 @@ fn write(path: &Path, tensors: Vec<(&str, Tensor)>, mut sidecar: Sidecar) -> Res
     Ok(())
 }
 
-fn sidecar(spec: &ModelSpec, system: &str, d: usize) -> Sidecar {
-    Sidecar {
-        format: FORMAT.into(),
-        model: spec.clone(),
-        system: system.into(),
-        observation_dim: d,
-        weights_sha256: String::new(),
-        mbrl_version: env!("CARGO_PKG_VERSION").into(),
-        created_at: crate::trace::now_rfc3339(),
-        training: None,
-        source_hash: None,
-        train_seconds: 0.0,
+/// A named f64 tensor for [`write`].
+pub fn f64_tensor(name: impl Into<String>, v: &[f64]) -> (String, Tensor) {
+    (name.into(), Tensor::from_slice(v))
+}
+
+/// The tensors of a trained net: its stacked parameters and buffers and the standardisers of
+/// its inputs and targets, as every net family stores them.
+pub fn net_tensors(
+    params: &Tensor,
+    buffers: &Tensor,
+    features: &Standardizer,
+    targets: &Standardizer,
+) -> Vec<(String, Tensor)> {
+    let mut tensors = vec![
+        ("params".to_string(), params.shallow_clone()),
+        ("buffers".to_string(), buffers.shallow_clone()),
+    ];
+    tensors.extend(Stored::standardizer_tensors("feature", features));
+    tensors.extend(Stored::standardizer_tensors("target", targets));
+    tensors
+}
+
+/// A model file read back and checked against its sidecar, its tensors not yet claimed.
+pub struct Stored {
+    pub sidecar: Sidecar,
+    tensors: Vec<(String, Tensor)>,
+}
+
+impl Stored {
+    pub fn take(&mut self, name: &str) -> Result<Tensor> {
+        let i = self
+            .tensors
+            .iter()
+            .position(|(n, _)| n == name)
+            .with_context(|| format!("weights lack tensor '{name}'"))?;
+        Ok(self.tensors.swap_remove(i).1)
+    }
+
+    pub fn take_f64(&mut self, name: &str) -> Result<Vec<f64>> {
+        Ok(Vec::<f64>::try_from(self.take(name)?.to_kind(Kind::Double))?)
+    }
+
+    /// A standardiser stored as `<prefix>_mean` and `<prefix>_std`, of `width` columns.
+    pub fn take_standardizer(&mut self, prefix: &str, width: usize) -> Result<Standardizer> {
+        let st = Standardizer {
+            mean: self.take_f64(&format!("{prefix}_mean"))?,
+            std: self.take_f64(&format!("{prefix}_std"))?,
+        };
+        if st.mean.len() != width || st.std.len() != width {
+            bail!("{prefix}_mean/{prefix}_std have the wrong width (expected {width})");
+        }
+        Ok(st)
+    }
+
+    /// The standardiser's two tensors, as [`Stored::take_standardizer`] reads them.
+    pub fn standardizer_tensors(prefix: &str, st: &Standardizer) -> [(String, Tensor); 2] {
+        [
+            f64_tensor(format!("{prefix}_mean"), &st.mean),
+            f64_tensor(format!("{prefix}_std"), &st.std),
+        ]
     }
 }
 
-pub fn save_neural(m: &NeuralModel, path: &Path) -> Result<()> {
-    let mut meta = sidecar(&m.spec, &m.system, m.observation_dim);
-    meta.training = Some(m.info.clone());
-    meta.train_seconds = m.info.train_seconds;
-    let tensors = vec![
-        ("params", m.params.shallow_clone()),
-        ("buffers", m.buffers.shallow_clone()),
-        ("feature_mean", f64_tensor(&m.features.mean)),
-        ("feature_std", f64_tensor(&m.features.std)),
-        ("target_mean", f64_tensor(&m.targets.mean)),
-        ("target_std", f64_tensor(&m.targets.std)),
-        ("residual_sigma", f64_tensor(&m.residual_sigma)),
-    ];
-    write(path, tensors, meta)
+/// Reads only the sidecar `PATH.json` (what a model's training left behind), without the
+/// weights.
+pub fn read_sidecar(path: &Path) -> Result<Sidecar> {
+    let (_, json) = model_paths(path);
+    let text = std::fs::read_to_string(&json)
+        .with_context(|| format!("{}: cannot read model sidecar", json.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not an mbrl model sidecar", json.display()))
 }
 
-pub fn save_generative(m: &GenerativeModel, path: &Path) -> Result<()> {
-    let mut meta = sidecar(&m.spec, &m.system, m.observation_dim);
-    meta.training = Some(m.info.clone());
-    meta.train_seconds = m.info.train_seconds;
-    let tensors = vec![
-        ("params", m.params.shallow_clone()),
-        ("buffers", m.buffers.shallow_clone()),
-        ("feature_mean", f64_tensor(&m.features.mean)),
-        ("feature_std", f64_tensor(&m.features.std)),
-        ("target_mean", f64_tensor(&m.targets.mean)),
-        ("target_std", f64_tensor(&m.targets.std)),
-    ];
-    write(path, tensors, meta)
-}
-
-pub fn save_gp(m: &GpModel, path: &Path) -> Result<()> {
-    let mut meta = sidecar(&m.spec, &m.system, m.observation_dim);
-    meta.training = Some(m.info.clone());
-    meta.train_seconds = m.info.train_seconds;
-    let mut tensors: Vec<(String, Tensor)> = vec![
-        ("feature_mean".into(), f64_tensor(&m.features.mean)),
-        ("feature_std".into(), f64_tensor(&m.features.std)),
-        ("target_mean".into(), f64_tensor(&m.targets.mean)),
-        ("target_std".into(), f64_tensor(&m.targets.std)),
-    ];
-    for (j, g) in m.dims.iter().enumerate() {
-        let sparse = if g.sparse { 1.0 } else { 0.0 };
-        tensors.push((format!("gp{j}_lengthscales"), f64_tensor(&g.lengthscales)));
-        tensors.push((
-            format!("gp{j}_hyper"),
-            f64_tensor(&[g.scale, g.noise, sparse]),
-        ));
-        tensors.push((format!("gp{j}_support"), f64_tensor(&g.support)));
-        tensors.push((format!("gp{j}_weights"), f64_tensor(&g.weights)));
-        tensors.push((format!("gp{j}_cov"), f64_tensor(&g.cov)));
-    }
-    let named: Vec<(&str, Tensor)> = tensors
-        .iter()
-        .map(|(n, t)| (n.as_str(), t.shallow_clone()))
-        .collect();
-    write(path, named, meta)
-}
-
-pub fn save_arlin(m: &ArLin, path: &Path) -> Result<()> {
-    let mut meta = sidecar(&m.spec, &m.system, m.observation_dim);
-    meta.source_hash = Some(m.source_hash.clone());
-    meta.train_seconds = m.train_seconds;
-    let mut tensors: Vec<(String, Tensor)> = m
-        .coefficients
-        .iter()
-        .enumerate()
-        .map(|(j, c)| (format!("coefficients_{j}"), f64_tensor(c)))
-        .collect();
-    tensors.push(("sigma".into(), f64_tensor(&m.sigma)));
-    let named: Vec<(&str, Tensor)> = tensors
-        .iter()
-        .map(|(n, t)| (n.as_str(), t.shallow_clone()))
-        .collect();
-    write(path, named, meta)
-}
-
-fn take(tensors: &mut Vec<(String, Tensor)>, name: &str) -> Result<Tensor> {
-    let i = tensors
-        .iter()
-        .position(|(n, _)| n == name)
-        .with_context(|| format!("weights lack tensor '{name}'"))?;
-    Ok(tensors.swap_remove(i).1)
-}
-
-fn vec_f64(t: &Tensor) -> Result<Vec<f64>> {
-    Ok(Vec::<f64>::try_from(t.to_kind(Kind::Double))?)
-}
-
-/// Loads a model saved by [`SystemModel::save`]; predictions are bit-identical to the saved
-/// model's.
-pub fn load(path: &Path) -> Result<Box<dyn SystemModel>> {
+/// Reads `PATH.json` and `PATH.safetensors`, checking the format and the weights' hash.
+pub fn read(path: &Path) -> Result<Stored> {
     let (weights, json) = model_paths(path);
-    load_files(&weights, &json).with_context(|| json.display().to_string())
+    read_files(&weights, &json).with_context(|| json.display().to_string())
 }
 
-fn load_files(weights: &Path, json: &Path) -> Result<Box<dyn SystemModel>> {
+fn read_files(weights: &Path, json: &Path) -> Result<Stored> {
     let text = std::fs::read_to_string(json).context("cannot read model sidecar")?;
-    let meta: Sidecar = serde_json::from_str(&text).context("not an mbrl model sidecar")?;
-    if meta.format != FORMAT {
-        bail!("model format '{}', expected '{FORMAT}'", meta.format);
+    let sidecar: Sidecar = serde_json::from_str(&text).context("not an mbrl model sidecar")?;
+    if sidecar.format != FORMAT {
+        bail!("model format '{}', expected '{FORMAT}'", sidecar.format);
     }
     let actual = sha256_file(weights)?;
-    if actual != meta.weights_sha256 {
+    if actual != sidecar.weights_sha256 {
         bail!(
             "{} does not match its sidecar (sha256 {actual}, sidecar says {}): corrupted or from another model",
             weights.display(),
-            meta.weights_sha256
+            sidecar.weights_sha256
         );
     }
-    let mut tensors = Tensor::read_safetensors(weights)
+    let tensors = Tensor::read_safetensors(weights)
         .with_context(|| format!("{}: not readable safetensors", weights.display()))?;
-    let spec = meta.model;
-    let d = meta.observation_dim;
-    let fdim = super::data::feature_dim(&meta.system)?;
-    if spec.config.family == Family::Arlin {
-        let coefficients = (0..d)
-            .map(|j| vec_f64(&take(&mut tensors, &format!("coefficients_{j}"))?))
-            .collect::<Result<Vec<_>>>()?;
-        for (j, c) in coefficients.iter().enumerate() {
-            if c.len() != 1 + fdim + j {
-                bail!(
-                    "coefficients_{j} has {} values, expected {}",
-                    c.len(),
-                    1 + fdim + j
-                );
-            }
-        }
-        return Ok(Box::new(ArLin {
-            spec,
-            system: meta.system,
-            observation_dim: d,
-            coefficients,
-            sigma: vec_f64(&take(&mut tensors, "sigma")?)?,
-            source_hash: meta.source_hash.unwrap_or_default(),
-            train_seconds: meta.train_seconds,
-            rng: std::cell::RefCell::new(rand::SeedableRng::seed_from_u64(0)),
-        }));
-    }
-    let info = meta.training.clone();
-    let std_of =
-        |t: &mut Vec<(String, Tensor)>, m: &str, s: &str, width: usize| -> Result<Standardizer> {
-            let st = Standardizer {
-                mean: vec_f64(&take(t, m)?)?,
-                std: vec_f64(&take(t, s)?)?,
-            };
-            if st.mean.len() != width || st.std.len() != width {
-                bail!("{m}/{s} have the wrong width (expected {width})");
-            }
-            Ok(st)
-        };
-    let features = std_of(&mut tensors, "feature_mean", "feature_std", fdim)?;
-    let targets = std_of(&mut tensors, "target_mean", "target_std", d)?;
-    let info = info.context("model sidecar lacks 'training'")?;
-    match spec.config.family {
-        Family::Gp => {
-            let dims = (0..d)
-                .map(|j| {
-                    let hyper = vec_f64(&take(&mut tensors, &format!("gp{j}_hyper"))?)?;
-                    if hyper.len() != 3 {
-                        bail!("gp{j}_hyper has {} values, expected 3", hyper.len());
-                    }
-                    Ok(GpDim {
-                        lengthscales: vec_f64(&take(
-                            &mut tensors,
-                            &format!("gp{j}_lengthscales"),
-                        )?)?,
-                        scale: hyper[0],
-                        noise: hyper[1],
-                        sparse: hyper[2] != 0.0,
-                        support: vec_f64(&take(&mut tensors, &format!("gp{j}_support"))?)?,
-                        weights: vec_f64(&take(&mut tensors, &format!("gp{j}_weights"))?)?,
-                        cov: vec_f64(&take(&mut tensors, &format!("gp{j}_cov"))?)?,
-                    })
-                })
-                .collect::<Result<Vec<_>>>()?;
-            return Ok(Box::new(GpModel::assemble(
-                spec,
-                meta.system,
-                d,
-                features,
-                targets,
-                dims,
-                info,
-            )?));
-        }
-        Family::Vae | Family::Realnvp => {
-            return Ok(Box::new(GenerativeModel::assemble(
-                spec,
-                meta.system,
-                d,
-                take(&mut tensors, "params")?,
-                take(&mut tensors, "buffers")?,
-                features,
-                targets,
-                info,
-            )?));
-        }
-        _ => {}
-    }
-    let net = Net::new(spec.config.family, fdim, d, &spec.config);
-    let params = take(&mut tensors, "params")?;
-    let buffers = take(&mut tensors, "buffers")?;
-    use super::engine::Arch;
-    if params.size().len() != 2 || params.size()[1] != net.params().total() {
-        bail!(
-            "params have shape {:?}, the configuration needs [_, {}]",
-            params.size(),
-            net.params().total()
-        );
-    }
-    if buffers.size()[1] != net.buffers().total() {
-        bail!(
-            "buffers have shape {:?}, expected [_, {}]",
-            buffers.size(),
-            net.buffers().total()
-        );
-    }
-    let residual_sigma = vec_f64(&take(&mut tensors, "residual_sigma")?)?;
-    Ok(Box::new(NeuralModel::assemble(
-        spec,
-        meta.system,
-        d,
-        params,
-        buffers,
-        features,
-        targets,
-        residual_sigma,
-        info,
-    )?))
+    Ok(Stored { sidecar, tensors })
 }

@@ -3,49 +3,37 @@
 //! (the paper's categorical CEM) and box action spaces (the Gaussian CEM, clipped to the box).
 //! Rollouts stop paying rewards once the system's termination rule fires.
 
+use std::fmt;
+use std::str::FromStr;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::model::{MixtureColumn, ModelSpec, SystemModel, Transitions};
+use crate::model::Dynamics;
 use crate::policy::Policy;
 use crate::system::{ActionSpace, Simulator, System};
 
-/// The true dynamics as a (deterministic) system model: planning on it is planning on the
-/// real system, through the same code path as a learned model.
+/// The true dynamics of a simulator, as the planners see a model: planning on them is
+/// planning on the real system, through the same code path as a learned model. They are
+/// dynamics only: no density, no file.
 pub struct TrueDynamics {
     system: &'static dyn Simulator,
-    spec: ModelSpec,
 }
 
 impl TrueDynamics {
     pub fn new(system: &'static dyn Simulator) -> Self {
-        let mut spec = ModelSpec::parse("darnn_det", &[]).expect("preset");
-        spec.name = "true-dynamics".into();
-        TrueDynamics { system, spec }
+        TrueDynamics { system }
     }
 }
 
-impl SystemModel for TrueDynamics {
-    fn spec(&self) -> &ModelSpec {
-        &self.spec
-    }
-    fn system(&self) -> &str {
-        self.system.name()
-    }
+impl Dynamics for TrueDynamics {
     fn observation_dim(&self) -> usize {
         self.system.observation_dim()
     }
     fn is_deterministic(&self) -> bool {
         true
-    }
-    fn predictive(&self, _data: &Transitions) -> Result<Option<Vec<MixtureColumn>>> {
-        Ok(None)
-    }
-    fn teacher_forced_mean(&self, data: &Transitions) -> Result<Vec<f64>> {
-        self.predict_mean(&data.observations, &data.actions)
     }
     fn predict_mean(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
         let d = self.observation_dim();
@@ -61,11 +49,13 @@ impl SystemModel for TrueDynamics {
         }
         Ok(out)
     }
-    fn sample(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
+    fn sample(
+        &self,
+        observations: &[f64],
+        actions: &[f64],
+        _rng: &mut ChaCha8Rng,
+    ) -> Result<Vec<f64>> {
         self.predict_mean(observations, actions)
-    }
-    fn save(&self, _path: &std::path::Path) -> Result<()> {
-        bail!("the true dynamics are not a model file")
     }
 }
 
@@ -137,6 +127,19 @@ impl PlannerSpec {
     }
 }
 
+impl FromStr for PlannerSpec {
+    type Err = anyhow::Error;
+    fn from_str(name: &str) -> Result<Self> {
+        PlannerSpec::parse(name)
+    }
+}
+
+impl fmt::Display for PlannerSpec {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.name())
+    }
+}
+
 /// One planning step's record for debugging logs: the observation planned from, the
 /// particle-mean trajectory of the chosen sequence, and its actions.
 pub type PlanRecord = (Vec<f64>, Vec<Vec<f64>>, Vec<Vec<f64>>);
@@ -144,10 +147,14 @@ pub type PlanRecord = (Vec<f64>, Vec<Vec<f64>>, Vec<Vec<f64>>);
 /// A planner bound to the model it plans with; usable as a recording policy.
 pub struct Planner<'a> {
     pub spec: PlannerSpec,
-    model: &'a dyn SystemModel,
+    model: &'a dyn Dynamics,
     system: &'static dyn System,
     particles: usize,
+    /// The planner's own choices (sequences, CEM draws).
     rng: ChaCha8Rng,
+    /// The model's samples, a stream of their own so that the sequences drawn do not
+    /// depend on how many draws the model takes.
+    model_rng: ChaCha8Rng,
     /// Seconds of each planning step so far (for latency statistics).
     pub latencies: Vec<f64>,
     /// With `keep_plans`, every step's [`PlanRecord`].
@@ -166,7 +173,7 @@ fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
 }
 
 impl<'a> Planner<'a> {
-    pub fn new(spec: PlannerSpec, model: &'a dyn SystemModel, system: &'static dyn System) -> Self {
+    pub fn new(spec: PlannerSpec, model: &'a dyn Dynamics, system: &'static dyn System) -> Self {
         // Deterministic models give identical particles: one is enough.
         let particles = if model.is_deterministic() { 1 } else { 5 };
         Planner {
@@ -175,6 +182,7 @@ impl<'a> Planner<'a> {
             system,
             particles,
             rng: ChaCha8Rng::seed_from_u64(0),
+            model_rng: ChaCha8Rng::seed_from_u64(0),
             latencies: vec![],
             keep_plans: false,
             plans: vec![],
@@ -189,7 +197,7 @@ impl<'a> Planner<'a> {
     /// whose rollout terminated earns nothing more), and the particle-mean trajectory of
     /// each sequence.
     fn evaluate(
-        &self,
+        &mut self,
         observation: &[f64],
         sequences: &[Sequence],
     ) -> Result<(Vec<f64>, Vec<Vec<Vec<f64>>>)> {
@@ -211,11 +219,7 @@ impl<'a> Planner<'a> {
                         .copied()
                 })
                 .collect();
-            let next = if self.model.is_deterministic() {
-                self.model.predict_mean(&obs, &actions)?
-            } else {
-                self.model.sample(&obs, &actions)?
-            };
+            let next = self.model.step(&obs, &actions, &mut self.model_rng)?;
             for (i, path) in mean_paths.iter_mut().enumerate() {
                 let mut mean = vec![0.0; d];
                 for k in 0..p {
@@ -300,7 +304,7 @@ impl<'a> Planner<'a> {
 
     /// Scores a population and keeps the best sequence seen; returns the rank order.
     fn rank(
-        &self,
+        &mut self,
         observation: &[f64],
         seqs: &[Sequence],
         best: &mut Option<(f64, Sequence, Vec<Vec<f64>>)>,
@@ -425,7 +429,7 @@ impl Policy for Planner<'_> {
     }
     fn begin_episode(&mut self, seed: u64) {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
-        self.model.reseed(crate::policy::derive_seed(seed, 7));
+        self.model_rng = ChaCha8Rng::seed_from_u64(crate::seeds::derive_seed(seed, 7));
     }
     fn act(&mut self, observation: &[f64], _state: &[f64]) -> Result<Vec<f64>> {
         self.plan(observation)
@@ -443,23 +447,56 @@ pub fn latency_percentiles(latencies: &[f64]) -> (f64, f64) {
     (at(0.5), at(0.95))
 }
 
-/// Runs `f` with the policy `name`: `random`, a planner on a saved model (`rs:N`, `cem:N`
-/// with `model`), or a planner on the true dynamics (`true-rs:N`, `true-cem:N`).
+/// A recording policy as the command line names it: `random`, or a planner.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PolicyChoice {
+    Random,
+    Planner(PlannerSpec),
+}
+
+const POLICIES: &str = "random, rs:N, cem:N with --model, true-rs:N, true-cem:N";
+
+impl FromStr for PolicyChoice {
+    type Err = anyhow::Error;
+    fn from_str(name: &str) -> Result<Self> {
+        if name == "random" {
+            return Ok(PolicyChoice::Random);
+        }
+        let method = name.strip_prefix("true-").unwrap_or(name);
+        if !(method.starts_with("rs:") || method.starts_with("cem:")) {
+            bail!("unknown policy '{name}' (known: {POLICIES})");
+        }
+        name.parse().map(PolicyChoice::Planner)
+    }
+}
+
+impl fmt::Display for PolicyChoice {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            PolicyChoice::Random => f.write_str("random"),
+            PolicyChoice::Planner(p) => write!(f, "{p}"),
+        }
+    }
+}
+
+/// Runs `f` with `policy`: random, a planner on a saved model (`rs:N`, `cem:N` with
+/// `model`), or a planner on the true dynamics (`true-rs:N`, `true-cem:N`).
 pub fn with_policy<R>(
     system: &'static dyn System,
-    name: &str,
+    policy: &PolicyChoice,
     model: Option<&std::path::Path>,
     f: impl FnOnce(&mut dyn Policy) -> Result<R>,
 ) -> Result<R> {
-    if name == "random" {
-        if model.is_some() {
-            bail!("--model is only for planner policies (rs:N, cem:N)");
+    let spec = match policy {
+        PolicyChoice::Random => {
+            if model.is_some() {
+                bail!("--model is only for planner policies (rs:N, cem:N)");
+            }
+            return f(&mut crate::policy::RandomPolicy::new(&system.spec().action));
         }
-        return f(&mut crate::policy::RandomPolicy::new(&system.spec().action));
-    }
-    let spec = PlannerSpec::parse(name).map_err(|_| {
-        anyhow::anyhow!("unknown policy '{name}' (known: random, rs:N, cem:N with --model, true-rs:N, true-cem:N)")
-    })?;
+        PolicyChoice::Planner(spec) => spec.clone(),
+    };
+    let name = spec.name();
     if spec.on_true_dynamics {
         if model.is_some() {
             bail!("policy {name} plans on the true dynamics and takes no --model");

@@ -5,9 +5,9 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 
-use super::{with_policy, Planner, PlannerSpec, TrueDynamics};
+use super::{with_policy, Planner, PlannerSpec, PolicyChoice, TrueDynamics};
 use crate::model::{self, ModelSpec, Transitions};
-use crate::report::ci90;
+use crate::stats::{ci90, sample_mean_std};
 use crate::rollout::{self, RecordRequest};
 use crate::system::System;
 use crate::trace::{self, ReadMode};
@@ -26,13 +26,12 @@ pub struct Optimum {
 /// Mean reward ± 90 % CI of a planner on the true dynamics over `episodes` seeded episodes.
 pub fn optimum(
     system: &'static dyn System,
-    planner: &str,
+    spec: &PlannerSpec,
     episodes: u32,
     steps: usize,
     seed: u64,
     out: Option<&Path>,
 ) -> Result<Optimum> {
-    let spec = PlannerSpec::parse(planner)?;
     let simulator = system.simulator().with_context(|| {
         format!(
             "{}: optimum plans on the true dynamics, which only the built-in systems have",
@@ -43,7 +42,7 @@ pub fn optimum(
     let mut p = Planner::new(
         PlannerSpec {
             on_true_dynamics: true,
-            ..spec
+            ..spec.clone()
         },
         &truth,
         system,
@@ -80,14 +79,6 @@ pub fn optimum(
     })
 }
 
-/// Mean and sample standard deviation (ddof 1).
-pub fn sample_mean_std(v: &[f64]) -> (f64, f64) {
-    let n = v.len() as f64;
-    let mean = v.iter().sum::<f64>() / n.max(1.0);
-    let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
-    (mean, var.sqrt())
-}
-
 pub struct LinearDataset {
     pub random: PathBuf,
     pub model: PathBuf,
@@ -106,7 +97,7 @@ pub fn linear_dataset(
     train_episodes: u32,
     test_episodes: u32,
     steps: usize,
-    planner: &str,
+    planner: &PlannerSpec,
 ) -> Result<LinearDataset> {
     let name = |suffix: &str| {
         let mut s = out.as_os_str().to_owned();
@@ -133,13 +124,13 @@ pub fn linear_dataset(
     arlin.save(&model_path)?;
     let (train, test) = (name("_train"), name("_test"));
     for (path, episodes, sub) in [(&train, train_episodes, 1u64), (&test, test_episodes, 2u64)] {
-        with_policy(system, planner, Some(&model_path), |p| {
+        with_policy(system, &PolicyChoice::Planner(planner.clone()), Some(&model_path), |p| {
             rollout::record(RecordRequest {
                 system,
                 policy: p,
                 episodes,
                 steps,
-                seed: crate::policy::derive_seed(seed, sub),
+                seed: crate::seeds::derive_seed(seed, sub),
                 out: path,
             })
         })?;

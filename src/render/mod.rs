@@ -13,7 +13,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 
-use crate::mbrl_loop::{read_config, read_epoch_rows};
+use crate::mbrl_loop::{read_config, read_run_rows};
+use crate::metrics::futures::MissingFutures;
 use crate::system::System;
 use crate::trace::{self, futures_io, Episode, ReadMode, Trace};
 
@@ -125,14 +126,14 @@ pub fn render_loop(runs: &[PathBuf], out: &Path) -> Result<usize> {
     for run in runs {
         let config = read_config(run)?;
         reference = reference.or(crate::system::by_name(&config.system)?.spec().reference);
-        let rows = read_epoch_rows(&run.join("epochs.parquet"))?;
+        let rows = read_run_rows(run, &config.seeds)?;
         if rows.is_empty() {
             bail!("{}: no finished epochs", run.display());
         }
         let label = format!(
             "{}_{}_{}",
             run_label(run),
-            config.model.replace(':', "_"),
+            crate::model::file_stem(&config.model),
             config.system
         );
         for &seed in &config.seeds {
@@ -156,12 +157,11 @@ pub fn render_loop(runs: &[PathBuf], out: &Path) -> Result<usize> {
                 v.iter().sum::<f64>() / v.len().max(1) as f64
             })
             .collect();
-        for i in 0..mean.len() {
-            let window = &mean[i.saturating_sub(2)..=(i + 2).min(mean.len() - 1)];
+        for (i, smooth) in crate::stats::five_epoch_mean(&mean).into_iter().enumerate() {
             rec.set_time_sequence("epoch", (i + 1) as i64);
             rec.log(
                 format!("curves/{label}/mean"),
-                &rerun::Scalars::new([window.iter().sum::<f64>() / window.len() as f64]),
+                &rerun::Scalars::new([smooth]),
             )?;
         }
     }
@@ -255,60 +255,26 @@ pub fn render_futures(req: &FuturesRequest<'_>) -> Result<usize> {
                 && req.split.is_none_or(|s| f.split == s)
         })
     };
-    let missing: Vec<&String> = req
+    let missing: Vec<&str> = req
         .models
         .iter()
+        .map(String::as_str)
         .filter(|m| !is_logged(m, &logged))
         .collect();
     if !missing.is_empty() && !req.model_files.is_empty() {
-        if start + req.horizon > episode.steps() {
-            bail!(
-                "--start {start} leaves fewer than --horizon {} steps in episode {episode_index}",
-                req.horizon
-            );
-        }
-        let mut meta = trace::RunMeta::new(system.name(), "futures", None, req.horizon);
-        meta.extra
-            .insert("train".into(), req.trace.display().to_string());
-        let log_path = out_futures_path(req.out);
-        let mut log = futures_io::FuturesWriter::create(&log_path, system, &meta)?;
-        for path in req.model_files {
-            let m = crate::model::load(path)?;
-            if !missing.contains(&&m.spec().name) {
-                continue;
-            }
-            if m.system() != system.name() {
-                bail!(
-                    "{}: a model of {}, the trace is {}",
-                    path.display(),
-                    m.system(),
-                    system.name()
-                );
-            }
-            m.reseed(0);
-            let per_start = if m.is_deterministic() { 1 } else { req.count };
-            let sims = crate::metrics::futures::simulate(
-                m.as_ref(),
-                &[episode],
-                &[(0, start)],
-                per_start,
-                req.horizon,
-            )?;
-            let split = req.split.unwrap_or("valid");
-            for f in crate::metrics::futures::to_logged(
-                &m.spec().name,
-                0,
-                split,
-                &[episode],
-                &[(0, start)],
-                &sims,
-                req.horizon,
-            ) {
-                log.write(&f)?;
-                logged.push(f);
-            }
-        }
-        log.finish()?;
+        let simulated = crate::metrics::futures::simulate_missing(&MissingFutures {
+            trace: req.trace,
+            system,
+            episode,
+            start,
+            models: &missing,
+            model_files: req.model_files,
+            horizon: req.horizon,
+            per_start: req.count,
+            split: req.split.unwrap_or("valid"),
+            log: &out_futures_path(req.out),
+        })?;
+        logged.extend(simulated);
     }
     let rec = recording(req.out)?;
     let names = system.spec().observation_names();
@@ -330,7 +296,7 @@ pub fn render_futures(req: &FuturesRequest<'_>) -> Result<usize> {
             );
         }
         let horizon = mine[0].actions.len();
-        let key = model.replace(':', "_");
+        let key = crate::model::file_stem(model);
         for (j, name) in names.iter().enumerate() {
             let base = format!("futures/{key}/{name}");
             rec.log_static(
@@ -415,7 +381,7 @@ pub fn render_calibration(report: &Path, split: &str, out: &Path) -> Result<usiz
             .map(|(i, &f)| [((i + 1) as f64 / n) as f32, f as f32])
             .collect();
         let ks = crate::metrics::ks_statistic(values);
-        let base = format!("calibration/{}/{dim}", model.replace(':', "_"));
+        let base = format!("calibration/{}/{dim}", crate::model::file_stem(&model));
         rec.log_static(
             format!("{base}/points"),
             &rerun::Points2D::new(points)

@@ -1,18 +1,15 @@
 //! `mbrl report loop`: the paper's Table 3 (RMAR and MRCP(70) per model and system, mean ±
-//! 90 % CI over seeds) and the learning curves, computed with polars from loop runs.
+//! 90 % CI over seeds) and the learning curves, from the epoch rows of loop runs.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use polars::prelude::{
-    col, concat, df, LazyFrame, ParquetWriter, PlRefPath, ScanArgsParquet, SortMultipleOptions,
-    UnionArgs,
-};
+use polars::prelude::{df, ParquetWriter};
 
-use super::ci90;
+use crate::stats::{ci90, five_epoch_mean, sample_mean_std};
 use crate::mbrl_loop::metrics::{mar, mrcp, rmar};
-use crate::mbrl_loop::{read_config, EpochRow};
+use crate::mbrl_loop::{read_config, read_run_rows, EpochRow};
 
 pub struct SeedSummary {
     pub seed: u64,
@@ -81,90 +78,30 @@ pub struct RunSummary {
     pub reference: Option<(f64, f64)>,
 }
 
-/// A run's epoch rows as one lazy frame: the seeds' own `epochs.parquet` files, so that a run
-/// still in progress (whose merged file is not written yet) can be reported too.
-fn run_frame(run: &Path, seeds: &[u64]) -> Result<LazyFrame> {
-    let mut frames = vec![];
-    for &seed in seeds {
-        let path = crate::mbrl_loop::seed_dir(run, seed).join("epochs.parquet");
-        if path.exists() {
-            frames.push(LazyFrame::scan_parquet(
-                PlRefPath::try_from_path(&path)?,
-                ScanArgsParquet::default(),
-            )?);
-        }
-    }
-    if frames.is_empty() {
-        let path = run.join("epochs.parquet");
-        if !path.exists() {
-            bail!("{}: no epochs.parquet (is this a loop run?)", run.display());
-        }
-        frames.push(LazyFrame::scan_parquet(
-            PlRefPath::try_from_path(&path)?,
-            ScanArgsParquet::default(),
-        )?);
-    }
-    Ok(concat(frames, UnionArgs::default())?)
-}
-
-/// A run's epoch rows (seed, epoch, MR, steps, training time, planning latency), read with
-/// polars.
-fn run_rows(run: &Path, frame: LazyFrame) -> Result<Vec<EpochRow>> {
-    let path = run.join("epochs.parquet");
-    let df = frame
-        .select([
-            col("seed"),
-            col("epoch"),
-            col("mean_reward"),
-            col("steps_so_far"),
-            col("train_s"),
-            col("plan_p50_s"),
-        ])
-        .collect()
-        .with_context(|| path.display().to_string())?;
-    let seed = df.column("seed")?.i64()?.clone();
-    let epoch = df.column("epoch")?.i64()?.clone();
-    let mr = df.column("mean_reward")?.f64()?.clone();
-    let steps = df.column("steps_so_far")?.i64()?.clone();
-    let train = df.column("train_s")?.f64()?.clone();
-    let plan = df.column("plan_p50_s")?.f64()?.clone();
-    Ok((0..df.height())
-        .map(|i| EpochRow {
-            seed: seed.get(i).unwrap_or(0) as u64,
-            epoch: epoch.get(i).unwrap_or(0) as usize,
-            mean_reward: mr.get(i).unwrap_or(f64::NAN),
-            steps_so_far: steps.get(i).unwrap_or(0) as usize,
-            train_s: train.get(i),
-            val_loss: None,
-            plan_p50_s: plan.get(i),
-            plan_p95_s: None,
+/// The learning curve of a run: per epoch, the mean MR over the seeds that have it, and
+/// its centred 5-epoch running mean.
+fn learning_curve(rows: &[EpochRow]) -> Vec<(i64, f64, f64)> {
+    let mut epochs: Vec<usize> = rows.iter().map(|r| r.epoch).collect();
+    epochs.sort_unstable();
+    epochs.dedup();
+    let mr: Vec<f64> = epochs
+        .iter()
+        .map(|&e| {
+            let v: Vec<f64> = rows
+                .iter()
+                .filter(|r| r.epoch == e)
+                .map(|r| r.mean_reward)
+                .collect();
+            v.iter().sum::<f64>() / v.len() as f64
         })
-        .collect())
-}
-
-fn learning_curve(frame: LazyFrame) -> Result<Vec<(i64, f64, f64)>> {
-    let df = frame
-        .group_by([col("epoch")])
-        .agg([col("mean_reward").mean().alias("mr")])
-        .sort(["epoch"], SortMultipleOptions::default())
-        .collect()?;
-    let epoch = df.column("epoch")?.i64()?.clone();
-    let mr_col = df.column("mr")?.f64()?.clone();
-    let mr: Vec<f64> = (0..df.height())
-        .map(|i| mr_col.get(i).unwrap_or(f64::NAN))
         .collect();
-    Ok((0..df.height())
-        .map(|i| {
-            let lo = i.saturating_sub(2);
-            let hi = (i + 2).min(mr.len() - 1);
-            let w = &mr[lo..=hi];
-            (
-                epoch.get(i).unwrap_or(0),
-                mr[i],
-                w.iter().sum::<f64>() / w.len() as f64,
-            )
-        })
-        .collect())
+    let smooth = five_epoch_mean(&mr);
+    epochs
+        .iter()
+        .zip(mr)
+        .zip(smooth)
+        .map(|((&e, m), s)| (e as i64, m, s))
+        .collect()
 }
 
 /// The reference scores of a system: its own (MAR_ran, MAR_opt), each replaceable by an
@@ -199,8 +136,7 @@ pub fn summarize(
     runs.iter()
         .map(|run| {
             let config = read_config(run)?;
-            let frame = run_frame(run, &config.seeds)?;
-            let rows = run_rows(run, frame.clone())?;
+            let rows = read_run_rows(run, &config.seeds)?;
             let reference = reference_of(&config.system, mar_random, mar_optimum)?;
             let mut seeds = summarize_rows(&rows, config.steps, reference)
                 .with_context(|| run.display().to_string())?;
@@ -210,7 +146,7 @@ pub fn summarize(
             }
             Ok(RunSummary {
                 seeds,
-                curve: learning_curve(frame)?,
+                curve: learning_curve(&rows),
                 planned_epochs: config.epochs,
                 planned_seeds: config.seeds.len(),
                 steps: config.steps,
@@ -246,7 +182,7 @@ pub fn render(runs: &[RunSummary]) -> String {
         };
         let unscored = r.seeds.len() - scored.len();
         let rm: Vec<f64> = scored.iter().map(|x| x.rmar).collect();
-        let (m, sd) = crate::planning::recipes::sample_mean_std(&rm);
+        let (m, sd) = sample_mean_std(&rm);
         let reached: Vec<f64> = scored
             .iter()
             .filter_map(|x| x.mrcp.map(|v| v as f64))
@@ -265,7 +201,7 @@ pub fn render(runs: &[RunSummary]) -> String {
         } else if reached.is_empty() {
             "never".to_string()
         } else {
-            let (mm, msd) = crate::planning::recipes::sample_mean_std(&reached);
+            let (mm, msd) = sample_mean_std(&reached);
             format!("{mm:.0}{}", pm(msd, reached.len(), 1.0))
         };
         let lo = scored.iter().map(|x| x.epochs).min().unwrap_or(0);
@@ -285,7 +221,7 @@ pub fn render(runs: &[RunSummary]) -> String {
         }
         let rmar = if no_reference {
             let mars: Vec<f64> = scored.iter().map(|x| x.mar).collect();
-            let (mm, msd) = crate::planning::recipes::sample_mean_std(&mars);
+            let (mm, msd) = sample_mean_std(&mars);
             let spread = if mars.len() < 2 {
                 String::new()
             } else {
@@ -438,6 +374,29 @@ pub fn curves_svg(runs: &[RunSummary]) -> String {
     }])
 }
 
+/// Writes the report of `summary` to `out` (Markdown), with its learning curves beside it
+/// (`OUT.curves.svg`, linked from the Markdown, and `OUT.curves.parquet`); returns the
+/// Markdown and the curves table's path.
+pub fn write_report(summary: &[RunSummary], out: &Path) -> Result<(String, PathBuf)> {
+    let mut text = render(summary);
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create", dir.display()))?;
+    }
+    let svg = out.with_extension("curves.svg");
+    std::fs::write(&svg, curves_svg(summary))
+        .with_context(|| format!("{}: cannot write", svg.display()))?;
+    let name = svg
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    text.push_str(&format!("\n![learning curves]({name})\n"));
+    std::fs::write(out, &text).with_context(|| format!("{}: cannot write", out.display()))?;
+    let curves = out.with_extension("curves.parquet");
+    write_curves(summary, &curves)?;
+    Ok((text, curves))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -483,11 +442,10 @@ mod tests {
             ]),
             run(vec![seed(0, 40, 0.5, None), live]),
         ]);
-        let ci = ci90(crate::planning::recipes::sample_mean_std(&[0.9, 0.8]).1, 2);
-        let want = format!(
-            "| acrobot | darmdn:10 | rs:100 | 2 of 3 (+1 unfinished, not scored) | 100 | 850 ± {:.0} |",
-            ci * 1e3
-        );
+        // RMAR 0.9 and 0.8: mean 0.85, sample std 0.1/√2, so the 90 % CI is
+        // 1.645 · (0.1/√2) / √2 = 0.08225, printed ×1e3 as 82.
+        let want =
+            "| acrobot | darmdn:10 | rs:100 | 2 of 3 (+1 unfinished, not scored) | 100 | 850 ± 82 |";
         assert!(table.contains(&want), "{table}");
         assert!(table.contains("| 2/2 |"), "{table}");
         // No seed finished: all of them are scored on what they have.

@@ -12,7 +12,7 @@ use polars::prelude::{
     UnionArgs,
 };
 
-use super::ci90;
+use crate::stats::ci90;
 
 /// Mean, sample std and count per (model, dimension, metric) of the chosen split.
 #[derive(Debug, Clone, PartialEq)]
@@ -280,7 +280,7 @@ pub fn figures(dir: &Path, split: &str) -> Result<Vec<String>> {
                     }
                 })
                 .collect();
-            let file = format!("calibration_{}.svg", model.replace(':', "_"));
+            let file = format!("calibration_{}.svg", crate::model::file_stem(&model));
             std::fs::write(dir.join(&file), render(&panels))
                 .with_context(|| format!("{}: cannot write", dir.join(&file).display()))?;
             lines.push(format!("![calibration of {model}]({file})"));
@@ -371,7 +371,7 @@ pub fn figures(dir: &Path, split: &str) -> Result<Vec<String>> {
                         }
                     })
                     .collect();
-                let file = format!("futures_{}.svg", model.replace(':', "_"));
+                let file = format!("futures_{}.svg", crate::model::file_stem(&model));
                 std::fs::write(dir.join(&file), render(&panels))
                     .with_context(|| format!("{}: cannot write", dir.join(&file).display()))?;
                 lines.push(format!("![simulated futures of {model}]({file})"));
@@ -379,4 +379,21 @@ pub fn figures(dir: &Path, split: &str) -> Result<Vec<String>> {
         }
     }
     Ok(lines)
+}
+/// Writes Table 4 of `dirs` on `split`, with the first folder's figures, to `out`
+/// [default: FIRST/table.md]; returns the Markdown and where it went.
+pub fn write_report(dirs: &[PathBuf], split: &str, out: Option<&Path>) -> Result<(String, PathBuf)> {
+    let tables = aggregate(dirs, split)?;
+    let mut text = render(&tables, split);
+    let figures = figures(&dirs[0], split)?;
+    text.push_str("\n## Figures\n\n");
+    if figures.is_empty() {
+        text.push_str("(no calibration.parquet or futures.mcap with its trace in this folder)\n");
+    }
+    for f in figures {
+        text.push_str(&format!("{f}\n\n"));
+    }
+    let out = out.map_or_else(|| dirs[0].join("table.md"), Path::to_path_buf);
+    std::fs::write(&out, &text).with_context(|| format!("{}: cannot write", out.display()))?;
+    Ok((text, out))
 }

@@ -5,27 +5,77 @@ use std::path::Path;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
-use rand::seq::SliceRandom;
-use rand::{Rng, SeedableRng};
+use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
-use super::data::{self, Standardizer, Transitions};
-use super::engine::{self, EpochProgress, EpochRecord, GroupData};
-use super::nets::{Heads, Net, NetKind, Pass};
-use super::{Family, MixtureColumn, ModelSpec, SystemModel};
+use super::{boxed, ModelFamily};
+use crate::model::config::{Family, ModelSpec};
+use crate::model::data::{self, Standardizer, Transitions};
+use crate::model::engine::{self, Arch, EpochProgress, GroupData, TrainOptions};
+use crate::model::interface::{Density, DensityModel, Dynamics, Persist, Predictive, SystemModel};
+use crate::model::mixture::{interleave_means, normal, MixtureColumn};
+use crate::model::nets::{Heads, Net, NetKind, Pass};
+use crate::model::store::{self, Sidecar, Stored};
+use crate::model::training::{Split, TrainingInfo};
 
-/// What training left behind, kept in the model's sidecar.
-#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
-pub struct TrainingInfo {
-    pub seed: u64,
-    pub source_hash: String,
-    pub train_transitions: usize,
-    pub val_transitions: usize,
-    pub train_seconds: f64,
-    pub retries: Vec<usize>,
-    pub best_val_loss: Vec<f64>,
-    pub history: Vec<EpochRecord>,
+/// The mixture-density nets' entry in the registry.
+pub struct MdnFamily;
+
+impl ModelFamily for MdnFamily {
+    fn serves(&self) -> &'static [Family] {
+        &[Family::Darnn, Family::Dmdn, Family::Darmdn, Family::Pets]
+    }
+
+    fn fit_many(
+        &self,
+        spec: &ModelSpec,
+        datasets: &[Transitions],
+        seeds: &[u64],
+        options: &TrainOptions,
+        progress: &mut dyn FnMut(EpochProgress<'_>),
+    ) -> Result<Vec<Box<dyn SystemModel>>> {
+        Ok(boxed(fit_many(spec, datasets, seeds, options, progress)?))
+    }
+
+    fn load(&self, mut stored: Stored) -> Result<Box<dyn SystemModel>> {
+        let d = stored.sidecar.observation_dim;
+        let fdim = data::feature_dim(&stored.sidecar.system)?;
+        let features = stored.take_standardizer("feature", fdim)?;
+        let targets = stored.take_standardizer("target", d)?;
+        let spec = stored.sidecar.model.clone();
+        let net = Net::new(spec.config.family, fdim, d, &spec.config);
+        let params = stored.take("params")?;
+        let buffers = stored.take("buffers")?;
+        if params.size().len() != 2 || params.size()[1] != net.params().total() {
+            bail!(
+                "params have shape {:?}, the configuration needs [_, {}]",
+                params.size(),
+                net.params().total()
+            );
+        }
+        if buffers.size()[1] != net.buffers().total() {
+            bail!(
+                "buffers have shape {:?}, expected [_, {}]",
+                buffers.size(),
+                net.buffers().total()
+            );
+        }
+        let residual_sigma = stored.take_f64("residual_sigma")?;
+        let sidecar = stored.sidecar;
+        let info = sidecar.training.context("model sidecar lacks 'training'")?;
+        Ok(Box::new(NeuralModel::assemble(
+            spec,
+            sidecar.system,
+            d,
+            params,
+            buffers,
+            features,
+            targets,
+            residual_sigma,
+            info,
+        )?))
+    }
 }
 
 pub struct NeuralModel {
@@ -44,8 +94,6 @@ pub struct NeuralModel {
     /// Per-entry views of `params`/`buffers`, for all units and for each unit alone, made
     /// once: planning calls the nets thousands of times.
     views: Views,
-    /// Sampling randomness (`SystemModel::reseed`).
-    rng: std::cell::RefCell<ChaCha8Rng>,
 }
 
 struct Views {
@@ -58,7 +106,6 @@ struct Views {
 
 impl Views {
     fn new(net: &Net, params: &Tensor, buffers: &Tensor) -> Self {
-        use super::engine::Arch;
         let p = net.params().views(params);
         let b = net.buffers().views(buffers);
         let units = params.size()[0];
@@ -107,79 +154,10 @@ fn categorical(weights: &[f32], u: f32) -> usize {
     weights.len() - 1
 }
 
-/// A standard normal draw (Box–Muller).
-pub fn normal(rng: &mut ChaCha8Rng) -> f32 {
-    let u1: f64 = rng.random::<f64>().max(f64::MIN_POSITIVE);
-    let u2: f64 = rng.random();
-    ((-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()) as f32
-}
-
 fn to_f64(t: &Tensor) -> Result<Vec<f64>> {
     Ok(Vec::<f64>::try_from(
         t.to_kind(Kind::Double).contiguous().view([-1]),
     )?)
-}
-
-/// Splits rows 0..n into (train, val) at random.
-fn split(n: usize, val_fraction: f64, rng: &mut ChaCha8Rng) -> (Vec<usize>, Vec<usize>) {
-    let mut rows: Vec<usize> = (0..n).collect();
-    rows.shuffle(rng);
-    let n_val = ((n as f64) * val_fraction).round() as usize;
-    let n_val = n_val.min(n.saturating_sub(1));
-    let val = rows[..n_val].to_vec();
-    let mut train = rows[n_val..].to_vec();
-    train.sort_unstable();
-    (train, val)
-}
-
-/// A data set as every trained family sees it: checked, split at random into training and
-/// validation rows, with the standardisers fitted on the training rows.
-pub(crate) struct Split {
-    pub train: Transitions,
-    pub val: Transitions,
-    pub features: Standardizer,
-    pub targets: Standardizer,
-    /// The generator after the split (PETS draws its bootstrap resamples from it).
-    pub rng: ChaCha8Rng,
-}
-
-impl Split {
-    pub(crate) fn new(
-        data: &Transitions,
-        system: &str,
-        val_fraction: f64,
-        seed: u64,
-    ) -> Result<Self> {
-        if data.system != system {
-            bail!("all data sets of one fit must be of one system");
-        }
-        if data.len() < 2 {
-            bail!("need at least 2 transitions to train, got {}", data.len());
-        }
-        let d = data.observation_dim;
-        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5b17_0000);
-        let (train_rows, val_rows) = split(data.len(), val_fraction, &mut rng);
-        let train = data.select(&train_rows);
-        let val = data.select(&val_rows);
-        let fx = data::features(system, &train.observations, &train.actions, d);
-        Ok(Split {
-            features: Standardizer::fit(&fx, data::feature_dim(system)?),
-            targets: Standardizer::fit(&train.next, d),
-            train,
-            val,
-            rng,
-        })
-    }
-
-    /// Standardised feature rows of `t`.
-    pub(crate) fn inputs(&self, t: &Transitions) -> Vec<f32> {
-        self.features.apply(&data::features(
-            &t.system,
-            &t.observations,
-            &t.actions,
-            t.observation_dim,
-        ))
-    }
 }
 
 /// Fits one model per data set, all in one batched training run. `seeds[k]` seeds data set
@@ -189,6 +167,7 @@ pub fn fit_many(
     spec: &ModelSpec,
     datasets: &[Transitions],
     seeds: &[u64],
+    options: &TrainOptions,
     progress: &mut dyn FnMut(EpochProgress<'_>),
 ) -> Result<Vec<NeuralModel>> {
     let cfg = &spec.config;
@@ -220,10 +199,11 @@ pub fn fit_many(
         let yv = sp.targets.apply(&sp.val.next);
         let Split {
             train,
-            val,
             features,
             targets,
+            sizes,
             mut rng,
+            ..
         } = sp;
         for m in 0..members {
             let rows: Vec<usize> = if members > 1 {
@@ -244,47 +224,24 @@ pub fn fit_many(
                 y_train: targets.apply(&boot.next),
                 x_val: xv.clone(),
                 y_val: yv.clone(),
-                seed: crate::policy::derive_seed(seed, m as u64),
+                seed: crate::seeds::derive_seed(seed, m as u64),
             });
         }
-        prepared.push((
-            features,
-            targets,
-            train,
-            val.len(),
-            data.source_hash.clone(),
-            seed,
-        ));
+        prepared.push((features, targets, train, sizes));
     }
-    let trained = engine::train(&net, &groups, cfg, progress)?;
+    let trained = engine::train(&net, &groups, cfg, options, progress)?;
     let seconds = started.elapsed().as_secs_f64() / datasets.len() as f64;
     let units_per_model = (net_units(&net) * members) as i64;
 
     let mut models = Vec::new();
-    for (k, (features, targets, train, val_len, source_hash, seed)) in
-        prepared.into_iter().enumerate()
-    {
+    for (k, (features, targets, train, sizes)) in prepared.into_iter().enumerate() {
         let range = k as i64 * units_per_model..(k as i64 + 1) * units_per_model;
-        let pick = |v: &Vec<f64>| v[range.start as usize..range.end as usize].to_vec();
-        let info = TrainingInfo {
-            seed,
-            source_hash,
-            train_transitions: train.len(),
-            val_transitions: val_len,
-            train_seconds: seconds,
-            retries: trained.retries[range.start as usize..range.end as usize].to_vec(),
-            best_val_loss: pick(&trained.best_val_loss),
-            history: trained
-                .history
-                .iter()
-                .map(|r| EpochRecord {
-                    epoch: r.epoch,
-                    train_loss: pick(&r.train_loss),
-                    val_loss: pick(&r.val_loss),
-                    lr: pick(&r.lr),
-                })
-                .collect(),
-        };
+        let info = TrainingInfo::of_units(
+            &trained,
+            range.start as usize..range.end as usize,
+            &sizes,
+            seconds,
+        );
         let mut model = NeuralModel::assemble(
             spec.clone(),
             system.clone(),
@@ -346,7 +303,6 @@ impl NeuralModel {
             residual_sigma,
             info,
             views,
-            rng: std::cell::RefCell::new(ChaCha8Rng::seed_from_u64(0)),
         })
     }
 
@@ -438,19 +394,18 @@ impl NeuralModel {
     }
 
     /// Autoregressive next observations (standardised, n × d row-major): dimension j's unit
-    /// sees the features and the already drawn y^1..y^{j−1}. `stochastic` draws from the
-    /// predictive mixtures with the model's own generator; otherwise each y^j is its mean.
+    /// sees the features and the already drawn y^1..y^{j−1}. With a generator, each y^j is
+    /// drawn from the predictive mixtures; without, it is the mixture's mean.
     fn next_std(
         &self,
         observations: &[f64],
         actions: &[f64],
-        stochastic: bool,
+        mut rng: Option<&mut ChaCha8Rng>,
     ) -> Result<Vec<f32>> {
         let d = self.observation_dim;
         let n = observations.len() / d;
         let fdim = self.net.feature_dim;
         let x = self.standardized_features(observations, actions)?;
-        let mut rng = self.rng.borrow_mut();
         let _guard = tch::no_grad_guard();
         if !self.net.autoregressive() {
             let m = self.members();
@@ -470,11 +425,11 @@ impl NeuralModel {
             let mut y = vec![0f32; n * d];
             for i in 0..n {
                 let row = &w[i * c..(i + 1) * c];
-                if stochastic {
+                if let Some(rng) = rng.as_deref_mut() {
                     let k = categorical(row, rng.random::<f32>());
                     for j in 0..d {
                         let at = (i * c + k) * d + j;
-                        y[i * d + j] = mu[at] + ls[at].exp() * normal(&mut rng);
+                        y[i * d + j] = mu[at] + ls[at].exp() * normal(rng);
                     }
                 } else {
                     for j in 0..d {
@@ -502,7 +457,7 @@ impl NeuralModel {
                     let m = f32s(&m)?;
                     let sigma = self.residual_sigma[j] as f32;
                     for i in 0..n {
-                        let z = if stochastic { normal(&mut rng) } else { 0.0 };
+                        let z = rng.as_deref_mut().map_or(0.0, normal);
                         full[i * width + fdim + j] = m[i] + sigma * z;
                     }
                 }
@@ -518,9 +473,9 @@ impl NeuralModel {
                     softmax_rows(&mut w, c);
                     for i in 0..n {
                         let row = &w[i * c..(i + 1) * c];
-                        full[i * width + fdim + j] = if stochastic {
+                        full[i * width + fdim + j] = if let Some(rng) = rng.as_deref_mut() {
                             let k = categorical(row, rng.random::<f32>());
-                            mu[i * c + k] + ls[i * c + k].exp() * normal(&mut rng)
+                            mu[i * c + k] + ls[i * c + k].exp() * normal(rng)
                         } else {
                             (0..c).map(|k| row[k] * mu[i * c + k]).sum()
                         };
@@ -612,12 +567,56 @@ impl NeuralModel {
     }
 }
 
-/// Row-major n × d means from per-dimension mixtures.
-pub fn interleave_means(columns: &[MixtureColumn]) -> Vec<f64> {
-    let n = columns.first().map_or(0, MixtureColumn::len);
-    (0..n)
-        .flat_map(|i| columns.iter().map(move |c| c.mean(i)))
-        .collect()
+impl Dynamics for NeuralModel {
+    fn observation_dim(&self) -> usize {
+        self.observation_dim
+    }
+    fn is_deterministic(&self) -> bool {
+        self.spec.config.deterministic
+    }
+    fn predict_mean(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
+        let y = self.next_std(observations, actions, None)?;
+        self.destandardize(&y)
+    }
+    fn sample(
+        &self,
+        observations: &[f64],
+        actions: &[f64],
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Vec<f64>> {
+        let rng = (!self.spec.config.deterministic).then_some(rng);
+        let y = self.next_std(observations, actions, rng)?;
+        self.destandardize(&y)
+    }
+}
+
+impl DensityModel for NeuralModel {
+    fn density(&self) -> Density {
+        if self.spec.config.deterministic {
+            Density::None
+        } else {
+            Density::Exact
+        }
+    }
+    fn predictive(&self, data: &Transitions) -> Result<Predictive> {
+        if self.spec.config.deterministic {
+            return Ok(Predictive::None);
+        }
+        self.columns(data).map(Predictive::Exact)
+    }
+    fn teacher_forced_mean(&self, data: &Transitions) -> Result<Vec<f64>> {
+        Ok(interleave_means(&self.columns(data)?))
+    }
+}
+
+impl Persist for NeuralModel {
+    fn save(&self, path: &Path) -> Result<()> {
+        let meta = Sidecar::trained(&self.spec, &self.system, self.observation_dim, &self.info);
+        let mut tensors =
+            store::net_tensors(&self.params, &self.buffers, &self.features, &self.targets);
+        tensors.push(store::f64_tensor("residual_sigma", &self.residual_sigma));
+        store::write(path, &tensors, meta).with_context(|| path.display().to_string())
+    }
 }
 
 impl SystemModel for NeuralModel {
@@ -627,37 +626,12 @@ impl SystemModel for NeuralModel {
     fn system(&self) -> &str {
         &self.system
     }
-    fn observation_dim(&self) -> usize {
-        self.observation_dim
-    }
-
-    fn predictive(&self, data: &Transitions) -> Result<Option<Vec<MixtureColumn>>> {
-        if self.spec.config.deterministic {
-            return Ok(None);
-        }
-        self.columns(data).map(Some)
-    }
-
-    fn teacher_forced_mean(&self, data: &Transitions) -> Result<Vec<f64>> {
-        Ok(interleave_means(&self.columns(data)?))
-    }
-
-    fn predict_mean(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
-        let y = self.next_std(observations, actions, false)?;
-        self.destandardize(&y)
-    }
-
-    fn reseed(&self, seed: u64) {
-        *self.rng.borrow_mut() = ChaCha8Rng::seed_from_u64(seed);
-    }
-
-    fn sample(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
-        let stochastic = !self.spec.config.deterministic;
-        let y = self.next_std(observations, actions, stochastic)?;
-        self.destandardize(&y)
-    }
-
-    fn save(&self, path: &Path) -> Result<()> {
-        super::store::save_neural(self, path).with_context(|| path.display().to_string())
+    fn training(&self) -> Option<&TrainingInfo> {
+        Some(&self.info)
     }
 }
+
+// SAFETY: after `assemble`, a NeuralModel only reads its tensors (forward passes under
+// no_grad, no in-place operations), and libtorch's reference counts are atomic; concurrent
+// readers through `&NeuralModel` are therefore sound.
+unsafe impl Sync for NeuralModel {}

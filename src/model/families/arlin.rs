@@ -3,10 +3,68 @@
 
 use std::path::Path;
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
+use rand_chacha::ChaCha8Rng;
 
-use super::data::{self, Transitions};
-use super::{MixtureColumn, ModelSpec, SystemModel};
+use super::ModelFamily;
+use crate::model::config::{Family, ModelSpec};
+use crate::model::data::{self, Transitions};
+use crate::model::engine::{EpochProgress, TrainOptions};
+use crate::model::interface::{Density, DensityModel, Dynamics, Persist, Predictive, SystemModel};
+use crate::model::mixture::{interleave_means, normal, MixtureColumn};
+use crate::model::store::{self, f64_tensor, Sidecar, Stored};
+use crate::model::training::TrainingInfo;
+
+/// ARLin's entry in the registry: closed-form fits, one per data set.
+pub struct ArLinFamily;
+
+impl ModelFamily for ArLinFamily {
+    fn serves(&self) -> &'static [Family] {
+        &[Family::Arlin]
+    }
+
+    fn fit_many(
+        &self,
+        spec: &ModelSpec,
+        datasets: &[Transitions],
+        _seeds: &[u64],
+        _options: &TrainOptions,
+        _progress: &mut dyn FnMut(EpochProgress<'_>),
+    ) -> Result<Vec<Box<dyn SystemModel>>> {
+        datasets
+            .iter()
+            .map(|d| Ok(Box::new(ArLin::fit(spec, d)?) as Box<dyn SystemModel>))
+            .collect()
+    }
+
+    fn load(&self, mut stored: Stored) -> Result<Box<dyn SystemModel>> {
+        let d = stored.sidecar.observation_dim;
+        let fdim = data::feature_dim(&stored.sidecar.system)?;
+        let coefficients = (0..d)
+            .map(|j| stored.take_f64(&format!("coefficients_{j}")))
+            .collect::<Result<Vec<_>>>()?;
+        for (j, c) in coefficients.iter().enumerate() {
+            if c.len() != 1 + fdim + j {
+                bail!(
+                    "coefficients_{j} has {} values, expected {}",
+                    c.len(),
+                    1 + fdim + j
+                );
+            }
+        }
+        let sigma = stored.take_f64("sigma")?;
+        let sidecar = stored.sidecar;
+        Ok(Box::new(ArLin {
+            spec: sidecar.model,
+            system: sidecar.system,
+            observation_dim: d,
+            coefficients,
+            sigma,
+            source_hash: sidecar.source_hash.unwrap_or_default(),
+            train_seconds: sidecar.train_seconds,
+        }))
+    }
+}
 
 pub struct ArLin {
     pub spec: ModelSpec,
@@ -18,7 +76,6 @@ pub struct ArLin {
     pub sigma: Vec<f64>,
     pub source_hash: String,
     pub train_seconds: f64,
-    pub rng: std::cell::RefCell<rand_chacha::ChaCha8Rng>,
 }
 
 /// Least-squares solution of `a x ≈ b` (a: m × n row-major, m ≥ n) by Householder QR.
@@ -128,7 +185,6 @@ impl ArLin {
             sigma,
             source_hash: data.source_hash.clone(),
             train_seconds: started.elapsed().as_secs_f64(),
-            rng: std::cell::RefCell::new(rand::SeedableRng::seed_from_u64(0)),
         })
     }
 
@@ -196,6 +252,55 @@ impl ArLin {
     }
 }
 
+impl Dynamics for ArLin {
+    fn observation_dim(&self) -> usize {
+        self.observation_dim
+    }
+    fn is_deterministic(&self) -> bool {
+        self.spec.config.deterministic
+    }
+    fn predict_mean(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
+        Ok(self.step(observations, actions, None))
+    }
+    fn sample(
+        &self,
+        observations: &[f64],
+        actions: &[f64],
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Vec<f64>> {
+        let mut next = || f64::from(normal(rng));
+        Ok(self.step(observations, actions, Some(&mut next)))
+    }
+}
+
+impl DensityModel for ArLin {
+    fn density(&self) -> Density {
+        Density::Exact
+    }
+    fn predictive(&self, data: &Transitions) -> Result<Predictive> {
+        self.columns(data).map(Predictive::Exact)
+    }
+    fn teacher_forced_mean(&self, data: &Transitions) -> Result<Vec<f64>> {
+        Ok(interleave_means(&self.columns(data)?))
+    }
+}
+
+impl Persist for ArLin {
+    fn save(&self, path: &Path) -> Result<()> {
+        let mut meta = Sidecar::new(&self.spec, &self.system, self.observation_dim);
+        meta.source_hash = Some(self.source_hash.clone());
+        meta.train_seconds = self.train_seconds;
+        let mut tensors: Vec<_> = self
+            .coefficients
+            .iter()
+            .enumerate()
+            .map(|(j, c)| f64_tensor(format!("coefficients_{j}"), c))
+            .collect();
+        tensors.push(f64_tensor("sigma", &self.sigma));
+        store::write(path, &tensors, meta).with_context(|| path.display().to_string())
+    }
+}
+
 impl SystemModel for ArLin {
     fn spec(&self) -> &ModelSpec {
         &self.spec
@@ -203,40 +308,8 @@ impl SystemModel for ArLin {
     fn system(&self) -> &str {
         &self.system
     }
-    fn observation_dim(&self) -> usize {
-        self.observation_dim
-    }
-
-    fn predictive(&self, data: &Transitions) -> Result<Option<Vec<MixtureColumn>>> {
-        if self.spec.config.deterministic {
-            return Ok(None);
-        }
-        self.columns(data).map(Some)
-    }
-
-    fn teacher_forced_mean(&self, data: &Transitions) -> Result<Vec<f64>> {
-        Ok(super::neural::interleave_means(&self.columns(data)?))
-    }
-
-    fn predict_mean(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
-        Ok(self.step(observations, actions, None))
-    }
-
-    fn sample(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
-        if self.spec.config.deterministic {
-            return self.predict_mean(observations, actions);
-        }
-        let mut rng = self.rng.borrow_mut();
-        let mut next = || f64::from(super::neural::normal(&mut rng));
-        Ok(self.step(observations, actions, Some(&mut next)))
-    }
-
-    fn reseed(&self, seed: u64) {
-        *self.rng.borrow_mut() = rand::SeedableRng::seed_from_u64(seed);
-    }
-
-    fn save(&self, path: &Path) -> Result<()> {
-        super::store::save_arlin(self, path)
+    fn training(&self) -> Option<&TrainingInfo> {
+        None
     }
 }
 

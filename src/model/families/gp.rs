@@ -10,7 +10,6 @@
 //! mean = k(x, S) w and variance = s² − k(x, S) M k(S, x) + σ², evaluated for all queries at
 //! once, a dimension at a time.
 
-use std::cell::RefCell;
 use std::path::Path;
 use std::time::Instant;
 
@@ -20,10 +19,69 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tch::{Device, Kind, Tensor};
 
-use super::data::{self, Standardizer, Transitions};
-use super::engine::{EpochProgress, EpochRecord};
-use super::neural::{normal, TrainingInfo};
-use super::{MixtureColumn, ModelSpec, SystemModel};
+use super::{boxed, ModelFamily};
+use crate::model::config::{Family, ModelSpec};
+use crate::model::data::{self, Standardizer, Transitions};
+use crate::model::engine::{EpochProgress, EpochRecord, TrainOptions};
+use crate::model::interface::{Density, DensityModel, Dynamics, Persist, Predictive, SystemModel};
+use crate::model::mixture::{interleave_means, normal, MixtureColumn};
+use crate::model::store::{self, f64_tensor, Sidecar, Stored};
+use crate::model::training::{Split, TrainingInfo};
+
+/// The GP's entry in the registry.
+pub struct GpFamily;
+
+impl ModelFamily for GpFamily {
+    fn serves(&self) -> &'static [Family] {
+        &[Family::Gp]
+    }
+
+    fn fit_many(
+        &self,
+        spec: &ModelSpec,
+        datasets: &[Transitions],
+        seeds: &[u64],
+        _options: &TrainOptions,
+        progress: &mut dyn FnMut(EpochProgress<'_>),
+    ) -> Result<Vec<Box<dyn SystemModel>>> {
+        Ok(boxed(fit_many(spec, datasets, seeds, progress)?))
+    }
+
+    fn load(&self, mut stored: Stored) -> Result<Box<dyn SystemModel>> {
+        let d = stored.sidecar.observation_dim;
+        let fdim = data::feature_dim(&stored.sidecar.system)?;
+        let features = stored.take_standardizer("feature", fdim)?;
+        let targets = stored.take_standardizer("target", d)?;
+        let dims = (0..d)
+            .map(|j| {
+                let hyper = stored.take_f64(&format!("gp{j}_hyper"))?;
+                if hyper.len() != 3 {
+                    bail!("gp{j}_hyper has {} values, expected 3", hyper.len());
+                }
+                Ok(GpDim {
+                    lengthscales: stored.take_f64(&format!("gp{j}_lengthscales"))?,
+                    scale: hyper[0],
+                    noise: hyper[1],
+                    sparse: hyper[2] != 0.0,
+                    support: stored.take_f64(&format!("gp{j}_support"))?,
+                    weights: stored.take_f64(&format!("gp{j}_weights"))?,
+                    cov: stored.take_f64(&format!("gp{j}_cov"))?,
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let sidecar = stored.sidecar;
+        let info = sidecar.training.context("model sidecar lacks 'training'")?;
+        Ok(Box::new(GpModel::assemble(
+            sidecar.model,
+            sidecar.system,
+            d,
+            features,
+            targets,
+            dims,
+            info,
+        )?))
+    }
+}
 
 const F64: (Kind, Device) = (Kind::Double, Device::Cpu);
 /// Smallest noise variance (standardised units): keeps the exact kernel matrix invertible.
@@ -101,7 +159,6 @@ pub struct GpModel {
     pub dims: Vec<GpDim>,
     pub info: TrainingInfo,
     predictors: Vec<Predictor>,
-    rng: RefCell<ChaCha8Rng>,
 }
 
 /// Batched squared distances between the rows of a [U, n, W] and b [U, m, W].
@@ -409,19 +466,13 @@ pub fn fit_many(
         let d = data.observation_dim;
         let system = data.system.clone();
         let fdim = data::feature_dim(&system)?;
-        let n = data.len();
-        if n < 2 {
-            bail!("need at least 2 transitions to train, got {n}");
-        }
-        let fx = data::features(&system, &data.observations, &data.actions, d);
-        let features = Standardizer::fit(&fx, fdim);
-        let targets = Standardizer::fit(&data.next, d);
-        let xf: Vec<f64> = features.apply(&fx).into_iter().map(f64::from).collect();
-        let ys: Vec<f64> = targets
-            .apply(&data.next)
-            .into_iter()
-            .map(f64::from)
-            .collect();
+        // The shared preprocessing with no validation rows: every transition trains, in
+        // order, and the standardisers are fitted on all of them.
+        let split = Split::new(data, &system, 0.0, seed)?;
+        let n = split.train.len();
+        let xf: Vec<f64> = split.inputs(&split.train).into_iter().map(f64::from).collect();
+        let ys: Vec<f64> = split.outputs(&split.train).into_iter().map(f64::from).collect();
+        let Split { features, targets, .. } = split;
         // Unit j sees the features and targets 0..j (zero-padded to a common width).
         let w = fdim + d - 1;
         let mut x = vec![0.0; d * n * w];
@@ -437,7 +488,7 @@ pub fn fit_many(
         let xt = Tensor::from_slice(&x).view([d as i64, n as i64, w as i64]);
         let yt = Tensor::from_slice(&y).view([d as i64, n as i64]);
         let zt = (n > cfg.sparse_above).then(|| {
-            let mut rng = ChaCha8Rng::seed_from_u64(crate::policy::derive_seed(seed, 0x1d0c));
+            let mut rng = ChaCha8Rng::seed_from_u64(crate::seeds::derive_seed(seed, 0x1d0c));
             let mut rows: Vec<i64> = sample(&mut rng, n, cfg.inducing.min(n))
                 .into_iter()
                 .map(|r| r as i64)
@@ -520,7 +571,6 @@ impl GpModel {
             dims,
             info,
             predictors,
-            rng: RefCell::new(ChaCha8Rng::seed_from_u64(0)),
         })
     }
 
@@ -583,43 +633,12 @@ impl GpModel {
     }
 }
 
-impl SystemModel for GpModel {
-    fn spec(&self) -> &ModelSpec {
-        &self.spec
-    }
-    fn system(&self) -> &str {
-        &self.system
-    }
+impl Dynamics for GpModel {
     fn observation_dim(&self) -> usize {
         self.observation_dim
     }
-    fn predictive(&self, data: &Transitions) -> Result<Option<Vec<MixtureColumn>>> {
-        let x = self.standardized_features(&data.observations, &data.actions)?;
-        let earlier: Vec<f64> = self
-            .targets
-            .apply(&data.next)
-            .into_iter()
-            .map(f64::from)
-            .collect();
-        let (means, vars, _) = self.chain(&x, data.len(), Some(&earlier), None)?;
-        Ok(Some(
-            means
-                .into_iter()
-                .zip(vars)
-                .enumerate()
-                .map(|(j, (m, v))| {
-                    let (s, mu) = (self.targets.std[j], self.targets.mean[j]);
-                    MixtureColumn::gaussian(
-                        m.into_iter().map(|z| z * s + mu).collect(),
-                        v.into_iter().map(|v| v.sqrt() * s).collect(),
-                    )
-                })
-                .collect(),
-        ))
-    }
-    fn teacher_forced_mean(&self, data: &Transitions) -> Result<Vec<f64>> {
-        let cols = self.predictive(data)?.expect("GPs have densities");
-        Ok(super::neural::interleave_means(&cols))
+    fn is_deterministic(&self) -> bool {
+        false
     }
     fn predict_mean(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
         let x = self.standardized_features(observations, actions)?;
@@ -628,24 +647,94 @@ impl SystemModel for GpModel {
     }
     /// All queries in one call per dimension: dimension j is drawn for every row at once,
     /// then feeds dimension j + 1.
-    fn sample(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
+    fn sample(
+        &self,
+        observations: &[f64],
+        actions: &[f64],
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Vec<f64>> {
         let x = self.standardized_features(observations, actions)?;
-        let mut rng = self.rng.borrow_mut();
         let (_, _, y) = self.chain(
             &x,
             observations.len() / self.observation_dim,
             None,
-            Some(&mut rng),
+            Some(rng),
         )?;
         Ok(self.destandardize(&y))
     }
-    fn reseed(&self, seed: u64) {
-        *self.rng.borrow_mut() = ChaCha8Rng::seed_from_u64(seed);
-    }
-    fn save(&self, path: &Path) -> Result<()> {
-        super::store::save_gp(self, path).with_context(|| path.display().to_string())
+}
+
+impl GpModel {
+    fn columns(&self, data: &Transitions) -> Result<Vec<MixtureColumn>> {
+        let x = self.standardized_features(&data.observations, &data.actions)?;
+        let earlier: Vec<f64> = self
+            .targets
+            .apply(&data.next)
+            .into_iter()
+            .map(f64::from)
+            .collect();
+        let (means, vars, _) = self.chain(&x, data.len(), Some(&earlier), None)?;
+        Ok(means
+            .into_iter()
+            .zip(vars)
+            .enumerate()
+            .map(|(j, (m, v))| {
+                let (s, mu) = (self.targets.std[j], self.targets.mean[j]);
+                MixtureColumn::gaussian(
+                    m.into_iter().map(|z| z * s + mu).collect(),
+                    v.into_iter().map(|v| v.sqrt() * s).collect(),
+                )
+            })
+            .collect())
     }
 }
+
+impl DensityModel for GpModel {
+    fn density(&self) -> Density {
+        Density::Exact
+    }
+    fn predictive(&self, data: &Transitions) -> Result<Predictive> {
+        self.columns(data).map(Predictive::Exact)
+    }
+    fn teacher_forced_mean(&self, data: &Transitions) -> Result<Vec<f64>> {
+        Ok(interleave_means(&self.columns(data)?))
+    }
+}
+
+impl Persist for GpModel {
+    fn save(&self, path: &Path) -> Result<()> {
+        let meta = Sidecar::trained(&self.spec, &self.system, self.observation_dim, &self.info);
+        let mut tensors = vec![];
+        tensors.extend(Stored::standardizer_tensors("feature", &self.features));
+        tensors.extend(Stored::standardizer_tensors("target", &self.targets));
+        for (j, g) in self.dims.iter().enumerate() {
+            let sparse = if g.sparse { 1.0 } else { 0.0 };
+            tensors.push(f64_tensor(format!("gp{j}_lengthscales"), &g.lengthscales));
+            tensors.push(f64_tensor(format!("gp{j}_hyper"), &[g.scale, g.noise, sparse]));
+            tensors.push(f64_tensor(format!("gp{j}_support"), &g.support));
+            tensors.push(f64_tensor(format!("gp{j}_weights"), &g.weights));
+            tensors.push(f64_tensor(format!("gp{j}_cov"), &g.cov));
+        }
+        store::write(path, &tensors, meta).with_context(|| path.display().to_string())
+    }
+}
+
+impl SystemModel for GpModel {
+    fn spec(&self) -> &ModelSpec {
+        &self.spec
+    }
+    fn system(&self) -> &str {
+        &self.system
+    }
+    fn training(&self) -> Option<&TrainingInfo> {
+        Some(&self.info)
+    }
+}
+
+// SAFETY: after `assemble`, a GpModel only reads its predictors' tensors (under no_grad, no
+// in-place operations), and libtorch's reference counts are atomic, so concurrent readers
+// are sound.
+unsafe impl Sync for GpModel {}
 
 #[cfg(test)]
 mod tests {

@@ -6,7 +6,6 @@
 //! bandwidth), which the metric table records as `density = kde`. They train through the
 //! batched engine, so the K cross-validation folds run as one stack of nets.
 
-use std::cell::RefCell;
 use std::path::Path;
 use std::time::Instant;
 
@@ -15,10 +14,55 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
-use super::data::{self, Standardizer, Transitions};
-use super::engine::{self, uniform_fan_in, Arch, EpochProgress, EpochRecord, GroupData, Layout};
-use super::neural::{normal, Split, TrainingInfo};
-use super::{Family, MixtureColumn, ModelConfig, ModelSpec, SystemModel};
+use super::{boxed, ModelFamily};
+use crate::model::config::{Family, ModelConfig, ModelSpec};
+use crate::model::data::{self, Standardizer, Transitions};
+use crate::model::engine::{self, uniform_fan_in, Arch, EpochProgress, GroupData, Layout, TrainOptions};
+use crate::model::interface::{Density, DensityModel, Dynamics, Persist, Predictive, SystemModel};
+use crate::model::mixture::{normal, MixtureColumn};
+use crate::model::store::{self, Sidecar, Stored};
+use crate::model::training::{Split, TrainingInfo};
+
+/// The VAE's and RealNVP's entry in the registry.
+pub struct GenerativeFamily;
+
+impl ModelFamily for GenerativeFamily {
+    fn serves(&self) -> &'static [Family] {
+        &[Family::Vae, Family::Realnvp]
+    }
+
+    fn fit_many(
+        &self,
+        spec: &ModelSpec,
+        datasets: &[Transitions],
+        seeds: &[u64],
+        options: &TrainOptions,
+        progress: &mut dyn FnMut(EpochProgress<'_>),
+    ) -> Result<Vec<Box<dyn SystemModel>>> {
+        Ok(boxed(fit_many(spec, datasets, seeds, options, progress)?))
+    }
+
+    fn load(&self, mut stored: Stored) -> Result<Box<dyn SystemModel>> {
+        let d = stored.sidecar.observation_dim;
+        let fdim = data::feature_dim(&stored.sidecar.system)?;
+        let features = stored.take_standardizer("feature", fdim)?;
+        let targets = stored.take_standardizer("target", d)?;
+        let params = stored.take("params")?;
+        let buffers = stored.take("buffers")?;
+        let sidecar = stored.sidecar;
+        let info = sidecar.training.context("model sidecar lacks 'training'")?;
+        Ok(Box::new(GenerativeModel::assemble(
+            sidecar.model,
+            sidecar.system,
+            d,
+            params,
+            buffers,
+            features,
+            targets,
+            info,
+        )?))
+    }
+}
 
 const BN_EPS: f64 = 1e-5;
 const BN_MOMENTUM: f64 = 0.1;
@@ -48,7 +92,7 @@ pub struct GenNet {
     buffers: Layout,
     /// Reparameterisation noise of the VAE in training, one generator per group so that a
     /// group's run does not depend on the others in its batch.
-    noise: RefCell<Vec<ChaCha8Rng>>,
+    noise: std::sync::Mutex<Vec<ChaCha8Rng>>,
 }
 
 fn add_mlp(l: &mut Layout, prefix: &str, input: usize, hidden: usize, width: usize, out: usize) {
@@ -108,7 +152,7 @@ impl GenNet {
             couplings: cfg.couplings,
             params,
             buffers,
-            noise: RefCell::new(vec![]),
+            noise: std::sync::Mutex::new(vec![]),
         }
     }
 
@@ -269,7 +313,7 @@ impl GenNet {
         let log_var = h.narrow(2, l, l);
         let z = if train {
             let (g, b) = (x.size()[0], x.size()[1]);
-            let mut noise = self.noise.borrow_mut();
+            let mut noise = self.noise.lock().expect("training noise lock");
             if noise.is_empty() {
                 noise.push(ChaCha8Rng::seed_from_u64(0));
             }
@@ -358,9 +402,9 @@ impl Arch for GenNet {
         out
     }
     fn seed_groups(&self, seeds: &[u64]) {
-        *self.noise.borrow_mut() = seeds
+        *self.noise.lock().expect("training noise lock") = seeds
             .iter()
-            .map(|&s| ChaCha8Rng::seed_from_u64(crate::policy::derive_seed(s, 0x7ae0)))
+            .map(|&s| ChaCha8Rng::seed_from_u64(crate::seeds::derive_seed(s, 0x7ae0)))
             .collect();
     }
     fn init_buffers_unit(&self) -> Vec<f32> {
@@ -445,7 +489,6 @@ pub struct GenerativeModel {
     pub info: TrainingInfo,
     param_views: Vec<Tensor>,
     buffer_views: Vec<Tensor>,
-    rng: RefCell<ChaCha8Rng>,
 }
 
 fn kind_of(family: Family) -> Result<GenKind> {
@@ -462,6 +505,7 @@ pub fn fit_many(
     spec: &ModelSpec,
     datasets: &[Transitions],
     seeds: &[u64],
+    options: &TrainOptions,
     progress: &mut dyn FnMut(EpochProgress<'_>),
 ) -> Result<Vec<GenerativeModel>> {
     let cfg = &spec.config;
@@ -487,46 +531,18 @@ pub fn fit_many(
             seed,
         });
         let Split {
-            train,
-            val,
             features,
             targets,
+            sizes,
             ..
         } = sp;
-        prepared.push((
-            features,
-            targets,
-            train.len(),
-            val.len(),
-            data.source_hash.clone(),
-            seed,
-        ));
+        prepared.push((features, targets, sizes));
     }
-    let trained = engine::train(&net, &groups, cfg, progress)?;
+    let trained = engine::train(&net, &groups, cfg, options, progress)?;
     let seconds = started.elapsed().as_secs_f64() / datasets.len() as f64;
     let mut models = vec![];
-    for (k, (features, targets, n_train, n_val, source_hash, seed)) in
-        prepared.into_iter().enumerate()
-    {
-        let info = TrainingInfo {
-            seed,
-            source_hash,
-            train_transitions: n_train,
-            val_transitions: n_val,
-            train_seconds: seconds,
-            retries: vec![trained.retries[k]],
-            best_val_loss: vec![trained.best_val_loss[k]],
-            history: trained
-                .history
-                .iter()
-                .map(|r| EpochRecord {
-                    epoch: r.epoch,
-                    train_loss: vec![r.train_loss[k]],
-                    val_loss: vec![r.val_loss[k]],
-                    lr: vec![r.lr[k]],
-                })
-                .collect(),
-        };
+    for (k, (features, targets, sizes)) in prepared.into_iter().enumerate() {
+        let info = TrainingInfo::of_units(&trained, k..k + 1, &sizes, seconds);
         models.push(GenerativeModel::assemble(
             spec.clone(),
             system.clone(),
@@ -584,7 +600,6 @@ impl GenerativeModel {
             info,
             param_views,
             buffer_views,
-            rng: RefCell::new(ChaCha8Rng::seed_from_u64(0)),
         })
     }
 
@@ -640,7 +655,7 @@ impl GenerativeModel {
     /// Draws for the metrics from a generator fixed by the training seed, so that scoring a
     /// model twice gives the same numbers whatever sampling happened in between.
     fn scoring_draws(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
-        let mut rng = ChaCha8Rng::seed_from_u64(crate::policy::derive_seed(self.info.seed, 0x6de));
+        let mut rng = ChaCha8Rng::seed_from_u64(crate::seeds::derive_seed(self.info.seed, 0x6de));
         self.draws(
             observations,
             actions,
@@ -691,24 +706,12 @@ impl GenerativeModel {
     }
 }
 
-impl SystemModel for GenerativeModel {
-    fn spec(&self) -> &ModelSpec {
-        &self.spec
-    }
-    fn system(&self) -> &str {
-        &self.system
-    }
+impl Dynamics for GenerativeModel {
     fn observation_dim(&self) -> usize {
         self.observation_dim
     }
-    fn density_kind(&self) -> &'static str {
-        "kde"
-    }
-    fn predictive(&self, data: &Transitions) -> Result<Option<Vec<MixtureColumn>>> {
-        self.kde(&data.observations, &data.actions).map(Some)
-    }
-    fn teacher_forced_mean(&self, data: &Transitions) -> Result<Vec<f64>> {
-        self.predict_mean(&data.observations, &data.actions)
+    fn is_deterministic(&self) -> bool {
+        false
     }
     /// The Monte Carlo mean of the scoring draws (the KDE's own mean).
     fn predict_mean(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
@@ -724,17 +727,64 @@ impl SystemModel for GenerativeModel {
             })
             .collect())
     }
-    fn sample(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
-        let mut rng = self.rng.borrow_mut();
-        self.draws(observations, actions, 1, &mut rng)
-    }
-    fn reseed(&self, seed: u64) {
-        *self.rng.borrow_mut() = ChaCha8Rng::seed_from_u64(seed);
-    }
-    fn save(&self, path: &Path) -> Result<()> {
-        super::store::save_generative(self, path).with_context(|| path.display().to_string())
+    fn sample(
+        &self,
+        observations: &[f64],
+        actions: &[f64],
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Vec<f64>> {
+        self.draws(observations, actions, 1, rng)
     }
 }
+
+impl DensityModel for GenerativeModel {
+    fn density(&self) -> Density {
+        Density::Kde
+    }
+    fn predictive(&self, data: &Transitions) -> Result<Predictive> {
+        self.kde(&data.observations, &data.actions).map(Predictive::Kde)
+    }
+    fn teacher_forced_mean(&self, data: &Transitions) -> Result<Vec<f64>> {
+        self.predict_mean(&data.observations, &data.actions)
+    }
+    fn joint_log_density(
+        &self,
+        observations: &[f64],
+        actions: &[f64],
+        next: &[f64],
+    ) -> Result<Option<Vec<f64>>> {
+        match self.net.kind {
+            GenKind::RealNvp => self.log_density(observations, actions, next).map(Some),
+            GenKind::Vae => Ok(None),
+        }
+    }
+}
+
+impl Persist for GenerativeModel {
+    fn save(&self, path: &Path) -> Result<()> {
+        let meta = Sidecar::trained(&self.spec, &self.system, self.observation_dim, &self.info);
+        let tensors =
+            store::net_tensors(&self.params, &self.buffers, &self.features, &self.targets);
+        store::write(path, &tensors, meta).with_context(|| path.display().to_string())
+    }
+}
+
+impl SystemModel for GenerativeModel {
+    fn spec(&self) -> &ModelSpec {
+        &self.spec
+    }
+    fn system(&self) -> &str {
+        &self.system
+    }
+    fn training(&self) -> Option<&TrainingInfo> {
+        Some(&self.info)
+    }
+}
+
+// SAFETY: after `assemble`, a GenerativeModel only reads its tensors (draws and densities run
+// under no_grad with no in-place operations; the training-only noise sits behind a mutex),
+// and libtorch's reference counts are atomic, so concurrent readers are sound.
+unsafe impl Sync for GenerativeModel {}
 
 #[cfg(test)]
 mod tests {
@@ -784,7 +834,8 @@ mod tests {
             y_val: y[..200].to_vec(),
             seed: 5,
         };
-        let trained = engine::train(&net, &[group], &cfg, &mut |_| {}).unwrap();
+        let trained =
+            engine::train(&net, &[group], &cfg, &TrainOptions::default(), &mut |_| {}).unwrap();
         let (pv, bv) = (
             net.params.views(&trained.params),
             net.buffers.views(&trained.buffers),

@@ -1,0 +1,82 @@
+//! `mbrl eval`: cross-validate models on a trace, with a progress bar.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Result;
+
+use crate::metrics::eval::{self, EvalEvent, EvalRequest};
+use crate::model::{self, ModelName};
+use crate::rollout;
+
+#[derive(clap::Args, Debug)]
+pub struct EvalArgs {
+    /// Comma-separated model names, e.g. darmdn:10,dmdn:10,arlin.
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub models: Vec<ModelName>,
+    /// Training trace; its episodes are the cross-validation units.
+    #[arg(long)]
+    pub train: PathBuf,
+    /// Optional test trace (same system), scored by every fold's model.
+    #[arg(long)]
+    pub test: Option<PathBuf>,
+    /// Output folder: OUT/metrics.parquet and OUT/futures.mcap.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Number of folds [default: one per episode of the training trace].
+    #[arg(long)]
+    pub folds: Option<usize>,
+    /// Horizon L of R2(L) and KS(L).
+    #[arg(long, default_value_t = 10)]
+    pub horizon: usize,
+    /// Start positions per scored split for R2(L)/KS(L).
+    #[arg(long, default_value_t = 100)]
+    pub starts: usize,
+    /// Simulated futures per start (deterministic models use one).
+    #[arg(long = "futures", default_value_t = 100)]
+    pub futures_per_start: usize,
+    /// Override a preset field (repeatable), e.g. --set epochs=50: applied to every listed
+    /// model whose family has the key.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    /// Seed of folds' training, start positions and futures.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+pub fn run(a: EvalArgs) -> Result<ExitCode> {
+    let models = model::config::resolve_all(&a.models, &a.overrides)?;
+    let req = EvalRequest {
+        models,
+        train: a.train,
+        test: a.test,
+        out: a.out,
+        folds: a.folds,
+        horizon: a.horizon,
+        starts: a.starts,
+        futures_per_start: a.futures_per_start,
+        seed: a.seed,
+    };
+    let bar = rollout::progress_bar(0, "epochs");
+    let outcome = eval::run(&req, &mut |event| match event {
+        EvalEvent::ModelStarted { model, folds } => {
+            bar.set_position(0);
+            bar.set_message(format!("{model}: training {folds} folds"));
+        }
+        EvalEvent::Epoch { epoch, epochs, .. } => {
+            bar.set_length(epochs as u64);
+            bar.set_position(epoch as u64);
+        }
+        EvalEvent::FoldScored { model, fold } => {
+            bar.set_message(format!("{model}: scored fold {fold}"));
+        }
+    })?;
+    bar.finish_and_clear();
+    println!(
+        "wrote {} ({} rows) and {}",
+        outcome.metrics.display(),
+        outcome.rows.len(),
+        outcome.futures.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}

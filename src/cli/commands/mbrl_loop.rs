@@ -1,0 +1,99 @@
+//! `mbrl loop`: start or resume an MBRL run and print each seed's scores.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+
+use crate::cli::values::{system_name, Seeds};
+use crate::mbrl_loop::{self, LoopConfig};
+use crate::model::ModelName;
+use crate::planning::PlannerSpec;
+use crate::report::loop_report;
+
+#[derive(clap::Args, Debug)]
+pub struct LoopArgs {
+    #[arg(long, value_parser = system_name)]
+    pub system: Option<String>,
+    /// Model trained at every epoch (e.g. darmdn:10).
+    #[arg(long)]
+    pub model: Option<ModelName>,
+    /// Planner: rs:N or cem:N.
+    #[arg(long, default_value = "rs:100")]
+    pub planner: PlannerSpec,
+    /// Epochs N (epoch 1 is random).
+    #[arg(long, default_value_t = 100)]
+    pub epochs: usize,
+    /// Steps per epoch T.
+    #[arg(long, default_value_t = 200)]
+    pub steps: usize,
+    /// Seeds: a range `0..3` or a list `0,1,2`.
+    #[arg(long, default_value = "0..3")]
+    pub seeds: Seeds,
+    /// Run folder (runs/NAME).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Continue the run in this folder where it stopped.
+    #[arg(long, conflicts_with = "out")]
+    pub resume: Option<PathBuf>,
+    /// Seeds run in parallel, as separate processes.
+    #[arg(long, default_value_t = 1)]
+    pub jobs: usize,
+    /// Log the planner's predicted trajectory at every step (MCAP, for debugging).
+    #[arg(long)]
+    pub log_plans: bool,
+    /// Override a preset field of the model (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    /// Internal: run only this seed (used by --jobs).
+    #[arg(long, hide = true)]
+    pub only_seed: Option<u64>,
+}
+
+pub fn run(a: LoopArgs) -> Result<ExitCode> {
+    let (run, config) = match a.resume {
+        Some(run) => {
+            let config = mbrl_loop::read_config(&run)?;
+            (run, config)
+        }
+        None => {
+            let out = a.out.context("give --out runs/NAME (or --resume runs/NAME)")?;
+            let config = LoopConfig {
+                system: a.system.context("--system is required for a new run")?,
+                model: a
+                    .model
+                    .context("--model is required for a new run")?
+                    .to_string(),
+                overrides: a.overrides,
+                planner: a.planner.to_string(),
+                epochs: a.epochs,
+                steps: a.steps,
+                seeds: a.seeds.0,
+                log_plans: a.log_plans,
+            };
+            mbrl_loop::prepare(&out, &config)?;
+            (out, config)
+        }
+    };
+    config
+        .validate()
+        .with_context(|| run.display().to_string())?;
+    if let Some(seed) = a.only_seed {
+        mbrl_loop::run_seed(&run, &config, seed, &mut |_| {})?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    let rows = mbrl_loop::run_all(&run, &config, a.jobs)?;
+    let reference = loop_report::reference_of(&config.system, None, None)?;
+    let summary = loop_report::summarize_rows(&rows, config.steps, reference)?;
+    for s in summary {
+        println!(
+            "seed {}: MAR {:.4}  RMAR {:.4}  MRCP(70) {}",
+            s.seed,
+            s.mar,
+            s.rmar,
+            s.mrcp.map_or("never".to_string(), |v| v.to_string())
+        );
+    }
+    println!("wrote {}", run.join("epochs.parquet").display());
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,11 @@
+//! One file per stage of the data flow, each turning its typed arguments into a call of the
+//! library and one line (or table) of output.
+
+pub mod bench;
+pub mod eval;
+pub mod mbrl_loop;
+pub mod planning;
+pub mod render;
+pub mod report;
+pub mod train;
+pub mod traces;

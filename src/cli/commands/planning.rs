@@ -1,0 +1,112 @@
+//! Planning commands: the optimum on the true dynamics and the paper's data-set recipe.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Result;
+
+use crate::cli::values::system_name;
+use crate::planning::{recipes, PlannerSpec};
+use crate::system;
+
+#[derive(clap::Args, Debug)]
+pub struct OptimumArgs {
+    #[arg(long, value_parser = system_name, default_value = "acrobot")]
+    pub system: String,
+    /// Planner: rs:N or cem:N (planned on the true dynamics).
+    #[arg(long, default_value = "rs:100")]
+    pub planner: PlannerSpec,
+    #[arg(long, default_value_t = 100)]
+    pub episodes: u32,
+    #[arg(long, default_value_t = 200)]
+    pub steps: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Also write the episodes as a trace (OUT.mcap + OUT.parquet).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+pub fn optimum(a: OptimumArgs) -> Result<ExitCode> {
+    let system = system::by_name(&a.system)?;
+    let o = recipes::optimum(
+        system,
+        &a.planner,
+        a.episodes,
+        a.steps,
+        a.seed,
+        a.out.as_deref(),
+    )?;
+    println!(
+        "{}",
+        serde_json::json!({
+            "system": system.name(),
+            "planner": o.planner,
+            "episodes": o.episodes,
+            "steps": a.steps,
+            "mean_reward": o.mean_reward,
+            "ci90": o.ci90,
+            "mean_steps": o.mean_steps,
+        })
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(clap::Subcommand, Debug)]
+pub enum DatasetCommand {
+    /// One random episode, ARLin_σ on it, then random shooting with it: OUT_train / OUT_test.
+    Linear {
+        #[arg(long, value_parser = system_name)]
+        system: String,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output base path: OUT_random, OUT_arlin, OUT_train, OUT_test.
+        #[arg(long)]
+        out: PathBuf,
+        /// Steps of the random episode the linear model is trained on.
+        #[arg(long, default_value_t = 200)]
+        random_steps: usize,
+        #[arg(long, default_value_t = 10)]
+        train_episodes: u32,
+        #[arg(long, default_value_t = 40)]
+        test_episodes: u32,
+        /// Steps per data-set episode.
+        #[arg(long, default_value_t = 500)]
+        steps: usize,
+        /// The planner run with the linear model.
+        #[arg(long, default_value = "rs:100")]
+        planner: PlannerSpec,
+    },
+}
+
+pub fn dataset(what: DatasetCommand) -> Result<ExitCode> {
+    let DatasetCommand::Linear {
+        system,
+        seed,
+        out,
+        random_steps,
+        train_episodes,
+        test_episodes,
+        steps,
+        planner,
+    } = what;
+    let system = system::by_name(&system)?;
+    let d = recipes::linear_dataset(
+        system,
+        seed,
+        &out,
+        random_steps,
+        train_episodes,
+        test_episodes,
+        steps,
+        &planner,
+    )?;
+    println!(
+        "wrote {}, {}, {} (.mcap/.parquet) and the ARLin model {}",
+        d.random.display(),
+        d.train.display(),
+        d.test.display(),
+        d.model.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}

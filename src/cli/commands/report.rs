@@ -1,0 +1,63 @@
+//! `mbrl report …`: the paper's tables as Markdown, printed and saved.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Result;
+
+use crate::cli::values::SPLITS;
+use crate::report::{loop_report, static_report};
+
+#[derive(clap::Subcommand, Debug)]
+pub enum ReportCommand {
+    /// The paper's Table 3 from loop runs (prints it, saves OUT and the learning curves).
+    Loop {
+        /// Run folders (runs/NAME).
+        #[arg(required = true)]
+        runs: Vec<PathBuf>,
+        /// Where to save the Markdown [default: reports/loop.md]; curves go beside it.
+        #[arg(long, default_value = "reports/loop.md")]
+        out: PathBuf,
+        /// MAR of the random policy [default: the system's reference score].
+        #[arg(long, allow_negative_numbers = true)]
+        mar_random: Option<f64>,
+        /// MAR of the optimum (e.g. measured with `mbrl optimum`) [default: the system's
+        /// reference score].
+        #[arg(long, allow_negative_numbers = true)]
+        mar_optimum: Option<f64>,
+    },
+    /// The paper's Table 4 from `mbrl eval` folders (prints it and saves FIRST/table.md).
+    Static {
+        /// Report folders (each holding metrics.parquet).
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        /// Which scored split to tabulate: valid (cross-validation), test or train.
+        #[arg(long, default_value = "valid", value_parser = SPLITS)]
+        split: String,
+        /// Where to save the Markdown [default: FIRST/table.md].
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+}
+
+pub fn run(what: ReportCommand) -> Result<ExitCode> {
+    match what {
+        ReportCommand::Loop {
+            runs,
+            out,
+            mar_random,
+            mar_optimum,
+        } => {
+            let summary = loop_report::summarize(&runs, mar_random, mar_optimum)?;
+            let (text, curves) = loop_report::write_report(&summary, &out)?;
+            print!("{text}");
+            println!("\nsaved {} and {}", out.display(), curves.display());
+        }
+        ReportCommand::Static { dirs, split, out } => {
+            let (text, out) = static_report::write_report(&dirs, &split, out.as_deref())?;
+            print!("{text}");
+            println!("\nsaved {}", out.display());
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,233 @@
+//! Trace commands: record, import, export, replay, info, and the system catalogue.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{bail, Context, Result};
+
+use crate::cli::values::{read_mode, system_name};
+use crate::planning::PolicyChoice;
+use crate::trace::replay::ReplayMode;
+use crate::trace::{self, csv_io};
+use crate::{planning, rollout, system};
+
+#[derive(clap::Args, Debug)]
+pub struct RecordArgs {
+    /// System to run (`mbrl systems` lists them).
+    #[arg(long, value_parser = system_name)]
+    pub system: String,
+    /// Policy: random, rs:N / cem:N (planning with --model), true-rs:N / true-cem:N
+    /// (planning on the true dynamics).
+    #[arg(long, default_value = "random")]
+    pub policy: PolicyChoice,
+    /// Model file a planner policy plans with (models/NAME).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Number of episodes.
+    #[arg(long, default_value_t = 10)]
+    pub episodes: u32,
+    /// Steps (actions) per episode; each episode stores steps + 1 rows.
+    #[arg(long, default_value_t = 200)]
+    pub steps: usize,
+    /// Run seed: the same seed gives the same trace, bit for bit.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Output base path: writes OUT.mcap and OUT.parquet.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+pub fn record(a: RecordArgs) -> Result<ExitCode> {
+    if a.episodes == 0 || a.steps == 0 {
+        bail!("--episodes and --steps must be at least 1");
+    }
+    let system = system::by_name(&a.system)?;
+    let (mcap, parquet) = planning::with_policy(system, &a.policy, a.model.as_deref(), |policy| {
+        rollout::record(rollout::RecordRequest {
+            system,
+            policy,
+            episodes: a.episodes,
+            steps: a.steps,
+            seed: a.seed,
+            out: &a.out,
+        })
+    })?;
+    println!("wrote {} and {}", mcap.display(), parquet.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(clap::Args, Debug)]
+pub struct ImportArgs {
+    /// The CSV file.
+    pub file: PathBuf,
+    /// System whose observation columns the file holds.
+    #[arg(long, value_parser = system_name)]
+    pub system: String,
+    /// Policy name to store with the episodes (the CSV does not say).
+    #[arg(long, default_value = "imported")]
+    pub policy: String,
+    /// Output base path: writes OUT.mcap and OUT.parquet.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+pub fn import(a: ImportArgs) -> Result<ExitCode> {
+    let mut t = csv_io::import(&a.file, &a.system, &a.policy)?;
+    t.meta
+        .extra
+        .insert("imported_from".into(), a.file.display().to_string());
+    let (mcap, parquet) = trace::write_trace(&t, &a.out)?;
+    println!(
+        "imported {} episodes ({} steps) from {} into {} and {}",
+        t.episodes.len(),
+        t.total_steps(),
+        a.file.display(),
+        mcap.display(),
+        parquet.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(clap::Args, Debug)]
+pub struct ExportArgs {
+    /// Trace file (.mcap or .parquet).
+    pub trace: PathBuf,
+    /// Output CSV path.
+    #[arg(long)]
+    pub csv: PathBuf,
+    /// Read the complete episodes of a truncated MCAP instead of failing.
+    #[arg(long)]
+    pub recover: bool,
+}
+
+pub fn export(a: ExportArgs) -> Result<ExitCode> {
+    let t = trace::read_trace(&a.trace, read_mode(a.recover))?;
+    csv_io::export(&t, &a.csv)?;
+    println!("wrote {} ({} rows)", a.csv.display(), t.total_rows());
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(clap::Args, Debug)]
+pub struct ReplayArgs {
+    /// Trace file (.mcap or .parquet).
+    pub trace: PathBuf,
+    /// Largest allowed |simulated − recorded| of any observable; exits 1 above it.
+    #[arg(long, default_value_t = 1e-9)]
+    pub tolerance: f64,
+    /// Step once from every recorded state instead of running each episode open loop
+    /// from its initial state (for data stored with rounded values, where chaos amplifies
+    /// the rounding over an episode).
+    #[arg(long)]
+    pub each_step: bool,
+    /// Read the complete episodes of a truncated MCAP instead of failing.
+    #[arg(long)]
+    pub recover: bool,
+}
+
+pub fn replay(a: ReplayArgs) -> Result<ExitCode> {
+    let path = &a.trace;
+    let t = trace::read_trace(path, read_mode(a.recover))?;
+    let system = t.system()?.simulator().with_context(|| {
+        format!(
+            "{}: {} has no simulator of ours to replay on",
+            path.display(),
+            t.meta.system
+        )
+    })?;
+    let mode = if a.each_step {
+        ReplayMode::EachStep
+    } else {
+        ReplayMode::Episode
+    };
+    let report = trace::replay::replay(&t, system, mode);
+    println!(
+        "{}: replayed {} transitions ({})",
+        path.display(),
+        report.transitions,
+        if a.each_step {
+            "each step"
+        } else {
+            "open loop per episode"
+        }
+    );
+    for (name, dev) in report.observation_names.iter().zip(&report.max_deviation) {
+        println!("  max |deviation| {name:<12} {dev:.3e}");
+    }
+    println!(
+        "  max |deviation| {:<12} {:.3e}",
+        "reward", report.max_reward_deviation
+    );
+    let worst = report.max_observation_deviation();
+    let tolerance = a.tolerance;
+    if worst > tolerance {
+        bail!(
+            "{}: replay deviates by {worst:.3e} > tolerance {tolerance:.1e} (worst at episode {} step {})",
+            path.display(),
+            report.worst.0,
+            report.worst.1
+        );
+    }
+    println!("  ok: within tolerance {tolerance:.1e}");
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(clap::Args, Debug)]
+pub struct InfoArgs {
+    /// Trace file (.mcap or .parquet).
+    pub trace: PathBuf,
+    /// Read the complete episodes of a truncated MCAP instead of failing.
+    #[arg(long)]
+    pub recover: bool,
+}
+
+pub fn info(a: InfoArgs) -> Result<ExitCode> {
+    let t = trace::read_trace(&a.trace, read_mode(a.recover))?;
+    let system = t.system()?;
+    println!("{}", a.trace.display());
+    print!(
+        "{}",
+        trace::summary::render(&t, &system.spec().observation_names())
+    );
+    println!(
+        "spec          {}",
+        system.spec().describe().replace('\n', "\n              ")
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(clap::Args, Debug)]
+pub struct SystemsArgs {
+    /// Print each spec as one JSON line instead.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn systems(a: SystemsArgs) -> Result<ExitCode> {
+    for system in system::BUILT_IN {
+        if a.json {
+            println!("{}", system.spec().to_json());
+        } else {
+            println!("{}\n", system.spec().describe());
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(clap::Args, Debug)]
+pub struct SchemasArgs {
+    #[arg(long, default_value = "schemas")]
+    pub out: PathBuf,
+}
+
+pub fn schemas(a: SchemasArgs) -> Result<ExitCode> {
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("{}: cannot create", a.out.display()))?;
+    let specs: Vec<_> = system::BUILT_IN.iter().map(|s| s.spec()).collect();
+    for (name, text) in trace::schema::files(&specs) {
+        let path = a.out.join(name);
+        std::fs::write(&path, text)
+            .with_context(|| format!("{}: cannot write", path.display()))?;
+        println!("wrote {}", path.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,85 @@
+//! `mbrl train`: fit one model on a trace and save it, with a progress bar over epochs.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+
+use crate::model::{self, Family, ModelName, ModelSpec, SystemModel, TrainOptions, Transitions};
+use crate::rollout;
+use crate::trace::{self, ReadMode};
+
+#[derive(clap::Args, Debug)]
+pub struct TrainArgs {
+    /// Model: arlin, darnn, darnn_det, dmdn:D, dmdn_det:D, darmdn:D, darmdn_det:D, pets, pets_det, gp, vae, realnvp.
+    #[arg(long)]
+    pub model: ModelName,
+    /// Training trace (.mcap or .parquet).
+    #[arg(long)]
+    pub trace: PathBuf,
+    /// Output base path: writes OUT.safetensors and OUT.json.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Override a preset field, e.g. --set epochs=50 --set lr=1e-3 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    /// Seed of the validation split, initialisation and minibatch order.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+pub fn run(a: TrainArgs) -> Result<ExitCode> {
+    let spec = ModelSpec::resolve(a.model, &a.overrides)?;
+    let path = &a.trace;
+    let t = trace::read_trace(path, ReadMode::Strict)?;
+    let data = Transitions::from_trace(&t).with_context(|| path.display().to_string())?;
+    let model = train_with_progress(&spec, &data, a.seed)
+        .with_context(|| format!("{}: training {}", path.display(), spec.name))?;
+    model.save(&a.out)?;
+    let (weights, json) = model::store::model_paths(&a.out);
+    println!(
+        "trained {} on {} transitions of {}; wrote {} and {}",
+        spec.name,
+        data.len(),
+        path.display(),
+        weights.display(),
+        json.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Fits a model with a progress bar over epochs (epoch, train/val loss summed over nets, lr).
+fn train_with_progress(
+    spec: &ModelSpec,
+    data: &Transitions,
+    seed: u64,
+) -> Result<Box<dyn SystemModel>> {
+    if spec.config.family == Family::Arlin {
+        return model::fit(spec, data, seed);
+    }
+    let unit = if spec.config.family == Family::Gp {
+        "iterations"
+    } else {
+        "epochs"
+    };
+    let bar = rollout::progress_bar(spec.config.epochs as u64, unit);
+    let mut report = |p: model::engine::EpochProgress<'_>| {
+        let sum = |v: &[f64]| v.iter().sum::<f64>();
+        let lr = p.record.lr.iter().copied().fold(f64::INFINITY, f64::min);
+        bar.set_message(format!(
+            "train {:.4} val {:.4} lr {lr:.1e}",
+            sum(&p.record.train_loss),
+            sum(&p.record.val_loss)
+        ));
+        bar.inc(1);
+    };
+    let mut models = model::fit_many(
+        spec,
+        std::slice::from_ref(data),
+        &[seed],
+        &TrainOptions::default(),
+        &mut report,
+    )?;
+    bar.finish_and_clear();
+    Ok(models.remove(0))
+}

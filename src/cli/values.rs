@@ -1,0 +1,39 @@
+//! Flag values parsed at the edge: what clap cannot derive from a type's own `FromStr`.
+
+use std::str::FromStr;
+
+use crate::system;
+use crate::trace::ReadMode;
+
+/// A built-in system, or `gym:ENV_ID` (described by the bridge when the command runs, so that
+/// its failures are reported as one line like every other error).
+pub fn system_name(s: &str) -> Result<String, String> {
+    if s.starts_with(system::gym::PREFIX) {
+        return Ok(s.to_string());
+    }
+    system::by_name(s)
+        .map(|_| s.to_string())
+        .map_err(|e| e.to_string())
+}
+
+/// `--seeds`: a range `0..3` or a list `0,1,2`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Seeds(pub Vec<u64>);
+
+impl FromStr for Seeds {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> anyhow::Result<Self> {
+        crate::mbrl_loop::parse_seeds(s).map(Seeds)
+    }
+}
+
+/// The splits a metric table scores.
+pub const SPLITS: [&str; 3] = ["train", "valid", "test"];
+
+pub fn read_mode(recover: bool) -> ReadMode {
+    if recover {
+        ReadMode::Recover
+    } else {
+        ReadMode::Strict
+    }
+}

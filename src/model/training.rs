@@ -1,0 +1,154 @@
+//! The fit plumbing every trained family shares: checking and splitting a data set into
+//! training and validation rows with standardisers fitted on the training rows, and cutting
+//! one batched engine run back into per-model training records.
+
+use std::ops::Range;
+
+use anyhow::{bail, Result};
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use super::data::{self, Standardizer, Transitions};
+use super::engine::{EpochRecord, Trained};
+
+/// What training left behind, kept in the model's sidecar.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
+pub struct TrainingInfo {
+    pub seed: u64,
+    pub source_hash: String,
+    pub train_transitions: usize,
+    pub val_transitions: usize,
+    pub train_seconds: f64,
+    pub retries: Vec<usize>,
+    pub best_val_loss: Vec<f64>,
+    pub history: Vec<EpochRecord>,
+}
+
+impl TrainingInfo {
+    /// The record of one model whose units are `units` of a batched run.
+    pub fn of_units(trained: &Trained, units: Range<usize>, split: &SplitSizes, seconds: f64) -> Self {
+        let pick = |v: &[f64]| v[units.clone()].to_vec();
+        TrainingInfo {
+            seed: split.seed,
+            source_hash: split.source_hash.clone(),
+            train_transitions: split.train,
+            val_transitions: split.val,
+            train_seconds: seconds,
+            retries: trained.retries[units.clone()].to_vec(),
+            best_val_loss: pick(&trained.best_val_loss),
+            history: trained
+                .history
+                .iter()
+                .map(|r| EpochRecord {
+                    epoch: r.epoch,
+                    train_loss: pick(&r.train_loss),
+                    val_loss: pick(&r.val_loss),
+                    lr: pick(&r.lr),
+                })
+                .collect(),
+        }
+    }
+
+    /// Sum over the model's units of their best validation loss (the loop's `val_loss`).
+    pub fn total_best_val_loss(&self) -> f64 {
+        self.best_val_loss.iter().sum()
+    }
+}
+
+/// Splits rows 0..n into (train, val) at random.
+fn split_rows(n: usize, val_fraction: f64, rng: &mut ChaCha8Rng) -> (Vec<usize>, Vec<usize>) {
+    let mut rows: Vec<usize> = (0..n).collect();
+    rows.shuffle(rng);
+    let n_val = ((n as f64) * val_fraction).round() as usize;
+    let n_val = n_val.min(n.saturating_sub(1));
+    let val = rows[..n_val].to_vec();
+    let mut train = rows[n_val..].to_vec();
+    train.sort_unstable();
+    (train, val)
+}
+
+/// What a fitted model remembers of its split.
+pub struct SplitSizes {
+    pub seed: u64,
+    pub source_hash: String,
+    pub train: usize,
+    pub val: usize,
+}
+
+/// A data set as every trained family sees it: checked, split at random into training and
+/// validation rows, with the standardisers fitted on the training rows.
+pub struct Split {
+    pub train: Transitions,
+    pub val: Transitions,
+    pub features: Standardizer,
+    pub targets: Standardizer,
+    pub sizes: SplitSizes,
+    /// The generator after the split (PETS draws its bootstrap resamples from it).
+    pub rng: ChaCha8Rng,
+}
+
+impl Split {
+    pub fn new(data: &Transitions, system: &str, val_fraction: f64, seed: u64) -> Result<Self> {
+        if data.system != system {
+            bail!("all data sets of one fit must be of one system");
+        }
+        if data.len() < 2 {
+            bail!("need at least 2 transitions to train, got {}", data.len());
+        }
+        let d = data.observation_dim;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5b17_0000);
+        let (train_rows, val_rows) = split_rows(data.len(), val_fraction, &mut rng);
+        let train = data.select(&train_rows);
+        let val = data.select(&val_rows);
+        let fx = data::features(system, &train.observations, &train.actions, d);
+        Ok(Split {
+            features: Standardizer::fit(&fx, data::feature_dim(system)?),
+            targets: Standardizer::fit(&train.next, d),
+            sizes: SplitSizes {
+                seed,
+                source_hash: data.source_hash.clone(),
+                train: train.len(),
+                val: val.len(),
+            },
+            train,
+            val,
+            rng,
+        })
+    }
+
+    /// Standardised feature rows of `t`.
+    pub fn inputs(&self, t: &Transitions) -> Vec<f32> {
+        self.features.apply(&data::features(
+            &t.system,
+            &t.observations,
+            &t.actions,
+            t.observation_dim,
+        ))
+    }
+
+    /// Standardised target rows of `t`.
+    pub fn outputs(&self, t: &Transitions) -> Vec<f32> {
+        self.targets.apply(&t.next)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn split_keeps_every_row_once_and_rounds_the_validation_share() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let (train, val) = split_rows(10, 0.25, &mut rng);
+        // round(2.5) = 3 validation rows; the training rows come back sorted.
+        assert_eq!((train.len(), val.len()), (7, 3));
+        assert!(train.windows(2).all(|w| w[0] < w[1]));
+        let mut all: Vec<usize> = train.iter().chain(&val).copied().collect();
+        all.sort_unstable();
+        assert_eq!(all, (0..10).collect::<Vec<_>>());
+        // Never every row for validation.
+        let (train, _) = split_rows(2, 0.99, &mut rng);
+        assert_eq!(train.len(), 1);
+    }
+}

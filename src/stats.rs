@@ -1,0 +1,57 @@
+//! The small statistics every report shares: sample mean and standard deviation, the 90 %
+//! confidence half-width the paper's tables print, and the centred 5-epoch running mean of
+//! its learning curves.
+
+/// Mean and sample standard deviation (ddof 1; 0 for fewer than two values).
+pub fn sample_mean_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n.max(1.0);
+    let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
+    (mean, var.sqrt())
+}
+
+/// 90 % Gaussian confidence half-width of a mean over `n` values with sample std `std`.
+pub fn ci90(std: f64, n: usize) -> f64 {
+    if n < 2 || !std.is_finite() {
+        return 0.0;
+    }
+    1.645 * std / (n as f64).sqrt()
+}
+
+/// Centred running mean over `±half` neighbours; near the ends it averages the neighbours
+/// that exist (the window shrinks rather than padding with zeros).
+pub fn centred_running_mean(v: &[f64], half: usize) -> Vec<f64> {
+    (0..v.len())
+        .map(|i| {
+            let window = &v[i.saturating_sub(half)..=(i + half).min(v.len() - 1)];
+            window.iter().sum::<f64>() / window.len() as f64
+        })
+        .collect()
+}
+
+/// The paper's learning-curve smoothing: a centred 5-epoch running mean.
+pub fn five_epoch_mean(v: &[f64]) -> Vec<f64> {
+    centred_running_mean(v, 2)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mean_std_and_ci_by_hand() {
+        // [1, 2, 3, 4]: mean 2.5, ddof-1 variance (2.25 + 0.25 + 0.25 + 2.25) / 3 = 5/3.
+        let (m, s) = sample_mean_std(&[1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(m, 2.5);
+        assert!((s - (5.0f64 / 3.0).sqrt()).abs() < 1e-15);
+        assert!((ci90(2.0, 4) - 1.645).abs() < 1e-15);
+        assert_eq!(ci90(2.0, 1), 0.0);
+    }
+
+    #[test]
+    fn running_mean_shrinks_at_the_ends() {
+        let v = [0.0, 10.0, 20.0, 30.0, 40.0, 50.0];
+        // Index 0 averages 0, 10, 20; index 2 averages 0..=40; index 5 averages 30, 40, 50.
+        assert_eq!(five_epoch_mean(&v), vec![10.0, 15.0, 20.0, 30.0, 35.0, 40.0]);
+    }
+}
