@@ -66,10 +66,11 @@ demo-traces:
 	done
 	$(MBRL) info $(TRACES)/random_acrobot.parquet
 
-# Stage 2 — models: a short training run of each family on the reference linear data
-# (the paper's budgets are 100–300 epochs; `mbrl train --set epochs=N` gives them).
+# Stage 2 — models: ARLin (closed form), then a short training run of every other family on
+# the reference linear data (the paper's budgets are 100–300 epochs; `--set epochs=N`).
 demo-models:
-	@for m in arlin darnn dmdn:10 darmdn:10 pets gp vae realnvp; do \
+	$(MBRL) train --model arlin --trace $(TRACES)/reference_acrobot_linear.parquet --out $(MODELS)/demo_arlin
+	@for m in darnn dmdn:10 darmdn:10 pets gp vae realnvp; do \
 	  $(MBRL) train --model $$m --trace $(TRACES)/reference_acrobot_linear.parquet --out $(MODELS)/demo_$${m/:/_} --set epochs=10 || exit 1; \
 	done
 

@@ -212,75 +212,310 @@ impl<'de> Deserialize<'de> for ModelName {
     }
 }
 
-fn one() -> usize {
-    1
+/// The batched trainer's settings, shared by every family of nets.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainerConfig {
+    pub lr: f64,
+    pub epochs: usize,
+    pub batch: usize,
+    /// Fraction of the transitions drawn at random for validation (best-weights selection).
+    pub val_fraction: f64,
+    pub plateau_factor: f64,
+    pub plateau_patience: usize,
+    pub plateau_cooldown: usize,
+    pub min_lr: f64,
+    /// Re-initialisations allowed per net after a NaN/inf loss before training fails.
+    pub retries: usize,
+    /// L2 weight decay added to the gradient, as torch.optim.Adam's `weight_decay` (a key of
+    /// RealNVP only; 0 elsewhere).
+    pub weight_decay: f64,
 }
 
-/// Hyperparameters of one model. A family reads only its own keys ([`Family::keys`]); the
-/// others keep their defaults and are refused in presets and `--set`.
+/// The mixture-density nets (DARNN, DMDN, DARMDN, PETS).
+#[derive(Debug, Clone, PartialEq)]
+pub struct MdnConfig {
+    /// Mixture components D (DMDN, DARMDN; 1 for the Gaussian families).
+    pub components: usize,
+    /// Hidden layers (DARMDN: the input layer plus two per residual block).
+    pub layers: usize,
+    pub width: usize,
+    pub dropout: f64,
+    /// Ensemble members, each trained on its own bootstrap resample (PETS; 1 elsewhere).
+    pub members: usize,
+    pub trainer: TrainerConfig,
+}
+
+/// The Gaussian process.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GpConfig {
+    /// Adam's learning rate on the log-hyperparameters.
+    pub lr: f64,
+    /// Optimiser iterations.
+    pub epochs: usize,
+    /// Above this many training points use the sparse (SGPR) approximation.
+    pub sparse_above: usize,
+    /// Inducing points of the sparse approximation (a random subset of the inputs).
+    pub inducing: usize,
+    /// Starting noise variance σ², in standardised target units (s² and the lengthscales
+    /// start at 1).
+    pub init_noise: f64,
+}
+
+/// The sampling-only nets (conditional VAE, RealNVP).
+#[derive(Debug, Clone, PartialEq)]
+pub struct GenerativeConfig {
+    pub layers: usize,
+    pub width: usize,
+    /// Latent dimension of the conditional VAE (0 for RealNVP).
+    pub latent: usize,
+    /// Affine coupling layers of RealNVP (0 for the VAE).
+    pub couplings: usize,
+    /// Draws per input behind the kernel density estimates and their Monte Carlo means.
+    pub kde_samples: usize,
+    pub trainer: TrainerConfig,
+}
+
+/// A family's own settings.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Settings {
+    /// ARLin: closed form, nothing to set.
+    ClosedForm,
+    Mdn(MdnConfig),
+    Gp(GpConfig),
+    Generative(GenerativeConfig),
+}
+
+/// The configuration of one model: its family, the `_det` choice of its name, and the
+/// family's typed settings. Stored flat (the family's keys only) in presets and sidecars.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(try_from = "FlatConfig", into = "FlatConfig")]
 pub struct ModelConfig {
     pub family: Family,
     /// From the name (`_det`): samples are the mean, no density, one particle suffices.
-    #[serde(default)]
     pub deterministic: bool,
-    /// Mixture components D (DMDN, DARMDN; 1 for the Gaussian families).
-    #[serde(default = "one")]
-    pub components: usize,
-    /// Hidden layers (DARMDN: the input layer plus two per residual block).
+    pub settings: Settings,
+}
+
+impl ModelConfig {
+    /// The settings of a mixture-density net; an error for any other family.
+    pub fn mdn(&self) -> Result<&MdnConfig> {
+        match &self.settings {
+            Settings::Mdn(c) => Ok(c),
+            _ => bail!("{} is not a mixture-density net", self.family),
+        }
+    }
+    pub fn gp(&self) -> Result<&GpConfig> {
+        match &self.settings {
+            Settings::Gp(c) => Ok(c),
+            _ => bail!("{} is not a Gaussian process", self.family),
+        }
+    }
+    pub fn generative(&self) -> Result<&GenerativeConfig> {
+        match &self.settings {
+            Settings::Generative(c) => Ok(c),
+            _ => bail!("{} is not a VAE or RealNVP", self.family),
+        }
+    }
+    /// Training epochs (GP: optimiser iterations); None for a closed-form fit.
+    pub fn epochs(&self) -> Option<usize> {
+        match &self.settings {
+            Settings::ClosedForm => None,
+            Settings::Mdn(c) => Some(c.trainer.epochs),
+            Settings::Gp(c) => Some(c.epochs),
+            Settings::Generative(c) => Some(c.trainer.epochs),
+        }
+    }
+}
+
+/// [`ModelConfig`] as presets and sidecars store it: one flat table of the family's keys.
+/// Sidecars written before the typed configurations carry every key, zeros included; the
+/// keys a family does not read are ignored when it is read back.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+struct FlatConfig {
+    family: Option<Family>,
     #[serde(default)]
-    pub layers: usize,
-    #[serde(default)]
-    pub width: usize,
-    #[serde(default)]
-    pub lr: f64,
-    #[serde(default)]
-    pub epochs: usize,
-    #[serde(default)]
-    pub batch: usize,
-    /// Fraction of the transitions drawn at random for validation (best-weights selection).
-    #[serde(default)]
-    pub val_fraction: f64,
-    #[serde(default)]
-    pub dropout: f64,
-    /// Ensemble members, each trained on its own bootstrap resample (PETS).
-    #[serde(default = "one")]
-    pub members: usize,
-    #[serde(default)]
-    pub plateau_factor: f64,
-    #[serde(default)]
-    pub plateau_patience: usize,
-    #[serde(default)]
-    pub plateau_cooldown: usize,
-    #[serde(default)]
-    pub min_lr: f64,
-    /// Re-initialisations allowed per net after a NaN/inf loss before training fails.
-    #[serde(default)]
-    pub retries: usize,
-    /// L2 weight decay added to the gradient, as torch.optim.Adam's `weight_decay` (RealNVP).
-    #[serde(default)]
-    pub weight_decay: f64,
-    /// Latent dimension of the conditional VAE.
-    #[serde(default)]
-    pub latent: usize,
-    /// Affine coupling layers of RealNVP.
-    #[serde(default)]
-    pub couplings: usize,
-    /// Draws per input behind the kernel density estimates of the sampling-only models
-    /// (VAE, RealNVP per-dimension marginals) and their Monte Carlo means.
-    #[serde(default)]
-    pub kde_samples: usize,
-    /// GP: above this many training points use the sparse (SGPR) approximation.
-    #[serde(default)]
-    pub sparse_above: usize,
-    /// GP: inducing points of the sparse approximation (a random subset of the inputs).
-    #[serde(default)]
-    pub inducing: usize,
-    /// GP: starting noise variance σ², in standardised target units (s² and the lengthscales
-    /// start at 1).
-    #[serde(default)]
-    pub init_noise: f64,
+    deterministic: bool,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    components: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    layers: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    width: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    lr: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    epochs: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    batch: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    val_fraction: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    dropout: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    members: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    plateau_factor: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    plateau_patience: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    plateau_cooldown: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    min_lr: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    retries: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    weight_decay: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    latent: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    couplings: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    kde_samples: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    sparse_above: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    inducing: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    init_noise: Option<f64>,
+}
+
+fn need<T>(v: Option<T>, family: Family, key: &str) -> Result<T> {
+    v.with_context(|| format!("{family}: missing key '{key}'"))
+}
+
+impl FlatConfig {
+    fn trainer(&self, family: Family) -> Result<TrainerConfig> {
+        Ok(TrainerConfig {
+            lr: need(self.lr, family, "lr")?,
+            epochs: need(self.epochs, family, "epochs")?,
+            batch: need(self.batch, family, "batch")?,
+            val_fraction: need(self.val_fraction, family, "val_fraction")?,
+            plateau_factor: need(self.plateau_factor, family, "plateau_factor")?,
+            plateau_patience: need(self.plateau_patience, family, "plateau_patience")?,
+            plateau_cooldown: need(self.plateau_cooldown, family, "plateau_cooldown")?,
+            min_lr: need(self.min_lr, family, "min_lr")?,
+            retries: need(self.retries, family, "retries")?,
+            weight_decay: if family == Family::Realnvp {
+                need(self.weight_decay, family, "weight_decay")?
+            } else {
+                0.0
+            },
+        })
+    }
+
+    fn set_trainer(&mut self, t: &TrainerConfig, family: Family) {
+        self.lr = Some(t.lr);
+        self.epochs = Some(t.epochs);
+        self.batch = Some(t.batch);
+        self.val_fraction = Some(t.val_fraction);
+        self.plateau_factor = Some(t.plateau_factor);
+        self.plateau_patience = Some(t.plateau_patience);
+        self.plateau_cooldown = Some(t.plateau_cooldown);
+        self.min_lr = Some(t.min_lr);
+        self.retries = Some(t.retries);
+        if family == Family::Realnvp {
+            self.weight_decay = Some(t.weight_decay);
+        }
+    }
+}
+
+impl TryFrom<FlatConfig> for ModelConfig {
+    type Error = anyhow::Error;
+    fn try_from(f: FlatConfig) -> Result<Self> {
+        let family = f.family.context("missing key 'family'")?;
+        let settings = match family {
+            Family::Arlin => Settings::ClosedForm,
+            Family::Darnn | Family::Dmdn | Family::Darmdn | Family::Pets => Settings::Mdn(MdnConfig {
+                components: if family.has_components() {
+                    need(f.components, family, "components")?
+                } else {
+                    1
+                },
+                layers: need(f.layers, family, "layers")?,
+                width: need(f.width, family, "width")?,
+                dropout: need(f.dropout, family, "dropout")?,
+                members: if family == Family::Pets {
+                    need(f.members, family, "members")?
+                } else {
+                    1
+                },
+                trainer: f.trainer(family)?,
+            }),
+            Family::Gp => Settings::Gp(GpConfig {
+                lr: need(f.lr, family, "lr")?,
+                epochs: need(f.epochs, family, "epochs")?,
+                sparse_above: need(f.sparse_above, family, "sparse_above")?,
+                inducing: need(f.inducing, family, "inducing")?,
+                init_noise: need(f.init_noise, family, "init_noise")?,
+            }),
+            Family::Vae | Family::Realnvp => Settings::Generative(GenerativeConfig {
+                layers: need(f.layers, family, "layers")?,
+                width: need(f.width, family, "width")?,
+                latent: if family == Family::Vae {
+                    need(f.latent, family, "latent")?
+                } else {
+                    0
+                },
+                couplings: if family == Family::Realnvp {
+                    need(f.couplings, family, "couplings")?
+                } else {
+                    0
+                },
+                kde_samples: need(f.kde_samples, family, "kde_samples")?,
+                trainer: f.trainer(family)?,
+            }),
+        };
+        Ok(ModelConfig {
+            family,
+            deterministic: f.deterministic,
+            settings,
+        })
+    }
+}
+
+impl From<ModelConfig> for FlatConfig {
+    fn from(c: ModelConfig) -> Self {
+        let family = c.family;
+        let mut f = FlatConfig {
+            family: Some(family),
+            deterministic: c.deterministic,
+            ..FlatConfig::default()
+        };
+        match &c.settings {
+            Settings::ClosedForm => {}
+            Settings::Mdn(m) => {
+                if family.has_components() {
+                    f.components = Some(m.components);
+                }
+                if family == Family::Pets {
+                    f.members = Some(m.members);
+                }
+                f.layers = Some(m.layers);
+                f.width = Some(m.width);
+                f.dropout = Some(m.dropout);
+                f.set_trainer(&m.trainer, family);
+            }
+            Settings::Gp(g) => {
+                f.lr = Some(g.lr);
+                f.epochs = Some(g.epochs);
+                f.sparse_above = Some(g.sparse_above);
+                f.inducing = Some(g.inducing);
+                f.init_noise = Some(g.init_noise);
+            }
+            Settings::Generative(g) => {
+                f.layers = Some(g.layers);
+                f.width = Some(g.width);
+                if family == Family::Vae {
+                    f.latent = Some(g.latent);
+                } else {
+                    f.couplings = Some(g.couplings);
+                }
+                f.kde_samples = Some(g.kde_samples);
+                f.set_trainer(&g.trainer, family);
+            }
+        }
+        f
+    }
 }
 
 /// A model name resolved to its configuration.
@@ -403,45 +638,66 @@ pub fn resolve_all(names: &[ModelName], overrides: &[String]) -> Result<Vec<Mode
         .collect()
 }
 
-impl ModelConfig {
+impl TrainerConfig {
     fn validate(&self) -> Result<()> {
-        let neural = !matches!(self.family, Family::Arlin | Family::Gp);
-        if neural && (self.layers == 0 || self.width == 0 || self.batch == 0 || self.epochs == 0) {
-            bail!("layers, width, batch and epochs must be at least 1");
+        if self.batch == 0 || self.epochs == 0 {
+            bail!("batch and epochs must be at least 1");
         }
-        if self.family == Family::Darmdn && self.layers % 2 == 0 {
-            bail!("darmdn needs an odd number of layers (input layer + 2 per residual block)");
-        }
-        if neural && !(self.lr > 0.0 && self.lr.is_finite()) {
+        if !(self.lr > 0.0 && self.lr.is_finite()) {
             bail!("lr must be positive");
         }
         if !(0.0..1.0).contains(&self.val_fraction) {
             bail!("val_fraction must be in [0, 1)");
         }
-        if !(0.0..1.0).contains(&self.dropout) {
-            bail!("dropout must be in [0, 1)");
-        }
-        if self.components == 0 || self.members == 0 {
-            bail!("components and members must be at least 1");
-        }
         if !(self.weight_decay >= 0.0 && self.weight_decay.is_finite()) {
             bail!("weight_decay must be non-negative");
         }
-        match self.family {
-            Family::Vae if self.latent == 0 || self.kde_samples < 2 => {
-                bail!("vae needs latent ≥ 1 and kde_samples ≥ 2")
+        Ok(())
+    }
+}
+
+impl ModelConfig {
+    fn validate(&self) -> Result<()> {
+        match &self.settings {
+            Settings::ClosedForm => {}
+            Settings::Mdn(m) => {
+                if m.layers == 0 || m.width == 0 {
+                    bail!("layers and width must be at least 1");
+                }
+                if self.family == Family::Darmdn && m.layers % 2 == 0 {
+                    bail!("darmdn needs an odd number of layers (input layer + 2 per residual block)");
+                }
+                if !(0.0..1.0).contains(&m.dropout) {
+                    bail!("dropout must be in [0, 1)");
+                }
+                if m.components == 0 || m.members == 0 {
+                    bail!("components and members must be at least 1");
+                }
+                m.trainer.validate()?;
             }
-            Family::Realnvp if self.couplings == 0 || self.kde_samples < 2 => {
-                bail!("realnvp needs couplings ≥ 1 and kde_samples ≥ 2")
+            Settings::Gp(g) => {
+                if g.inducing == 0 || g.epochs == 0 {
+                    bail!("gp needs inducing ≥ 1 and epochs (optimiser iterations) ≥ 1");
+                }
+                if !(g.lr > 0.0 && g.lr.is_finite()) {
+                    bail!("lr must be positive");
+                }
+                if !(g.init_noise > 0.0 && g.init_noise.is_finite()) {
+                    bail!("init_noise must be positive");
+                }
             }
-            Family::Gp if self.inducing == 0 || self.epochs == 0 => {
-                bail!("gp needs inducing ≥ 1 and epochs (optimiser iterations) ≥ 1")
+            Settings::Generative(g) => {
+                if g.layers == 0 || g.width == 0 {
+                    bail!("layers and width must be at least 1");
+                }
+                if self.family == Family::Vae && (g.latent == 0 || g.kde_samples < 2) {
+                    bail!("vae needs latent ≥ 1 and kde_samples ≥ 2");
+                }
+                if self.family == Family::Realnvp && (g.couplings == 0 || g.kde_samples < 2) {
+                    bail!("realnvp needs couplings ≥ 1 and kde_samples ≥ 2");
+                }
+                g.trainer.validate()?;
             }
-            Family::Gp if !(self.lr > 0.0 && self.lr.is_finite()) => bail!("lr must be positive"),
-            Family::Gp if !(self.init_noise > 0.0 && self.init_noise.is_finite()) => {
-                bail!("init_noise must be positive")
-            }
-            _ => {}
         }
         Ok(())
     }
@@ -453,19 +709,26 @@ mod tests {
 
     #[test]
     fn presets_resolve_with_components_and_overrides() {
-        let d10 = ModelSpec::parse("darmdn:10", &[]).unwrap().config;
-        assert_eq!((d10.components, d10.width, d10.lr), (10, 100, 1e-3));
-        let d1 = ModelSpec::parse("darmdn:1", &[]).unwrap().config;
+        let mdn = |name: &str, set: &[&str]| {
+            let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+            ModelSpec::parse(name, &set).unwrap().config.mdn().unwrap().clone()
+        };
+        let d10 = mdn("darmdn:10", &[]);
+        assert_eq!((d10.components, d10.width, d10.trainer.lr), (10, 100, 1e-3));
+        let d1 = mdn("darmdn:1", &[]);
         assert_eq!((d1.components, d1.width), (1, 50));
-        let pets = ModelSpec::parse("pets", &[]).unwrap().config;
+        let pets = mdn("pets", &[]);
         assert_eq!((pets.members, pets.components, pets.width), (5, 1, 200));
-        let set = ModelSpec::parse("dmdn:3", &["epochs=7".into(), "lr=1".into()])
-            .unwrap()
-            .config;
-        assert_eq!((set.components, set.epochs, set.lr), (3, 7, 1.0));
+        let set = mdn("dmdn:3", &["epochs=7", "lr=1"]);
+        assert_eq!((set.components, set.trainer.epochs, set.trainer.lr), (3, 7, 1.0));
         let det = ModelSpec::parse("darnn_det", &[]).unwrap().config;
-        assert!(det.deterministic && det.batch == 200 && det.val_fraction == 0.05);
+        let t = &det.mdn().unwrap().trainer;
+        assert!(det.deterministic && t.batch == 200 && t.val_fraction == 0.05);
         assert!(!ModelSpec::parse("darnn", &[]).unwrap().config.deterministic);
+        let gp = ModelSpec::parse("gp", &[]).unwrap().config;
+        assert_eq!(gp.gp().unwrap().inducing, 500);
+        assert!(gp.mdn().is_err() && gp.generative().is_err());
+        assert_eq!(ModelSpec::parse("arlin", &[]).unwrap().config.epochs(), None);
     }
 
     #[test]
@@ -509,6 +772,29 @@ mod tests {
     }
 
     #[test]
+    fn configurations_are_stored_flat_with_their_own_keys_and_read_old_sidecars() {
+        let spec = ModelSpec::parse("gp", &["inducing=7".into()]).unwrap();
+        let json = serde_json::to_value(&spec).unwrap();
+        assert_eq!(json["name"], "gp");
+        let keys: Vec<&String> = json["config"].as_object().unwrap().keys().collect();
+        assert_eq!(
+            keys,
+            ["deterministic", "epochs", "family", "inducing", "init_noise", "lr", "sparse_above"]
+        );
+        let back: ModelSpec = serde_json::from_value(json).unwrap();
+        assert_eq!(back, spec);
+        // A sidecar from before the typed configurations: every key, placeholders included.
+        let old = r#"{"name": "gp", "config": {"family": "gp", "deterministic": false,
+            "components": 1, "layers": 0, "width": 0, "lr": 0.05, "epochs": 50, "batch": 0,
+            "val_fraction": 0.0, "dropout": 0.0, "members": 1, "plateau_factor": 1.0,
+            "plateau_patience": 0, "plateau_cooldown": 0, "min_lr": 0.0, "retries": 0,
+            "weight_decay": 0.0, "latent": 0, "couplings": 0, "kde_samples": 0,
+            "sparse_above": 1000, "inducing": 500, "init_noise": 0.0001}}"#;
+        let old: ModelSpec = serde_json::from_str(old).unwrap();
+        assert_eq!(old, ModelSpec::parse("gp", &[]).unwrap());
+    }
+
+    #[test]
     fn shared_overrides_apply_where_the_family_has_the_key() {
         let names: Vec<ModelName> = ["arlin", "darmdn:10", "gp"]
             .iter()
@@ -516,8 +802,9 @@ mod tests {
             .collect();
         let specs = resolve_all(&names, &["epochs=3".into(), "dropout=0.2".into()]).unwrap();
         assert_eq!(specs[0].config, ModelSpec::parse("arlin", &[]).unwrap().config);
-        assert_eq!((specs[1].config.epochs, specs[1].config.dropout), (3, 0.2));
-        assert_eq!((specs[2].config.epochs, specs[2].config.dropout), (3, 0.0));
+        let d = specs[1].config.mdn().unwrap();
+        assert_eq!((d.trainer.epochs, d.dropout), (3, 0.2));
+        assert_eq!(specs[2].config.gp().unwrap().epochs, 3);
         let err = format!("{:#}", resolve_all(&names, &["latent=2".into()]).unwrap_err());
         assert!(err.contains("none of the models (arlin, darmdn:10, gp) has a key 'latent'"), "{err}");
     }

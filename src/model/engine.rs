@@ -13,7 +13,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
-use super::config::ModelConfig;
+use super::config::TrainerConfig;
 
 /// Named slices of a per-unit flat vector.
 #[derive(Debug, Clone, Default)]
@@ -169,7 +169,7 @@ impl Plateau {
         }
     }
     /// Returns the new learning rate after observing `loss`.
-    fn step(&mut self, loss: f64, lr: f64, cfg: &ModelConfig) -> f64 {
+    fn step(&mut self, loss: f64, lr: f64, cfg: &TrainerConfig) -> f64 {
         if loss < self.best * (1.0 - 1e-4 * self.best.signum()) || self.best == f64::INFINITY {
             self.best = loss;
             self.bad_epochs = 0;
@@ -396,7 +396,7 @@ impl Stacked {
 /// best-so-far copy.
 struct Run<'a> {
     arch: &'a dyn Arch,
-    cfg: &'a ModelConfig,
+    cfg: &'a TrainerConfig,
     options: TrainOptions,
     data: Stacked,
     seeds: Vec<u64>,
@@ -423,7 +423,7 @@ impl<'a> Run<'a> {
     fn new(
         arch: &'a dyn Arch,
         groups: &[GroupData],
-        cfg: &'a ModelConfig,
+        cfg: &'a TrainerConfig,
         options: TrainOptions,
     ) -> Result<Self> {
         let data = Stacked::new(arch, groups)?;
@@ -645,7 +645,7 @@ impl<'a> Run<'a> {
 pub fn train(
     arch: &dyn Arch,
     groups: &[GroupData],
-    cfg: &ModelConfig,
+    cfg: &TrainerConfig,
     options: &TrainOptions,
     progress: &mut dyn FnMut(EpochProgress<'_>),
 ) -> Result<Trained> {
@@ -706,10 +706,14 @@ pub fn uniform_fan_in(rng: &mut ChaCha8Rng, count: usize, fan_in: usize, out: &m
 mod tests {
     use super::*;
 
-    fn cfg() -> ModelConfig {
+    fn cfg() -> TrainerConfig {
         super::super::ModelSpec::parse("dmdn:1", &[])
             .unwrap()
             .config
+            .mdn()
+            .unwrap()
+            .trainer
+            .clone()
     }
 
     #[test]

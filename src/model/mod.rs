@@ -25,7 +25,10 @@ use std::path::Path;
 
 use anyhow::{bail, Result};
 
-pub use config::{file_stem, model_names, Family, ModelConfig, ModelName, ModelSpec};
+pub use config::{
+    file_stem, model_names, Family, GenerativeConfig, GpConfig, MdnConfig, ModelConfig, ModelName,
+    ModelSpec, Settings, TrainerConfig,
+};
 pub use data::Transitions;
 pub use engine::TrainOptions;
 pub use interface::{Density, DensityModel, Dynamics, Persist, Predictive, SystemModel};

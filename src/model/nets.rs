@@ -11,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
 use super::engine::{uniform_fan_in, Arch, Layout};
-use super::config::{Family, ModelConfig};
+use super::config::{Family, MdnConfig};
 
 mod fused;
 
@@ -77,7 +77,7 @@ pub struct Net {
 }
 
 impl Net {
-    pub fn new(family: Family, feature_dim: usize, target_dim: usize, cfg: &ModelConfig) -> Self {
+    pub fn new(family: Family, feature_dim: usize, target_dim: usize, cfg: &MdnConfig) -> Self {
         let kind = match family {
             Family::Darnn => NetKind::Regression,
             Family::Dmdn | Family::Pets => NetKind::JointMixture,

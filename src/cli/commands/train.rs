@@ -54,15 +54,15 @@ fn train_with_progress(
     data: &Transitions,
     seed: u64,
 ) -> Result<Box<dyn SystemModel>> {
-    if spec.config.family == Family::Arlin {
+    let Some(epochs) = spec.config.epochs() else {
         return model::fit(spec, data, seed);
-    }
+    };
     let unit = if spec.config.family == Family::Gp {
         "iterations"
     } else {
         "epochs"
     };
-    let bar = rollout::progress_bar(spec.config.epochs as u64, unit);
+    let bar = rollout::progress_bar(epochs as u64, unit);
     let mut report = |p: model::engine::EpochProgress<'_>| {
         let sum = |v: &[f64]| v.iter().sum::<f64>();
         let lr = p.record.lr.iter().copied().fold(f64::INFINITY, f64::min);

@@ -15,7 +15,7 @@ use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
 use super::{boxed, ModelFamily};
-use crate::model::config::{Family, ModelConfig, ModelSpec};
+use crate::model::config::{Family, GenerativeConfig, ModelSpec};
 use crate::model::data::{self, Standardizer, Transitions};
 use crate::model::engine::{self, uniform_fan_in, Arch, EpochProgress, GroupData, Layout, TrainOptions};
 use crate::model::interface::{Density, DensityModel, Dynamics, Persist, Predictive, SystemModel};
@@ -107,7 +107,7 @@ fn add_mlp(l: &mut Layout, prefix: &str, input: usize, hidden: usize, width: usi
 }
 
 impl GenNet {
-    pub fn new(kind: GenKind, cond_dim: usize, target_dim: usize, cfg: &ModelConfig) -> Self {
+    pub fn new(kind: GenKind, cond_dim: usize, target_dim: usize, cfg: &GenerativeConfig) -> Self {
         let (hidden, width) = (cfg.layers, cfg.width);
         let mut params = Layout::default();
         let mut buffers = Layout::default();
@@ -508,8 +508,8 @@ pub fn fit_many(
     options: &TrainOptions,
     progress: &mut dyn FnMut(EpochProgress<'_>),
 ) -> Result<Vec<GenerativeModel>> {
-    let cfg = &spec.config;
-    let kind = kind_of(cfg.family)?;
+    let kind = kind_of(spec.config.family)?;
+    let cfg = spec.config.generative()?;
     let system = datasets
         .first()
         .context("no data set to fit")?
@@ -522,7 +522,7 @@ pub fn fit_many(
     let mut groups = vec![];
     let mut prepared = vec![];
     for (data, &seed) in datasets.iter().zip(seeds) {
-        let sp = Split::new(data, &system, cfg.val_fraction, seed)?;
+        let sp = Split::new(data, &system, cfg.trainer.val_fraction, seed)?;
         groups.push(GroupData {
             x_train: sp.inputs(&sp.train),
             y_train: sp.targets.apply(&sp.train.next),
@@ -538,7 +538,7 @@ pub fn fit_many(
         } = sp;
         prepared.push((features, targets, sizes));
     }
-    let trained = engine::train(&net, &groups, cfg, options, progress)?;
+    let trained = engine::train(&net, &groups, &cfg.trainer, options, progress)?;
     let seconds = started.elapsed().as_secs_f64() / datasets.len() as f64;
     let mut models = vec![];
     for (k, (features, targets, sizes)) in prepared.into_iter().enumerate() {
@@ -571,7 +571,7 @@ impl GenerativeModel {
     ) -> Result<Self> {
         let kind = kind_of(spec.config.family)?;
         let fdim = data::feature_dim(&system)?;
-        let net = GenNet::new(kind, fdim, observation_dim, &spec.config);
+        let net = GenNet::new(kind, fdim, observation_dim, spec.config.generative()?);
         if params.size() != [1, net.params.total()] {
             bail!(
                 "params have shape {:?}, the configuration needs [1, {}]",
@@ -659,13 +659,13 @@ impl GenerativeModel {
         self.draws(
             observations,
             actions,
-            self.spec.config.kde_samples,
+            self.kde_samples(),
             &mut rng,
         )
     }
 
     fn kde(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<MixtureColumn>> {
-        let s = self.spec.config.kde_samples;
+        let s = self.kde_samples();
         let draws = self.scoring_draws(observations, actions)?;
         let floor: Vec<f64> = self.targets.std.iter().map(|s| s * 1e-6).collect();
         Ok(kde_columns(
@@ -706,6 +706,16 @@ impl GenerativeModel {
     }
 }
 
+impl GenerativeModel {
+    fn kde_samples(&self) -> usize {
+        self.spec
+            .config
+            .generative()
+            .expect("a generative model has generative settings")
+            .kde_samples
+    }
+}
+
 impl Dynamics for GenerativeModel {
     fn observation_dim(&self) -> usize {
         self.observation_dim
@@ -715,7 +725,7 @@ impl Dynamics for GenerativeModel {
     }
     /// The Monte Carlo mean of the scoring draws (the KDE's own mean).
     fn predict_mean(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
-        let s = self.spec.config.kde_samples;
+        let s = self.kde_samples();
         let d = self.observation_dim;
         let draws = self.scoring_draws(observations, actions)?;
         Ok((0..observations.len() / d)
@@ -790,9 +800,10 @@ unsafe impl Sync for GenerativeModel {}
 mod tests {
     use super::*;
 
-    fn small(kind: &str, d: usize, cond: usize) -> (GenNet, ModelConfig) {
-        let cfg = ModelSpec::parse(kind, &[]).unwrap().config;
-        let k = kind_of(cfg.family).unwrap();
+    fn small(kind: &str, d: usize, cond: usize) -> (GenNet, GenerativeConfig) {
+        let config = ModelSpec::parse(kind, &[]).unwrap().config;
+        let k = kind_of(config.family).unwrap();
+        let cfg = config.generative().unwrap().clone();
         (GenNet::new(k, cond, d, &cfg), cfg)
     }
 
@@ -816,7 +827,7 @@ mod tests {
     #[test]
     fn flow_density_integrates_to_one_on_a_grid() {
         let (_, mut cfg) = small("realnvp", 2, 1);
-        cfg.epochs = 30;
+        cfg.trainer.epochs = 30;
         let net = GenNet::new(GenKind::RealNvp, 1, 2, &cfg);
         let mut rng = ChaCha8Rng::seed_from_u64(11);
         let n = 1000;
@@ -835,7 +846,8 @@ mod tests {
             seed: 5,
         };
         let trained =
-            engine::train(&net, &[group], &cfg, &TrainOptions::default(), &mut |_| {}).unwrap();
+            engine::train(&net, &[group], &cfg.trainer, &TrainOptions::default(), &mut |_| {})
+                .unwrap();
         let (pv, bv) = (
             net.params.views(&trained.params),
             net.buffers.views(&trained.buffers),

@@ -459,7 +459,7 @@ pub fn fit_many(
     seeds: &[u64],
     progress: &mut dyn FnMut(EpochProgress<'_>),
 ) -> Result<Vec<GpModel>> {
-    let cfg = &spec.config;
+    let cfg = spec.config.gp()?;
     let mut models = vec![];
     for (data, &seed) in datasets.iter().zip(seeds) {
         let started = Instant::now();

@@ -44,7 +44,7 @@ impl ModelFamily for MdnFamily {
         let features = stored.take_standardizer("feature", fdim)?;
         let targets = stored.take_standardizer("target", d)?;
         let spec = stored.sidecar.model.clone();
-        let net = Net::new(spec.config.family, fdim, d, &spec.config);
+        let net = Net::new(spec.config.family, fdim, d, spec.config.mdn()?);
         let params = stored.take("params")?;
         let buffers = stored.take("buffers")?;
         if params.size().len() != 2 || params.size()[1] != net.params().total() {
@@ -170,31 +170,22 @@ pub fn fit_many(
     options: &TrainOptions,
     progress: &mut dyn FnMut(EpochProgress<'_>),
 ) -> Result<Vec<NeuralModel>> {
-    let cfg = &spec.config;
-    if matches!(
-        cfg.family,
-        Family::Arlin | Family::Gp | Family::Vae | Family::Realnvp
-    ) {
-        bail!("{} is not a mixture-density net", spec.name);
-    }
+    let family = spec.config.family;
+    let cfg = spec.config.mdn()?;
     if datasets.is_empty() || datasets.len() != seeds.len() {
         bail!("fit_many needs one seed per data set");
     }
     let system = datasets[0].system.clone();
     let d = datasets[0].observation_dim;
     let fdim = data::feature_dim(&system)?;
-    let net = Net::new(cfg.family, fdim, d, cfg);
-    let members = if cfg.family == Family::Pets {
-        cfg.members
-    } else {
-        1
-    };
+    let net = Net::new(family, fdim, d, cfg);
+    let members = cfg.members;
     let started = Instant::now();
 
     let mut groups = Vec::new();
     let mut prepared = Vec::new();
     for (data, &seed) in datasets.iter().zip(seeds) {
-        let sp = Split::new(data, &system, cfg.val_fraction, seed)?;
+        let sp = Split::new(data, &system, cfg.trainer.val_fraction, seed)?;
         let xv = sp.inputs(&sp.val);
         let yv = sp.targets.apply(&sp.val.next);
         let Split {
@@ -229,7 +220,7 @@ pub fn fit_many(
         }
         prepared.push((features, targets, train, sizes));
     }
-    let trained = engine::train(&net, &groups, cfg, options, progress)?;
+    let trained = engine::train(&net, &groups, &cfg.trainer, options, progress)?;
     let seconds = started.elapsed().as_secs_f64() / datasets.len() as f64;
     let units_per_model = (net_units(&net) * members) as i64;
 
@@ -289,7 +280,7 @@ impl NeuralModel {
         info: TrainingInfo,
     ) -> Result<Self> {
         let fdim = data::feature_dim(&system)?;
-        let net = Net::new(spec.config.family, fdim, observation_dim, &spec.config);
+        let net = Net::new(spec.config.family, fdim, observation_dim, spec.config.mdn()?);
         let views = Views::new(&net, &params, &buffers);
         Ok(NeuralModel {
             spec,

@@ -420,7 +420,8 @@ mod tests {
     #[test]
     fn fused_step_matches_autograd() {
         for (dropout, blocks) in [(0.0, 1), (0.1, 1), (0.1, 2)] {
-            let mut cfg = ModelSpec::parse("darmdn:10", &[]).unwrap().config;
+            let spec = ModelSpec::parse("darmdn:10", &[]).unwrap();
+            let mut cfg = spec.config.mdn().unwrap().clone();
             cfg.dropout = dropout;
             cfg.width = 24;
             cfg.layers = 1 + 2 * blocks;
