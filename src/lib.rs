@@ -4,14 +4,16 @@
 //! dynamics) → [`trace`] (the data model and its files) → [`policy`] and [`rollout`] (acting
 //! and logging) → [`model`] (learned
 //! system models) → [`metrics`] (static metrics and simulated futures) → [`planning`] →
-//! [`mbrl_loop`] → [`render`] and [`report`]; [`seeds`] and [`stats`] are the small shared
-//! utilities every stage may use, and [`cli`] is a thin layer on top.
+//! [`mbrl_loop`] → [`render`] and [`report`]; [`seeds`], [`stats`] and [`output`] (safe file
+//! writing) are the small shared utilities every stage may use, and [`cli`] is a thin layer
+//! on top.
 
 pub mod bench;
 pub mod cli;
 pub mod mbrl_loop;
 pub mod metrics;
 pub mod model;
+pub mod output;
 pub mod planning;
 pub mod policy;
 pub mod render;

@@ -26,9 +26,17 @@ fn main() -> ExitCode {
         Ok(cli) => cli,
         // A bad flag value reads as one line, like every other error: clap's first line
         // already names the flag, the value and why (the hint lines after it add nothing).
-        Err(e) if matches!(e.kind(), ErrorKind::InvalidValue | ErrorKind::ValueValidation) => {
+        Err(e)
+            if matches!(
+                e.kind(),
+                ErrorKind::InvalidValue | ErrorKind::ValueValidation
+            ) =>
+        {
             let text = e.render().to_string();
-            eprintln!("{}", text.lines().next().unwrap_or("error: bad command line"));
+            eprintln!(
+                "{}",
+                text.lines().next().unwrap_or("error: bad command line")
+            );
             return ExitCode::from(2);
         }
         Err(e) => e.exit(),

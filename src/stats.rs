@@ -52,6 +52,9 @@ mod tests {
     fn running_mean_shrinks_at_the_ends() {
         let v = [0.0, 10.0, 20.0, 30.0, 40.0, 50.0];
         // Index 0 averages 0, 10, 20; index 2 averages 0..=40; index 5 averages 30, 40, 50.
-        assert_eq!(five_epoch_mean(&v), vec![10.0, 15.0, 20.0, 30.0, 35.0, 40.0]);
+        assert_eq!(
+            five_epoch_mean(&v),
+            vec![10.0, 15.0, 20.0, 30.0, 35.0, 40.0]
+        );
     }
 }

@@ -68,14 +68,17 @@ fn killed_writer_leaves_a_readable_prefix() {
             "--system",
             "acrobot",
             "--episodes",
-            "1000000",
+            "100000",
             "--steps",
             "200",
         ])
         .args(["--seed", "3", "--out", s(&out)])
         .spawn()
         .unwrap();
-    let partial = dir.path().join("killed.mcap.partial");
+    // The writer's temporary MCAP carries its pid: `killed.mcap.<pid>.partial`.
+    let partial = dir
+        .path()
+        .join(format!("killed.mcap.{}.partial", child.id()));
     let started = std::time::Instant::now();
     while std::fs::metadata(&partial).map(|m| m.len()).unwrap_or(0) < 200_000 {
         assert!(started.elapsed().as_secs() < 60, "writer produced nothing");
@@ -263,7 +266,7 @@ fn bad_arguments_are_clear_errors() {
             "--out",
             s(&out),
         ],
-        "at least 1",
+        "0 is not in 1..=1000000",
     );
     fails_with(&["info", "/no/such/trace.parquet"], "no such trace file");
     fails_with(
@@ -271,6 +274,124 @@ fn bad_arguments_are_clear_errors() {
         "mbrl import",
     );
     fails_with(&["--threads", "0", "info", "x"], "--threads");
+}
+
+/// Sizes that would exhaust memory or run for ever are refused with one line naming the
+/// flag or key, the value and the range, before anything is trained or allocated.
+#[test]
+fn sizes_beyond_sane_bounds_are_refused_before_anything_runs() {
+    let dir = tmp();
+    let good = recorded(dir.path(), "2");
+    let (trace, model) = (good.with_extension("parquet"), dir.path().join("m"));
+    let (t, m) = (s(&trace), s(&model));
+    fails_with(
+        &[
+            "train",
+            "--model",
+            "darmdn:99999999999",
+            "--trace",
+            t,
+            "--out",
+            m,
+        ],
+        "components after ':' must be a positive integer up to 100",
+    );
+    fails_with(
+        &[
+            "train",
+            "--model",
+            "dmdn",
+            "--trace",
+            t,
+            "--out",
+            m,
+            "--set",
+            "epochs=-3",
+        ],
+        "--set 'epochs=-3': epochs must be a whole number in 1..=100000, got -3",
+    );
+    fails_with(
+        &[
+            "train",
+            "--model",
+            "darmdn:3",
+            "--trace",
+            t,
+            "--out",
+            m,
+            "--set",
+            "width=1e9",
+        ],
+        "width must be a whole number in 1..=10000, got 1e9",
+    );
+    fails_with(
+        &[
+            "train",
+            "--model",
+            "gp",
+            "--trace",
+            t,
+            "--out",
+            m,
+            "--set",
+            "inducing=50000",
+        ],
+        "inducing must be a whole number in 1..=20000",
+    );
+    let eval_dir = dir.path().join("eval");
+    let out = s(&eval_dir);
+    fails_with(
+        &[
+            "eval",
+            "--models",
+            "arlin",
+            "--train",
+            t,
+            "--out",
+            out,
+            "--horizon",
+            "5000",
+        ],
+        "5000 is not in 1..=1000",
+    );
+    fails_with(
+        &[
+            "record",
+            "--system",
+            "acrobot",
+            "--episodes",
+            "4000000000",
+            "--out",
+            m,
+        ],
+        "is not in 1..=100000",
+    );
+    // Each flag within its range, their product not: refused with the estimate, nothing
+    // written; raising --max-memory is the way out.
+    let err = fails_with(
+        &[
+            "eval",
+            "--models",
+            "arlin",
+            "--train",
+            t,
+            "--out",
+            out,
+            "--starts",
+            "100000",
+            "--futures",
+            "10000",
+            "--horizon",
+            "1000",
+        ],
+        "over --max-memory 8.0 GiB",
+    );
+    // 2 × 1e5 × 1e4 × 1001 × (4 × 8 + 24) bytes ≈ 104,412 GiB.
+    assert!(err.contains("about 104412"), "{err}");
+    assert!(
+        !dir.path().join("eval").exists(),
+        "nothing is written for a refused request"
+    );
 }
 
 #[test]
@@ -287,21 +408,88 @@ fn a_failed_run_keeps_the_previous_trace() {
         "bad.csv",
     );
     assert_eq!(std::fs::read(good.with_extension("mcap")).unwrap(), before);
-    // A good file whose writing fails half way (the Parquet side cannot be created, after
-    // the MCAP side has started): the writers work on temporary files, so both files of
-    // the previous trace survive, byte for byte.
-    let blocker = dir.path().join(format!(
-        "{}.parquet.partial",
-        good.file_name().unwrap().to_str().unwrap()
-    ));
-    std::fs::create_dir(&blocker).unwrap();
-    let csv = common::reference_csv("acrobot", "linear");
+    // A run over the same name killed half way (SIGKILL, after its MCAP has grown): the
+    // writers work on temporary files of their own, so both files of the previous trace
+    // survive, byte for byte, and a second writer started meanwhile is refused.
+    let mut child = common::mbrl()
+        .args([
+            "record",
+            "--system",
+            "acrobot",
+            "--episodes",
+            "100000",
+            "--steps",
+            "200",
+        ])
+        .args(["--seed", "4", "--out", s(&good)])
+        .spawn()
+        .unwrap();
+    let partial = dir.path().join(format!("good.mcap.{}.partial", child.id()));
+    let started = std::time::Instant::now();
+    while std::fs::metadata(&partial).map(|m| m.len()).unwrap_or(0) < 100_000 {
+        assert!(started.elapsed().as_secs() < 60, "writer produced nothing");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
     fails_with(
-        &["import", s(&csv), "--system", "acrobot", "--out", s(&good)],
-        "parquet",
+        &[
+            "record",
+            "--system",
+            "acrobot",
+            "--episodes",
+            "1",
+            "--out",
+            s(&good),
+        ],
+        &format!("another mbrl process (pid {}) is writing it", child.id()),
     );
+    child.kill().unwrap();
+    child.wait().unwrap();
     assert_eq!(std::fs::read(good.with_extension("mcap")).unwrap(), before);
-    assert_eq!(std::fs::read(good.with_extension("parquet")).unwrap(), before_parquet);
-    std::fs::remove_dir(&blocker).unwrap();
+    assert_eq!(
+        std::fs::read(good.with_extension("parquet")).unwrap(),
+        before_parquet
+    );
     assert!(trace::read_trace(&good.with_extension("parquet"), ReadMode::Strict).is_ok());
+    // The lock died with its holder: the next run succeeds and replaces both files.
+    ok(&[
+        "record",
+        "--system",
+        "acrobot",
+        "--episodes",
+        "1",
+        "--steps",
+        "5",
+        "--out",
+        s(&good),
+    ]);
+    assert_ne!(std::fs::read(good.with_extension("mcap")).unwrap(), before);
+}
+
+/// Outputs are written through symlinks (the link stays), `-` is standard output, and a path
+/// that is a folder is refused without being touched.
+#[test]
+fn outputs_follow_symlinks_and_refuse_what_is_not_a_file() {
+    let dir = tmp();
+    let good = recorded(dir.path(), "1");
+    let mcap = good.with_extension("mcap");
+    let real = dir.path().join("real.csv");
+    let link = dir.path().join("link.csv");
+    std::fs::write(&real, "old").unwrap();
+    std::os::unix::fs::symlink(&real, &link).unwrap();
+    ok(&["export", s(&mcap), "--csv", s(&link)]);
+    assert!(std::fs::symlink_metadata(&link)
+        .unwrap()
+        .file_type()
+        .is_symlink());
+    let written = std::fs::read_to_string(&real).unwrap();
+    assert_eq!(written.lines().count(), 302, "a header and 301 rows");
+    let stdout = ok(&["export", s(&mcap), "--csv", "-"]);
+    assert_eq!(stdout, written, "`-` streams the same CSV");
+    let folder = dir.path().join("folder.csv");
+    std::fs::create_dir(&folder).unwrap();
+    fails_with(
+        &["export", s(&mcap), "--csv", s(&folder)],
+        "not a regular file",
+    );
+    assert!(folder.is_dir());
 }

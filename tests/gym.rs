@@ -308,7 +308,19 @@ fn bridge_failures_are_clear_errors() {
         stderr.contains("gym:Pendulum-v1") && stderr.contains("stopped"),
         "{stderr}"
     );
-    let partial = dir.path().join("bad.mcap.partial");
+    // A failed trace writer keeps its MCAP (named with its pid) for --recover; the Parquet
+    // half of the pair is removed.
+    let partials: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.to_string_lossy().ends_with(".partial"))
+        .collect();
+    assert_eq!(partials.len(), 1, "{partials:?}");
+    let partial = &partials[0];
+    assert!(
+        partial.to_string_lossy().contains("bad.mcap."),
+        "{partial:?}"
+    );
     let t = trace::read_trace(&partial, ReadMode::Recover).unwrap();
     assert_eq!(t.episodes.len(), 1, "the first episode survives");
 }

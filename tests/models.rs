@@ -69,7 +69,11 @@ fn every_model_beats_a_one_step_r2_floor() {
         );
         assert_eq!(m.is_deterministic(), name.contains("_det"));
         let predictive = m.predictive(&test).unwrap();
-        assert_eq!(predictive == Predictive::None, name.contains("_det"), "{name}");
+        assert_eq!(
+            predictive == Predictive::None,
+            name.contains("_det"),
+            "{name}"
+        );
         assert_eq!(predictive.density(), m.density(), "{name}");
     }
     eprintln!("one-step R2 on held-out episodes: {report:?}");
@@ -106,7 +110,9 @@ fn deterministic_samples_are_means_and_pets_members_differ() {
     let few = test.select(&(0..50).collect::<Vec<_>>());
     for name in ["darmdn_det:10", "dmdn_det:3", "darnn_det", "pets_det"] {
         let m = model::fit(&spec(name, 2), &train, 3).unwrap();
-        let a = m.sample(&few.observations, &few.actions, &mut rng(0)).unwrap();
+        let a = m
+            .sample(&few.observations, &few.actions, &mut rng(0))
+            .unwrap();
         let b = m.predict_mean(&few.observations, &few.actions).unwrap();
         assert_eq!(a, b, "{name}: samples must equal means");
     }
@@ -151,7 +157,9 @@ fn samples_follow_the_predictive_distribution() {
         let mut draws_rng = rng(11);
         for row in [3usize, 400] {
             let one = test.select(&vec![row; n]);
-            let draws = m.sample(&one.observations, &one.actions, &mut draws_rng).unwrap();
+            let draws = m
+                .sample(&one.observations, &one.actions, &mut draws_rng)
+                .unwrap();
             let first: Vec<f64> = draws.chunks(4).map(|c| c[0]).collect();
             let predictive = m.predictive(&test.select(&[row])).unwrap();
             let predictive = predictive.columns().unwrap();
@@ -187,9 +195,17 @@ fn save_then_load_gives_identical_predictions_and_bad_files_are_clear_errors() {
             m.predict_mean(&few.observations, &few.actions).unwrap(),
             "{name}"
         );
-        assert_eq!(back.predictive(&few).unwrap(), m.predictive(&few).unwrap(), "{name}");
-        let s1 = m.sample(&few.observations, &few.actions, &mut rng(5)).unwrap();
-        let s2 = back.sample(&few.observations, &few.actions, &mut rng(5)).unwrap();
+        assert_eq!(
+            back.predictive(&few).unwrap(),
+            m.predictive(&few).unwrap(),
+            "{name}"
+        );
+        let s1 = m
+            .sample(&few.observations, &few.actions, &mut rng(5))
+            .unwrap();
+        let s2 = back
+            .sample(&few.observations, &few.actions, &mut rng(5))
+            .unwrap();
         assert_eq!(s1, s2, "{name}: same seed, same samples");
         // The Python safetensors reader sees the same file.
         let summary: serde_json::Value =
@@ -239,8 +255,14 @@ fn batched_training_equals_training_each_model_alone() {
         )
         .unwrap();
         let alone = |fold: &Transitions, seed| {
-            mdn::fit_many(&spec, std::slice::from_ref(fold), &[seed], &options, &mut |_| {})
-                .unwrap()
+            mdn::fit_many(
+                &spec,
+                std::slice::from_ref(fold),
+                &[seed],
+                &options,
+                &mut |_| {},
+            )
+            .unwrap()
         };
         let (alone_a, alone_b) = (alone(&fold_a, 21), alone(&fold_b, 22));
         for (batched, alone) in [(&both[0], &alone_a[0]), (&both[1], &alone_b[0])] {
@@ -378,7 +400,10 @@ fn bench_train_prints_both_sides_as_one_json_line() {
     let wall = started.elapsed().as_secs_f64();
     let autograd = v["mbrl_autograd_s"].as_f64().unwrap();
     assert!(mbrl > 0.0 && peer > 0.0 && autograd > 0.0);
-    assert!(mbrl + autograd + peer < wall, "{mbrl} + {autograd} + {peer} ≥ {wall} s");
+    assert!(
+        mbrl + autograd + peer < wall,
+        "{mbrl} + {autograd} + {peer} ≥ {wall} s"
+    );
     assert!(v["mbrl_best_val_loss"].as_f64().unwrap().is_finite());
 }
 
@@ -426,8 +451,14 @@ fn gp_vae_and_realnvp_beat_a_one_step_r2_floor() {
             }
         }
         // Scoring twice gives the same numbers (the KDE draws do not use the sampling RNG).
-        let _ = m.sample(&few.observations, &few.actions, &mut rng(1)).unwrap();
-        assert_eq!(m.predictive(&few).unwrap().columns().unwrap(), &cols[..], "{name}");
+        let _ = m
+            .sample(&few.observations, &few.actions, &mut rng(1))
+            .unwrap();
+        assert_eq!(
+            m.predictive(&few).unwrap().columns().unwrap(),
+            &cols[..],
+            "{name}"
+        );
     }
     eprintln!("one-step R2 on held-out episodes: {report:?}");
 }
@@ -440,7 +471,9 @@ fn gp_samples_500_queries_in_one_call() {
     let spec = ModelSpec::parse("gp", &["epochs=30".into(), "inducing=200".into()]).unwrap();
     let m = model::fit(&spec, &train, 2).unwrap();
     let row = test.select(&vec![17; 500]);
-    let draws = m.sample(&row.observations, &row.actions, &mut rng(9)).unwrap();
+    let draws = m
+        .sample(&row.observations, &row.actions, &mut rng(9))
+        .unwrap();
     assert_eq!(draws.len(), 500 * 4);
     let d = 4;
     let mean = m
@@ -463,5 +496,9 @@ fn gp_samples_500_queries_in_one_call() {
         mean[0]
     );
     assert!((sd / sigma - 1.0).abs() < 0.15, "sd {sd} vs σ {sigma}");
-    assert_eq!(m.sample(&row.observations, &row.actions, &mut rng(9)).unwrap(), draws);
+    assert_eq!(
+        m.sample(&row.observations, &row.actions, &mut rng(9))
+            .unwrap(),
+        draws
+    );
 }

@@ -7,10 +7,10 @@ use std::path::Path;
 use common::{fails_with, ok, python, s, tmp};
 use mbrl::model::Dynamics;
 use mbrl::planning::{Planner, PlannerSpec, TrueDynamics};
-use rand_chacha::ChaCha8Rng;
 use mbrl::rollout::run_episode;
 use mbrl::system;
 use mbrl::trace::{self, ReadMode};
+use rand_chacha::ChaCha8Rng;
 
 #[test]
 fn planners_on_the_true_dynamics_beat_random_by_far() {
@@ -55,9 +55,15 @@ fn planners_on_the_true_dynamics_beat_random_by_far() {
     assert_eq!(want["episodes"], 3);
     for key in ["mean_reward", "ci90"] {
         let (got, want) = (v[key].as_f64().unwrap(), want[key].as_f64().unwrap());
-        assert!((got - want).abs() <= 1e-12 * want.abs().max(1.0), "{key}: {got} vs {want}");
+        assert!(
+            (got - want).abs() <= 1e-12 * want.abs().max(1.0),
+            "{key}: {got} vs {want}"
+        );
     }
-    assert!(v["ci90"].as_f64().unwrap() > 0.0, "three different episodes: {v}");
+    assert!(
+        v["ci90"].as_f64().unwrap() > 0.0,
+        "three different episodes: {v}"
+    );
 }
 
 /// The true dynamics stepped one state at a time through `Simulator::step`: an independent

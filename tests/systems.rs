@@ -341,7 +341,9 @@ fn every_family_trains_and_predicts_on_every_new_system() {
             let m =
                 model::fit(&spec, &train, 1).unwrap_or_else(|e| panic!("{system} {name}: {e:#}"));
             let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1);
-            let draws = m.sample(&test.observations, &test.actions, &mut rng).unwrap();
+            let draws = m
+                .sample(&test.observations, &test.actions, &mut rng)
+                .unwrap();
             assert_eq!(draws.len(), test.observations.len(), "{system} {name}");
             assert!(draws.iter().all(|v| v.is_finite()), "{system} {name}");
             let r2 = common::one_step_r2(m.as_ref(), &test);

@@ -259,7 +259,10 @@ fn info_reports_episodes_ranges_and_metadata() {
 fn help_explains_every_subcommand() {
     // Each subcommand's help names the flags that are its own.
     for (sub, flags) in [
-        ("record", &["--system", "--policy", "--episodes", "--out"][..]),
+        (
+            "record",
+            &["--system", "--policy", "--episodes", "--out"][..],
+        ),
         ("import", &["--system", "--policy", "--out"]),
         ("export", &["--csv", "--recover"]),
         ("replay", &["--tolerance", "--each-step", "--recover"]),
@@ -269,7 +272,10 @@ fn help_explains_every_subcommand() {
         for flag in flags {
             assert!(out.contains(flag), "{sub} --help lacks {flag}: {out}");
         }
-        assert!(!out.contains("--tolerance") || sub == "replay", "{sub}: {out}");
+        assert!(
+            !out.contains("--tolerance") || sub == "replay",
+            "{sub}: {out}"
+        );
     }
     let out = ok(&["record", "--help"]);
     assert!(

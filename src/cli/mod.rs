@@ -10,7 +10,7 @@ use std::process::ExitCode;
 use anyhow::{bail, Result};
 use clap::{Parser, Subcommand};
 
-use commands::{bench, eval, mbrl_loop, planning, render, report, train, traces};
+use commands::{bench, eval, mbrl_loop, planning, render, report, traces, train};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -112,39 +112,97 @@ mod tests {
     #[test]
     fn every_command_parses_its_flags_into_types() {
         let c = parse(&[
-            "record", "--system", "acrobot", "--policy", "true-cem:50", "--episodes", "3",
-            "--steps", "7", "--seed", "4", "--out", "t/x",
+            "record",
+            "--system",
+            "acrobot",
+            "--policy",
+            "true-cem:50",
+            "--episodes",
+            "3",
+            "--steps",
+            "7",
+            "--seed",
+            "4",
+            "--out",
+            "t/x",
         ])
         .unwrap();
-        let Command::Record(a) = c.command else { panic!() };
+        let Command::Record(a) = c.command else {
+            panic!()
+        };
         assert_eq!((a.episodes, a.steps, a.seed), (3, 7, 4));
         assert_eq!(a.policy.to_string(), "true-cem:50");
         assert_eq!(a.system, "acrobot");
 
-        let c = parse(&["train", "--model", "darmdn_det:3", "--trace", "t.mcap", "--out", "m",
-            "--set", "epochs=2"]).unwrap();
-        let Command::Train(a) = c.command else { panic!() };
+        let c = parse(&[
+            "train",
+            "--model",
+            "darmdn_det:3",
+            "--trace",
+            "t.mcap",
+            "--out",
+            "m",
+            "--set",
+            "epochs=2",
+        ])
+        .unwrap();
+        let Command::Train(a) = c.command else {
+            panic!()
+        };
         assert_eq!(a.model.to_string(), "darmdn_det:3");
         assert!(a.model.deterministic && a.model.components == Some(3));
         assert_eq!(a.overrides, ["epochs=2"]);
 
-        let c = parse(&["eval", "--models", "arlin,pets_det", "--train", "a.parquet", "--out",
-            "r", "--futures", "5", "--folds", "2"]).unwrap();
-        let Command::Eval(a) = c.command else { panic!() };
+        let c = parse(&[
+            "eval",
+            "--models",
+            "arlin,pets_det",
+            "--train",
+            "a.parquet",
+            "--out",
+            "r",
+            "--futures",
+            "5",
+            "--folds",
+            "2",
+        ])
+        .unwrap();
+        let Command::Eval(a) = c.command else {
+            panic!()
+        };
         let names: Vec<String> = a.models.iter().map(ToString::to_string).collect();
         assert_eq!(names, ["arlin", "pets_det"]);
-        assert_eq!((a.futures_per_start, a.folds, a.horizon, a.starts), (5, Some(2), 10, 100));
+        assert_eq!(
+            (a.futures_per_start, a.folds, a.horizon, a.starts),
+            (5, Some(2), 10, 100)
+        );
 
-        let c = parse(&["loop", "--system", "pendulum", "--model", "pets", "--planner", "cem:500",
-            "--seeds", "1,4", "--out", "runs/x"]).unwrap();
-        let Command::Loop(a) = c.command else { panic!() };
+        let c = parse(&[
+            "loop",
+            "--system",
+            "pendulum",
+            "--model",
+            "pets",
+            "--planner",
+            "cem:500",
+            "--seeds",
+            "1,4",
+            "--out",
+            "runs/x",
+        ])
+        .unwrap();
+        let Command::Loop(a) = c.command else {
+            panic!()
+        };
         assert_eq!(a.planner.to_string(), "cem:500");
         assert_eq!(a.model.map(|m| m.to_string()).as_deref(), Some("pets"));
         assert_eq!(a.seeds.0, [1, 4]);
 
         let c = parse(&["optimum", "--planner", "cem:200", "--threads", "2"]).unwrap();
         assert_eq!(c.threads, 2);
-        let Command::Optimum(a) = c.command else { panic!() };
+        let Command::Optimum(a) = c.command else {
+            panic!()
+        };
         assert_eq!((a.system.as_str(), a.planner.sequences), ("acrobot", 200));
 
         for args in [
@@ -156,10 +214,19 @@ mod tests {
             &["schemas"],
             &["dataset", "linear", "--system", "acrobot", "--out", "t/l"],
             &["render", "trace", "t.mcap", "--out", "x.rrd"],
-            &["render", "futures", "--trace", "t.mcap", "--models", "arlin", "--out", "x.rrd"],
+            &[
+                "render", "futures", "--trace", "t.mcap", "--models", "arlin", "--out", "x.rrd",
+            ],
             &["render", "calibration", "r", "--out", "x.rrd"],
             &["render", "loop", "runs/a", "--out", "x.rrd"],
-            &["report", "loop", "runs/a", "--mar-random=-5", "--mar-optimum", "-0.5"],
+            &[
+                "report",
+                "loop",
+                "runs/a",
+                "--mar-random=-5",
+                "--mar-optimum",
+                "-0.5",
+            ],
             &["report", "static", "r", "--split", "test"],
             &["bench", "plan", "--repeats", "3"],
             &["bench", "train", "--epochs", "1"],
@@ -170,17 +237,34 @@ mod tests {
 
     #[test]
     fn bad_values_are_refused_at_the_edge() {
-        assert!(err(&["train", "--model", "gpt", "--trace", "t", "--out", "m"])
-            .contains("unknown model 'gpt'"));
+        assert!(
+            err(&["train", "--model", "gpt", "--trace", "t", "--out", "m"])
+                .contains("unknown model 'gpt'")
+        );
         assert!(err(&["record", "--system", "acrobat", "--out", "x"]).contains("acrobat"));
-        assert!(err(&["record", "--system", "acrobot", "--policy", "rs:0", "--out", "x"])
-            .contains("positive integer"));
+        assert!(
+            err(&["record", "--system", "acrobot", "--policy", "rs:0", "--out", "x"])
+                .contains("positive integer")
+        );
         assert!(err(&["loop", "--planner", "mpc:3", "--out", "x"]).contains("unknown planner"));
         assert!(err(&["loop", "--seeds", "3..1", "--out", "x"]).contains("--seeds"));
-        assert!(err(&["eval", "--models", "darmdn:0", "--train", "t", "--out", "r"])
-            .contains("positive integer"));
-        assert!(err(&["render", "futures", "--trace", "t", "--models", "a", "--out", "x",
-            "--episode", "1"]).contains("--start"));
+        assert!(
+            err(&["eval", "--models", "darmdn:0", "--train", "t", "--out", "r"])
+                .contains("positive integer")
+        );
+        assert!(err(&[
+            "render",
+            "futures",
+            "--trace",
+            "t",
+            "--models",
+            "a",
+            "--out",
+            "x",
+            "--episode",
+            "1"
+        ])
+        .contains("--start"));
         assert!(err(&["report", "static", "r", "--split", "tset"]).contains("tset"));
     }
 }

@@ -27,6 +27,17 @@ impl FromStr for Seeds {
     }
 }
 
+/// A count flag's parser: a whole number in `min..=max`, refused at the edge with one line
+/// naming the flag, the value and the range (sizes that would exhaust memory never reach the
+/// library).
+pub fn bounded<T>(min: u64, max: u64) -> clap::builder::RangedU64ValueParser<T>
+where
+    T: TryFrom<u64> + Clone + Send + Sync + 'static,
+    <T as TryFrom<u64>>::Error: std::error::Error + Send + Sync + 'static,
+{
+    clap::builder::RangedU64ValueParser::<T>::new().range(min..=max)
+}
+
 /// The splits a metric table scores.
 pub const SPLITS: [&str; 3] = ["train", "valid", "test"];
 

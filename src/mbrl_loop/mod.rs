@@ -18,8 +18,8 @@ use serde::{Deserialize, Serialize};
 use crate::model::{self, ModelSpec, Transitions};
 use crate::planning::{latency_percentiles, Planner, PlannerSpec};
 use crate::policy::RandomPolicy;
-use crate::seeds::derive_seed;
 use crate::rollout::{progress_bar, run_episode};
+use crate::seeds::derive_seed;
 use crate::system;
 use crate::trace::futures_io::{FuturesWriter, LoggedFuture};
 use crate::trace::{self, Episode, ReadMode, RunMeta, Trace};
@@ -117,10 +117,7 @@ pub fn prepare(run: &Path, config: &LoopConfig) -> Result<()> {
 }
 
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = trace::partial(path);
-    std::fs::write(&tmp, bytes).with_context(|| format!("{}: cannot write", path.display()))?;
-    std::fs::rename(&tmp, path)
-        .with_context(|| format!("{}: cannot move into place", path.display()))
+    crate::output::write_bytes(path, bytes)
 }
 
 /// Marks a seed folder as being run by this process, so that a second `mbrl loop` on the
@@ -203,9 +200,10 @@ pub fn run_seed(
             continue;
         }
         // The saved model's sidecar holds its training time and losses.
-        let sidecar = model::store::read_sidecar(&dir.join("models").join(format!("epoch_{epoch:03}")))
-            .ok()
-            .filter(|_| epoch > 1);
+        let sidecar =
+            model::store::read_sidecar(&dir.join("models").join(format!("epoch_{epoch:03}")))
+                .ok()
+                .filter(|_| epoch > 1);
         rows.push(EpochRow {
             seed,
             epoch,
@@ -413,14 +411,14 @@ pub fn write_epoch_rows(rows: &[EpochRow], path: &Path) -> Result<()> {
             opt(|r| r.plan_p95_s),
         ],
     )?;
-    let tmp = trace::partial(path);
-    let file = std::fs::File::create(&tmp)
+    let _lock = crate::output::Lock::acquire(&crate::output::resolve(path)?)?;
+    let pending = crate::output::Pending::begin(path)?;
+    let file = std::fs::File::create(pending.temp())
         .with_context(|| format!("{}: cannot create", path.display()))?;
     let mut w = parquet::arrow::ArrowWriter::try_new(file, epoch_schema(), None)?;
     w.write(&batch)?;
     w.close()?;
-    std::fs::rename(&tmp, path)
-        .with_context(|| format!("{}: cannot move into place", path.display()))
+    pending.commit().map(drop)
 }
 
 pub fn read_epoch_rows(path: &Path) -> Result<Vec<EpochRow>> {

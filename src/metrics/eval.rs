@@ -17,6 +17,8 @@ use crate::seeds::derive_seed;
 use crate::trace::futures_io::FuturesWriter;
 use crate::trace::{self, Episode, ReadMode, RunMeta, Trace};
 
+const GIB: f64 = (1u64 << 30) as f64;
+
 pub struct EvalRequest {
     /// The models, resolved (with their `--set` overrides) before anything is trained: a
     /// typo in the last name must not cost the first's training.
@@ -31,6 +33,21 @@ pub struct EvalRequest {
     pub starts: usize,
     pub futures_per_start: usize,
     pub seed: u64,
+    /// Refuse a request whose simulated futures are estimated to need more (bytes).
+    pub max_memory: u64,
+}
+
+/// Bytes the simulated futures of one scored split take while they are scored and logged:
+/// every start's futures, each a path of horizon + 1 observations (a `Vec<f64>` each: its
+/// values and its 24-byte header), held once as simulated and once as logged.
+pub fn futures_memory(
+    starts: usize,
+    per_start: usize,
+    horizon: usize,
+    observation_dim: usize,
+) -> u64 {
+    let path = (horizon as u64 + 1) * (observation_dim as u64 * 8 + 24);
+    2 * starts as u64 * per_start as u64 * path
 }
 
 /// What the caller's progress display is told.
@@ -148,7 +165,9 @@ impl Scorer<'_> {
             })
             .collect();
         let predictive = m.predictive(data)?;
-        let scores = predictive.columns().map(|cols| density_scores(cols, &truth));
+        let scores = predictive
+            .columns()
+            .map(|cols| density_scores(cols, &truth));
         if let Some(cols) = predictive.columns() {
             for (j, (col, y)) in cols.iter().zip(&truth).enumerate() {
                 let mut cdf: Vec<f64> = y.iter().enumerate().map(|(i, &v)| col.cdf(i, v)).collect();
@@ -298,6 +317,22 @@ pub fn run(req: &EvalRequest, progress: &mut dyn FnMut(EvalEvent<'_>)) -> Result
         }
         None => None,
     };
+    let need = futures_memory(
+        req.starts,
+        req.futures_per_start,
+        req.horizon,
+        train_data.observation_dim,
+    );
+    if need > req.max_memory {
+        bail!(
+            "--starts {} × --futures {} × --horizon {} would hold about {:.1} GiB of simulated futures, over --max-memory {:.1} GiB",
+            req.starts,
+            req.futures_per_start,
+            req.horizon,
+            need as f64 / GIB,
+            req.max_memory as f64 / GIB
+        );
+    }
     let episodes = train_data.episodes();
     let k = req.folds.unwrap_or(episodes.len());
     let folds = fold_episodes(&episodes, k).with_context(|| req.train.display().to_string())?;
@@ -341,8 +376,14 @@ pub fn run(req: &EvalRequest, progress: &mut dyn FnMut(EvalEvent<'_>)) -> Result
                 epochs: p.epochs,
             })
         };
-        let models = model::fit_many(spec, &fold_train, &seeds, &model::TrainOptions::default(), &mut epoch_report)
-            .with_context(|| format!("{}: training {name}", req.train.display()))?;
+        let models = model::fit_many(
+            spec,
+            &fold_train,
+            &seeds,
+            &model::TrainOptions::default(),
+            &mut epoch_report,
+        )
+        .with_context(|| format!("{}: training {name}", req.train.display()))?;
         let train_s = started.elapsed().as_secs_f64() / k as f64;
         for (f, (m, held)) in models.iter().zip(&folds).enumerate() {
             let scoring = Instant::now();

@@ -205,7 +205,11 @@ pub fn simulate_missing(req: &MissingFutures<'_>) -> Result<Vec<LoggedFuture>> {
                 req.system.name()
             );
         }
-        let per_start = if m.is_deterministic() { 1 } else { req.per_start };
+        let per_start = if m.is_deterministic() {
+            1
+        } else {
+            req.per_start
+        };
         let mut rng = ChaCha8Rng::seed_from_u64(0);
         let sims = simulate(
             m.as_ref(),

@@ -66,16 +66,17 @@ pub fn write(rows: &[MetricRow], path: &Path) -> Result<()> {
         strings(|r| &r.density),
     ];
     let batch = RecordBatch::try_new(schema(), columns)?;
-    let tmp = crate::trace::partial(path);
-    let file = File::create(&tmp).with_context(|| format!("{}: cannot create", path.display()))?;
+    let _lock = crate::output::Lock::acquire(&crate::output::resolve(path)?)?;
+    let pending = crate::output::Pending::begin(path)?;
+    let file = File::create(pending.temp())
+        .with_context(|| format!("{}: cannot create", path.display()))?;
     let props = WriterProperties::builder()
         .set_compression(Compression::ZSTD(ZstdLevel::default()))
         .build();
     let mut writer = ArrowWriter::try_new(file, schema(), Some(props))?;
     writer.write(&batch)?;
     writer.close()?;
-    std::fs::rename(&tmp, path)
-        .with_context(|| format!("{}: cannot move into place", path.display()))?;
+    pending.commit()?;
     Ok(())
 }
 
@@ -129,16 +130,17 @@ pub fn write_calibration(rows: &[CalibrationRow], path: &Path) -> Result<()> {
         )),
     ];
     let batch = RecordBatch::try_new(fields.clone(), columns)?;
-    let tmp = crate::trace::partial(path);
-    let file = File::create(&tmp).with_context(|| format!("{}: cannot create", path.display()))?;
+    let _lock = crate::output::Lock::acquire(&crate::output::resolve(path)?)?;
+    let pending = crate::output::Pending::begin(path)?;
+    let file = File::create(pending.temp())
+        .with_context(|| format!("{}: cannot create", path.display()))?;
     let props = WriterProperties::builder()
         .set_compression(Compression::ZSTD(ZstdLevel::default()))
         .build();
     let mut writer = ArrowWriter::try_new(file, fields, Some(props))?;
     writer.write(&batch)?;
     writer.close()?;
-    std::fs::rename(&tmp, path)
-        .with_context(|| format!("{}: cannot move into place", path.display()))?;
+    pending.commit()?;
     Ok(())
 }
 

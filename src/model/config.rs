@@ -83,7 +83,13 @@ impl Family {
             Family::Dmdn | Family::Darmdn => &["components", "layers", "width", "dropout"],
             Family::Pets => &["members", "layers", "width", "dropout"],
             Family::Vae => &["layers", "width", "latent", "kde_samples"],
-            Family::Realnvp => &["layers", "width", "couplings", "weight_decay", "kde_samples"],
+            Family::Realnvp => &[
+                "layers",
+                "width",
+                "couplings",
+                "weight_decay",
+                "kde_samples",
+            ],
         };
         own.iter().copied().chain(ENGINE_KEYS).collect()
     }
@@ -108,6 +114,110 @@ impl fmt::Display for Family {
     }
 }
 
+/// The range each key accepts: wide enough for any model of this field, narrow enough that
+/// a typo (`components=1000000`) is refused before anything is allocated.
+#[derive(Debug, Clone, Copy)]
+enum Range {
+    /// Whole numbers in `min..=max`.
+    Int(i64, i64),
+    /// Reals in the interval; `open_min` excludes `min`, `open_max` excludes `max`.
+    Real {
+        min: f64,
+        max: f64,
+        open_min: bool,
+        open_max: bool,
+    },
+}
+
+const fn real(min: f64, max: f64, open_min: bool, open_max: bool) -> Range {
+    Range::Real {
+        min,
+        max,
+        open_min,
+        open_max,
+    }
+}
+
+/// Largest mixture size `:D` (and `components`).
+pub const MAX_COMPONENTS: usize = 100;
+
+fn range_of(key: &str) -> Option<Range> {
+    Some(match key {
+        "components" => Range::Int(1, MAX_COMPONENTS as i64),
+        "layers" => Range::Int(1, 64),
+        "width" => Range::Int(1, 10_000),
+        "members" => Range::Int(1, 100),
+        "epochs" => Range::Int(1, 100_000),
+        "batch" => Range::Int(1, 1_000_000),
+        "plateau_patience" | "plateau_cooldown" => Range::Int(0, 100_000),
+        "retries" => Range::Int(0, 100),
+        "latent" => Range::Int(1, 1024),
+        "couplings" => Range::Int(1, 64),
+        "kde_samples" => Range::Int(2, 10_000),
+        // An exact GP holds an n × n kernel matrix per dimension: 20,000 points is 3.2 GB.
+        "sparse_above" => Range::Int(0, 20_000),
+        "inducing" => Range::Int(1, 20_000),
+        // Not a resource: any positive rate is allowed, up to where it can only diverge.
+        "lr" => real(0.0, 1e6, true, false),
+        "val_fraction" | "dropout" => real(0.0, 1.0, false, true),
+        "plateau_factor" => real(0.0, 1.0, true, false),
+        "min_lr" => real(0.0, 1.0, false, false),
+        "weight_decay" => real(0.0, 1.0, false, false),
+        "init_noise" => real(0.0, 100.0, true, false),
+        _ => return None,
+    })
+}
+
+impl fmt::Display for Range {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            Range::Int(lo, hi) => write!(f, "a whole number in {lo}..={hi}"),
+            Range::Real {
+                min,
+                max,
+                open_min,
+                open_max,
+            } => write!(
+                f,
+                "a number in {}{min}, {max}{}",
+                if open_min { "(" } else { "[" },
+                if open_max { ")" } else { "]" }
+            ),
+        }
+    }
+}
+
+/// Checks one `--set` value against its key's range; the error names key, value and range.
+fn check_override(key: &str, raw: &str, value: &toml::Value) -> Result<()> {
+    let Some(range) = range_of(key) else {
+        return Ok(());
+    };
+    let ok = match (range, value) {
+        (Range::Int(lo, hi), toml::Value::Integer(v)) => (lo..=hi).contains(v),
+        (
+            Range::Real {
+                min,
+                max,
+                open_min,
+                open_max,
+            },
+            toml::Value::Float(_) | toml::Value::Integer(_),
+        ) => {
+            let v = value
+                .as_float()
+                .unwrap_or_else(|| value.as_integer().unwrap_or(0) as f64);
+            v.is_finite()
+                && if open_min { v > min } else { v >= min }
+                && if open_max { v < max } else { v <= max }
+        }
+        _ => false,
+    };
+    if !ok {
+        bail!("--set '{key}={raw}': {key} must be {range}, got {raw}");
+    }
+    Ok(())
+}
+
 /// A model as the command line names it: family, `_det` variant and `:D` components.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ModelName {
@@ -125,9 +235,7 @@ pub fn model_names() -> Vec<String> {
         .flat_map(|&f| {
             let d = if f.has_components() { ":D" } else { "" };
             let base = format!("{f}{d}");
-            let det = f
-                .has_deterministic_variant()
-                .then(|| format!("{f}_det{d}"));
+            let det = f.has_deterministic_variant().then(|| format!("{f}_det{d}"));
             std::iter::once(base).chain(det)
         })
         .collect()
@@ -151,9 +259,15 @@ impl FromStr for ModelName {
     fn from_str(name: &str) -> Result<Self> {
         let (base, components) = match name.split_once(':') {
             Some((b, d)) => {
-                let d: usize = d.parse().ok().filter(|&d| d >= 1).with_context(|| {
-                    format!("model '{name}': components after ':' must be a positive integer")
-                })?;
+                let d: usize = d
+                    .parse()
+                    .ok()
+                    .filter(|&d| (1..=MAX_COMPONENTS).contains(&d))
+                    .with_context(|| {
+                        format!(
+                            "model '{name}': components after ':' must be a positive integer up to {MAX_COMPONENTS}"
+                        )
+                    })?;
                 (b, Some(d))
             }
             None => (name, None),
@@ -425,22 +539,24 @@ impl TryFrom<FlatConfig> for ModelConfig {
         let family = f.family.context("missing key 'family'")?;
         let settings = match family {
             Family::Arlin => Settings::ClosedForm,
-            Family::Darnn | Family::Dmdn | Family::Darmdn | Family::Pets => Settings::Mdn(MdnConfig {
-                components: if family.has_components() {
-                    need(f.components, family, "components")?
-                } else {
-                    1
-                },
-                layers: need(f.layers, family, "layers")?,
-                width: need(f.width, family, "width")?,
-                dropout: need(f.dropout, family, "dropout")?,
-                members: if family == Family::Pets {
-                    need(f.members, family, "members")?
-                } else {
-                    1
-                },
-                trainer: f.trainer(family)?,
-            }),
+            Family::Darnn | Family::Dmdn | Family::Darmdn | Family::Pets => {
+                Settings::Mdn(MdnConfig {
+                    components: if family.has_components() {
+                        need(f.components, family, "components")?
+                    } else {
+                        1
+                    },
+                    layers: need(f.layers, family, "layers")?,
+                    width: need(f.width, family, "width")?,
+                    dropout: need(f.dropout, family, "dropout")?,
+                    members: if family == Family::Pets {
+                        need(f.members, family, "members")?
+                    } else {
+                        1
+                    },
+                    trainer: f.trainer(family)?,
+                })
+            }
             Family::Gp => Settings::Gp(GpConfig {
                 lr: need(f.lr, family, "lr")?,
                 epochs: need(f.epochs, family, "epochs")?,
@@ -536,7 +652,10 @@ impl ModelSpec {
     pub fn resolve(name: ModelName, overrides: &[String]) -> Result<Self> {
         let family = name.family;
         let keys = family.keys();
-        let mut table: toml::Table = family.preset().parse().context("preset is not valid TOML")?;
+        let mut table: toml::Table = family
+            .preset()
+            .parse()
+            .context("preset is not valid TOML")?;
         let by_components = table.remove("by_components");
         if let Some(d) = name.components {
             table.insert("components".into(), toml::Value::Integer(d as i64));
@@ -572,11 +691,13 @@ impl ModelSpec {
             if !keys.contains(&key) {
                 bail!("--set '{o}': {family} has no key '{key}' ({})", known());
             }
-            let value: toml::Value = format!("v = {}", value.trim())
+            let parsed: toml::Value = format!("v = {}", value.trim())
                 .parse::<toml::Table>()
                 .ok()
                 .and_then(|mut t| t.remove("v"))
                 .unwrap_or_else(|| toml::Value::String(value.trim().to_string()));
+            check_override(key, value.trim(), &parsed)?;
+            let value = parsed;
             // Integers are accepted where floats are expected (`lr=1` is fine).
             let value = match (table.get(key), value) {
                 (Some(toml::Value::Float(_)), toml::Value::Integer(i)) => {
@@ -603,7 +724,9 @@ impl ModelSpec {
         if config.family != family {
             bail!("preset of {family} names family {}", config.family);
         }
-        config.validate().with_context(|| format!("model '{name}'"))?;
+        config
+            .validate()
+            .with_context(|| format!("model '{name}'"))?;
         Ok(ModelSpec { name, config })
     }
 }
@@ -614,7 +737,11 @@ pub fn resolve_all(names: &[ModelName], overrides: &[String]) -> Result<Vec<Mode
     let key_of = |o: &str| o.split_once('=').map(|(k, _)| k.trim().to_string());
     for o in overrides {
         let key = key_of(o).with_context(|| format!("--set '{o}': expected key=value"))?;
-        if key != "deterministic" && !names.iter().any(|n| n.family.keys().contains(&key.as_str())) {
+        if key != "deterministic"
+            && !names
+                .iter()
+                .any(|n| n.family.keys().contains(&key.as_str()))
+        {
             let listed: Vec<String> = names.iter().map(ToString::to_string).collect();
             bail!(
                 "--set '{o}': none of the models ({}) has a key '{key}'",
@@ -665,7 +792,9 @@ impl ModelConfig {
                     bail!("layers and width must be at least 1");
                 }
                 if self.family == Family::Darmdn && m.layers % 2 == 0 {
-                    bail!("darmdn needs an odd number of layers (input layer + 2 per residual block)");
+                    bail!(
+                        "darmdn needs an odd number of layers (input layer + 2 per residual block)"
+                    );
                 }
                 if !(0.0..1.0).contains(&m.dropout) {
                     bail!("dropout must be in [0, 1)");
@@ -711,7 +840,12 @@ mod tests {
     fn presets_resolve_with_components_and_overrides() {
         let mdn = |name: &str, set: &[&str]| {
             let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
-            ModelSpec::parse(name, &set).unwrap().config.mdn().unwrap().clone()
+            ModelSpec::parse(name, &set)
+                .unwrap()
+                .config
+                .mdn()
+                .unwrap()
+                .clone()
         };
         let d10 = mdn("darmdn:10", &[]);
         assert_eq!((d10.components, d10.width, d10.trainer.lr), (10, 100, 1e-3));
@@ -720,7 +854,10 @@ mod tests {
         let pets = mdn("pets", &[]);
         assert_eq!((pets.members, pets.components, pets.width), (5, 1, 200));
         let set = mdn("dmdn:3", &["epochs=7", "lr=1"]);
-        assert_eq!((set.components, set.trainer.epochs, set.trainer.lr), (3, 7, 1.0));
+        assert_eq!(
+            (set.components, set.trainer.epochs, set.trainer.lr),
+            (3, 7, 1.0)
+        );
         let det = ModelSpec::parse("darnn_det", &[]).unwrap().config;
         let t = &det.mdn().unwrap().trainer;
         assert!(det.deterministic && t.batch == 200 && t.val_fraction == 0.05);
@@ -728,18 +865,34 @@ mod tests {
         let gp = ModelSpec::parse("gp", &[]).unwrap().config;
         assert_eq!(gp.gp().unwrap().inducing, 500);
         assert!(gp.mdn().is_err() && gp.generative().is_err());
-        assert_eq!(ModelSpec::parse("arlin", &[]).unwrap().config.epochs(), None);
+        assert_eq!(
+            ModelSpec::parse("arlin", &[]).unwrap().config.epochs(),
+            None
+        );
     }
 
     #[test]
     fn names_round_trip_through_their_spelling() {
-        for s in ["darmdn:10", "darmdn_det:10", "pets_det", "gp", "arlin", "dmdn"] {
+        for s in [
+            "darmdn:10",
+            "darmdn_det:10",
+            "pets_det",
+            "gp",
+            "arlin",
+            "dmdn",
+        ] {
             let name: ModelName = s.parse().unwrap();
             assert_eq!(name.to_string(), s);
         }
-        assert_eq!("darmdn_det:10".parse::<ModelName>().unwrap().file_stem(), "darmdn_det_10");
+        assert_eq!(
+            "darmdn_det:10".parse::<ModelName>().unwrap().file_stem(),
+            "darmdn_det_10"
+        );
         let n: ModelName = "dmdn_det:3".parse().unwrap();
-        assert_eq!((n.family, n.deterministic, n.components), (Family::Dmdn, true, Some(3)));
+        assert_eq!(
+            (n.family, n.deterministic, n.components),
+            (Family::Dmdn, true, Some(3))
+        );
         assert_eq!(
             serde_json::to_string(&n).unwrap(),
             "\"dmdn_det:3\"",
@@ -756,7 +909,14 @@ mod tests {
         assert!(msg(ModelSpec::parse("darmdn:x", &[])).contains("positive integer"));
         assert!(msg(ModelSpec::parse("pets:3", &[])).contains("only dmdn and darmdn"));
         assert!(msg(ModelSpec::parse("dmdn", &["wdith=3".into()])).contains("no key 'wdith'"));
-        assert!(msg(ModelSpec::parse("dmdn", &["epochs=-1".into()])).contains("invalid"));
+        assert!(msg(ModelSpec::parse("dmdn", &["epochs=-1".into()]))
+            .contains("--set 'epochs=-1': epochs must be a whole number in 1..=100000, got -1"));
+        assert!(msg(ModelSpec::parse("dmdn", &["lr=0".into()]))
+            .contains("lr must be a number in (0, 1000000], got 0"));
+        assert!(msg(ModelSpec::parse("dmdn", &["dropout=1".into()])).contains("[0, 1)"));
+        assert!(msg(ModelSpec::parse("dmdn", &["width=wide".into()])).contains("got wide"));
+        assert!(msg(ModelSpec::parse("darmdn:99999999999", &[])).contains("up to 100"));
+        assert!(msg(ModelSpec::parse("gp", &["sparse_above=50000".into()])).contains("0..=20000"));
         assert!(msg(ModelSpec::parse("darmdn", &["layers=2".into()])).contains("odd"));
         // A key of another family names this family and its own keys.
         let gp = msg(ModelSpec::parse("gp", &["dropout=0.2".into()]));
@@ -779,7 +939,15 @@ mod tests {
         let keys: Vec<&String> = json["config"].as_object().unwrap().keys().collect();
         assert_eq!(
             keys,
-            ["deterministic", "epochs", "family", "inducing", "init_noise", "lr", "sparse_above"]
+            [
+                "deterministic",
+                "epochs",
+                "family",
+                "inducing",
+                "init_noise",
+                "lr",
+                "sparse_above"
+            ]
         );
         let back: ModelSpec = serde_json::from_value(json).unwrap();
         assert_eq!(back, spec);
@@ -801,11 +969,20 @@ mod tests {
             .map(|n| n.parse().unwrap())
             .collect();
         let specs = resolve_all(&names, &["epochs=3".into(), "dropout=0.2".into()]).unwrap();
-        assert_eq!(specs[0].config, ModelSpec::parse("arlin", &[]).unwrap().config);
+        assert_eq!(
+            specs[0].config,
+            ModelSpec::parse("arlin", &[]).unwrap().config
+        );
         let d = specs[1].config.mdn().unwrap();
         assert_eq!((d.trainer.epochs, d.dropout), (3, 0.2));
         assert_eq!(specs[2].config.gp().unwrap().epochs, 3);
-        let err = format!("{:#}", resolve_all(&names, &["latent=2".into()]).unwrap_err());
-        assert!(err.contains("none of the models (arlin, darmdn:10, gp) has a key 'latent'"), "{err}");
+        let err = format!(
+            "{:#}",
+            resolve_all(&names, &["latent=2".into()]).unwrap_err()
+        );
+        assert!(
+            err.contains("none of the models (arlin, darmdn:10, gp) has a key 'latent'"),
+            "{err}"
+        );
     }
 }

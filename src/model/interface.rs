@@ -27,11 +27,20 @@ pub trait Dynamics: Send + Sync {
     /// `actions`: N × action_dim).
     fn predict_mean(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>>;
     /// One draw of the next observations of N rows, dimension by dimension.
-    fn sample(&self, observations: &[f64], actions: &[f64], rng: &mut ChaCha8Rng)
-        -> Result<Vec<f64>>;
+    fn sample(
+        &self,
+        observations: &[f64],
+        actions: &[f64],
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Vec<f64>>;
     /// The next observations a rollout uses: the mean for a deterministic model, else a
     /// draw (the generator is untouched by a deterministic model).
-    fn step(&self, observations: &[f64], actions: &[f64], rng: &mut ChaCha8Rng) -> Result<Vec<f64>> {
+    fn step(
+        &self,
+        observations: &[f64],
+        actions: &[f64],
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Vec<f64>> {
         if self.is_deterministic() {
             self.predict_mean(observations, actions)
         } else {

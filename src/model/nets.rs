@@ -10,8 +10,8 @@ use std::f64::consts::PI;
 use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
+use super::config::MdnConfig;
 use super::engine::{uniform_fan_in, Arch, Layout};
-use super::config::{Family, MdnConfig};
 
 mod fused;
 
@@ -77,15 +77,7 @@ pub struct Net {
 }
 
 impl Net {
-    pub fn new(family: Family, feature_dim: usize, target_dim: usize, cfg: &MdnConfig) -> Self {
-        let kind = match family {
-            Family::Darnn => NetKind::Regression,
-            Family::Dmdn | Family::Pets => NetKind::JointMixture,
-            Family::Darmdn => NetKind::DimMixture,
-            Family::Arlin | Family::Gp | Family::Vae | Family::Realnvp => {
-                unreachable!("{family:?} is not a mixture-density net (callers check the family)")
-            }
-        };
+    pub fn new(kind: NetKind, feature_dim: usize, target_dim: usize, cfg: &MdnConfig) -> Self {
         let mut net = Net {
             kind,
             feature_dim,
@@ -151,7 +143,8 @@ impl Net {
 
     /// Seeds the dropout masks (training reseeds it so that a run is reproducible).
     pub fn seed_dropout(&self, seed: u64) {
-        self.dropout_state.store(seed | 1, std::sync::atomic::Ordering::Relaxed);
+        self.dropout_state
+            .store(seed | 1, std::sync::atomic::Ordering::Relaxed);
     }
 
     /// Inverted-dropout mask: 0 with probability p, else 1/(1−p).
@@ -163,7 +156,9 @@ impl Net {
     fn dropout_values(&self, n: usize) -> Vec<f32> {
         let keep = 1.0 / (1.0 - self.dropout) as f32;
         let threshold = (self.dropout * (1u64 << 53) as f64) as u64;
-        let mut x = self.dropout_state.load(std::sync::atomic::Ordering::Relaxed);
+        let mut x = self
+            .dropout_state
+            .load(std::sync::atomic::Ordering::Relaxed);
         let mask: Vec<f32> = (0..n)
             .map(|_| {
                 x ^= x >> 12;
@@ -177,7 +172,8 @@ impl Net {
                 }
             })
             .collect();
-        self.dropout_state.store(x, std::sync::atomic::Ordering::Relaxed);
+        self.dropout_state
+            .store(x, std::sync::atomic::Ordering::Relaxed);
         mask
     }
 

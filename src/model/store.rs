@@ -52,7 +52,12 @@ impl Sidecar {
         }
     }
 
-    pub fn trained(spec: &ModelSpec, system: &str, observation_dim: usize, info: &TrainingInfo) -> Self {
+    pub fn trained(
+        spec: &ModelSpec,
+        system: &str,
+        observation_dim: usize,
+        info: &TrainingInfo,
+    ) -> Self {
         let mut s = Sidecar::new(spec, system, observation_dim);
         s.training = Some(info.clone());
         s.train_seconds = info.train_seconds;
@@ -85,19 +90,19 @@ fn sha256_file(path: &Path) -> Result<String> {
 
 pub fn write(path: &Path, tensors: &[(String, Tensor)], mut sidecar: Sidecar) -> Result<()> {
     let (weights, json) = model_paths(path);
-    if let Some(dir) = weights.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("{}: cannot create folder", dir.display()))?;
-    }
-    let tmp_weights = crate::trace::partial(&weights);
-    Tensor::write_safetensors(tensors, &tmp_weights)
+    // One lock for the pair; both files are replaced only once both are written.
+    let _lock = crate::output::Lock::acquire(&crate::output::resolve(&weights)?)?;
+    let (pending_weights, pending_json) = (
+        crate::output::Pending::begin(&weights)?,
+        crate::output::Pending::begin(&json)?,
+    );
+    Tensor::write_safetensors(tensors, pending_weights.temp())
         .with_context(|| format!("{}: cannot write weights", weights.display()))?;
-    sidecar.weights_sha256 = sha256_file(&tmp_weights)?;
-    let tmp_json = crate::trace::partial(&json);
-    std::fs::write(&tmp_json, serde_json::to_string_pretty(&sidecar)?)
+    sidecar.weights_sha256 = sha256_file(pending_weights.temp())?;
+    std::fs::write(pending_json.temp(), serde_json::to_string_pretty(&sidecar)?)
         .with_context(|| format!("{}: cannot write", json.display()))?;
-    std::fs::rename(&tmp_weights, &weights)?;
-    std::fs::rename(&tmp_json, &json)?;
+    pending_weights.commit()?;
+    pending_json.commit()?;
     Ok(())
 }
 
@@ -140,7 +145,9 @@ impl Stored {
     }
 
     pub fn take_f64(&mut self, name: &str) -> Result<Vec<f64>> {
-        Ok(Vec::<f64>::try_from(self.take(name)?.to_kind(Kind::Double))?)
+        Ok(Vec::<f64>::try_from(
+            self.take(name)?.to_kind(Kind::Double),
+        )?)
     }
 
     /// A standardiser stored as `<prefix>_mean` and `<prefix>_std`, of `width` columns.
@@ -170,7 +177,8 @@ pub fn read_sidecar(path: &Path) -> Result<Sidecar> {
     let (_, json) = model_paths(path);
     let text = std::fs::read_to_string(&json)
         .with_context(|| format!("{}: cannot read model sidecar", json.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{}: not an mbrl model sidecar", json.display()))
+    serde_json::from_str(&text)
+        .with_context(|| format!("{}: not an mbrl model sidecar", json.display()))
 }
 
 /// Reads `PATH.json` and `PATH.safetensors`, checking the format and the weights' hash.

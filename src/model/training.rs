@@ -27,7 +27,12 @@ pub struct TrainingInfo {
 
 impl TrainingInfo {
     /// The record of one model whose units are `units` of a batched run.
-    pub fn of_units(trained: &Trained, units: Range<usize>, split: &SplitSizes, seconds: f64) -> Self {
+    pub fn of_units(
+        trained: &Trained,
+        units: Range<usize>,
+        split: &SplitSizes,
+        seconds: f64,
+    ) -> Self {
         let pick = |v: &[f64]| v[units.clone()].to_vec();
         TrainingInfo {
             seed: split.seed,

@@ -7,8 +7,8 @@ use anyhow::{Context, Result};
 
 use super::{with_policy, Planner, PlannerSpec, PolicyChoice, TrueDynamics};
 use crate::model::{self, ModelSpec, Transitions};
-use crate::stats::{ci90, sample_mean_std};
 use crate::rollout::{self, RecordRequest};
+use crate::stats::{ci90, sample_mean_std};
 use crate::system::System;
 use crate::trace::{self, ReadMode};
 
@@ -124,16 +124,21 @@ pub fn linear_dataset(
     arlin.save(&model_path)?;
     let (train, test) = (name("_train"), name("_test"));
     for (path, episodes, sub) in [(&train, train_episodes, 1u64), (&test, test_episodes, 2u64)] {
-        with_policy(system, &PolicyChoice::Planner(planner.clone()), Some(&model_path), |p| {
-            rollout::record(RecordRequest {
-                system,
-                policy: p,
-                episodes,
-                steps,
-                seed: crate::seeds::derive_seed(seed, sub),
-                out: path,
-            })
-        })?;
+        with_policy(
+            system,
+            &PolicyChoice::Planner(planner.clone()),
+            Some(&model_path),
+            |p| {
+                rollout::record(RecordRequest {
+                    system,
+                    policy: p,
+                    episodes,
+                    steps,
+                    seed: crate::seeds::derive_seed(seed, sub),
+                    out: path,
+                })
+            },
+        )?;
     }
     Ok(LinearDataset {
         random,

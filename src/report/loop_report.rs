@@ -7,9 +7,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use polars::prelude::{df, ParquetWriter};
 
-use crate::stats::{ci90, five_epoch_mean, sample_mean_std};
 use crate::mbrl_loop::metrics::{mar, mrcp, rmar};
 use crate::mbrl_loop::{read_config, read_run_rows, EpochRow};
+use crate::stats::{ci90, five_epoch_mean, sample_mean_std};
 
 pub struct SeedSummary {
     pub seed: u64,

@@ -382,7 +382,11 @@ pub fn figures(dir: &Path, split: &str) -> Result<Vec<String>> {
 }
 /// Writes Table 4 of `dirs` on `split`, with the first folder's figures, to `out`
 /// [default: FIRST/table.md]; returns the Markdown and where it went.
-pub fn write_report(dirs: &[PathBuf], split: &str, out: Option<&Path>) -> Result<(String, PathBuf)> {
+pub fn write_report(
+    dirs: &[PathBuf],
+    split: &str,
+    out: Option<&Path>,
+) -> Result<(String, PathBuf)> {
     let tables = aggregate(dirs, split)?;
     let mut text = render(&tables, split);
     let figures = figures(&dirs[0], split)?;

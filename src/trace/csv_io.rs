@@ -289,14 +289,15 @@ pub fn export(trace: &Trace, path: &Path) -> Result<()> {
             row_counter += 1;
         }
     }
-    let tmp = super::partial(path);
-    let write = || -> std::io::Result<()> {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(out.as_bytes())?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    };
-    write().with_context(|| format!("{}: cannot write", path.display()))
+    // `-`: standard output, for pipes (`mbrl export T.mcap --csv - | head`).
+    if path.as_os_str() == "-" {
+        let mut stdout = std::io::stdout().lock();
+        return stdout
+            .write_all(out.as_bytes())
+            .and_then(|()| stdout.flush())
+            .context("standard output: cannot write");
+    }
+    crate::output::write_bytes(path, out.as_bytes())
 }
 
 #[cfg(test)]

@@ -19,6 +19,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use sha2::{Digest, Sha256};
 
+use crate::output;
 use crate::system::{self, System, SystemSpec};
 /// Bumped when the on-disk layout changes incompatibly.
 pub const FORMAT_VERSION: &str = "1";
@@ -384,9 +385,11 @@ pub fn write_trace(trace: &Trace, out: &Path) -> Result<(PathBuf, PathBuf)> {
 
 /// Streams episodes into both files of a trace as they are produced.
 ///
-/// Both files are written under a `.partial` name and renamed when finished, so an existing
-/// trace of the same name survives a failed run. The MCAP is flushed after every episode, so
-/// a killed writer leaves a `.mcap.partial` whose complete episodes `ReadMode::Recover` reads.
+/// Both files are written under temporary names of their own (`NAME.mcap.<pid>.partial`) and
+/// renamed only once both are finished, so an existing trace of the same name survives a
+/// failed run, and a second writer of the same trace fails at once (see `crate::output`).
+/// The MCAP is flushed after every episode, so a killed writer leaves a `.partial` MCAP
+/// whose complete episodes `ReadMode::Recover` reads.
 pub struct TraceWriter {
     system: &'static dyn System,
     mcap: mcap_io::McapTraceWriter,
@@ -394,18 +397,22 @@ pub struct TraceWriter {
     hasher: ContentHasher,
     next_row: u64,
     paths: (PathBuf, PathBuf),
+    pending: (output::Pending, output::Pending),
+    _lock: output::Lock,
 }
 
 impl TraceWriter {
     pub fn create(out: &Path, meta: RunMeta) -> Result<Self> {
         let system = system::by_name(&meta.system)?;
         let paths = output_paths(out);
-        if let Some(dir) = paths.0.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir)
-                .with_context(|| format!("{}: cannot create folder", dir.display()))?;
-        }
-        let mcap = mcap_io::McapTraceWriter::create(&partial(&paths.0), system, &meta)?;
-        let parquet = parquet_io::ParquetTraceWriter::create(&partial(&paths.1), system, &meta)?;
+        // One lock for the pair: the MCAP and the Parquet of a trace are replaced together.
+        let lock = output::Lock::acquire(&output::resolve(&paths.0)?)?;
+        let pending = (
+            output::Pending::begin(&paths.0)?.keep_on_failure(),
+            output::Pending::begin(&paths.1)?,
+        );
+        let mcap = mcap_io::McapTraceWriter::create(pending.0.temp(), system, &meta)?;
+        let parquet = parquet_io::ParquetTraceWriter::create(pending.1.temp(), system, &meta)?;
         Ok(TraceWriter {
             system,
             hasher: ContentHasher::new(system.spec()),
@@ -413,6 +420,8 @@ impl TraceWriter {
             parquet,
             next_row: 0,
             paths,
+            pending,
+            _lock: lock,
         })
     }
 
@@ -431,19 +440,11 @@ impl TraceWriter {
         let hash = self.hasher.finish();
         self.mcap.finish(&hash)?;
         self.parquet.finish(&hash)?;
-        for p in [&self.paths.0, &self.paths.1] {
-            std::fs::rename(partial(p), p).with_context(|| {
-                format!("{}: cannot move finished file into place", p.display())
-            })?;
-        }
+        let (mcap, parquet) = self.pending;
+        mcap.commit()?;
+        parquet.commit()?;
         Ok(self.paths)
     }
-}
-
-pub fn partial(path: &Path) -> PathBuf {
-    let mut s = path.as_os_str().to_owned();
-    s.push(".partial");
-    PathBuf::from(s)
 }
 
 /// Current UTC time as RFC 3339 (seconds), without a date-time dependency.

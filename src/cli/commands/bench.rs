@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use crate::cli::values::bounded;
 use anyhow::Result;
 
 use crate::bench;
@@ -30,7 +31,7 @@ pub enum BenchCommand {
     /// bench/plan_peer.py.
     Plan {
         /// Timed planning steps (both sides).
-        #[arg(long, default_value_t = 20)]
+        #[arg(long, default_value_t = 20, value_parser = bounded::<usize>(1, 10000))]
         repeats: usize,
         #[command(flatten)]
         peer: PeerArgs,
@@ -39,7 +40,7 @@ pub enum BenchCommand {
     /// reference linear data, against bench/train_peer.py.
     Train {
         /// Epochs to time (both sides).
-        #[arg(long, default_value_t = 3)]
+        #[arg(long, default_value_t = 3, value_parser = bounded::<usize>(1, 1000))]
         epochs: usize,
         #[command(flatten)]
         peer: PeerArgs,

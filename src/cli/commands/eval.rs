@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use crate::cli::values::bounded;
 use anyhow::Result;
 
 use crate::metrics::eval::{self, EvalEvent, EvalRequest};
@@ -24,16 +25,16 @@ pub struct EvalArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Number of folds [default: one per episode of the training trace].
-    #[arg(long)]
+    #[arg(long, value_parser = bounded::<usize>(2, 1000))]
     pub folds: Option<usize>,
     /// Horizon L of R2(L) and KS(L).
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 10, value_parser = bounded::<usize>(1, 1000))]
     pub horizon: usize,
     /// Start positions per scored split for R2(L)/KS(L).
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, value_parser = bounded::<usize>(1, 100000))]
     pub starts: usize,
     /// Simulated futures per start (deterministic models use one).
-    #[arg(long = "futures", default_value_t = 100)]
+    #[arg(long = "futures", default_value_t = 100, value_parser = bounded::<usize>(1, 10000))]
     pub futures_per_start: usize,
     /// Override a preset field (repeatable), e.g. --set epochs=50: applied to every listed
     /// model whose family has the key.
@@ -42,6 +43,9 @@ pub struct EvalArgs {
     /// Seed of folds' training, start positions and futures.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Refuse requests whose simulated futures would need more memory than this (GiB).
+    #[arg(long, default_value_t = 8.0)]
+    pub max_memory: f64,
 }
 
 pub fn run(a: EvalArgs) -> Result<ExitCode> {
@@ -56,6 +60,7 @@ pub fn run(a: EvalArgs) -> Result<ExitCode> {
         starts: a.starts,
         futures_per_start: a.futures_per_start,
         seed: a.seed,
+        max_memory: (a.max_memory.max(0.0) * (1u64 << 30) as f64) as u64,
     };
     let bar = rollout::progress_bar(0, "epochs");
     let outcome = eval::run(&req, &mut |event| match event {

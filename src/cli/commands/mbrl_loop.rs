@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 
-use crate::cli::values::{system_name, Seeds};
+use crate::cli::values::{bounded, system_name, Seeds};
 use crate::mbrl_loop::{self, LoopConfig};
 use crate::model::ModelName;
 use crate::planning::PlannerSpec;
@@ -22,10 +22,10 @@ pub struct LoopArgs {
     #[arg(long, default_value = "rs:100")]
     pub planner: PlannerSpec,
     /// Epochs N (epoch 1 is random).
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, value_parser = bounded::<usize>(1, 10000))]
     pub epochs: usize,
     /// Steps per epoch T.
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, default_value_t = 200, value_parser = bounded::<usize>(1, 1000000))]
     pub steps: usize,
     /// Seeds: a range `0..3` or a list `0,1,2`.
     #[arg(long, default_value = "0..3")]
@@ -37,7 +37,7 @@ pub struct LoopArgs {
     #[arg(long, conflicts_with = "out")]
     pub resume: Option<PathBuf>,
     /// Seeds run in parallel, as separate processes.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = bounded::<usize>(1, 64))]
     pub jobs: usize,
     /// Log the planner's predicted trajectory at every step (MCAP, for debugging).
     #[arg(long)]
@@ -57,7 +57,9 @@ pub fn run(a: LoopArgs) -> Result<ExitCode> {
             (run, config)
         }
         None => {
-            let out = a.out.context("give --out runs/NAME (or --resume runs/NAME)")?;
+            let out = a
+                .out
+                .context("give --out runs/NAME (or --resume runs/NAME)")?;
             let config = LoopConfig {
                 system: a.system.context("--system is required for a new run")?,
                 model: a

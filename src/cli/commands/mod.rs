@@ -7,5 +7,5 @@ pub mod mbrl_loop;
 pub mod planning;
 pub mod render;
 pub mod report;
-pub mod train;
 pub mod traces;
+pub mod train;

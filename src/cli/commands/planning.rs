@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 
-use crate::cli::values::system_name;
+use crate::cli::values::{bounded, system_name};
 use crate::planning::{recipes, PlannerSpec};
 use crate::system;
 
@@ -16,9 +16,9 @@ pub struct OptimumArgs {
     /// Planner: rs:N or cem:N (planned on the true dynamics).
     #[arg(long, default_value = "rs:100")]
     pub planner: PlannerSpec,
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, value_parser = bounded::<u32>(1, 100000))]
     pub episodes: u32,
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, default_value_t = 200, value_parser = bounded::<usize>(1, 1000000))]
     pub steps: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -64,11 +64,11 @@ pub enum DatasetCommand {
         #[arg(long)]
         out: PathBuf,
         /// Steps of the random episode the linear model is trained on.
-        #[arg(long, default_value_t = 200)]
+        #[arg(long, default_value_t = 200, value_parser = bounded::<usize>(1, 1000000))]
         random_steps: usize,
-        #[arg(long, default_value_t = 10)]
+        #[arg(long, default_value_t = 10, value_parser = bounded::<u32>(1, 100000))]
         train_episodes: u32,
-        #[arg(long, default_value_t = 40)]
+        #[arg(long, default_value_t = 40, value_parser = bounded::<u32>(1, 100000))]
         test_episodes: u32,
         /// Steps per data-set episode.
         #[arg(long, default_value_t = 500)]

@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Result};
 
-use crate::cli::values::SPLITS;
+use crate::cli::values::{bounded, SPLITS};
 use crate::render;
 
 #[derive(clap::Subcommand, Debug)]
@@ -36,7 +36,7 @@ pub enum RenderCommand {
         #[arg(long, value_delimiter = ',')]
         model_files: Vec<PathBuf>,
         /// Horizon of simulated futures.
-        #[arg(long, default_value_t = 10)]
+        #[arg(long, default_value_t = 10, value_parser = bounded::<usize>(1, 1000))]
         horizon: usize,
         /// Comma-separated model names as in the eval.
         #[arg(long, value_delimiter = ',', required = true)]
@@ -48,7 +48,7 @@ pub enum RenderCommand {
         #[arg(long, requires = "episode")]
         start: Option<usize>,
         /// Futures per model to draw.
-        #[arg(long, default_value_t = 100)]
+        #[arg(long, default_value_t = 100, value_parser = bounded::<usize>(1, 10000))]
         count: usize,
         /// Only futures scored on this split (valid, test, train).
         #[arg(long, value_parser = SPLITS)]

@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Context, Result};
 
-use crate::cli::values::{read_mode, system_name};
+use crate::cli::values::{bounded, read_mode, system_name};
 use crate::planning::PolicyChoice;
 use crate::trace::replay::ReplayMode;
 use crate::trace::{self, csv_io};
@@ -24,10 +24,10 @@ pub struct RecordArgs {
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Number of episodes.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 10, value_parser = bounded::<u32>(1, 100000))]
     pub episodes: u32,
     /// Steps (actions) per episode; each episode stores steps + 1 rows.
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, default_value_t = 200, value_parser = bounded::<usize>(1, 1000000))]
     pub steps: usize,
     /// Run seed: the same seed gives the same trace, bit for bit.
     #[arg(long, default_value_t = 0)]
@@ -92,7 +92,7 @@ pub fn import(a: ImportArgs) -> Result<ExitCode> {
 pub struct ExportArgs {
     /// Trace file (.mcap or .parquet).
     pub trace: PathBuf,
-    /// Output CSV path.
+    /// Output CSV path (`-`: standard output; a symlink is written through).
     #[arg(long)]
     pub csv: PathBuf,
     /// Read the complete episodes of a truncated MCAP instead of failing.
@@ -103,7 +103,10 @@ pub struct ExportArgs {
 pub fn export(a: ExportArgs) -> Result<ExitCode> {
     let t = trace::read_trace(&a.trace, read_mode(a.recover))?;
     csv_io::export(&t, &a.csv)?;
-    println!("wrote {} ({} rows)", a.csv.display(), t.total_rows());
+    // With `--csv -` standard output carries the CSV itself and nothing else.
+    if a.csv.as_os_str() != "-" {
+        println!("wrote {} ({} rows)", a.csv.display(), t.total_rows());
+    }
     Ok(ExitCode::SUCCESS)
 }
 
@@ -225,8 +228,7 @@ pub fn schemas(a: SchemasArgs) -> Result<ExitCode> {
     let specs: Vec<_> = system::BUILT_IN.iter().map(|s| s.spec()).collect();
     for (name, text) in trace::schema::files(&specs) {
         let path = a.out.join(name);
-        std::fs::write(&path, text)
-            .with_context(|| format!("{}: cannot write", path.display()))?;
+        std::fs::write(&path, text).with_context(|| format!("{}: cannot write", path.display()))?;
         println!("wrote {}", path.display());
     }
     Ok(ExitCode::SUCCESS)

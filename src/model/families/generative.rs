@@ -17,7 +17,9 @@ use tch::{Kind, Tensor};
 use super::{boxed, ModelFamily};
 use crate::model::config::{Family, GenerativeConfig, ModelSpec};
 use crate::model::data::{self, Standardizer, Transitions};
-use crate::model::engine::{self, uniform_fan_in, Arch, EpochProgress, GroupData, Layout, TrainOptions};
+use crate::model::engine::{
+    self, uniform_fan_in, Arch, EpochProgress, GroupData, Layout, TrainOptions,
+};
 use crate::model::interface::{Density, DensityModel, Dynamics, Persist, Predictive, SystemModel};
 use crate::model::mixture::{normal, MixtureColumn};
 use crate::model::store::{self, Sidecar, Stored};
@@ -656,12 +658,7 @@ impl GenerativeModel {
     /// model twice gives the same numbers whatever sampling happened in between.
     fn scoring_draws(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
         let mut rng = ChaCha8Rng::seed_from_u64(crate::seeds::derive_seed(self.info.seed, 0x6de));
-        self.draws(
-            observations,
-            actions,
-            self.kde_samples(),
-            &mut rng,
-        )
+        self.draws(observations, actions, self.kde_samples(), &mut rng)
     }
 
     fn kde(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<MixtureColumn>> {
@@ -752,7 +749,8 @@ impl DensityModel for GenerativeModel {
         Density::Kde
     }
     fn predictive(&self, data: &Transitions) -> Result<Predictive> {
-        self.kde(&data.observations, &data.actions).map(Predictive::Kde)
+        self.kde(&data.observations, &data.actions)
+            .map(Predictive::Kde)
     }
     fn teacher_forced_mean(&self, data: &Transitions) -> Result<Vec<f64>> {
         self.predict_mean(&data.observations, &data.actions)
@@ -845,9 +843,14 @@ mod tests {
             y_val: y[..200].to_vec(),
             seed: 5,
         };
-        let trained =
-            engine::train(&net, &[group], &cfg.trainer, &TrainOptions::default(), &mut |_| {})
-                .unwrap();
+        let trained = engine::train(
+            &net,
+            &[group],
+            &cfg.trainer,
+            &TrainOptions::default(),
+            &mut |_| {},
+        )
+        .unwrap();
         let (pv, bv) = (
             net.params.views(&trained.params),
             net.buffers.views(&trained.buffers),

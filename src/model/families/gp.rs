@@ -470,9 +470,19 @@ pub fn fit_many(
         // order, and the standardisers are fitted on all of them.
         let split = Split::new(data, &system, 0.0, seed)?;
         let n = split.train.len();
-        let xf: Vec<f64> = split.inputs(&split.train).into_iter().map(f64::from).collect();
-        let ys: Vec<f64> = split.outputs(&split.train).into_iter().map(f64::from).collect();
-        let Split { features, targets, .. } = split;
+        let xf: Vec<f64> = split
+            .inputs(&split.train)
+            .into_iter()
+            .map(f64::from)
+            .collect();
+        let ys: Vec<f64> = split
+            .outputs(&split.train)
+            .into_iter()
+            .map(f64::from)
+            .collect();
+        let Split {
+            features, targets, ..
+        } = split;
         // Unit j sees the features and targets 0..j (zero-padded to a common width).
         let w = fdim + d - 1;
         let mut x = vec![0.0; d * n * w];
@@ -710,7 +720,10 @@ impl Persist for GpModel {
         for (j, g) in self.dims.iter().enumerate() {
             let sparse = if g.sparse { 1.0 } else { 0.0 };
             tensors.push(f64_tensor(format!("gp{j}_lengthscales"), &g.lengthscales));
-            tensors.push(f64_tensor(format!("gp{j}_hyper"), &[g.scale, g.noise, sparse]));
+            tensors.push(f64_tensor(
+                format!("gp{j}_hyper"),
+                &[g.scale, g.noise, sparse],
+            ));
             tensors.push(f64_tensor(format!("gp{j}_support"), &g.support));
             tensors.push(f64_tensor(format!("gp{j}_weights"), &g.weights));
             tensors.push(f64_tensor(format!("gp{j}_cov"), &g.cov));

@@ -19,6 +19,17 @@ use crate::model::nets::{Heads, Net, NetKind, Pass};
 use crate::model::store::{self, Sidecar, Stored};
 use crate::model::training::{Split, TrainingInfo};
 
+/// The net each family trains: a regression net per dimension (DARNN), one joint mixture
+/// (DMDN, and each PETS member), or a 1-D mixture per dimension (DARMDN).
+fn net_kind(family: Family) -> Result<NetKind> {
+    Ok(match family {
+        Family::Darnn => NetKind::Regression,
+        Family::Dmdn | Family::Pets => NetKind::JointMixture,
+        Family::Darmdn => NetKind::DimMixture,
+        other => bail!("{other} is not a mixture-density net"),
+    })
+}
+
 /// The mixture-density nets' entry in the registry.
 pub struct MdnFamily;
 
@@ -44,7 +55,7 @@ impl ModelFamily for MdnFamily {
         let features = stored.take_standardizer("feature", fdim)?;
         let targets = stored.take_standardizer("target", d)?;
         let spec = stored.sidecar.model.clone();
-        let net = Net::new(spec.config.family, fdim, d, spec.config.mdn()?);
+        let net = Net::new(net_kind(spec.config.family)?, fdim, d, spec.config.mdn()?);
         let params = stored.take("params")?;
         let buffers = stored.take("buffers")?;
         if params.size().len() != 2 || params.size()[1] != net.params().total() {
@@ -178,7 +189,7 @@ pub fn fit_many(
     let system = datasets[0].system.clone();
     let d = datasets[0].observation_dim;
     let fdim = data::feature_dim(&system)?;
-    let net = Net::new(family, fdim, d, cfg);
+    let net = Net::new(net_kind(family)?, fdim, d, cfg);
     let members = cfg.members;
     let started = Instant::now();
 
@@ -280,7 +291,8 @@ impl NeuralModel {
         info: TrainingInfo,
     ) -> Result<Self> {
         let fdim = data::feature_dim(&system)?;
-        let net = Net::new(spec.config.family, fdim, observation_dim, spec.config.mdn()?);
+        let kind = net_kind(spec.config.family)?;
+        let net = Net::new(kind, fdim, observation_dim, spec.config.mdn()?);
         let views = Views::new(&net, &params, &buffers);
         Ok(NeuralModel {
             spec,

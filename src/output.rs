@@ -1,0 +1,248 @@
+//! Writing output files so that nothing already written is lost or silently replaced.
+//!
+//! Every file mbrl writes goes through a [`Pending`] file: the bytes go to a temporary file
+//! with a name of its own (`NAME.<pid>.partial`) next to the real target (a symlink is
+//! followed, so the link stays and its target is updated), and only a finished file is
+//! renamed over the target. A path that exists and is not a regular file (a folder, a
+//! device, a FIFO) is refused: a rename would replace it. One [`Lock`] per output name
+//! (`.NAME.lock` beside it, an advisory `File::try_lock` holding the writer's pid) makes a
+//! second writer of the same output fail at once, naming the first; lock files stay in
+//! place, empty of meaning once their writer is gone.
+
+use std::fs::{File, OpenOptions, TryLockError};
+use std::io::{Read, Seek, Write};
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+
+/// Where a write to `path` really goes: a symlink's final target (resolved relative to the
+/// link's folder), else `path` itself.
+pub fn resolve(path: &Path) -> Result<PathBuf> {
+    let mut target = path.to_path_buf();
+    for _ in 0..40 {
+        match std::fs::symlink_metadata(&target) {
+            Ok(m) if m.file_type().is_symlink() => {
+                let link = std::fs::read_link(&target)
+                    .with_context(|| format!("{}: cannot read the symlink", target.display()))?;
+                target = match target.parent() {
+                    Some(dir) if link.is_relative() => dir.join(link),
+                    _ => link,
+                };
+            }
+            Ok(m) if !m.is_file() => bail!(
+                "{}: exists and is not a regular file (a folder, device or FIFO); refusing to replace it",
+                path.display()
+            ),
+            _ => return Ok(target),
+        }
+    }
+    bail!("{}: too many levels of symlinks", path.display())
+}
+
+/// An advisory lock on one output name, held until dropped.
+pub struct Lock {
+    _file: File,
+}
+
+impl Lock {
+    /// Locks the output `target` (a resolved path) for this process, or fails naming the
+    /// process that holds it.
+    pub fn acquire(target: &Path) -> Result<Self> {
+        let name = target
+            .file_name()
+            .with_context(|| format!("{}: not a file name", target.display()))?;
+        let dir = parent_of(target);
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("{}: cannot create folder", dir.display()))?;
+        let path = dir.join(format!(".{}.lock", name.to_string_lossy()));
+        let mut file = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .with_context(|| format!("{}: cannot create the lock file", path.display()))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(TryLockError::WouldBlock) => {
+                let mut holder = String::new();
+                let _ = file.read_to_string(&mut holder);
+                let holder = holder.trim();
+                bail!(
+                    "{}: another mbrl process{} is writing it; wait for it or choose another output",
+                    target.display(),
+                    if holder.is_empty() {
+                        String::new()
+                    } else {
+                        format!(" (pid {holder})")
+                    }
+                );
+            }
+            Err(TryLockError::Error(e)) => {
+                return Err(e).with_context(|| format!("{}: cannot lock", path.display()))
+            }
+        }
+        file.set_len(0)?;
+        file.rewind()?;
+        write!(file, "{}", std::process::id())?;
+        file.flush()?;
+        Ok(Lock { _file: file })
+    }
+}
+
+fn parent_of(path: &Path) -> PathBuf {
+    match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    }
+}
+
+/// A file being written: its temporary path, and the target it replaces on [`commit`].
+///
+/// [`commit`]: Pending::commit
+pub struct Pending {
+    /// The output as the user named it (for messages).
+    path: PathBuf,
+    target: PathBuf,
+    temp: PathBuf,
+    /// Keep the temporary file when the write fails (a killed or failed trace writer leaves a
+    /// `.partial` MCAP whose complete episodes `--recover` reads).
+    keep_on_failure: bool,
+    committed: bool,
+}
+
+impl Pending {
+    /// Starts writing `path`. The caller holds the output's [`Lock`] (one lock can cover
+    /// several files written as a set, such as a trace's MCAP and Parquet).
+    pub fn begin(path: &Path) -> Result<Self> {
+        let target = resolve(path)?;
+        let dir = parent_of(&target);
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("{}: cannot create folder", dir.display()))?;
+        let name = target
+            .file_name()
+            .with_context(|| format!("{}: not a file name", path.display()))?;
+        let temp = dir.join(format!(
+            "{}.{}.partial",
+            name.to_string_lossy(),
+            std::process::id()
+        ));
+        Ok(Pending {
+            path: path.to_path_buf(),
+            target,
+            temp,
+            keep_on_failure: false,
+            committed: false,
+        })
+    }
+
+    /// Keeps the temporary file if the write does not complete.
+    pub fn keep_on_failure(mut self) -> Self {
+        self.keep_on_failure = true;
+        self
+    }
+
+    /// Where to write the bytes.
+    pub fn temp(&self) -> &Path {
+        &self.temp
+    }
+
+    /// The resolved target (a symlink's final target).
+    pub fn target(&self) -> &Path {
+        &self.target
+    }
+
+    /// Moves the finished file into place, replacing the previous version.
+    pub fn commit(mut self) -> Result<PathBuf> {
+        std::fs::rename(&self.temp, &self.target).with_context(|| {
+            format!(
+                "{}: cannot move the finished file into place",
+                self.path.display()
+            )
+        })?;
+        self.committed = true;
+        Ok(self.path.clone())
+    }
+}
+
+impl Drop for Pending {
+    fn drop(&mut self) {
+        if !self.committed && !self.keep_on_failure {
+            let _ = std::fs::remove_file(&self.temp);
+        }
+    }
+}
+
+/// Writes `bytes` to `path` through a locked [`Pending`] file.
+pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
+    let target = resolve(path)?;
+    let _lock = Lock::acquire(&target)?;
+    let pending = Pending::begin(path)?;
+    let mut f = File::create(pending.temp())
+        .with_context(|| format!("{}: cannot create", path.display()))?;
+    f.write_all(bytes)
+        .and_then(|()| f.sync_all())
+        .with_context(|| format!("{}: cannot write", path.display()))?;
+    pending.commit()?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_symlink_is_written_through_and_stays_a_symlink() {
+        let dir = tempfile::tempdir().unwrap();
+        let real = dir.path().join("real.txt");
+        let link = dir.path().join("link.txt");
+        std::fs::write(&real, "old").unwrap();
+        std::os::unix::fs::symlink("real.txt", &link).unwrap();
+        write_bytes(&link, b"new").unwrap();
+        assert!(std::fs::symlink_metadata(&link)
+            .unwrap()
+            .file_type()
+            .is_symlink());
+        assert_eq!(std::fs::read_to_string(&real).unwrap(), "new");
+    }
+
+    #[test]
+    fn folders_are_refused_and_left_alone() {
+        let dir = tempfile::tempdir().unwrap();
+        let folder = dir.path().join("x.csv");
+        std::fs::create_dir(&folder).unwrap();
+        let err = format!("{:#}", write_bytes(&folder, b"data").unwrap_err());
+        assert!(err.contains("not a regular file"), "{err}");
+        assert!(folder.is_dir());
+    }
+
+    #[test]
+    fn a_second_writer_fails_naming_the_first() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("out.bin");
+        let held = Lock::acquire(&out).unwrap();
+        // The lock is per open file description, so a second acquisition in this process
+        // conflicts just as another process would.
+        let err = format!("{:#}", Lock::acquire(&out).err().unwrap());
+        assert!(
+            err.contains(&format!("pid {}", std::process::id())),
+            "{err}"
+        );
+        drop(held);
+        assert!(Lock::acquire(&out).is_ok());
+    }
+
+    #[test]
+    fn a_failed_write_leaves_the_previous_version_and_no_temporary_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("out.txt");
+        std::fs::write(&out, "previous").unwrap();
+        {
+            let pending = Pending::begin(&out).unwrap();
+            std::fs::write(pending.temp(), "half").unwrap();
+            // Dropped without commit: a failure half way.
+        }
+        assert_eq!(std::fs::read_to_string(&out).unwrap(), "previous");
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+}
