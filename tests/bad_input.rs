@@ -58,11 +58,10 @@ fn truncated_mcap_is_an_error_and_its_complete_episodes_are_recoverable() {
     assert!(recovered_counts[0] < 8);
 }
 
-#[test]
-fn killed_writer_leaves_a_readable_prefix() {
-    let dir = tmp();
-    let out = dir.path().join("killed");
-    let mut child = common::mbrl()
+/// Starts a long recording into `out` and waits until its temporary MCAP
+/// (`NAME.mcap.<pid>.partial`) holds `bytes`; returns the running writer and that file.
+fn writer_under_way(out: &Path, seed: &str, bytes: u64) -> (std::process::Child, PathBuf) {
+    let child = common::mbrl()
         .args([
             "record",
             "--system",
@@ -72,18 +71,24 @@ fn killed_writer_leaves_a_readable_prefix() {
             "--steps",
             "200",
         ])
-        .args(["--seed", "3", "--out", s(&out)])
+        .args(["--seed", seed, "--out", s(out)])
         .spawn()
         .unwrap();
-    // The writer's temporary MCAP carries its pid: `killed.mcap.<pid>.partial`.
-    let partial = dir
-        .path()
-        .join(format!("killed.mcap.{}.partial", child.id()));
+    let name = out.file_name().unwrap().to_str().unwrap();
+    let partial = out.with_file_name(format!("{name}.mcap.{}.partial", child.id()));
     let started = std::time::Instant::now();
-    while std::fs::metadata(&partial).map(|m| m.len()).unwrap_or(0) < 200_000 {
+    while std::fs::metadata(&partial).map(|m| m.len()).unwrap_or(0) < bytes {
         assert!(started.elapsed().as_secs() < 60, "writer produced nothing");
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
+    (child, partial)
+}
+
+#[test]
+fn killed_writer_leaves_a_readable_prefix() {
+    let dir = tmp();
+    let out = dir.path().join("killed");
+    let (mut child, partial) = writer_under_way(&out, "3", 200_000);
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
     assert!(
@@ -411,25 +416,7 @@ fn a_failed_run_keeps_the_previous_trace() {
     // A run over the same name killed half way (SIGKILL, after its MCAP has grown): the
     // writers work on temporary files of their own, so both files of the previous trace
     // survive, byte for byte, and a second writer started meanwhile is refused.
-    let mut child = common::mbrl()
-        .args([
-            "record",
-            "--system",
-            "acrobot",
-            "--episodes",
-            "100000",
-            "--steps",
-            "200",
-        ])
-        .args(["--seed", "4", "--out", s(&good)])
-        .spawn()
-        .unwrap();
-    let partial = dir.path().join(format!("good.mcap.{}.partial", child.id()));
-    let started = std::time::Instant::now();
-    while std::fs::metadata(&partial).map(|m| m.len()).unwrap_or(0) < 100_000 {
-        assert!(started.elapsed().as_secs() < 60, "writer produced nothing");
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
+    let (mut child, _) = writer_under_way(&good, "4", 100_000);
     fails_with(
         &[
             "record",
