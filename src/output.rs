@@ -173,18 +173,25 @@ impl Drop for Pending {
     }
 }
 
-/// Writes `bytes` to `path` through a locked [`Pending`] file.
-pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
-    let target = resolve(path)?;
-    let _lock = Lock::acquire(&target)?;
+/// Writes one file: `write` fills the temporary file of a locked [`Pending`], which is
+/// moved into place only when `write` succeeds.
+pub fn write_with(path: &Path, write: impl FnOnce(File) -> Result<()>) -> Result<()> {
     let pending = Pending::begin(path)?;
-    let mut f = File::create(pending.temp())
+    let _lock = Lock::acquire(pending.target())?;
+    let file = File::create(pending.temp())
         .with_context(|| format!("{}: cannot create", path.display()))?;
-    f.write_all(bytes)
-        .and_then(|()| f.sync_all())
-        .with_context(|| format!("{}: cannot write", path.display()))?;
+    write(file)?;
     pending.commit()?;
     Ok(())
+}
+
+/// Writes `bytes` to `path` through [`write_with`].
+pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
+    write_with(path, |mut f| {
+        f.write_all(bytes)
+            .and_then(|()| f.sync_all())
+            .with_context(|| format!("{}: cannot write", path.display()))
+    })
 }
 
 #[cfg(test)]

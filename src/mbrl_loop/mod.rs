@@ -411,14 +411,12 @@ pub fn write_epoch_rows(rows: &[EpochRow], path: &Path) -> Result<()> {
             opt(|r| r.plan_p95_s),
         ],
     )?;
-    let _lock = crate::output::Lock::acquire(&crate::output::resolve(path)?)?;
-    let pending = crate::output::Pending::begin(path)?;
-    let file = std::fs::File::create(pending.temp())
-        .with_context(|| format!("{}: cannot create", path.display()))?;
-    let mut w = parquet::arrow::ArrowWriter::try_new(file, epoch_schema(), None)?;
-    w.write(&batch)?;
-    w.close()?;
-    pending.commit().map(drop)
+    crate::output::write_with(path, |file| {
+        let mut w = parquet::arrow::ArrowWriter::try_new(file, epoch_schema(), None)?;
+        w.write(&batch)?;
+        w.close()?;
+        Ok(())
+    })
 }
 
 pub fn read_epoch_rows(path: &Path) -> Result<Vec<EpochRow>> {

@@ -66,18 +66,7 @@ pub fn write(rows: &[MetricRow], path: &Path) -> Result<()> {
         strings(|r| &r.density),
     ];
     let batch = RecordBatch::try_new(schema(), columns)?;
-    let _lock = crate::output::Lock::acquire(&crate::output::resolve(path)?)?;
-    let pending = crate::output::Pending::begin(path)?;
-    let file = File::create(pending.temp())
-        .with_context(|| format!("{}: cannot create", path.display()))?;
-    let props = WriterProperties::builder()
-        .set_compression(Compression::ZSTD(ZstdLevel::default()))
-        .build();
-    let mut writer = ArrowWriter::try_new(file, schema(), Some(props))?;
-    writer.write(&batch)?;
-    writer.close()?;
-    pending.commit()?;
-    Ok(())
+    write_zstd(path, &batch)
 }
 
 /// The sorted model CDF values at the truth of one (model, fold, split, dimension): the data
@@ -130,18 +119,20 @@ pub fn write_calibration(rows: &[CalibrationRow], path: &Path) -> Result<()> {
         )),
     ];
     let batch = RecordBatch::try_new(fields.clone(), columns)?;
-    let _lock = crate::output::Lock::acquire(&crate::output::resolve(path)?)?;
-    let pending = crate::output::Pending::begin(path)?;
-    let file = File::create(pending.temp())
-        .with_context(|| format!("{}: cannot create", path.display()))?;
-    let props = WriterProperties::builder()
-        .set_compression(Compression::ZSTD(ZstdLevel::default()))
-        .build();
-    let mut writer = ArrowWriter::try_new(file, fields, Some(props))?;
-    writer.write(&batch)?;
-    writer.close()?;
-    pending.commit()?;
-    Ok(())
+    write_zstd(path, &batch)
+}
+
+/// Writes one record batch as a ZSTD-compressed Parquet file.
+fn write_zstd(path: &Path, batch: &RecordBatch) -> Result<()> {
+    crate::output::write_with(path, |file| {
+        let props = WriterProperties::builder()
+            .set_compression(Compression::ZSTD(ZstdLevel::default()))
+            .build();
+        let mut writer = ArrowWriter::try_new(file, batch.schema(), Some(props))?;
+        writer.write(batch)?;
+        writer.close()?;
+        Ok(())
+    })
 }
 
 /// Reads `calibration.parquet` back, regrouped per (model, fold, split, dimension).

@@ -5,9 +5,8 @@
 
 use std::fmt;
 use std::path::Path;
-use std::str::FromStr;
 
-use anyhow::{bail, Result};
+use anyhow::Result;
 use rand_chacha::ChaCha8Rng;
 
 use super::config::ModelSpec;
@@ -73,18 +72,6 @@ impl Density {
 impl fmt::Display for Density {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.as_str())
-    }
-}
-
-impl FromStr for Density {
-    type Err = anyhow::Error;
-    fn from_str(s: &str) -> Result<Self> {
-        Ok(match s {
-            "exact" => Density::Exact,
-            "kde" => Density::Kde,
-            "none" => Density::None,
-            other => bail!("unknown density '{other}' (known: exact, kde, none)"),
-        })
     }
 }
 

@@ -91,11 +91,11 @@ fn sha256_file(path: &Path) -> Result<String> {
 pub fn write(path: &Path, tensors: &[(String, Tensor)], mut sidecar: Sidecar) -> Result<()> {
     let (weights, json) = model_paths(path);
     // One lock for the pair; both files are replaced only once both are written.
-    let _lock = crate::output::Lock::acquire(&crate::output::resolve(&weights)?)?;
     let (pending_weights, pending_json) = (
         crate::output::Pending::begin(&weights)?,
         crate::output::Pending::begin(&json)?,
     );
+    let _lock = crate::output::Lock::acquire(pending_weights.target())?;
     Tensor::write_safetensors(tensors, pending_weights.temp())
         .with_context(|| format!("{}: cannot write weights", weights.display()))?;
     sidecar.weights_sha256 = sha256_file(pending_weights.temp())?;

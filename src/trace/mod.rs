@@ -406,11 +406,11 @@ impl TraceWriter {
         let system = system::by_name(&meta.system)?;
         let paths = output_paths(out);
         // One lock for the pair: the MCAP and the Parquet of a trace are replaced together.
-        let lock = output::Lock::acquire(&output::resolve(&paths.0)?)?;
         let pending = (
             output::Pending::begin(&paths.0)?.keep_on_failure(),
             output::Pending::begin(&paths.1)?,
         );
+        let lock = output::Lock::acquire(pending.0.target())?;
         let mcap = mcap_io::McapTraceWriter::create(pending.0.temp(), system, &meta)?;
         let parquet = parquet_io::ParquetTraceWriter::create(pending.1.temp(), system, &meta)?;
         Ok(TraceWriter {
