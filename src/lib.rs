@@ -4,12 +4,14 @@
 //! dynamics) → [`trace`] (the data model and its files) → [`policy`] and [`rollout`] (acting
 //! and logging) → [`model`] (learned
 //! system models) → [`metrics`] (static metrics and simulated futures) → [`planning`] →
-//! [`mbrl_loop`] → [`render`] and [`report`]; [`seeds`], [`stats`] and [`output`] (safe file
-//! writing) are the small shared utilities every stage may use, and [`cli`] is a thin layer
-//! on top.
+//! [`mbrl_loop`] → [`render`] and [`report`]; [`seeds`], [`stats`], [`output`] (safe file
+//! writing), [`interrupt`] (clean stops on signals) and [`guard`] (decoder panics as errors) are the small shared utilities every
+//! stage may use, and [`cli`] is a thin layer on top.
 
 pub mod bench;
 pub mod cli;
+pub mod guard;
+pub mod interrupt;
 pub mod mbrl_loop;
 pub mod metrics;
 pub mod model;

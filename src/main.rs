@@ -13,12 +13,20 @@ fn main() -> ExitCode {
         std::env::set_var("MKL_CBWR", "AUTO,STRICT");
     }
     keep_freed_memory();
+    if let Err(e) = mbrl::interrupt::install() {
+        eprintln!("error: cannot install the SIGINT/SIGTERM handlers: {e}");
+        return ExitCode::FAILURE;
+    }
     // A bug must still read as one line, not a backtrace, so users can report it.
     std::panic::set_hook(Box::new(|info| {
         // `println!` panics when the reader of stdout went away (`mbrl systems | head -1`):
         // that is the reader's choice, not an error, so end quietly as other Unix tools do.
         if info.to_string().contains("Broken pipe") {
             std::process::exit(0);
+        }
+        // A guarded decoder's panic is reported as an error about the damaged file.
+        if mbrl::guard::active() {
+            return;
         }
         eprintln!("mbrl: internal error: {info}");
     }));
@@ -45,6 +53,10 @@ fn main() -> ExitCode {
         Ok(code) => code,
         Err(e) if is_broken_pipe(&e) => ExitCode::SUCCESS,
         Err(e) => {
+            if let Some(stop) = mbrl::interrupt::of(&e) {
+                eprintln!("error: {e:#}");
+                return ExitCode::from(stop.exit_status());
+            }
             eprintln!("error: {e:#}");
             ExitCode::FAILURE
         }

@@ -7,7 +7,10 @@
 //! device, a FIFO) is refused: a rename would replace it. One [`Lock`] per output name
 //! (`.NAME.lock` beside it, an advisory `File::try_lock` holding the writer's pid) makes a
 //! second writer of the same output fail at once, naming the first; lock files stay in
-//! place, empty of meaning once their writer is gone.
+//! place, empty of meaning once their writer is gone; the temporary files of a killed writer
+//! are removed by the next writer of the same output ([`Pending::remove_stale`]). Binary formats are read back before
+//! the rename ([`verify_parquet`] here, the MCAP check in `trace::mcap_io::verify`), so a
+//! file that appears under its real name is one its readers accept.
 
 use std::fs::{File, OpenOptions, TryLockError};
 use std::io::{Read, Seek, Write};
@@ -48,13 +51,10 @@ impl Lock {
     /// Locks the output `target` (a resolved path) for this process, or fails naming the
     /// process that holds it.
     pub fn acquire(target: &Path) -> Result<Self> {
-        let name = target
-            .file_name()
-            .with_context(|| format!("{}: not a file name", target.display()))?;
+        let path = lock_path(target)?;
         let dir = parent_of(target);
         std::fs::create_dir_all(&dir)
             .with_context(|| format!("{}: cannot create folder", dir.display()))?;
-        let path = dir.join(format!(".{}.lock", name.to_string_lossy()));
         let mut file = OpenOptions::new()
             .read(true)
             .write(true)
@@ -88,6 +88,29 @@ impl Lock {
         file.flush()?;
         Ok(Lock { _file: file })
     }
+}
+
+impl Lock {
+    /// The pid of the process that holds the lock on `target` now, if one does.
+    pub fn holder(target: &Path) -> Option<u32> {
+        let mut file = File::open(lock_path(target).ok()?).ok()?;
+        match file.try_lock_shared() {
+            Err(TryLockError::WouldBlock) => {
+                let mut pid = String::new();
+                file.read_to_string(&mut pid).ok()?;
+                pid.trim().parse().ok()
+            }
+            _ => None,
+        }
+    }
+}
+
+/// `.NAME.lock` beside `target`.
+fn lock_path(target: &Path) -> Result<PathBuf> {
+    let name = target
+        .file_name()
+        .with_context(|| format!("{}: not a file name", target.display()))?;
+    Ok(parent_of(target).join(format!(".{}.lock", name.to_string_lossy())))
 }
 
 fn parent_of(path: &Path) -> PathBuf {
@@ -152,6 +175,34 @@ impl Pending {
         &self.target
     }
 
+    /// Removes the temporary files that earlier writers of this output left behind (killed
+    /// ones: a live writer would still hold the output's lock, so call this with the lock
+    /// held). `keep` spares a file that still holds something to recover.
+    pub fn remove_stale(&self, keep: impl Fn(&Path) -> bool) {
+        let Some(name) = self
+            .target
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+        else {
+            return;
+        };
+        let Ok(entries) = std::fs::read_dir(parent_of(&self.target)) else {
+            return;
+        };
+        for entry in entries.flatten() {
+            let path = entry.path();
+            let file = entry.file_name().to_string_lossy().into_owned();
+            let stale = file
+                .strip_prefix(&name)
+                .and_then(|rest| rest.strip_prefix('.'))
+                .and_then(|rest| rest.strip_suffix(".partial"))
+                .is_some_and(|pid| !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit()));
+            if stale && path != self.temp && !keep(&path) {
+                let _ = std::fs::remove_file(&path);
+            }
+        }
+    }
+
     /// Moves the finished file into place, replacing the previous version.
     pub fn commit(mut self) -> Result<PathBuf> {
         std::fs::rename(&self.temp, &self.target).with_context(|| {
@@ -178,10 +229,48 @@ impl Drop for Pending {
 pub fn write_with(path: &Path, write: impl FnOnce(File) -> Result<()>) -> Result<()> {
     let pending = Pending::begin(path)?;
     let _lock = Lock::acquire(pending.target())?;
+    pending.remove_stale(|_| false);
     let file = File::create(pending.temp())
         .with_context(|| format!("{}: cannot create", path.display()))?;
     write(file)?;
     pending.commit()?;
+    Ok(())
+}
+
+/// [`write_with`], and `verify` must accept the finished temporary file before it is moved
+/// into place.
+pub fn write_verified(
+    path: &Path,
+    write: impl FnOnce(File) -> Result<()>,
+    verify: fn(&Path) -> Result<()>,
+) -> Result<()> {
+    let pending = Pending::begin(path)?;
+    let _lock = Lock::acquire(pending.target())?;
+    pending.remove_stale(|_| false);
+    let file = File::create(pending.temp())
+        .with_context(|| format!("{}: cannot create", path.display()))?;
+    write(file)?;
+    verify(pending.temp())
+        .with_context(|| format!("{}: the finished file does not read back", path.display()))?;
+    pending.commit()?;
+    Ok(())
+}
+
+/// Checks that a finished Parquet file's footer (schema, row groups, key-value metadata)
+/// reads back.
+pub fn verify_parquet(path: &Path) -> Result<()> {
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+    let file = File::open(path).context("cannot read back")?;
+    let reader = SerializedFileReader::new(file).context("Parquet footer unreadable")?;
+    let rows: i64 = reader
+        .metadata()
+        .row_groups()
+        .iter()
+        .map(|g| g.num_rows())
+        .sum();
+    if rows != reader.metadata().file_metadata().num_rows() {
+        bail!("Parquet row groups disagree with the footer's row count");
+    }
     Ok(())
 }
 

@@ -52,6 +52,7 @@ pub fn run_episode_in(
         reset_seed: Some(reset_seed),
     };
     for _ in 0..steps {
+        crate::interrupt::check()?;
         let state = env.state();
         let action = policy.act(&obs, &state)?;
         system.spec().action.check(&action).with_context(|| {
@@ -101,7 +102,7 @@ pub fn record(req: RecordRequest<'_>) -> Result<(PathBuf, PathBuf)> {
     let mut env = req.system.environment()?;
     let bar = progress_bar(u64::from(req.episodes), "episodes");
     for index in 0..req.episodes {
-        let e = run_episode_in(
+        let episode = run_episode_in(
             env.as_mut(),
             req.system,
             req.policy,
@@ -109,8 +110,18 @@ pub fn record(req: RecordRequest<'_>) -> Result<(PathBuf, PathBuf)> {
             index,
             i64::from(index),
             req.steps,
-        )?;
-        writer.write_episode(&e)?;
+        );
+        // A stop or a failure (a full disk) keeps what is complete readable.
+        let partial = writer.partial_mcap().to_path_buf();
+        let kept = |e: anyhow::Error| {
+            e.context(format!(
+                "{}: stopped after {index} complete episode(s), kept in {} (`mbrl info --recover` reads them)",
+                req.out.display(),
+                partial.display()
+            ))
+        };
+        let episode = episode.map_err(kept)?;
+        writer.write_episode(&episode).map_err(kept)?;
         bar.inc(1);
     }
     bar.finish_and_clear();

@@ -179,6 +179,22 @@ fn eval_writes_a_polars_readable_table_and_the_futures_it_scored() {
 
     // The report aggregates with polars into the paper's table.
     let report = ok(&["report", "static", s(&out)]);
+    // With a test trace, the report shows the test split (as the paper's Table 4) and says so.
+    assert!(
+        report.contains("(test split, mean ± 90 % CI over 2 folds)")
+            && report.contains("Scored on the test split: a separate test trace"),
+        "{report}"
+    );
+    let valid = ok(&[
+        "report",
+        "static",
+        s(&out),
+        "--split",
+        "valid",
+        "--out",
+        "-",
+    ]);
+    assert!(valid.contains("(valid split, "), "{valid}");
     assert!(report.contains("| model | LR | OR/1e-4 | R2/1e-4 | KS/1e-3 | R2(10)/1e-4 | KS(10)/1e-3 | trt/min | tst/s |"), "{report}");
     for m in ["arlin", "darmdn_det:10", "dmdn:3"] {
         assert!(report.contains(&format!("| {m} |")), "{report}");

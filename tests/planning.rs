@@ -132,6 +132,47 @@ fn planning_with_a_model_that_is_the_true_dynamics_equals_planning_on_them() {
 }
 
 #[test]
+fn random_dataset_recipe_records_seeded_train_and_test_files() {
+    let dir = tmp();
+    let out = dir.path().join("ran");
+    let args = [
+        "dataset",
+        "random",
+        "--system",
+        "acrobot",
+        "--seed",
+        "3",
+        "--out",
+        s(&out),
+        "--train-episodes",
+        "2",
+        "--test-episodes",
+        "4",
+        "--steps",
+        "30",
+    ];
+    ok(&args);
+    let train = trace::read_trace(&dir.path().join("ran_train.parquet"), ReadMode::Strict).unwrap();
+    let test = trace::read_trace(&dir.path().join("ran_test.mcap"), ReadMode::Strict).unwrap();
+    assert_eq!((train.episodes.len(), test.episodes.len()), (2, 4));
+    assert!(test
+        .episodes
+        .iter()
+        .all(|e| e.policy == "random" && e.steps() == 30));
+    // Train and test are seeded apart: no test episode repeats a training one.
+    for t in &test.episodes {
+        assert!(train.episodes.iter().all(|e| e.actions != t.actions));
+    }
+    // The same seed gives the same files.
+    let again = dir.path().join("again");
+    let mut args2 = args;
+    args2[7] = s(&again);
+    ok(&args2);
+    let test2 = trace::read_trace(&dir.path().join("again_test.mcap"), ReadMode::Strict).unwrap();
+    assert_eq!(test.episodes, test2.episodes);
+}
+
+#[test]
 fn linear_dataset_recipe_records_rs_with_arlin() {
     let dir = tmp();
     let out = dir.path().join("lin");
@@ -332,7 +373,6 @@ fn a_killed_loop_resumes_without_losing_or_duplicating_an_episode() {
         );
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
-    let child_pid = child.id();
     child.kill().unwrap(); // SIGKILL, possibly in the middle of a write
     child.wait().unwrap();
     let before = episodes_in(&trace_mcap);
@@ -354,19 +394,22 @@ fn a_killed_loop_resumes_without_losing_or_duplicating_an_episode() {
             && partial.contains(&format!("| 4 | {e} (stopped) |"))
     });
     assert!(shown, "{partial}");
-    let lock = killed.join("seed_4/lock");
-    assert!(lock.exists(), "a killed run leaves its lock behind");
+    // The kernel dropped the killed process's lock on the seed.
+    let seed_name = killed.join("seed_4/seed");
+    assert_eq!(mbrl::output::Lock::holder(&seed_name), None);
     // A live process holding the seed: the report says it is running, and a second runner
     // stops before it touches anything.
-    std::fs::write(&lock, format!("{}\n", std::process::id())).unwrap();
+    let held = mbrl::output::Lock::acquire(&seed_name).unwrap();
     let live = report();
     assert!(live.contains(" (running) |"), "{live}");
-    fails_with(&["loop", "--resume", s(&killed)], "is running this seed");
+    fails_with(
+        &["loop", "--resume", s(&killed)],
+        &format!("(pid {}) is writing it", std::process::id()),
+    );
     assert_eq!(episodes_in(&trace_mcap), before);
-    // The killed process's own lock is stale: resuming takes it over.
-    std::fs::write(&lock, format!("{child_pid}\n")).unwrap();
+    drop(held);
     ok(&["loop", "--resume", s(&killed)]);
-    assert!(!lock.exists(), "a finished run releases its lock");
+    assert_eq!(mbrl::output::Lock::holder(&seed_name), None);
     let a = trace::read_trace(&whole.join("seed_4/trace.parquet"), ReadMode::Strict).unwrap();
     let b = trace::read_trace(&killed.join("seed_4/trace.parquet"), ReadMode::Strict).unwrap();
     assert_eq!(b.episodes.len(), 5);

@@ -228,9 +228,11 @@ fn csv_round_trip_is_lossless_for_box_actions_and_terminations() {
 fn schema_files_equal_the_generated_schemas() {
     let dir = tmp();
     ok(&["schemas", "--out", s(dir.path())]);
+    // (The writers' `.NAME.lock` files are not schemas.)
     let generated: Vec<_> = std::fs::read_dir(dir.path())
         .unwrap()
         .map(|e| e.unwrap().path())
+        .filter(|p| !p.file_name().unwrap().to_string_lossy().starts_with('.'))
         .collect();
     assert_eq!(generated.len(), 1 + 2 * mbrl::system::BUILT_IN.len());
     for path in generated {

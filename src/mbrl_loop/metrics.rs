@@ -1,6 +1,10 @@
 //! Dynamic metrics of an MBRL run: MR per epoch, MAR, RMAR and MRCP(70).
 //!
-//! The reference scores (MAR_ran, MAR_opt) belong to each system's spec.
+//! The reference scores (MAR_ran, MAR_opt) belong to each system's spec. Two definitions
+//! are kept side by side: ours, as the paper's text reads ([`mar`], [`mrcp`]), and the one
+//! of the code that produced the paper's numbers (`ramp-kits/rl_simulator`, [`reference`]),
+//! which differs in the MAR window, in how RMAR's CI pools seeds, and in MRCP's smoothing
+//! and count.
 
 /// MAR: mean of MR over epochs τ ≥ N/2 (1-based epochs, N = the number of epochs).
 pub fn mar(mr: &[f64]) -> f64 {
@@ -29,6 +33,53 @@ pub fn mrcp(mr: &[f64], steps: usize, p: f64, mar_random: f64, mar_optimum: f64)
         .map(|i| (i + 1) * steps)
 }
 
+/// The statistics as the authors' analysis code computes them.
+pub mod reference {
+    /// MAR over the epochs whose 0-based id is ≥ N/2: 1-based epochs N/2 + 1 ..= N (50
+    /// epochs of 100; ours takes 51).
+    pub fn mar_window(mr: &[f64]) -> &[f64] {
+        &mr[mr.len() / 2..]
+    }
+
+    /// RMAR and its 90 % CI with the per-epoch MRs of every seed's window pooled into one
+    /// sample (ours: a CI across the seeds' RMARs). Returns (RMAR, CI half-width), both in
+    /// RMAR units.
+    pub fn rmar_pooled(seeds: &[Vec<f64>], mar_random: f64, mar_optimum: f64) -> (f64, f64) {
+        let pooled: Vec<f64> = seeds
+            .iter()
+            .flat_map(|mr| mar_window(mr).to_vec())
+            .collect();
+        let (mean, sd) = crate::stats::sample_mean_std(&pooled);
+        let span = mar_optimum - mar_random;
+        let ci = if pooled.len() < 2 {
+            f64::NAN
+        } else {
+            crate::stats::ci90(sd, pooled.len()) / span
+        };
+        ((mean - mar_random) / span, ci)
+    }
+
+    /// MRCP(p) counting (τ − 1)·T, with τ the first 1-based epoch whose centred 5-epoch
+    /// running mean exceeds the threshold, the mean taken as a zero-padded convolution
+    /// (numpy's `convolve(mr, ones(5) / 5, mode="same")`: the first and last two epochs are
+    /// divided by 5 whatever exists). Ours counts τ·T and averages what exists.
+    pub fn mrcp(
+        mr: &[f64],
+        steps: usize,
+        p: f64,
+        mar_random: f64,
+        mar_optimum: f64,
+    ) -> Option<usize> {
+        let threshold = mar_random + p * (mar_optimum - mar_random);
+        (0..mr.len())
+            .position(|i| {
+                let window = &mr[i.saturating_sub(2)..(i + 3).min(mr.len())];
+                window.iter().sum::<f64>() / 5.0 > threshold
+            })
+            .map(|i| i * steps)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -41,6 +92,43 @@ mod tests {
         // N = 100: epochs 50..=100 → 51 values.
         let mr: Vec<f64> = (1..=100).map(f64::from).collect();
         assert_eq!(mar(&mr), (50..=100).map(f64::from).sum::<f64>() / 51.0);
+    }
+
+    #[test]
+    fn the_reference_code_takes_fifty_epochs_pools_seeds_and_pads_with_zeros() {
+        // N = 100: 0-based ids 50..=99, i.e. 1-based epochs 51..=100.
+        let mr: Vec<f64> = (1..=100).map(f64::from).collect();
+        assert_eq!(reference::mar_window(&mr).len(), 50);
+        assert_eq!(reference::mar_window(&mr)[0], 51.0);
+        // Two seeds of 4 epochs: windows [3, 4] and [5, 7] pooled → mean 4.75 over 4 values,
+        // sample sd √(((−1.75)² + (−0.75)² + 0.25² + 2.25²)/3) = √(8.75/3).
+        let (r, ci) = reference::rmar_pooled(
+            &[vec![0.0, 0.0, 3.0, 4.0], vec![0.0, 0.0, 5.0, 7.0]],
+            1.0,
+            3.0,
+        );
+        assert!((r - (4.75 - 1.0) / 2.0).abs() < 1e-15);
+        let expected = crate::stats::ci90((8.75f64 / 3.0).sqrt(), 4) / 2.0;
+        assert!((ci - expected).abs() < 1e-15);
+        // Zero padding: the step at epoch 6 of the test above crosses at epoch 7 with ours;
+        // the reference mean is the same inside, so τ = 7 and it counts (7 − 1)·T.
+        let thr_mr = [0.1, 0.1, 0.1, 0.1, 0.1, 2.0, 2.0, 2.0, 2.0, 2.0];
+        assert_eq!(
+            reference::mrcp(&thr_mr, 200, 0.7, MAR_RANDOM, MAR_OPTIMUM),
+            Some(6 * 200)
+        );
+        // At the start, two high epochs are divided by 5, not 3: (3 + 3 + 0.1)/5 = 1.22 is
+        // below the threshold (ours reached it at epoch 1).
+        assert_eq!(
+            reference::mrcp(
+                &[3.0, 3.0, 0.1, 0.1, 0.1],
+                200,
+                0.7,
+                MAR_RANDOM,
+                MAR_OPTIMUM
+            ),
+            None
+        );
     }
 
     #[test]

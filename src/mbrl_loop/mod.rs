@@ -120,51 +120,42 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     crate::output::write_bytes(path, bytes)
 }
 
-/// Marks a seed folder as being run by this process, so that a second `mbrl loop` on the
-/// same folder (a second terminal, a script run twice) stops instead of interleaving
-/// episodes. A lock whose process is gone (SIGKILL, a crash) is taken over.
-struct SeedLock {
-    path: PathBuf,
+/// The name whose advisory lock (`SEED_DIR/.seed.lock`, see `crate::output::Lock`) marks a
+/// seed folder as being run, so that a second `mbrl loop` on the same folder (a second
+/// terminal, a script run twice) stops instead of interleaving episodes. The kernel drops
+/// the lock when its process ends, however it ends.
+fn seed_lock_name(seed_dir: &Path) -> PathBuf {
+    seed_dir.join("seed")
 }
 
-impl SeedLock {
-    fn acquire(dir: &Path) -> Result<Self> {
-        let path = dir.join("lock");
-        let own = std::process::id();
-        if let Some(pid) = running_pid(dir).filter(|&pid| pid != own) {
-            bail!(
-                "{}: process {pid} is running this seed (delete {} if it is not)",
-                dir.display(),
-                path.display()
-            );
-        }
-        std::fs::write(&path, format!("{own}\n"))
-            .with_context(|| format!("{}: cannot write", path.display()))?;
-        Ok(SeedLock { path })
-    }
-}
-
-/// The process that holds a seed folder's lock, if it is still alive: a seed with fewer
-/// epochs than planned is either being run now or was stopped and waits for `--resume`.
+/// The process that is running a seed folder now, if any: a seed with fewer epochs than
+/// planned is either being run or was stopped and waits for `--resume`.
 pub fn running_pid(seed_dir: &Path) -> Option<u32> {
-    let text = std::fs::read_to_string(seed_dir.join("lock")).ok()?;
-    let pid = text.trim().parse::<u32>().ok()?;
-    Path::new(&format!("/proc/{pid}")).exists().then_some(pid)
+    crate::output::Lock::holder(&seed_lock_name(seed_dir))
 }
 
-impl Drop for SeedLock {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.path);
-    }
-}
-
-/// The complete episodes a seed has so far (none for a new run).
+/// The complete episodes a seed has so far (none for a new run). The MCAP is the seed's
+/// source of truth: if a kill came between the renames of the trace pair, its Parquet
+/// mirror is one epoch behind, and is rewritten here from the MCAP.
 fn existing_episodes(dir: &Path, system: &str) -> Result<Vec<Episode>> {
     let mcap = dir.join("trace.mcap");
     if !mcap.exists() {
         return Ok(vec![]);
     }
-    Ok(trace::read_trace_of(&mcap, system, ReadMode::Strict)?.episodes)
+    let trace = trace::mcap_io::read(&mcap, ReadMode::Strict)
+        .with_context(|| mcap.display().to_string())?;
+    if trace.meta.system != system {
+        bail!(
+            "{}: trace is of system '{}', expected '{system}'",
+            mcap.display(),
+            trace.meta.system
+        );
+    }
+    let parquet = dir.join("trace.parquet");
+    if trace::parquet_io::recorded_hash(&parquet) != Some(trace.content_hash()) {
+        trace::write_trace(&trace, &dir.join("trace"))?;
+    }
+    Ok(trace.episodes)
 }
 
 /// Runs (or resumes) one seed to the end. `on_epoch` sees every finished epoch's row.
@@ -180,7 +171,7 @@ pub fn run_seed(
     let dir = seed_dir(run, seed);
     std::fs::create_dir_all(dir.join("models"))
         .with_context(|| format!("{}: cannot create", dir.display()))?;
-    let _lock = SeedLock::acquire(&dir)?;
+    let _lock = crate::output::Lock::acquire(&seed_lock_name(&dir))?;
     let mut episodes = existing_episodes(&dir, system.name())?;
     if episodes.len() > config.epochs {
         bail!(
@@ -232,7 +223,8 @@ pub fn run_seed(
         let index = (epoch - 1) as u32;
         let (episode, row) = if epoch == 1 {
             let mut random = RandomPolicy::new(&system.spec().action);
-            let e = run_episode(system, &mut random, seed, index, epoch as i64, config.steps)?;
+            let e = run_episode(system, &mut random, seed, index, epoch as i64, config.steps)
+                .with_context(|| format!("{}: epoch {epoch}", dir.display()))?;
             let row = EpochRow {
                 seed,
                 epoch,
@@ -268,7 +260,8 @@ pub fn run_seed(
                 index,
                 epoch as i64,
                 config.steps,
-            )?;
+            )
+            .with_context(|| format!("{}: epoch {epoch}: planning", dir.display()))?;
             if let Some(log) = plans.as_mut() {
                 for (t, (start, path, actions)) in planner.plans.drain(..).enumerate() {
                     let mut observations = vec![start];
@@ -326,31 +319,60 @@ pub fn run_all(run: &Path, config: &LoopConfig, jobs: usize) -> Result<Vec<Epoch
     if jobs > 1 && config.seeds.len() > 1 {
         let exe = std::env::current_exe().context("cannot find the mbrl binary to spawn seeds")?;
         let mut pending: Vec<u64> = config.seeds.clone();
-        let mut running: Vec<(u64, std::process::Child)> = vec![];
+        let mut running: Vec<SeedProcess> = vec![];
         while !pending.is_empty() || !running.is_empty() {
             while running.len() < jobs && !pending.is_empty() {
                 let seed = pending.remove(0);
-                let child = std::process::Command::new(&exe)
+                use std::os::unix::process::CommandExt;
+                let mut child = std::process::Command::new(&exe)
+                    // A group of its own: a terminal's Ctrl-C reaches this process only,
+                    // which forwards one SIGTERM (a second signal would end a seed at once).
+                    .process_group(0)
                     .args(["loop", "--resume"])
                     .arg(run)
                     .args(["--only-seed", &seed.to_string()])
                     .stdout(std::process::Stdio::null())
+                    .stderr(std::process::Stdio::piped())
                     .spawn()
                     .context("cannot spawn a seed process")?;
-                running.push((seed, child));
+                // Kept to say why a seed failed, in this process's one error line.
+                let mut stderr = child.stderr.take().expect("piped");
+                let errors = std::thread::spawn(move || {
+                    let mut text = String::new();
+                    let _ = std::io::Read::read_to_string(&mut stderr, &mut text);
+                    text
+                });
+                running.push(SeedProcess {
+                    seed,
+                    child,
+                    errors,
+                });
             }
             std::thread::sleep(std::time::Duration::from_millis(200));
             let mut still = vec![];
-            for (seed, mut child) in running {
-                match child.try_wait()? {
-                    Some(status) if !status.success() => {
-                        bail!("{}: seed {seed} failed", run.display())
-                    }
+            let mut failed = None;
+            for mut p in running {
+                match p.child.try_wait()? {
+                    Some(status) if !status.success() => failed = Some(p),
                     Some(_) => {}
-                    None => still.push((seed, child)),
+                    None => still.push(p),
                 }
             }
             running = still;
+            let stop = crate::interrupt::check().err();
+            if stop.is_some() || failed.is_some() {
+                // Each child stops at its own safe point and keeps its complete epochs.
+                stop_children(&mut running);
+                if let Some(stop) = stop {
+                    return Err(stop.into());
+                }
+                if let Some(p) = failed {
+                    let text = p.errors.join().unwrap_or_default();
+                    let why = text.lines().last().unwrap_or("no message");
+                    let why = why.strip_prefix("error: ").unwrap_or(why);
+                    bail!("{}: seed {} failed: {why}", run.display(), p.seed);
+                }
+            }
         }
     } else {
         for &seed in &config.seeds {
@@ -371,6 +393,30 @@ pub fn run_all(run: &Path, config: &LoopConfig, jobs: usize) -> Result<Vec<Epoch
     }
     write_epoch_rows(&all, &run.join("epochs.parquet"))?;
     Ok(all)
+}
+
+/// A seed run by a child process of `run_all`.
+struct SeedProcess {
+    seed: u64,
+    child: std::process::Child,
+    /// What the child wrote to stderr, read to the end by a thread of its own.
+    errors: std::thread::JoinHandle<String>,
+}
+
+/// Sends SIGTERM to every running seed process and waits for all of them.
+fn stop_children(children: &mut Vec<SeedProcess>) {
+    for p in children.iter() {
+        if let Ok(pid) = i32::try_from(p.child.id()) {
+            // SAFETY: kill(2) with a pid of our own child; no memory is involved.
+            unsafe {
+                libc::kill(pid, libc::SIGTERM);
+            }
+        }
+    }
+    for p in children.iter_mut() {
+        let _ = p.child.wait();
+    }
+    children.clear();
 }
 
 fn epoch_schema() -> arrow::datatypes::SchemaRef {
@@ -411,15 +457,23 @@ pub fn write_epoch_rows(rows: &[EpochRow], path: &Path) -> Result<()> {
             opt(|r| r.plan_p95_s),
         ],
     )?;
-    crate::output::write_with(path, |file| {
-        let mut w = parquet::arrow::ArrowWriter::try_new(file, epoch_schema(), None)?;
-        w.write(&batch)?;
-        w.close()?;
-        Ok(())
-    })
+    crate::output::write_verified(
+        path,
+        |file| {
+            let mut w = parquet::arrow::ArrowWriter::try_new(file, epoch_schema(), None)?;
+            w.write(&batch)?;
+            w.close()?;
+            Ok(())
+        },
+        crate::output::verify_parquet,
+    )
 }
 
 pub fn read_epoch_rows(path: &Path) -> Result<Vec<EpochRow>> {
+    crate::guard::decoding("Parquet file", || read_epoch_rows_unguarded(path))
+}
+
+fn read_epoch_rows_unguarded(path: &Path) -> Result<Vec<EpochRow>> {
     use arrow::array::{Array, Float64Array, Int64Array};
     if !path.exists() {
         return Ok(vec![]);

@@ -151,6 +151,7 @@ impl Scorer<'_> {
         episodes: Option<&[&Episode]>,
         futures_log: &mut FuturesWriter,
     ) -> Result<()> {
+        crate::interrupt::check()?;
         let name = m.spec().name.to_string();
         let d = data.observation_dim;
         let truth: Vec<Vec<f64>> = (0..d)
@@ -344,6 +345,9 @@ pub fn run(req: &EvalRequest, progress: &mut dyn FnMut(EvalEvent<'_>)) -> Result
     let mut meta = RunMeta::new(system.name(), "futures", Some(req.seed), req.horizon);
     meta.extra
         .insert("train".into(), req.train.display().to_string());
+    if let Some(test) = &req.test {
+        meta.extra.insert("test".into(), test.display().to_string());
+    }
     let names: Vec<String> = specs.iter().map(|s| s.name.to_string()).collect();
     meta.extra.insert("models".into(), names.join(","));
     let mut futures_log = FuturesWriter::create(&futures_path, system, &meta)?;
@@ -434,10 +438,11 @@ pub fn run(req: &EvalRequest, progress: &mut dyn FnMut(EvalEvent<'_>)) -> Result
                 fold: f,
             });
         }
-        // The table so far is written after every model: a long run keeps what it has.
-        table::write(&scorer.rows, &metrics_path)?;
-        table::write_calibration(&scorer.calibration, &req.out.join("calibration.parquet"))?;
     }
+    // Written once every model is scored: a stopped or failed evaluation leaves the previous
+    // tables of this folder as they were, never a table of fewer models in their place.
+    table::write(&scorer.rows, &metrics_path)?;
+    table::write_calibration(&scorer.calibration, &req.out.join("calibration.parquet"))?;
     futures_log.finish()?;
     Ok(EvalOutcome {
         metrics: metrics_path,

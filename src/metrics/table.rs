@@ -124,19 +124,27 @@ pub fn write_calibration(rows: &[CalibrationRow], path: &Path) -> Result<()> {
 
 /// Writes one record batch as a ZSTD-compressed Parquet file.
 fn write_zstd(path: &Path, batch: &RecordBatch) -> Result<()> {
-    crate::output::write_with(path, |file| {
-        let props = WriterProperties::builder()
-            .set_compression(Compression::ZSTD(ZstdLevel::default()))
-            .build();
-        let mut writer = ArrowWriter::try_new(file, batch.schema(), Some(props))?;
-        writer.write(batch)?;
-        writer.close()?;
-        Ok(())
-    })
+    crate::output::write_verified(
+        path,
+        |file| {
+            let props = WriterProperties::builder()
+                .set_compression(Compression::ZSTD(ZstdLevel::default()))
+                .build();
+            let mut writer = ArrowWriter::try_new(file, batch.schema(), Some(props))?;
+            writer.write(batch)?;
+            writer.close()?;
+            Ok(())
+        },
+        crate::output::verify_parquet,
+    )
 }
 
 /// Reads `calibration.parquet` back, regrouped per (model, fold, split, dimension).
 pub fn read_calibration(path: &Path) -> Result<Vec<CalibrationRow>> {
+    crate::guard::decoding("Parquet file", || read_calibration_unguarded(path))
+}
+
+fn read_calibration_unguarded(path: &Path) -> Result<Vec<CalibrationRow>> {
     use arrow::array::Array;
     let file = File::open(path).with_context(|| {
         format!(

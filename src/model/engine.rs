@@ -652,6 +652,7 @@ pub fn train(
     let mut run = Run::new(arch, groups, cfg, *options)?;
     let mut history = Vec::with_capacity(cfg.epochs);
     for epoch in 0..cfg.epochs {
+        crate::interrupt::check()?;
         let train_loss = run.epoch()?;
         let val_loss = run.validate(&train_loss)?;
         run.conclude_epoch(&train_loss, &val_loss)?;

@@ -96,6 +96,8 @@ pub fn write(path: &Path, tensors: &[(String, Tensor)], mut sidecar: Sidecar) ->
         crate::output::Pending::begin(&json)?,
     );
     let _lock = crate::output::Lock::acquire(pending_weights.target())?;
+    pending_weights.remove_stale(|_| false);
+    pending_json.remove_stale(|_| false);
     Tensor::write_safetensors(tensors, pending_weights.temp())
         .with_context(|| format!("{}: cannot write weights", weights.display()))?;
     sidecar.weights_sha256 = sha256_file(pending_weights.temp())?;

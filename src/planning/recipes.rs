@@ -79,6 +79,37 @@ pub fn optimum(
     })
 }
 
+/// The paper's "random" data: episodes of the uniform random policy, `train_episodes` and
+/// `test_episodes` of `steps` each, seeded apart as the linear recipe's are. Returns the
+/// (train, test) base paths.
+pub fn random_dataset(
+    system: &'static dyn System,
+    seed: u64,
+    out: &Path,
+    train_episodes: u32,
+    test_episodes: u32,
+    steps: usize,
+) -> Result<(PathBuf, PathBuf)> {
+    let name = |suffix: &str| {
+        let mut s = out.as_os_str().to_owned();
+        s.push(suffix);
+        PathBuf::from(s)
+    };
+    let (train, test) = (name("_train"), name("_test"));
+    for (path, episodes, sub) in [(&train, train_episodes, 1u64), (&test, test_episodes, 2u64)] {
+        let mut policy = crate::policy::RandomPolicy::new(&system.spec().action);
+        rollout::record(RecordRequest {
+            system,
+            policy: &mut policy,
+            episodes,
+            steps,
+            seed: crate::seeds::derive_seed(seed, sub),
+            out: path,
+        })?;
+    }
+    Ok((train, test))
+}
+
 pub struct LinearDataset {
     pub random: PathBuf,
     pub model: PathBuf,

@@ -18,20 +18,41 @@ use crate::metrics::futures::MissingFutures;
 use crate::system::System;
 use crate::trace::{self, futures_io, Episode, ReadMode, Trace};
 
-fn recording(out: &Path) -> Result<rerun::RecordingStream> {
-    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("{}: cannot create", dir.display()))?;
-    }
-    rerun::RecordingStreamBuilder::new("mbrl")
-        .save(out)
-        .with_context(|| format!("{}: cannot create recording", out.display()))
+/// A recording being saved: rerun writes the temporary file of a locked
+/// `output::Pending`, which replaces `out` only once the recording is flushed.
+struct Recording {
+    stream: rerun::RecordingStream,
+    pending: crate::output::Pending,
+    _lock: crate::output::Lock,
 }
 
-fn finish(rec: rerun::RecordingStream, out: &Path) -> Result<()> {
-    rec.flush_blocking()
+impl std::ops::Deref for Recording {
+    type Target = rerun::RecordingStream;
+    fn deref(&self) -> &rerun::RecordingStream {
+        &self.stream
+    }
+}
+
+fn recording(out: &Path) -> Result<Recording> {
+    let pending = crate::output::Pending::begin(out)?;
+    let lock = crate::output::Lock::acquire(pending.target())?;
+    pending.remove_stale(|_| false);
+    let stream = rerun::RecordingStreamBuilder::new("mbrl")
+        .save(pending.temp())
+        .with_context(|| format!("{}: cannot create recording", out.display()))?;
+    Ok(Recording {
+        stream,
+        pending,
+        _lock: lock,
+    })
+}
+
+fn finish(rec: Recording, out: &Path) -> Result<()> {
+    rec.stream
+        .flush_blocking()
         .with_context(|| format!("{}: cannot flush recording", out.display()))?;
-    drop(rec);
+    drop(rec.stream);
+    rec.pending.commit()?;
     Ok(())
 }
 
@@ -86,6 +107,7 @@ pub fn render_trace(path: &Path, out: &Path, max_episodes: Option<usize>) -> Res
     let rec = recording(out)?;
     let mut row = 0i64;
     for e in episodes.iter().take(max_episodes.unwrap_or(usize::MAX)) {
+        crate::interrupt::check()?;
         for (t, obs) in e.observations.iter().enumerate() {
             rec.set_time_sequence("step", row);
             let sketch = system.sketch(&e.states[t]);
@@ -280,6 +302,7 @@ pub fn render_futures(req: &FuturesRequest<'_>) -> Result<usize> {
     let names = system.spec().observation_names();
     let mut drawn = 0;
     for model in req.models {
+        crate::interrupt::check()?;
         let mine: Vec<_> = logged
             .iter()
             .filter(|f| {

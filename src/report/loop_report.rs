@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use polars::prelude::{df, ParquetWriter};
 
-use crate::mbrl_loop::metrics::{mar, mrcp, rmar};
+use crate::mbrl_loop::metrics::{mar, mrcp, reference as authors, rmar};
 use crate::mbrl_loop::{read_config, read_run_rows, EpochRow};
 use crate::stats::{ci90, five_epoch_mean, sample_mean_std};
 
@@ -17,6 +17,10 @@ pub struct SeedSummary {
     pub mar: f64,
     pub rmar: f64,
     pub mrcp: Option<usize>,
+    /// MRCP(70) as the authors' code counts it.
+    pub mrcp_authors: Option<usize>,
+    /// MR per epoch (1-based epoch at index epoch − 1).
+    pub mr: Vec<f64>,
     /// Model training time of the last epoch (the most data), when the run logged it.
     pub last_train_s: Option<f64>,
     /// Median over epochs of the per-episode p50 planning latency.
@@ -54,9 +58,11 @@ pub fn summarize_rows(
                 mar: m,
                 rmar: rmar(m, ran, opt),
                 mrcp: reference.and_then(|_| mrcp(&mr, steps, 0.7, ran, opt)),
+                mrcp_authors: reference.and_then(|_| authors::mrcp(&mr, steps, 0.7, ran, opt)),
                 last_train_s: mine.last().and_then(|r| r.train_s),
                 plan_p50_s: latencies.get(latencies.len() / 2).copied(),
                 running: false,
+                mr,
             })
         })
         .collect()
@@ -164,9 +170,9 @@ pub fn render(runs: &[RunSummary]) -> String {
     let _ = writeln!(s, "# MBRL loop (mean ± 90 % CI over seeds)\n");
     let _ = writeln!(
         s,
-        "| system | model | planner | seeds | epochs | RMAR/1e-3 | MRCP(70) | reached |"
+        "| system | model | planner | seeds | epochs | RMAR/1e-3 | MRCP(70) | reached | RMAR/1e-3, authors' code | MRCP(70), authors' code |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
     for r in runs {
         // Once a seed has finished, the unfinished seeds would pull the mean towards
         // their early epochs: score the finished ones and count the others apart.
@@ -234,9 +240,37 @@ pub fn render(runs: &[RunSummary]) -> String {
         } else {
             format!("{:.0}{}", m * 1e3, pm(sd, rm.len(), 1e3))
         };
+        let (rmar_authors, mrcp_authors) = match r.reference {
+            None => ("n/a".to_string(), "n/a".to_string()),
+            Some((ran, opt)) => {
+                let mrs: Vec<Vec<f64>> = scored.iter().map(|x| x.mr.clone()).collect();
+                let (v, ci) = authors::rmar_pooled(&mrs, ran, opt);
+                let rmar = if ci.is_finite() {
+                    format!("{:.0} ± {:.0}", v * 1e3, ci * 1e3)
+                } else {
+                    format!("{:.0}", v * 1e3)
+                };
+                let reached: Vec<f64> = scored
+                    .iter()
+                    .filter_map(|x| x.mrcp_authors.map(|v| v as f64))
+                    .collect();
+                let mrcp = if reached.is_empty() {
+                    "never".to_string()
+                } else {
+                    let (mm, msd) = sample_mean_std(&reached);
+                    format!(
+                        "{mm:.0}{} ({}/{})",
+                        pm(msd, reached.len(), 1.0),
+                        reached.len(),
+                        scored.len()
+                    )
+                };
+                (rmar, mrcp)
+            }
+        };
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {seeds} | {epochs} | {rmar} | {mrcp} | {}/{} |",
+            "| {} | {} | {} | {seeds} | {epochs} | {rmar} | {mrcp} | {}/{} | {rmar_authors} | {mrcp_authors} |",
             r.system,
             r.model,
             r.planner,
@@ -244,7 +278,7 @@ pub fn render(runs: &[RunSummary]) -> String {
             scored.len()
         );
     }
-    let _ = writeln!(s, "\nRMAR = (MAR − MAR_ran) / (MAR_opt − MAR_ran), MAR over epochs ≥ N/2; MRCP(70) in system steps, over the seeds that reached it. Unfinished seeds (fewer epochs than planned) are not scored once a seed of the same run has finished; a run with no finished seed is scored on the epochs it has (N = epochs done). In the per-seed table, \"running\" means a live process holds the seed's lock and \"stopped\" that it waits for `mbrl loop --resume`.");
+    let _ = writeln!(s, "\nRMAR = (MAR − MAR_ran) / (MAR_opt − MAR_ran), MAR over epochs ≥ N/2; MRCP(70) in system steps, over the seeds that reached it. The authors' code (`ramp-kits/rl_simulator`) computes them differently, shown in the last two columns: MAR over the epochs after N/2 (50 of 100, ours 51), RMAR's CI over the per-epoch MRs of all seeds pooled (ours: over the seeds' RMARs), and MRCP(70) = (τ − 1)·T with a zero-padded centred 5-epoch mean (ours τ·T, the window shrinking at the ends). Unfinished seeds (fewer epochs than planned) are not scored once a seed of the same run has finished; a run with no finished seed is scored on the epochs it has (N = epochs done). In the per-seed table, \"running\" means a live process holds the seed's lock and \"stopped\" that it waits for `mbrl loop --resume`.");
     render_seeds(&mut s, runs);
     s
 }
@@ -313,10 +347,14 @@ pub fn write_curves(runs: &[RunSummary], path: &Path) -> Result<()> {
         "mean_reward" => mr,
         "mean_reward_smoothed" => smooth,
     )?;
-    let file = std::fs::File::create(path)
-        .with_context(|| format!("{}: cannot create", path.display()))?;
-    ParquetWriter::new(file).finish(&mut df)?;
-    Ok(())
+    crate::output::write_verified(
+        path,
+        |file| {
+            ParquetWriter::new(file).finish(&mut df)?;
+            Ok(())
+        },
+        crate::output::verify_parquet,
+    )
 }
 
 /// The learning curves as an SVG figure: per run the mean MR over seeds (thin) and its
@@ -384,14 +422,13 @@ pub fn write_report(summary: &[RunSummary], out: &Path) -> Result<(String, PathB
             .with_context(|| format!("{}: cannot create", dir.display()))?;
     }
     let svg = out.with_extension("curves.svg");
-    std::fs::write(&svg, curves_svg(summary))
-        .with_context(|| format!("{}: cannot write", svg.display()))?;
+    crate::output::write_bytes(&svg, curves_svg(summary).as_bytes())?;
     let name = svg
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
     text.push_str(&format!("\n![learning curves]({name})\n"));
-    std::fs::write(out, &text).with_context(|| format!("{}: cannot write", out.display()))?;
+    crate::output::write_bytes(out, text.as_bytes())?;
     let curves = out.with_extension("curves.parquet");
     write_curves(summary, &curves)?;
     Ok((text, curves))
@@ -408,10 +445,42 @@ mod tests {
             mar: 0.0,
             rmar,
             mrcp,
+            mrcp_authors: mrcp.map(|v| v - 200),
+            mr: vec![],
             last_train_s: Some(epochs as f64),
             plan_p50_s: Some(0.025),
             running: false,
         }
+    }
+
+    #[test]
+    fn the_authors_statistics_are_shown_beside_ours() {
+        let rows: Vec<EpochRow> = [(0, [0.0, 0.0, 3.0, 4.0]), (1, [0.0, 0.0, 5.0, 8.0])]
+            .iter()
+            .flat_map(|(seed, mr)| {
+                mr.iter().enumerate().map(move |(i, &m)| EpochRow {
+                    seed: *seed,
+                    epoch: i + 1,
+                    mean_reward: m,
+                    steps_so_far: (i + 1) * 200,
+                    train_s: None,
+                    val_loss: None,
+                    plan_p50_s: None,
+                    plan_p95_s: None,
+                })
+            })
+            .collect();
+        let seeds = summarize_rows(&rows, 200, Some((1.0, 3.0))).unwrap();
+        let table = render(&[RunSummary {
+            planned_epochs: 4,
+            planned_seeds: 2,
+            reference: Some((1.0, 3.0)),
+            ..run(seeds)
+        }]);
+        // Pooled windows {3, 4, 5, 8}: mean 5, so RMAR (5 − 1)/2 = 2; sample sd √(14/3), CI
+        // 1.645·√(14/3)/√4 / 2 = 0.888. MRCP: seed 1's zero-padded mean at epoch 2 is
+        // (0 + 0 + 5 + 8)/5 = 2.6 > 1 + 0.7·2, counted (2 − 1)·200; seed 0 never gets there.
+        assert!(table.contains("| 2000 ± 888 | 200 (1/2) |"), "{table}");
     }
 
     fn run(seeds: Vec<SeedSummary>) -> RunSummary {

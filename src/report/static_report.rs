@@ -39,9 +39,50 @@ fn metrics_file(dir: &Path) -> PathBuf {
     }
 }
 
+/// The split a report shows when none is asked for: `test` where a metric table holds test
+/// rows (a separate test trace, as the paper's Table 4), else `valid`.
+pub fn default_split(dirs: &[PathBuf]) -> Result<&'static str> {
+    crate::guard::decoding("metrics table", || {
+        for dir in dirs {
+            let path = metrics_file(dir);
+            if !path.exists() {
+                continue;
+            }
+            let tests = LazyFrame::scan_parquet(
+                PlRefPath::try_from_path(&path).with_context(|| path.display().to_string())?,
+                ScanArgsParquet::default(),
+            )
+            .with_context(|| path.display().to_string())?
+            .filter(col("split").eq(lit("test")))
+            .select([col("split").count().alias("n")])
+            .collect()
+            .with_context(|| path.display().to_string())?;
+            let n = tests.column("n")?.u32()?.get(0).unwrap_or(0);
+            if n > 0 {
+                return Ok("test");
+            }
+        }
+        Ok("valid")
+    })
+}
+
+/// What each split holds, for the report's heading.
+fn split_meaning(split: &str) -> &'static str {
+    match split {
+        "test" => "a separate test trace, scored by every fold's model",
+        "valid" => "each fold's held-out episodes of the training trace (cross-validation)",
+        "train" => "each fold's own training episodes",
+        _ => "",
+    }
+}
+
 /// Loads and aggregates the metric tables of `dirs` for `split` (times come from wherever
 /// they were recorded).
 pub fn aggregate(dirs: &[PathBuf], split: &str) -> Result<StaticTables> {
+    crate::guard::decoding("metrics table", || aggregate_unguarded(dirs, split))
+}
+
+fn aggregate_unguarded(dirs: &[PathBuf], split: &str) -> Result<StaticTables> {
     if dirs.is_empty() {
         bail!("no report folder given");
     }
@@ -168,6 +209,11 @@ pub fn render(t: &StaticTables, split: &str) -> String {
     );
     let _ = writeln!(
         s,
+        "Scored on the {split} split: {}.\n",
+        split_meaning(split)
+    );
+    let _ = writeln!(
+        s,
         "| model | LR | OR/1e-4 | R2/1e-4 | KS/1e-3 | R2({h})/1e-4 | KS({h})/1e-3 | trt/min | tst/s |"
     );
     let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|");
@@ -281,15 +327,17 @@ pub fn figures(dir: &Path, split: &str) -> Result<Vec<String>> {
                 })
                 .collect();
             let file = format!("calibration_{}.svg", crate::model::file_stem(&model));
-            std::fs::write(dir.join(&file), render(&panels))
-                .with_context(|| format!("{}: cannot write", dir.join(&file).display()))?;
+            crate::output::write_bytes(&dir.join(&file), render(&panels).as_bytes())?;
             lines.push(format!("![calibration of {model}]({file})"));
         }
     }
     let futures_path = dir.join("futures.mcap");
     if futures_path.exists() {
         let (meta, logged) = crate::trace::futures_io::read(&futures_path)?;
-        let trace_path = meta.extra.get("train").map(PathBuf::from);
+        // Test futures start from the test trace's episodes, the others from the training
+        // trace's.
+        let source = if split == "test" { "test" } else { "train" };
+        let trace_path = meta.extra.get(source).map(PathBuf::from);
         if let Some(trace) = trace_path.filter(|p| p.exists()) {
             let t = crate::trace::read_trace(&trace, crate::trace::ReadMode::Strict)?;
             let names = t.system()?.spec().observation_names();
@@ -372,8 +420,7 @@ pub fn figures(dir: &Path, split: &str) -> Result<Vec<String>> {
                     })
                     .collect();
                 let file = format!("futures_{}.svg", crate::model::file_stem(&model));
-                std::fs::write(dir.join(&file), render(&panels))
-                    .with_context(|| format!("{}: cannot write", dir.join(&file).display()))?;
+                crate::output::write_bytes(&dir.join(&file), render(&panels).as_bytes())?;
                 lines.push(format!("![simulated futures of {model}]({file})"));
             }
         }
@@ -398,6 +445,6 @@ pub fn write_report(
         text.push_str(&format!("{f}\n\n"));
     }
     let out = out.map_or_else(|| dirs[0].join("table.md"), Path::to_path_buf);
-    std::fs::write(&out, &text).with_context(|| format!("{}: cannot write", out.display()))?;
+    crate::output::write_bytes(&out, text.as_bytes())?;
     Ok((text, out))
 }

@@ -46,9 +46,13 @@ pub struct LoggedFuture {
     pub actions: Vec<Vec<f64>>,
 }
 
+/// Writes a futures MCAP under a temporary name of its own (see `crate::output`): the
+/// previous file of the same name stays until this one is finished and checked.
 pub struct FuturesWriter {
     writer: mcap::Writer<BufWriter<File>>,
     path: PathBuf,
+    pending: crate::output::Pending,
+    _lock: crate::output::Lock,
     system: &'static dyn System,
     channel: u16,
     sequence: u32,
@@ -56,14 +60,21 @@ pub struct FuturesWriter {
 }
 
 impl FuturesWriter {
-    /// Writes to `path` directly (the file is a log of the evaluation as it runs).
     pub fn create(path: &Path, system: &'static dyn System, meta: &RunMeta) -> Result<Self> {
+        let pending = crate::output::Pending::begin(path)?;
+        let lock = crate::output::Lock::acquire(pending.target())?;
+        pending.remove_stale(|_| false);
         let (name, text) = future_schema(system);
-        let (writer, channels) =
-            mcap_io::open_writer(path, meta, &[(&name, &text, &future_topic(system.name()))])?;
+        let (writer, channels) = mcap_io::open_writer(
+            pending.temp(),
+            meta,
+            &[(&name, &text, &future_topic(system.name()))],
+        )?;
         Ok(FuturesWriter {
             writer,
             path: path.to_path_buf(),
+            pending,
+            _lock: lock,
             system,
             channel: channels[0],
             sequence: 0,
@@ -123,7 +134,8 @@ impl FuturesWriter {
         Ok(())
     }
 
-    /// Flushes what is written so far (a killed evaluation leaves a readable prefix).
+    /// Flushes what is written so far (a killed evaluation leaves a `.partial` whose prefix
+    /// reads).
     pub fn flush(&mut self) -> Result<()> {
         self.writer
             .flush()
@@ -137,7 +149,15 @@ impl FuturesWriter {
             .iter()
             .map(|b| format!("{b:02x}"))
             .collect();
-        mcap_io::finish_writer(self.writer, &self.path, &hash)
+        mcap_io::finish_writer(self.writer, self.pending.temp(), &hash)?;
+        mcap_io::verify(self.pending.temp()).with_context(|| {
+            format!(
+                "{}: the finished file does not read back",
+                self.path.display()
+            )
+        })?;
+        self.pending.commit()?;
+        Ok(())
     }
 }
 
@@ -219,6 +239,10 @@ fn parse_future(system: &dyn System, v: &Value) -> Result<LoggedFuture> {
 
 /// Reads every future of a futures file; returns the run metadata too.
 pub fn read(path: &Path) -> Result<(RunMeta, Vec<LoggedFuture>)> {
+    crate::guard::decoding("futures MCAP", || read_unguarded(path))
+}
+
+fn read_unguarded(path: &Path) -> Result<(RunMeta, Vec<LoggedFuture>)> {
     read_inner(path).with_context(|| path.display().to_string())
 }
 
@@ -227,10 +251,7 @@ fn read_inner(path: &Path) -> Result<(RunMeta, Vec<LoggedFuture>)> {
     if buf.len() < mcap::MAGIC.len() || &buf[..mcap::MAGIC.len()] != mcap::MAGIC {
         bail!("not an MCAP file (bad magic bytes)");
     }
-    let stream = mcap::read::ChunkFlattener::new_with_options(
-        &buf,
-        mcap::read::Options::IgnoreEndMagic.into(),
-    )?;
+    let stream = mcap_io::Records::new(&buf);
     let mut meta = None;
     let mut schemas = BTreeMap::new();
     let mut channel = None;

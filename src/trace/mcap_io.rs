@@ -300,21 +300,201 @@ struct PendingEpisode {
     has_final_row: bool,
 }
 
+/// Every record of an MCAP file held in memory, chunks unpacked and their CRCs checked, the
+/// end magic optional (a killed writer's file has none).
+///
+/// Damaged files must give errors, so two things are done here rather than by the mcap
+/// crate's `ChunkFlattener` (both found by `tests/fuzz_readers.rs`): every length is bounded
+/// by what the file could hold ([`record_limit`]; a damaged length field made the crate try
+/// to allocate exabytes and abort), and chunks are decompressed in one bounded call of the
+/// `zstd` crate (the crate's streaming decompressor loops forever on some damaged chunks).
+/// The mcap crate still frames the file and parses every record.
+pub struct Records<'a> {
+    buf: &'a [u8],
+    at: usize,
+    reader: mcap::sans_io::LinearReader,
+    /// Records of the last chunk not yet handed out.
+    unpacked: std::collections::VecDeque<Record<'static>>,
+    done: bool,
+}
+
+/// The longest chunk content a file of `file_len` bytes may unpack to: 64 times the file
+/// (zstd seldom compresses our JSON messages more), and never less than 16 MiB.
+pub fn record_limit(file_len: usize) -> usize {
+    file_len.saturating_mul(64).max(16 << 20)
+}
+
+impl<'a> Records<'a> {
+    pub fn new(buf: &'a [u8]) -> Self {
+        Self::with_options(buf, false)
+    }
+
+    /// `finished`: the file must end with its magic bytes, and its data-section and summary
+    /// CRCs must match (a file its writer has just finished).
+    fn with_options(buf: &'a [u8], finished: bool) -> Self {
+        use mcap::sans_io::{LinearReader, LinearReaderOptions};
+        Records {
+            buf,
+            at: 0,
+            reader: LinearReader::new_with_options(
+                LinearReaderOptions::default()
+                    .with_skip_end_magic(!finished)
+                    .with_validate_data_section_crc(finished)
+                    .with_validate_summary_section_crc(finished)
+                    .with_emit_chunks(true)
+                    .with_record_length_limit(buf.len()),
+            ),
+            unpacked: Default::default(),
+            done: false,
+        }
+    }
+
+    /// The records inside one chunk, or why it is damaged.
+    fn unpack(&mut self, header: &mcap::records::ChunkHeader, data: &[u8]) -> mcap::McapResult<()> {
+        use mcap::McapError;
+        let size = usize::try_from(header.uncompressed_size)
+            .ok()
+            .filter(|&n| n <= record_limit(self.buf.len()))
+            .ok_or(McapError::ChunkTooLarge(header.uncompressed_size))?;
+        let content = match header.compression.as_str() {
+            "" => data.to_vec(),
+            "zstd" => zstd::bulk::decompress(data, size)
+                .map_err(|e| McapError::DecompressionError(e.to_string()))?,
+            other => return Err(McapError::UnsupportedCompression(other.to_string())),
+        };
+        if content.len() != size {
+            return Err(McapError::UnexpectedEoc);
+        }
+        if header.uncompressed_crc != 0 {
+            let calculated = crc32fast::hash(&content);
+            if calculated != header.uncompressed_crc {
+                return Err(McapError::BadChunkCrc {
+                    saved: header.uncompressed_crc,
+                    calculated,
+                });
+            }
+        }
+        // Records inside a chunk: opcode, u64 length, body.
+        let mut at = 0;
+        while at < content.len() {
+            let head = content.get(at..at + 9).ok_or(McapError::UnexpectedEoc)?;
+            let opcode = head[0];
+            let len = u64::from_le_bytes(head[1..9].try_into().expect("8 bytes"));
+            let body = usize::try_from(len)
+                .ok()
+                .and_then(|n| content.get(at + 9..(at + 9).checked_add(n)?))
+                .ok_or(McapError::RecordTooLarge { opcode, len })?;
+            self.unpacked
+                .push_back(mcap::parse_record(opcode, body)?.into_owned());
+            at += 9 + body.len();
+        }
+        Ok(())
+    }
+}
+
+impl Iterator for Records<'_> {
+    type Item = mcap::McapResult<Record<'static>>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        use mcap::sans_io::LinearReadEvent;
+        loop {
+            if let Some(record) = self.unpacked.pop_front() {
+                return Some(Ok(record));
+            }
+            if self.done {
+                return None;
+            }
+            let record = match self.reader.next_event() {
+                None => {
+                    self.done = true;
+                    return None;
+                }
+                Some(Err(e)) => Err(e),
+                Some(Ok(LinearReadEvent::ReadRequest(n))) => {
+                    let k = n.min(self.buf.len() - self.at);
+                    let dst = self.reader.insert(n);
+                    dst[..k].copy_from_slice(&self.buf[self.at..self.at + k]);
+                    self.at += k;
+                    self.reader.notify_read(k);
+                    continue;
+                }
+                Some(Ok(LinearReadEvent::Record { opcode, data })) => {
+                    mcap::parse_record(opcode, data).map(Record::into_owned)
+                }
+            };
+            let result = match record {
+                Ok(Record::Chunk { header, data }) => self.unpack(&header, &data).map(|()| None),
+                Ok(other) => Ok(Some(other)),
+                Err(e) => Err(e),
+            };
+            match result {
+                Ok(Some(record)) => return Some(Ok(record)),
+                Ok(None) => continue,
+                Err(e) => {
+                    // Records of the chunk before the damage are not handed out: a chunk
+                    // is one unit of the writer's flushes.
+                    self.unpacked.clear();
+                    self.done = true;
+                    return Some(Err(e));
+                }
+            }
+        }
+    }
+}
+
+/// Checks a finished MCAP file as its readers will see it: magic bytes at both ends, every
+/// record parses, the chunk, data-section and summary CRCs match, and there is a summary.
+pub fn verify(path: &Path) -> Result<()> {
+    let bytes = std::fs::read(path).context("cannot read back")?;
+    let mut footer = false;
+    for record in Records::with_options(&bytes, true) {
+        footer |= matches!(record.context("damaged MCAP")?, Record::Footer(_));
+    }
+    if !footer {
+        bail!("MCAP has no footer");
+    }
+    if mcap::Summary::read(&bytes)
+        .context("damaged MCAP summary")?
+        .is_none()
+    {
+        bail!("MCAP has no summary section");
+    }
+    Ok(())
+}
+
+/// The content hash a finished trace MCAP records in its `mbrl.run_end` record, found
+/// through the summary's metadata index without reading the messages.
+pub fn recorded_hash(path: &Path) -> Option<String> {
+    crate::guard::decoding("MCAP file", || Ok(recorded_hash_unguarded(path)))
+        .ok()
+        .flatten()
+}
+
+fn recorded_hash_unguarded(path: &Path) -> Option<String> {
+    let bytes = std::fs::read(path).ok()?;
+    let summary = mcap::Summary::read(&bytes).ok()??;
+    let index = summary
+        .metadata_indexes
+        .iter()
+        .find(|m| m.name == RUN_END_METADATA)?;
+    let record = mcap::read::metadata(&bytes, index).ok()?;
+    record.metadata.get("content_hash").cloned()
+}
+
 /// Reads a trace written by [`McapTraceWriter`]. In `Strict` mode any damage is an error; in
 /// `Recover` mode the complete episodes before the damage are returned.
 pub fn read(path: &Path, mode: ReadMode) -> Result<Trace> {
+    crate::guard::decoding("MCAP file", || read_unguarded(path, mode))
+}
+
+fn read_unguarded(path: &Path, mode: ReadMode) -> Result<Trace> {
     let buf = std::fs::read(path).context("cannot read file")?;
     if buf.len() < mcap::MAGIC.len() || &buf[..mcap::MAGIC.len()] != mcap::MAGIC {
         bail!("not an MCAP file (bad magic bytes)");
     }
     let mut reader = TraceReader::default();
-    let stream = mcap::read::ChunkFlattener::new_with_options(
-        &buf,
-        mcap::read::Options::IgnoreEndMagic.into(),
-    )
-    .context("cannot open MCAP")?;
     let mut damage = None;
-    for record in stream {
+    for record in Records::new(&buf) {
         match record {
             Ok(record) => reader.take(record)?,
             Err(e) => {

@@ -322,7 +322,53 @@ pub fn read_trace(path: &Path, mode: ReadMode) -> Result<Trace> {
         "csv" => bail!("CSV is an exchange format: bring it in with `mbrl import` first"),
         other => bail!("unknown trace extension '.{other}' (expected .mcap or .parquet)"),
     };
-    result.with_context(|| path.display().to_string())
+    let trace = result.with_context(|| path.display().to_string())?;
+    check_pair(&path, &trace)?;
+    Ok(trace)
+}
+
+/// A trace's MCAP and Parquet are written as a pair; if the other file of the pair is there
+/// and records a different content, one of them is left from another run (a copy, or a kill
+/// between the two renames). Reading either would silently disagree with the other, so say
+/// which one is stale (the older file).
+fn check_pair(path: &Path, trace: &Trace) -> Result<()> {
+    let (other, other_hash) = match extension(path).as_str() {
+        "mcap" => {
+            let other = path.with_extension("parquet");
+            let hash = parquet_io::recorded_hash(&other);
+            (other, hash)
+        }
+        "parquet" => {
+            let other = path.with_extension("mcap");
+            let hash = mcap_io::recorded_hash(&other);
+            (other, hash)
+        }
+        _ => return Ok(()),
+    };
+    let Some(other_hash) = other_hash else {
+        return Ok(());
+    };
+    let own_hash = trace.content_hash();
+    if own_hash == other_hash {
+        return Ok(());
+    }
+    let modified = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
+    let ((stale, stale_hash), (fresh, fresh_hash)) = if modified(&other) < modified(path) {
+        ((other.as_path(), &other_hash), (path, &own_hash))
+    } else {
+        ((path, &own_hash), (other.as_path(), &other_hash))
+    };
+    bail!(
+        "{}: stale: it holds another trace (content hash {}…) than {} ({}…), which was written later; rerun the command that wrote them, or remove the stale file",
+        stale.display(),
+        short(stale_hash),
+        fresh.display(),
+        short(fresh_hash),
+    )
+}
+
+fn short(hash: &str) -> &str {
+    &hash[..hash.len().min(12)]
 }
 
 /// Reads a trace and checks that it belongs to `system`.
@@ -376,7 +422,8 @@ pub fn output_paths(out: &Path) -> (PathBuf, PathBuf) {
 
 /// Writes a whole trace as MCAP + Parquet; each file appears only once complete.
 pub fn write_trace(trace: &Trace, out: &Path) -> Result<(PathBuf, PathBuf)> {
-    let mut writer = TraceWriter::create(out, trace.meta.clone())?;
+    // Every episode is in memory: a failed write has nothing to keep for `--recover`.
+    let mut writer = TraceWriter::open(out, trace.meta.clone(), false)?;
     for e in &trace.episodes {
         writer.write_episode(e)?;
     }
@@ -402,15 +449,31 @@ pub struct TraceWriter {
 }
 
 impl TraceWriter {
+    /// A writer of episodes as they are produced: a failed or killed run leaves its MCAP as
+    /// a `.partial` whose complete episodes `--recover` reads.
     pub fn create(out: &Path, meta: RunMeta) -> Result<Self> {
+        Self::open(out, meta, true)
+    }
+
+    fn open(out: &Path, meta: RunMeta, keep_partial: bool) -> Result<Self> {
         let system = system::by_name(&meta.system)?;
         let paths = output_paths(out);
+        let mcap_pending = output::Pending::begin(&paths.0)?;
         // One lock for the pair: the MCAP and the Parquet of a trace are replaced together.
         let pending = (
-            output::Pending::begin(&paths.0)?.keep_on_failure(),
+            if keep_partial {
+                mcap_pending.keep_on_failure()
+            } else {
+                mcap_pending
+            },
             output::Pending::begin(&paths.1)?,
         );
         let lock = output::Lock::acquire(pending.0.target())?;
+        // A killed writer's MCAP is kept while it has complete episodes to recover.
+        pending.0.remove_stale(|partial| {
+            mcap_io::read(partial, ReadMode::Recover).is_ok_and(|t| !t.episodes.is_empty())
+        });
+        pending.1.remove_stale(|_| false);
         let mcap = mcap_io::McapTraceWriter::create(pending.0.temp(), system, &meta)?;
         let parquet = parquet_io::ParquetTraceWriter::create(pending.1.temp(), system, &meta)?;
         Ok(TraceWriter {
@@ -423,6 +486,11 @@ impl TraceWriter {
             pending,
             _lock: lock,
         })
+    }
+
+    /// The MCAP being written, which a failed or stopped run leaves behind.
+    pub fn partial_mcap(&self) -> &Path {
+        self.pending.0.temp()
     }
 
     pub fn write_episode(&mut self, e: &Episode) -> Result<()> {
@@ -441,6 +509,11 @@ impl TraceWriter {
         self.mcap.finish(&hash)?;
         self.parquet.finish(&hash)?;
         let (mcap, parquet) = self.pending;
+        // Both must read back before either replaces the previous pair.
+        let unreadable =
+            |path: &Path| format!("{}: the finished file does not read back", path.display());
+        mcap_io::verify(mcap.temp()).with_context(|| unreadable(&self.paths.0))?;
+        output::verify_parquet(parquet.temp()).with_context(|| unreadable(&self.paths.1))?;
         mcap.commit()?;
         parquet.commit()?;
         Ok(self.paths)

@@ -192,7 +192,31 @@ fn episode_batch(
 }
 
 /// Reads a trace table written by [`ParquetTraceWriter`] and checks it column by column.
+/// The content hash a trace Parquet records in its footer, without reading its rows.
+pub fn recorded_hash(path: &Path) -> Option<String> {
+    crate::guard::decoding("Parquet file", || Ok(recorded_hash_unguarded(path)))
+        .ok()
+        .flatten()
+}
+
+fn recorded_hash_unguarded(path: &Path) -> Option<String> {
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+    let reader = SerializedFileReader::new(File::open(path).ok()?).ok()?;
+    let key = format!("{META_PREFIX}content_hash");
+    reader
+        .metadata()
+        .file_metadata()
+        .key_value_metadata()?
+        .iter()
+        .find(|kv| kv.key == key)
+        .and_then(|kv| kv.value.clone())
+}
+
 pub fn read(path: &Path) -> Result<Trace> {
+    crate::guard::decoding("Parquet file", || read_unguarded(path))
+}
+
+fn read_unguarded(path: &Path) -> Result<Trace> {
     let file = File::open(path).context("cannot open file")?;
     let builder =
         ParquetRecordBatchReaderBuilder::try_new(file).context("not a readable Parquet file")?;

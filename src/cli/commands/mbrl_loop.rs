@@ -80,11 +80,19 @@ pub fn run(a: LoopArgs) -> Result<ExitCode> {
     config
         .validate()
         .with_context(|| run.display().to_string())?;
+    // A signal abandons the epoch under way; every complete epoch is on disk.
+    let resume_hint = |e: anyhow::Error| match crate::interrupt::of(&e) {
+        Some(_) => e.context(format!(
+            "stopped; `mbrl loop --resume {}` continues from the last complete epoch",
+            run.display()
+        )),
+        None => e,
+    };
     if let Some(seed) = a.only_seed {
-        mbrl_loop::run_seed(&run, &config, seed, &mut |_| {})?;
+        mbrl_loop::run_seed(&run, &config, seed, &mut |_| {}).map_err(resume_hint)?;
         return Ok(ExitCode::SUCCESS);
     }
-    let rows = mbrl_loop::run_all(&run, &config, a.jobs)?;
+    let rows = mbrl_loop::run_all(&run, &config, a.jobs).map_err(resume_hint)?;
     let reference = loop_report::reference_of(&config.system, None, None)?;
     let summary = loop_report::summarize_rows(&rows, config.steps, reference)?;
     for s in summary {

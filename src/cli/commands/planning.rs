@@ -71,42 +71,79 @@ pub enum DatasetCommand {
         #[arg(long, default_value_t = 40, value_parser = bounded::<u32>(1, 100000))]
         test_episodes: u32,
         /// Steps per data-set episode.
-        #[arg(long, default_value_t = 500)]
+        #[arg(long, default_value_t = 500, value_parser = bounded::<usize>(1, 1000000))]
         steps: usize,
         /// The planner run with the linear model.
         #[arg(long, default_value = "rs:100")]
         planner: PlannerSpec,
     },
+    /// Episodes of the uniform random policy: OUT_train / OUT_test.
+    Random {
+        #[arg(long, value_parser = system_name)]
+        system: String,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output base path: OUT_train, OUT_test.
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 10, value_parser = bounded::<u32>(1, 100000))]
+        train_episodes: u32,
+        #[arg(long, default_value_t = 40, value_parser = bounded::<u32>(1, 100000))]
+        test_episodes: u32,
+        /// Steps per data-set episode.
+        #[arg(long, default_value_t = 500, value_parser = bounded::<usize>(1, 1000000))]
+        steps: usize,
+    },
 }
 
 pub fn dataset(what: DatasetCommand) -> Result<ExitCode> {
-    let DatasetCommand::Linear {
-        system,
-        seed,
-        out,
-        random_steps,
-        train_episodes,
-        test_episodes,
-        steps,
-        planner,
-    } = what;
-    let system = system::by_name(&system)?;
-    let d = recipes::linear_dataset(
-        system,
-        seed,
-        &out,
-        random_steps,
-        train_episodes,
-        test_episodes,
-        steps,
-        &planner,
-    )?;
-    println!(
-        "wrote {}, {}, {} (.mcap/.parquet) and the ARLin model {}",
-        d.random.display(),
-        d.train.display(),
-        d.test.display(),
-        d.model.display()
-    );
+    match what {
+        DatasetCommand::Random {
+            system,
+            seed,
+            out,
+            train_episodes,
+            test_episodes,
+            steps,
+        } => {
+            let system = system::by_name(&system)?;
+            let (train, test) =
+                recipes::random_dataset(system, seed, &out, train_episodes, test_episodes, steps)?;
+            println!(
+                "wrote {} and {} (.mcap/.parquet)",
+                train.display(),
+                test.display()
+            );
+        }
+        DatasetCommand::Linear {
+            system,
+            seed,
+            out,
+            random_steps,
+            train_episodes,
+            test_episodes,
+            steps,
+            planner,
+        } => {
+            let system = system::by_name(&system)?;
+            let d = recipes::linear_dataset(
+                system,
+                seed,
+                &out,
+                random_steps,
+                train_episodes,
+                test_episodes,
+                steps,
+                &planner,
+            )?;
+            println!(
+                "wrote {}, {}, {} (.mcap/.parquet) and the ARLin model {}",
+                d.random.display(),
+                d.train.display(),
+                d.test.display(),
+                d.model.display()
+            );
+        }
+    }
     Ok(ExitCode::SUCCESS)
 }

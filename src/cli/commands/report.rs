@@ -16,6 +16,7 @@ pub enum ReportCommand {
         #[arg(required = true)]
         runs: Vec<PathBuf>,
         /// Where to save the Markdown [default: reports/loop.md]; curves go beside it.
+        /// `-` prints the table only and saves nothing.
         #[arg(long, default_value = "reports/loop.md")]
         out: PathBuf,
         /// MAR of the random policy [default: the system's reference score].
@@ -31,10 +32,12 @@ pub enum ReportCommand {
         /// Report folders (each holding metrics.parquet).
         #[arg(required = true)]
         dirs: Vec<PathBuf>,
-        /// Which scored split to tabulate: valid (cross-validation), test or train.
-        #[arg(long, default_value = "valid", value_parser = SPLITS)]
-        split: String,
-        /// Where to save the Markdown [default: FIRST/table.md].
+        /// Which scored split to tabulate: valid (cross-validation), test or train
+        /// [default: test where the tables hold a test split, else valid].
+        #[arg(long, value_parser = SPLITS)]
+        split: Option<String>,
+        /// Where to save the Markdown [default: FIRST/table.md]. `-` prints the tables only
+        /// and saves nothing (no figures either).
         #[arg(long)]
         out: Option<PathBuf>,
     },
@@ -49,11 +52,24 @@ pub fn run(what: ReportCommand) -> Result<ExitCode> {
             mar_optimum,
         } => {
             let summary = loop_report::summarize(&runs, mar_random, mar_optimum)?;
+            if out.as_os_str() == "-" {
+                print!("{}", loop_report::render(&summary));
+                return Ok(ExitCode::SUCCESS);
+            }
             let (text, curves) = loop_report::write_report(&summary, &out)?;
             print!("{text}");
             println!("\nsaved {} and {}", out.display(), curves.display());
         }
         ReportCommand::Static { dirs, split, out } => {
+            let split = match split {
+                Some(s) => s,
+                None => static_report::default_split(&dirs)?.to_string(),
+            };
+            if out.as_ref().is_some_and(|o| o.as_os_str() == "-") {
+                let tables = static_report::aggregate(&dirs, &split)?;
+                print!("{}", static_report::render(&tables, &split));
+                return Ok(ExitCode::SUCCESS);
+            }
             let (text, out) = static_report::write_report(&dirs, &split, out.as_deref())?;
             print!("{text}");
             println!("\nsaved {}", out.display());

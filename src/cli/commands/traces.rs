@@ -228,7 +228,7 @@ pub fn schemas(a: SchemasArgs) -> Result<ExitCode> {
     let specs: Vec<_> = system::BUILT_IN.iter().map(|s| s.spec()).collect();
     for (name, text) in trace::schema::files(&specs) {
         let path = a.out.join(name);
-        std::fs::write(&path, text).with_context(|| format!("{}: cannot write", path.display()))?;
+        crate::output::write_bytes(&path, text.as_bytes())?;
         println!("wrote {}", path.display());
     }
     Ok(ExitCode::SUCCESS)

@@ -326,6 +326,7 @@ fn optimise(
     let mut history = Vec::with_capacity(iterations);
     let (b1, b2, eps) = (0.9f64, 0.999f64, 1e-8);
     for it in 0..iterations {
+        crate::interrupt::check()?;
         let loss = objective(&h, x, y, z)?;
         let values = Vec::<f64>::try_from(loss.detach())?;
         if let Some(k) = values.iter().position(|v| !v.is_finite()) {
