@@ -274,6 +274,25 @@ pub fn verify_parquet(path: &Path) -> Result<()> {
     Ok(())
 }
 
+/// For outputs that people read through pipes (CSV): a path that already is a device, FIFO
+/// or pipe (`/dev/stdout`, a shell's `>(…)`) is a stream, written to directly (no temporary
+/// file: nothing there is replaced); anything else goes through [`write_bytes`].
+pub fn write_streamable(path: &Path, bytes: &[u8]) -> Result<()> {
+    match std::fs::metadata(path) {
+        Ok(m) if !m.is_file() && !m.is_dir() => {
+            let mut stream = OpenOptions::new()
+                .write(true)
+                .open(path)
+                .with_context(|| format!("{}: cannot open for writing", path.display()))?;
+            stream
+                .write_all(bytes)
+                .and_then(|()| stream.flush())
+                .with_context(|| format!("{}: cannot write", path.display()))
+        }
+        _ => write_bytes(path, bytes),
+    }
+}
+
 /// Writes `bytes` to `path` through [`write_with`].
 pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
     write_with(path, |mut f| {

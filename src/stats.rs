@@ -58,3 +58,14 @@ mod tests {
         );
     }
 }
+
+/// A byte count for messages: GiB from 1 GiB up, MiB below.
+pub fn size_text(bytes: u64) -> String {
+    const MIB: f64 = (1u64 << 20) as f64;
+    let mib = bytes as f64 / MIB;
+    if mib >= 1024.0 {
+        format!("{:.1} GiB", mib / 1024.0)
+    } else {
+        format!("{mib:.1} MiB")
+    }
+}

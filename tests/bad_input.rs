@@ -472,6 +472,29 @@ fn outputs_follow_symlinks_and_refuse_what_is_not_a_file() {
     assert_eq!(written.lines().count(), 302, "a header and 301 rows");
     let stdout = ok(&["export", s(&mcap), "--csv", "-"]);
     assert_eq!(stdout, written, "`-` streams the same CSV");
+    // A stream that already exists is written to as a stream: /dev/stdout (a symlink into
+    // /proc, which a rename as root would have replaced) and a FIFO.
+    let through_dev = ok(&["export", s(&mcap), "--csv", "/dev/stdout"]);
+    assert_eq!(through_dev, written);
+    assert!(std::fs::symlink_metadata("/dev/stdout")
+        .unwrap()
+        .file_type()
+        .is_symlink());
+    let fifo = dir.path().join("fifo.csv");
+    let c = std::ffi::CString::new(s(&fifo)).unwrap();
+    // SAFETY: mkfifo with a valid NUL-terminated path.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+    let reader = {
+        let fifo = fifo.clone();
+        std::thread::spawn(move || std::fs::read_to_string(fifo).unwrap())
+    };
+    ok(&["export", s(&mcap), "--csv", s(&fifo)]);
+    assert_eq!(reader.join().unwrap(), written);
+    // Outputs that are files to keep (a recording) are refused on a device.
+    fails_with(
+        &["render", "trace", s(&mcap), "--out", "/dev/null"],
+        "not a regular file",
+    );
     let folder = dir.path().join("folder.csv");
     std::fs::create_dir(&folder).unwrap();
     fails_with(
@@ -479,4 +502,84 @@ fn outputs_follow_symlinks_and_refuse_what_is_not_a_file() {
         "not a regular file",
     );
     assert!(folder.is_dir());
+}
+
+/// A fit that could never fit in memory is refused with the estimate before anything is
+/// allocated or written, in train, eval and loop alike; `--max-memory` raises the budget.
+#[test]
+fn fits_beyond_the_memory_budget_are_refused_with_the_estimate() {
+    let dir = tmp();
+    let t = recorded(dir.path(), "2");
+    let t = s(&t);
+    let out = dir.path().join("m");
+    let huge = [
+        "--model",
+        "darmdn:10",
+        "--set",
+        "width=10000",
+        "--set",
+        "layers=63",
+    ];
+    let started = std::time::Instant::now();
+    let mut args = vec!["train", "--trace", t, "--out", s(&out)];
+    args.extend(huge);
+    let err = fails_with(&args, "over --max-memory 8.0 GiB");
+    // The documented bound, by hand: raw Acrobot has 4 observed + 1 action inputs and
+    // 4 × 10 × 3 mixture outputs; parameters i·w + (L − 1)·w² + w·heads, each with its
+    // gradient and two Adam moments in f32; a minibatch of 50 keeps w·L·3 activations; the
+    // data is n × (i + o) f64.
+    let transitions = 2 * 300;
+    let (i, o, w, l, heads, batch) = (5u64, 4u64, 10_000u64, 63u64, 120u64, 50u64);
+    let params = i * w + (l - 1) * w * w + w * heads;
+    let bytes = params * 16 + batch * w * l * 3 * 4 + transitions * (i + o) * 8;
+    let gib = bytes as f64 / (1u64 << 30) as f64;
+    assert!(
+        err.contains(&format!("about {gib:.1} GiB")),
+        "{err} (expected {gib:.1})"
+    );
+    assert!(
+        started.elapsed().as_secs() < 20,
+        "refused before allocating"
+    );
+    assert!(!out.with_extension("json").exists());
+    // An exact GP's n² kernels count per output dimension; a small budget refuses it too.
+    let ev = dir.path().join("ev");
+    fails_with(
+        &[
+            "eval",
+            "--train",
+            t,
+            "--models",
+            "gp",
+            "--set",
+            "sparse_above=20000",
+            "--out",
+            s(&ev),
+            "--max-memory",
+            "0.001",
+            "--starts",
+            "1",
+            "--futures",
+            "1",
+        ],
+        "fitting gp (2 model(s) on 600 transitions) would take about",
+    );
+    assert!(!ev.exists());
+    fails_with(
+        &[
+            "loop",
+            "--system",
+            "acrobot",
+            "--model",
+            "darmdn:10",
+            "--set",
+            "width=10000",
+            "--set",
+            "layers=63",
+            "--out",
+            s(&dir.path().join("run")),
+        ],
+        "over --max-memory 8.0 GiB",
+    );
+    assert!(!dir.path().join("run").exists());
 }

@@ -48,3 +48,18 @@ pub fn read_mode(recover: bool) -> ReadMode {
         ReadMode::Strict
     }
 }
+
+/// The `--max-memory` flag shared by the commands that fit models or simulate futures.
+#[derive(clap::Args, Debug, Clone, Copy)]
+pub struct MemoryBudget {
+    /// Refuse a request whose estimated memory (model fits, simulated futures) exceeds this
+    /// many GiB; the error gives the estimate.
+    #[arg(long = "max-memory", value_name = "GIB", default_value_t = 8.0)]
+    pub max_memory_gib: f64,
+}
+
+impl MemoryBudget {
+    pub fn bytes(self) -> u64 {
+        (self.max_memory_gib.max(0.0) * (1u64 << 30) as f64) as u64
+    }
+}

@@ -315,7 +315,12 @@ pub fn run_seed(
 /// Runs every seed of the run (one after another, or `jobs` child processes at a time; each
 /// seed is reproducible on its own either way), then merges the per-seed statistics into
 /// `RUN/epochs.parquet`.
-pub fn run_all(run: &Path, config: &LoopConfig, jobs: usize) -> Result<Vec<EpochRow>> {
+pub fn run_all(
+    run: &Path,
+    config: &LoopConfig,
+    jobs: usize,
+    child_args: &[String],
+) -> Result<Vec<EpochRow>> {
     if jobs > 1 && config.seeds.len() > 1 {
         let exe = std::env::current_exe().context("cannot find the mbrl binary to spawn seeds")?;
         let mut pending: Vec<u64> = config.seeds.clone();
@@ -331,6 +336,7 @@ pub fn run_all(run: &Path, config: &LoopConfig, jobs: usize) -> Result<Vec<Epoch
                     .args(["loop", "--resume"])
                     .arg(run)
                     .args(["--only-seed", &seed.to_string()])
+                    .args(child_args)
                     .stdout(std::process::Stdio::null())
                     .stderr(std::process::Stdio::piped())
                     .spawn()

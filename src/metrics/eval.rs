@@ -17,8 +17,6 @@ use crate::seeds::derive_seed;
 use crate::trace::futures_io::FuturesWriter;
 use crate::trace::{self, Episode, ReadMode, RunMeta, Trace};
 
-const GIB: f64 = (1u64 << 30) as f64;
-
 pub struct EvalRequest {
     /// The models, resolved (with their `--set` overrides) before anything is trained: a
     /// typo in the last name must not cost the first's training.
@@ -326,17 +324,28 @@ pub fn run(req: &EvalRequest, progress: &mut dyn FnMut(EvalEvent<'_>)) -> Result
     );
     if need > req.max_memory {
         bail!(
-            "--starts {} × --futures {} × --horizon {} would hold about {:.1} GiB of simulated futures, over --max-memory {:.1} GiB",
+            "--starts {} × --futures {} × --horizon {} would hold about {} of simulated futures, over --max-memory {}",
             req.starts,
             req.futures_per_start,
             req.horizon,
-            need as f64 / GIB,
-            req.max_memory as f64 / GIB
+            crate::stats::size_text(need),
+            crate::stats::size_text(req.max_memory)
         );
     }
     let episodes = train_data.episodes();
     let k = req.folds.unwrap_or(episodes.len());
     let folds = fold_episodes(&episodes, k).with_context(|| req.train.display().to_string())?;
+    // Every fold trains on all but its held-out episodes: bound the fit by the whole trace.
+    for spec in specs {
+        model::check_fit_memory(
+            spec,
+            train_data.len(),
+            train_data.observation_dim + train_data.action_dim,
+            train_data.observation_dim,
+            k,
+            req.max_memory,
+        )?;
+    }
     std::fs::create_dir_all(&req.out)
         .with_context(|| format!("{}: cannot create", req.out.display()))?;
     let metrics_path = req.out.join("metrics.parquet");

@@ -35,6 +35,83 @@ pub use interface::{Density, DensityModel, Dynamics, Persist, Predictive, System
 pub use mixture::MixtureColumn;
 pub use training::TrainingInfo;
 
+/// About how many bytes fitting `sets` models of `config` at once takes, each on `rows`
+/// transitions with `inputs` input and `outputs` output dimensions: a bound to refuse
+/// requests that could never fit (a width of 10 000, an exact GP on a million points) before
+/// anything is allocated, not a prediction of the peak. Nets count parameters, gradients and
+/// Adam's two moments (f32), activations of one minibatch kept for the backward pass, and
+/// the stacked data; an exact GP its n × n kernel, Cholesky factor and their gradients per
+/// output dimension (f64), a sparse one the n × m and m × m matrices.
+pub fn fit_memory(
+    config: &ModelConfig,
+    rows: usize,
+    inputs: usize,
+    outputs: usize,
+    sets: usize,
+) -> u64 {
+    let (n, i, o, k) = (rows as u64, inputs as u64, outputs as u64, sets as u64);
+    let data = k * n * (i + o) * 8;
+    let net = |layers: u64, width: u64, heads: u64, units: u64, batch: u64| {
+        let params = i * width + layers.saturating_sub(1) * width * width + width * heads;
+        let activations = batch * width * layers * 3;
+        units * (params * 4 * 4 + activations * 4)
+    };
+    match &config.settings {
+        Settings::ClosedForm => data + k * (i + 1) * (i + 1) * 8 * 4,
+        Settings::Mdn(c) => {
+            // Means, standard deviations and weights per component and output.
+            let heads = o * c.components as u64 * 3;
+            data + net(
+                c.layers as u64,
+                c.width as u64,
+                heads,
+                k * c.members as u64,
+                c.trainer.batch as u64,
+            )
+        }
+        Settings::Generative(c) => {
+            let blocks = (c.couplings.max(1) + 1) as u64;
+            data + net(
+                c.layers as u64,
+                c.width as u64,
+                2 * (o + c.latent as u64),
+                k * blocks,
+                c.trainer.batch as u64,
+            )
+        }
+        Settings::Gp(c) => {
+            let per_dim = if rows <= c.sparse_above {
+                n * n * 8 * 4
+            } else {
+                let m = c.inducing.min(rows) as u64;
+                (n * m + m * m) * 8 * 4
+            };
+            data + k * o * per_dim
+        }
+    }
+}
+
+/// Refuses a fit whose [`fit_memory`] estimate exceeds `max_bytes`, naming the estimate.
+pub fn check_fit_memory(
+    spec: &ModelSpec,
+    rows: usize,
+    inputs: usize,
+    outputs: usize,
+    sets: usize,
+    max_bytes: u64,
+) -> Result<()> {
+    let need = fit_memory(&spec.config, rows, inputs, outputs, sets);
+    if need > max_bytes {
+        bail!(
+            "fitting {} ({sets} model(s) on {rows} transitions) would take about {}, over --max-memory {}",
+            spec.name,
+            crate::stats::size_text(need),
+            crate::stats::size_text(max_bytes)
+        );
+    }
+    Ok(())
+}
+
 /// Trains a model of `spec` on `data`.
 pub fn fit(spec: &ModelSpec, data: &Transitions, seed: u64) -> Result<Box<dyn SystemModel>> {
     Ok(fit_many(

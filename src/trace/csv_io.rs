@@ -297,7 +297,7 @@ pub fn export(trace: &Trace, path: &Path) -> Result<()> {
             .and_then(|()| stdout.flush())
             .context("standard output: cannot write");
     }
-    crate::output::write_bytes(path, out.as_bytes())
+    crate::output::write_streamable(path, out.as_bytes())
 }
 
 #[cfg(test)]

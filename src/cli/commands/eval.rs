@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use crate::cli::values::bounded;
+use crate::cli::values::{bounded, MemoryBudget};
 use anyhow::Result;
 
 use crate::metrics::eval::{self, EvalEvent, EvalRequest};
@@ -43,9 +43,8 @@ pub struct EvalArgs {
     /// Seed of folds' training, start positions and futures.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Refuse requests whose simulated futures would need more memory than this (GiB).
-    #[arg(long, default_value_t = 8.0)]
-    pub max_memory: f64,
+    #[command(flatten)]
+    pub memory: MemoryBudget,
 }
 
 pub fn run(a: EvalArgs) -> Result<ExitCode> {
@@ -60,7 +59,7 @@ pub fn run(a: EvalArgs) -> Result<ExitCode> {
         starts: a.starts,
         futures_per_start: a.futures_per_start,
         seed: a.seed,
-        max_memory: (a.max_memory.max(0.0) * (1u64 << 30) as f64) as u64,
+        max_memory: a.memory.bytes(),
     };
     let bar = rollout::progress_bar(0, "epochs");
     let outcome = eval::run(&req, &mut |event| match event {

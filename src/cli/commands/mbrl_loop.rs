@@ -48,13 +48,15 @@ pub struct LoopArgs {
     /// Internal: run only this seed (used by --jobs).
     #[arg(long, hide = true)]
     pub only_seed: Option<u64>,
+    #[command(flatten)]
+    pub memory: crate::cli::values::MemoryBudget,
 }
 
 pub fn run(a: LoopArgs) -> Result<ExitCode> {
-    let (run, config) = match a.resume {
+    let (run, config, new) = match a.resume {
         Some(run) => {
             let config = mbrl_loop::read_config(&run)?;
-            (run, config)
+            (run, config, false)
         }
         None => {
             let out = a
@@ -73,13 +75,28 @@ pub fn run(a: LoopArgs) -> Result<ExitCode> {
                 seeds: a.seeds.0,
                 log_plans: a.log_plans,
             };
-            mbrl_loop::prepare(&out, &config)?;
-            (out, config)
+            (out, config, true)
         }
     };
     config
         .validate()
         .with_context(|| run.display().to_string())?;
+    // The last epoch trains on every transition but its own episode's.
+    let spec = crate::model::ModelSpec::parse(&config.model, &config.overrides)?;
+    let system = crate::system::by_name(&config.system)?.spec();
+    crate::model::check_fit_memory(
+        &spec,
+        (config.epochs - 1) * config.steps,
+        system.observation_dim() + system.action_dim(),
+        system.observation_dim(),
+        1,
+        a.memory.bytes(),
+    )
+    .with_context(|| run.display().to_string())?;
+    // Only a request that passed every check creates its run folder.
+    if new {
+        mbrl_loop::prepare(&run, &config)?;
+    }
     // A signal abandons the epoch under way; every complete epoch is on disk.
     let resume_hint = |e: anyhow::Error| match crate::interrupt::of(&e) {
         Some(_) => e.context(format!(
@@ -92,7 +109,9 @@ pub fn run(a: LoopArgs) -> Result<ExitCode> {
         mbrl_loop::run_seed(&run, &config, seed, &mut |_| {}).map_err(resume_hint)?;
         return Ok(ExitCode::SUCCESS);
     }
-    let rows = mbrl_loop::run_all(&run, &config, a.jobs).map_err(resume_hint)?;
+    // Seed processes get the same budget.
+    let child_args = [format!("--max-memory={}", a.memory.max_memory_gib)];
+    let rows = mbrl_loop::run_all(&run, &config, a.jobs, &child_args).map_err(resume_hint)?;
     let reference = loop_report::reference_of(&config.system, None, None)?;
     let summary = loop_report::summarize_rows(&rows, config.steps, reference)?;
     for s in summary {

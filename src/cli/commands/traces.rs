@@ -103,8 +103,9 @@ pub struct ExportArgs {
 pub fn export(a: ExportArgs) -> Result<ExitCode> {
     let t = trace::read_trace(&a.trace, read_mode(a.recover))?;
     csv_io::export(&t, &a.csv)?;
-    // With `--csv -` standard output carries the CSV itself and nothing else.
-    if a.csv.as_os_str() != "-" {
+    // When the CSV goes to standard output (`-`, /dev/stdout) or another stream, that
+    // stream carries the CSV itself and nothing else.
+    if a.csv.as_os_str() != "-" && std::fs::metadata(&a.csv).is_ok_and(|m| m.is_file()) {
         println!("wrote {} ({} rows)", a.csv.display(), t.total_rows());
     }
     Ok(ExitCode::SUCCESS)

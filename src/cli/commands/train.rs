@@ -26,6 +26,8 @@ pub struct TrainArgs {
     /// Seed of the validation split, initialisation and minibatch order.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    #[command(flatten)]
+    pub memory: crate::cli::values::MemoryBudget,
 }
 
 pub fn run(a: TrainArgs) -> Result<ExitCode> {
@@ -33,6 +35,14 @@ pub fn run(a: TrainArgs) -> Result<ExitCode> {
     let path = &a.trace;
     let t = trace::read_trace(path, ReadMode::Strict)?;
     let data = Transitions::from_trace(&t).with_context(|| path.display().to_string())?;
+    model::check_fit_memory(
+        &spec,
+        data.len(),
+        data.observation_dim + data.action_dim,
+        data.observation_dim,
+        1,
+        a.memory.bytes(),
+    )?;
     let model = train_with_progress(&spec, &data, a.seed)
         .with_context(|| format!("{}: training {}", path.display(), spec.name))?;
     model.save(&a.out)?;
