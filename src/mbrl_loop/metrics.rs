@@ -42,27 +42,33 @@ pub mod reference {
     }
 
     /// RMAR and its 90 % CI with the per-epoch MRs of every seed's window pooled into one
-    /// sample (ours: a CI across the seeds' RMARs). Returns (RMAR, CI half-width), both in
-    /// RMAR units.
+    /// sample (ours: a CI across the seeds' RMARs), as `leaderboard.py` computes it: the
+    /// normal 1.645 and numpy's default standard deviation (ddof = 0). Returns (RMAR, CI
+    /// half-width), both in RMAR units.
     pub fn rmar_pooled(seeds: &[Vec<f64>], mar_random: f64, mar_optimum: f64) -> (f64, f64) {
         let pooled: Vec<f64> = seeds
             .iter()
             .flat_map(|mr| mar_window(mr).to_vec())
             .collect();
-        let (mean, sd) = crate::stats::sample_mean_std(&pooled);
+        let (mean, ci) = mean_ci_ddof0(&pooled);
         let span = mar_optimum - mar_random;
-        let ci = if pooled.len() < 2 {
-            f64::NAN
-        } else {
-            crate::stats::ci90(sd, pooled.len()) / span
-        };
-        ((mean - mar_random) / span, ci)
+        ((mean - mar_random) / span, ci / span)
+    }
+
+    /// Mean and 1.645 · σ / √n with the population σ (numpy's `std()`); NaN for no values.
+    pub fn mean_ci_ddof0(v: &[f64]) -> (f64, f64) {
+        let n = v.len() as f64;
+        let mean = v.iter().sum::<f64>() / n;
+        let var = v.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / n;
+        (mean, 1.645 * var.sqrt() / n.sqrt())
     }
 
     /// MRCP(p) counting (τ − 1)·T, with τ the first 1-based epoch whose centred 5-epoch
-    /// running mean exceeds the threshold, the mean taken as a zero-padded convolution
-    /// (numpy's `convolve(mr, ones(5) / 5, mode="same")`: the first and last two epochs are
-    /// divided by 5 whatever exists). Ours counts τ·T and averages what exists.
+    /// running mean exceeds the threshold (strictly), the mean taken as a zero-padded
+    /// convolution (numpy's `convolve(mr, ones(5) / 5, mode="same")`: the first and last two
+    /// epochs are divided by 5 whatever exists). Ours counts τ·T and averages what exists.
+    /// Over seeds the code takes the mean and the ddof-0 CI of all seeds, so one seed that
+    /// never gets there makes the mean infinite.
     pub fn mrcp(
         mr: &[f64],
         steps: usize,
@@ -101,14 +107,14 @@ mod tests {
         assert_eq!(reference::mar_window(&mr).len(), 50);
         assert_eq!(reference::mar_window(&mr)[0], 51.0);
         // Two seeds of 4 epochs: windows [3, 4] and [5, 7] pooled → mean 4.75 over 4 values,
-        // sample sd √(((−1.75)² + (−0.75)² + 0.25² + 2.25²)/3) = √(8.75/3).
+        // population sd √(((−1.75)² + (−0.75)² + 0.25² + 2.25²)/4) = √(8.75/4).
         let (r, ci) = reference::rmar_pooled(
             &[vec![0.0, 0.0, 3.0, 4.0], vec![0.0, 0.0, 5.0, 7.0]],
             1.0,
             3.0,
         );
         assert!((r - (4.75 - 1.0) / 2.0).abs() < 1e-15);
-        let expected = crate::stats::ci90((8.75f64 / 3.0).sqrt(), 4) / 2.0;
+        let expected = 1.645 * (8.75f64 / 4.0).sqrt() / 2.0 / 2.0;
         assert!((ci - expected).abs() < 1e-15);
         // Zero padding: the step at epoch 6 of the test above crosses at epoch 7 with ours;
         // the reference mean is the same inside, so τ = 7 and it counts (7 − 1)·T.

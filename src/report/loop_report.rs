@@ -254,16 +254,16 @@ pub fn render(runs: &[RunSummary]) -> String {
                     .iter()
                     .filter_map(|x| x.mrcp_authors.map(|v| v as f64))
                     .collect();
-                let mrcp = if reached.is_empty() {
-                    "never".to_string()
+                // The code's mean over all seeds: one seed that never gets there makes it ∞.
+                let mrcp = if reached.len() < scored.len() {
+                    format!("∞ ({}/{} reached)", reached.len(), scored.len())
                 } else {
-                    let (mm, msd) = sample_mean_std(&reached);
-                    format!(
-                        "{mm:.0}{} ({}/{})",
-                        pm(msd, reached.len(), 1.0),
-                        reached.len(),
-                        scored.len()
-                    )
+                    let (mm, ci) = authors::mean_ci_ddof0(&reached);
+                    if reached.len() < 2 {
+                        format!("{mm:.0}")
+                    } else {
+                        format!("{mm:.0} ± {ci:.0}")
+                    }
                 };
                 (rmar, mrcp)
             }
@@ -278,7 +278,7 @@ pub fn render(runs: &[RunSummary]) -> String {
             scored.len()
         );
     }
-    let _ = writeln!(s, "\nRMAR = (MAR − MAR_ran) / (MAR_opt − MAR_ran), MAR over epochs ≥ N/2; MRCP(70) in system steps, over the seeds that reached it. The authors' code (`ramp-kits/rl_simulator`) computes them differently, shown in the last two columns: MAR over the epochs after N/2 (50 of 100, ours 51), RMAR's CI over the per-epoch MRs of all seeds pooled (ours: over the seeds' RMARs), and MRCP(70) = (τ − 1)·T with a zero-padded centred 5-epoch mean (ours τ·T, the window shrinking at the ends). Unfinished seeds (fewer epochs than planned) are not scored once a seed of the same run has finished; a run with no finished seed is scored on the epochs it has (N = epochs done). In the per-seed table, \"running\" means a live process holds the seed's lock and \"stopped\" that it waits for `mbrl loop --resume`.");
+    let _ = writeln!(s, "\nRMAR = (MAR − MAR_ran) / (MAR_opt − MAR_ran), MAR over epochs ≥ N/2; MRCP(70) in system steps, over the seeds that reached it. The authors' code (`ramp-kits/rl_simulator`) computes them differently, shown in the last two columns: MAR over the epochs after N/2 (50 of 100, ours 51), RMAR's CI over the per-epoch MRs of all seeds pooled with numpy's ddof-0 standard deviation (ours: over the seeds' RMARs), and MRCP(70) = (τ − 1)·T with a zero-padded centred 5-epoch mean, averaged over all seeds (∞ if one never gets there; ours τ·T, the window shrinking at the ends, over the seeds that reached it). Unfinished seeds (fewer epochs than planned) are not scored once a seed of the same run has finished; a run with no finished seed is scored on the epochs it has (N = epochs done). In the per-seed table, \"running\" means a live process holds the seed's lock and \"stopped\" that it waits for `mbrl loop --resume`.");
     render_seeds(&mut s, runs);
     s
 }
@@ -477,10 +477,14 @@ mod tests {
             reference: Some((1.0, 3.0)),
             ..run(seeds)
         }]);
-        // Pooled windows {3, 4, 5, 8}: mean 5, so RMAR (5 − 1)/2 = 2; sample sd √(14/3), CI
-        // 1.645·√(14/3)/√4 / 2 = 0.888. MRCP: seed 1's zero-padded mean at epoch 2 is
-        // (0 + 0 + 5 + 8)/5 = 2.6 > 1 + 0.7·2, counted (2 − 1)·200; seed 0 never gets there.
-        assert!(table.contains("| 2000 ± 888 | 200 (1/2) |"), "{table}");
+        // Pooled windows {3, 4, 5, 8}: mean 5, so RMAR (5 − 1)/2 = 2; population sd √(14/4),
+        // CI 1.645·√3.5/√4 / 2 = 0.769. MRCP: seed 1's zero-padded mean at epoch 2 is
+        // (0 + 0 + 5 + 8)/5 = 2.6 > 1 + 0.7·2, counted (2 − 1)·200; seed 0 never gets there,
+        // which makes the code's mean over seeds infinite.
+        assert!(
+            table.contains("| 2000 ± 769 | ∞ (1/2 reached) |"),
+            "{table}"
+        );
     }
 
     fn run(seeds: Vec<SeedSummary>) -> RunSummary {
