@@ -53,12 +53,13 @@ fn main() -> ExitCode {
         Ok(code) => code,
         Err(e) if is_broken_pipe(&e) => ExitCode::SUCCESS,
         Err(e) => {
-            if let Some(stop) = mbrl::interrupt::of(&e) {
-                eprintln!("error: {e:#}");
-                return ExitCode::from(stop.exit_status());
+            // One line, even where a library's message spans several (toml's do).
+            let line = format!("{e:#}").replace('\n', " ");
+            eprintln!("error: {line}");
+            match mbrl::interrupt::of(&e) {
+                Some(stop) => ExitCode::from(stop.exit_status()),
+                None => ExitCode::FAILURE,
             }
-            eprintln!("error: {e:#}");
-            ExitCode::FAILURE
         }
     }
 }

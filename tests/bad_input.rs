@@ -583,3 +583,24 @@ fn fits_beyond_the_memory_budget_are_refused_with_the_estimate() {
     );
     assert!(!dir.path().join("run").exists());
 }
+
+/// A key that names a choice lists its choices, in one line.
+#[test]
+fn a_bad_choice_names_the_choices() {
+    let dir = tmp();
+    let t = recorded(dir.path(), "1");
+    fails_with(
+        &[
+            "train",
+            "--trace",
+            s(&t),
+            "--model",
+            "darmdn:1",
+            "--set",
+            "plateau_rule=pytorch",
+            "--out",
+            s(&dir.path().join("m")),
+        ],
+        "--set 'plateau_rule=pytorch': plateau_rule must be one of sign_aware, torch, got pytorch",
+    );
+}

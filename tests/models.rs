@@ -502,3 +502,40 @@ fn gp_samples_500_queries_in_one_call() {
         draws
     );
 }
+
+/// `--set plateau_rule=torch` is a setting kept with the model: the sidecar stores it, the
+/// loaded model has it, and a default sidecar has no such key (files written before the key
+/// existed read the same). The rules themselves are checked on synthetic losses in the
+/// engine's unit tests: on this data, with dropout's noise in the validation loss, they
+/// gave identical schedules (no new loss landed within 1e-4 of the best).
+#[test]
+fn the_plateau_rule_is_a_setting_kept_with_the_model() {
+    let (train, _) = split(&linear_data());
+    let fit = |rule: Option<&str>| {
+        let mut sets = vec!["epochs=5".to_string()];
+        sets.extend(rule.map(|r| format!("plateau_rule={r}")));
+        model::fit(&ModelSpec::parse("darmdn:1", &sets).unwrap(), &train, 5).unwrap()
+    };
+    let dir = common::tmp();
+    for (rule, has_key) in [(None, false), (Some("torch"), true)] {
+        let m = fit(rule);
+        let path = dir.path().join(rule.unwrap_or("default"));
+        m.save(&path).unwrap();
+        let json = std::fs::read_to_string(path.with_extension("json")).unwrap();
+        assert_eq!(
+            json.contains("\"plateau_rule\": \"torch\""),
+            has_key,
+            "{json}"
+        );
+        assert_eq!(json.contains("plateau_rule"), has_key, "{json}");
+        let loaded = model::load(&path).unwrap();
+        assert_eq!(loaded.spec(), m.spec());
+        let trainer = &loaded.spec().config.mdn().unwrap().trainer;
+        let want = if has_key {
+            model::PlateauRule::Torch
+        } else {
+            model::PlateauRule::SignAware
+        };
+        assert_eq!(trainer.plateau_rule, want);
+    }
+}

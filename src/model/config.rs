@@ -23,7 +23,7 @@ pub enum Family {
 }
 
 /// Keys every trained net reads (the batched engine's optimiser and schedule).
-const ENGINE_KEYS: [&str; 9] = [
+const ENGINE_KEYS: [&str; 10] = [
     "lr",
     "epochs",
     "batch",
@@ -31,6 +31,7 @@ const ENGINE_KEYS: [&str; 9] = [
     "plateau_factor",
     "plateau_patience",
     "plateau_cooldown",
+    "plateau_rule",
     "min_lr",
     "retries",
 ];
@@ -141,6 +142,14 @@ const fn real(min: f64, max: f64, open_min: bool, open_max: bool) -> Range {
 /// Largest mixture size `:D` (and `components`).
 pub const MAX_COMPONENTS: usize = 100;
 
+/// The values of the keys that name a choice rather than a number.
+fn choices_of(key: &str) -> Option<&'static [&'static str]> {
+    match key {
+        "plateau_rule" => Some(&["sign_aware", "torch"]),
+        _ => None,
+    }
+}
+
 fn range_of(key: &str) -> Option<Range> {
     Some(match key {
         "components" => Range::Int(1, MAX_COMPONENTS as i64),
@@ -189,6 +198,15 @@ impl fmt::Display for Range {
 
 /// Checks one `--set` value against its key's range; the error names key, value and range.
 fn check_override(key: &str, raw: &str, value: &toml::Value) -> Result<()> {
+    if let Some(choices) = choices_of(key) {
+        if !value.as_str().is_some_and(|v| choices.contains(&v)) {
+            bail!(
+                "--set '{key}={raw}': {key} must be one of {}, got {raw}",
+                choices.join(", ")
+            );
+        }
+        return Ok(());
+    }
     let Some(range) = range_of(key) else {
         return Ok(());
     };
@@ -343,6 +361,22 @@ pub struct TrainerConfig {
     /// L2 weight decay added to the gradient, as torch.optim.Adam's `weight_decay` (a key of
     /// RealNVP only; 0 elsewhere).
     pub weight_decay: f64,
+    /// When the plateau schedule counts a validation loss as an improvement.
+    pub plateau_rule: PlateauRule,
+}
+
+/// The plateau schedule's improvement test, relative threshold 1e-4 either way.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlateauRule {
+    /// Better than best − 1e-4·|best|: a real relative improvement whatever the loss's sign
+    /// (our default; the negative log-likelihoods of density nets are often negative).
+    #[default]
+    SignAware,
+    /// PyTorch's ReduceLROnPlateau (mode min, threshold_mode rel): better than
+    /// best·(1 − 1e-4), which for a negative best also accepts a slightly *worse* loss, so the
+    /// rate is cut less often. The authors' code trains with it.
+    Torch,
 }
 
 /// The mixture-density nets (DARNN, DMDN, DARMDN, PETS).
@@ -473,6 +507,9 @@ struct FlatConfig {
     plateau_patience: Option<usize>,
     #[serde(skip_serializing_if = "Option::is_none")]
     plateau_cooldown: Option<usize>,
+    /// Absent means the default rule (presets and sidecars written before the key existed).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    plateau_rule: Option<PlateauRule>,
     #[serde(skip_serializing_if = "Option::is_none")]
     min_lr: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -509,6 +546,7 @@ impl FlatConfig {
             plateau_cooldown: need(self.plateau_cooldown, family, "plateau_cooldown")?,
             min_lr: need(self.min_lr, family, "min_lr")?,
             retries: need(self.retries, family, "retries")?,
+            plateau_rule: self.plateau_rule.unwrap_or_default(),
             weight_decay: if family == Family::Realnvp {
                 need(self.weight_decay, family, "weight_decay")?
             } else {
@@ -527,6 +565,8 @@ impl FlatConfig {
         self.plateau_cooldown = Some(t.plateau_cooldown);
         self.min_lr = Some(t.min_lr);
         self.retries = Some(t.retries);
+        // Stored only when it is not the default, so default sidecars stay as they were.
+        self.plateau_rule = (t.plateau_rule != PlateauRule::default()).then_some(t.plateau_rule);
         if family == Family::Realnvp {
             self.weight_decay = Some(t.weight_decay);
         }

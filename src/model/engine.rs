@@ -13,7 +13,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
-use super::config::TrainerConfig;
+use super::config::{PlateauRule, TrainerConfig};
 
 /// Named slices of a per-unit flat vector.
 #[derive(Debug, Clone, Default)]
@@ -152,7 +152,8 @@ pub struct Trained {
     pub best_val_loss: Vec<f64>,
 }
 
-/// PyTorch's ReduceLROnPlateau (mode min, relative threshold 1e-4) for one unit.
+/// ReduceLROnPlateau (mode min, relative threshold 1e-4, the improvement test chosen by
+/// `plateau_rule`) for one unit.
 #[derive(Debug, Clone)]
 struct Plateau {
     best: f64,
@@ -170,7 +171,11 @@ impl Plateau {
     }
     /// Returns the new learning rate after observing `loss`.
     fn step(&mut self, loss: f64, lr: f64, cfg: &TrainerConfig) -> f64 {
-        if loss < self.best * (1.0 - 1e-4 * self.best.signum()) || self.best == f64::INFINITY {
+        let threshold = match cfg.plateau_rule {
+            PlateauRule::SignAware => self.best * (1.0 - 1e-4 * self.best.signum()),
+            PlateauRule::Torch => self.best * (1.0 - 1e-4),
+        };
+        if loss < threshold || self.best == f64::INFINITY {
             self.best = loss;
             self.bad_epochs = 0;
         } else {
@@ -715,6 +720,21 @@ mod tests {
             .unwrap()
             .trainer
             .clone()
+    }
+
+    #[test]
+    fn the_torch_rule_counts_a_slightly_worse_negative_loss_as_better() {
+        let mut c = cfg();
+        c.plateau_patience = 0;
+        c.plateau_cooldown = 0;
+        // Best −10; then −9.9995 is worse by 5e-4 but below −10·(1 − 1e-4) = −9.999.
+        for (rule, cut) in [(PlateauRule::SignAware, true), (PlateauRule::Torch, false)] {
+            c.plateau_rule = rule;
+            let mut p = Plateau::new();
+            assert_eq!(p.step(-10.0, 1.0, &c), 1.0);
+            let lr = p.step(-9.9995, 1.0, &c);
+            assert_eq!(lr < 1.0, cut, "{rule:?}");
+        }
     }
 
     #[test]

@@ -27,7 +27,7 @@ use anyhow::{bail, Result};
 
 pub use config::{
     file_stem, model_names, Family, GenerativeConfig, GpConfig, MdnConfig, ModelConfig, ModelName,
-    ModelSpec, Settings, TrainerConfig,
+    ModelSpec, PlateauRule, Settings, TrainerConfig,
 };
 pub use data::Transitions;
 pub use engine::TrainOptions;
