@@ -227,14 +227,7 @@ impl Drop for Pending {
 /// Writes one file: `write` fills the temporary file of a locked [`Pending`], which is
 /// moved into place only when `write` succeeds.
 pub fn write_with(path: &Path, write: impl FnOnce(File) -> Result<()>) -> Result<()> {
-    let pending = Pending::begin(path)?;
-    let _lock = Lock::acquire(pending.target())?;
-    pending.remove_stale(|_| false);
-    let file = File::create(pending.temp())
-        .with_context(|| format!("{}: cannot create", path.display()))?;
-    write(file)?;
-    pending.commit()?;
-    Ok(())
+    write_verified(path, write, |_| Ok(()))
 }
 
 /// [`write_with`], and `verify` must accept the finished temporary file before it is moved

@@ -160,10 +160,7 @@ fn fuzz(name: &str, original: &Path, text: bool, cases: usize, seed: u64, read: 
 
 #[test]
 fn damaged_files_give_errors_never_panics_or_hangs() {
-    let cases: usize = std::env::var("MBRL_FUZZ_CASES")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(800);
+    let cases = common::env_count("MBRL_FUZZ_CASES", 800);
     let dir = tmp();
     let d = dir.path();
     ok(&[

@@ -9,30 +9,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
-use common::{ok, s, tmp};
+use common::{files, ok, s, sha, tmp};
 use rand::{Rng, SeedableRng};
-
-fn sha(path: &Path) -> String {
-    use sha2::{Digest, Sha256};
-    format!("{:x}", Sha256::digest(std::fs::read(path).unwrap()))
-}
-
-/// Every file under `dir`, by path relative to it.
-fn files(dir: &Path) -> BTreeMap<PathBuf, PathBuf> {
-    let mut out = BTreeMap::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap().flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                out.insert(p.strip_prefix(dir).unwrap().to_path_buf(), p);
-            }
-        }
-    }
-    out
-}
 
 fn is_lock(rel: &Path) -> bool {
     let name = rel.file_name().unwrap().to_string_lossy();
@@ -301,10 +279,7 @@ fn inject(case: &Case, inputs: &Path, points: usize, seed: u64, startup: f64) ->
 
 #[test]
 fn sigkill_at_random_points_of_every_writing_command_loses_nothing() {
-    let points: usize = std::env::var("MBRL_FAULT_POINTS")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(15);
+    let points = common::env_count("MBRL_FAULT_POINTS", 15);
     let inputs = tmp();
     let i = inputs.path();
     ok(&[

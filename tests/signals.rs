@@ -9,16 +9,11 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{ok, s, tmp};
+use common::{ok, s, sha, tmp};
 use mbrl::trace::{self, ReadMode};
 
 const SIGINT: i32 = 2;
 const SIGTERM: i32 = 15;
-
-fn sha(path: &Path) -> String {
-    use sha2::{Digest, Sha256};
-    format!("{:x}", Sha256::digest(std::fs::read(path).unwrap()))
-}
 
 fn spawn(args: &[&str]) -> Child {
     common::mbrl()
@@ -67,19 +62,10 @@ fn stop(mut child: Child, signal: i32) -> String {
 
 /// Files named `*.partial` anywhere under `dir`.
 fn partials(dir: &Path) -> Vec<PathBuf> {
-    let mut out = vec![];
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap().flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                stack.push(p);
-            } else if p.to_string_lossy().ends_with(".partial") {
-                out.push(p);
-            }
-        }
-    }
-    out
+    common::files(dir)
+        .into_values()
+        .filter(|p| p.to_string_lossy().ends_with(".partial"))
+        .collect()
 }
 
 fn record(out: &Path, episodes: &str, steps: &str) {

@@ -137,3 +137,34 @@ pub fn one_step_r2(m: &dyn mbrl::model::SystemModel, test: &mbrl::model::Transit
         .sum::<f64>()
         / d as f64
 }
+
+/// SHA-256 of a file's bytes, hex.
+pub fn sha(path: &Path) -> String {
+    use sha2::{Digest, Sha256};
+    format!("{:x}", Sha256::digest(std::fs::read(path).unwrap()))
+}
+
+/// Every file under `dir` (recursively), by path relative to it → full path.
+pub fn files(dir: &Path) -> std::collections::BTreeMap<PathBuf, PathBuf> {
+    let mut out = std::collections::BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.insert(p.strip_prefix(dir).unwrap().to_path_buf(), p);
+            }
+        }
+    }
+    out
+}
+
+/// A count from the environment variable `name` (for longer local runs), else `default`.
+pub fn env_count(name: &str, default: usize) -> usize {
+    std::env::var(name)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
