@@ -43,6 +43,8 @@ demo: build demo-traces demo-models demo-eval demo-plan demo-loop demo-render
 bench: build
 	$(MBRL) bench train --epochs 5
 	$(MBRL) bench plan --repeats 20
+	$(MBRL) bench plan --repeats 20 --planner icem:100
+	$(MBRL) bench plan --repeats 20 --planner mppi:100
 
 # Stage 1 — traces: record random-policy runs of both systems, import the reference data,
 # and check every trace against the simulator.

@@ -122,23 +122,21 @@ pub fn bench_train(
     }))
 }
 
-/// Median seconds of one random-shooting planning step (n = 100, 5 particles, L = 10) with a
-/// DARMDN(10) trained for `train_epochs` on `csv`, from the file's first observation.
+/// Median seconds of one planning step (`planner`, 5 particles, L = 10) with a DARMDN(10)
+/// trained for `train_epochs` on `csv`, from the file's first observation; iCEM and MPPI
+/// carry their shifted plans from one timed step to the next, as in an episode.
 pub fn plan_seconds_per_step(
     csv: &Path,
     repeats: usize,
     train_epochs: usize,
+    planner: &crate::planning::PlannerSpec,
 ) -> Result<(f64, usize)> {
     let trace = csv_io::import(csv, "acrobot", "linear")?;
     let data = Transitions::from_trace(&trace)?;
     let spec = ModelSpec::parse("darmdn:10", &[format!("epochs={train_epochs}")])?;
     let m = model::fit(&spec, &data, 0)?;
     let system = crate::system::by_name("acrobot")?;
-    let mut planner = crate::planning::Planner::new(
-        crate::planning::PlannerSpec::parse("rs:100")?,
-        m.as_ref(),
-        system,
-    );
+    let mut planner = crate::planning::Planner::new(planner.clone(), m.as_ref(), system);
     use crate::policy::Policy;
     planner.begin_episode(0);
     let start = trace.episodes[0].observations[0].clone();
@@ -155,17 +153,28 @@ pub fn plan_seconds_per_step(
     Ok((p50, action[0] as usize))
 }
 
+/// The planners the PyTorch peer implements, with mbrl's default settings.
+pub const PEER_PLANNERS: [&str; 3] = ["rs:100", "icem:100", "mppi:100"];
+
 pub fn bench_plan(
     csv: &Path,
     repeats: usize,
     threads: i32,
     python: &Path,
     peer_dir: &Path,
+    planner: &crate::planning::PlannerSpec,
 ) -> Result<Value> {
     if repeats == 0 {
         bail!("--repeats must be at least 1");
     }
-    let (mbrl_s, action) = plan_seconds_per_step(csv, repeats, 1)?;
+    let name = planner.name();
+    if !PEER_PLANNERS.contains(&name.as_str()) {
+        bail!(
+            "bench plan: the PyTorch peer implements {} with default settings, not {name}",
+            PEER_PLANNERS.join(", ")
+        );
+    }
+    let (mbrl_s, action) = plan_seconds_per_step(csv, repeats, 1, planner)?;
     let peer = run_peer(
         python,
         &peer_dir.join("plan_peer.py"),
@@ -176,6 +185,8 @@ pub fn bench_plan(
             threads.to_string(),
             "--csv".into(),
             csv.display().to_string(),
+            "--planner".into(),
+            name.split(':').next().unwrap_or("rs").to_string(),
         ],
     )?;
     let peer_s = peer["seconds_per_step"]
@@ -184,7 +195,7 @@ pub fn bench_plan(
     Ok(json!({
         "bench": "plan",
         "model": "darmdn:10",
-        "planner": "rs:100",
+        "planner": name,
         "particles": 5,
         "horizon": 10,
         "threads": threads,
@@ -193,5 +204,6 @@ pub fn bench_plan(
         "speedup": peer_s / mbrl_s,
         "mbrl_action": action,
         "peer_action": peer["chosen_action"],
+        "peer_what": peer["what"],
     }))
 }

@@ -13,6 +13,31 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 /// One damaged copy of `original`.
+const LOG_SPEC: &str = r#"
+name = "fuzz_log"
+dt = 0.05
+[[observation]]
+name = "theta"
+kind = "angle"
+topic = "/joint_states"
+field = "position[0]"
+[[observation]]
+name = "theta_dot"
+kind = "real"
+topic = "/joint_states"
+field = "velocity[0]"
+[[action]]
+name = "torque"
+low = -2.0
+high = 2.0
+topic = "/effort_command"
+field = "data[0]"
+[reward]
+expr = "-(theta*theta + 0.1*theta_dot*theta_dot)"
+[episodes]
+gap_s = 1.0
+"#;
+
 fn mutate(original: &[u8], text: bool, rng: &mut ChaCha8Rng) -> (String, Vec<u8>) {
     let mut b = original.to_vec();
     let n = b.len().max(1);
@@ -239,8 +264,54 @@ fn damaged_files_give_errors_never_panics_or_hangs() {
     std::fs::create_dir_all(names_file.parent().unwrap()).unwrap();
     std::fs::write(&names_file, "darmdn:10\nepochs=300\nlr=1e-3\nwidth=50\n").unwrap();
 
+    // Users' logs: a ROS 2 and a protobuf one written by the real Python clients, and a spec.
+    let logs = d.join("logs");
+    std::fs::create_dir_all(&logs).unwrap();
+    for encoding in ["ros2", "protobuf"] {
+        let log = logs.join(format!("{encoding}.mcap"));
+        common::python(
+            "write_pendulum_log.py",
+            &[
+                encoding,
+                common::s(&log),
+                common::s(&logs.join(format!("{encoding}.json"))),
+            ],
+        );
+    }
+    let log_spec_file = d.join("log_spec/spec.toml");
+    std::fs::create_dir_all(log_spec_file.parent().unwrap()).unwrap();
+    std::fs::write(&log_spec_file, LOG_SPEC).unwrap();
+    let log_spec = mbrl::trace::logs::spec::Checked::parse(LOG_SPEC).unwrap();
+    let log_spec = std::sync::Arc::new(log_spec);
+
     use mbrl::trace::{self, ReadMode};
+    let import_and_inspect = |spec: std::sync::Arc<mbrl::trace::logs::spec::Checked>| -> Reader {
+        Box::new(move |p| {
+            let _ = mbrl::trace::logs::import(p, &spec);
+            let _ = mbrl::trace::logs::inspect(p);
+        })
+    };
     let readers: Vec<(&str, PathBuf, bool, Reader)> = vec![
+        (
+            "ROS 2 log (import-mcap, inspect-mcap)",
+            alone(&logs.join("ros2.mcap"), "ros2"),
+            false,
+            import_and_inspect(log_spec.clone()),
+        ),
+        (
+            "protobuf log (import-mcap, inspect-mcap)",
+            alone(&logs.join("protobuf.mcap"), "protobuf"),
+            false,
+            import_and_inspect(log_spec.clone()),
+        ),
+        (
+            "log spec TOML",
+            log_spec_file.clone(),
+            true,
+            Box::new(|p| {
+                let _ = mbrl::trace::logs::spec::Checked::read(p);
+            }),
+        ),
         (
             "trace MCAP (strict and --recover)",
             alone(&mcap, "mcap"),

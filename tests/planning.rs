@@ -523,3 +523,210 @@ fn gp_vae_and_realnvp_run_the_loop_on_both_systems() {
         assert_eq!(t.episodes[2].actions, u.episodes[2].actions, "{model}");
     }
 }
+
+/// Mean reward per step of `planner` on the true dynamics of `system` over seeded episodes.
+fn optimum_of(system: &str, planner: &str, episodes: u32, steps: usize) -> f64 {
+    let sys = system::by_name(system).unwrap();
+    let spec = PlannerSpec::parse(planner).unwrap();
+    mbrl::planning::recipes::optimum(sys, &spec, episodes, steps, 11, None)
+        .unwrap()
+        .mean_reward
+}
+
+#[test]
+fn icem_and_mppi_swing_the_true_pendulum_up_and_keep_it_up() {
+    let sys = system::simulator_by_name("pendulum").unwrap();
+    let truth = TrueDynamics::new(sys);
+    for planner in ["true-icem:100,horizon=30", "true-mppi:100,horizon=30"] {
+        let mut p = Planner::new(PlannerSpec::parse(planner).unwrap(), &truth, sys);
+        for episode in 0..2 {
+            let e = run_episode(sys, &mut p, 5, episode, episode as i64, 200).unwrap();
+            // A random policy scores about −6 per step here; swinging up from the bottom
+            // costs about −1.7 over 200 steps (measured), balancing almost nothing.
+            assert!(
+                e.mean_reward() > -2.5,
+                "{planner}, episode {episode}: mean reward {}",
+                e.mean_reward()
+            );
+            // The observation is (cos θ, sin θ, θ̇) with θ = 0 upright: the last 40 steps
+            // are all within ~25° of upright.
+            for (t, o) in e.observations.iter().enumerate().skip(160) {
+                assert!(
+                    o[0] > 0.9,
+                    "{planner}, episode {episode}: step {t} at cos θ = {}",
+                    o[0]
+                );
+            }
+        }
+    }
+    // The threshold tells planners apart: random actions stay far below it.
+    assert!(optimum_of("pendulum", "true-rs:1", 2, 200) < -3.0);
+}
+
+#[test]
+fn on_acrobot_icem_and_mppi_reach_random_shootings_reward_at_the_same_n() {
+    let rs = optimum_of("acrobot", "true-rs:100", 6, 200);
+    for planner in ["true-icem:100", "true-mppi:100"] {
+        let r = optimum_of("acrobot", planner, 6, 200);
+        assert!(r >= rs, "{planner}: {r} below RS(100)'s {rs}");
+    }
+    assert!(rs > 1.5, "RS(100) itself plans: {rs}");
+}
+
+#[test]
+fn icem_and_mppi_repeat_themselves_and_never_leave_the_action_space() {
+    let dir = tmp();
+    for (system, planner, settings) in [
+        ("pendulum", "true-icem:30", ["--beta", "1.0"]),
+        ("acrobot", "true-mppi:30", ["--temperature", "0.05"]),
+        ("cartpole", "true-icem:30", ["--horizon", "15"]),
+    ] {
+        let mut traces = vec![];
+        for name in ["a", "b"] {
+            let out = dir.path().join(format!("{system}_{name}"));
+            let mut args = vec![
+                "record",
+                "--system",
+                system,
+                "--policy",
+                planner,
+                "--episodes",
+                "2",
+                "--steps",
+                "50",
+                "--seed",
+                "4",
+                "--out",
+                s(&out),
+            ];
+            args.extend(settings);
+            ok(&args);
+            traces
+                .push(trace::read_trace(&out.with_extension("parquet"), ReadMode::Strict).unwrap());
+        }
+        assert_eq!(
+            traces[0].content_hash(),
+            traces[1].content_hash(),
+            "{system}"
+        );
+        // The trace names the planner with the settings given on the command line.
+        let policy = &traces[0].episodes[0].policy;
+        assert!(
+            policy.starts_with(planner) && policy.contains(&settings[0][2..]),
+            "{policy}"
+        );
+        let space = &system::by_name(system).unwrap().spec().action;
+        let mut seen = std::collections::BTreeSet::new();
+        for e in &traces[0].episodes {
+            for a in &e.actions {
+                match space {
+                    system::ActionSpace::Box { low, high, .. } => {
+                        for ((v, l), h) in a.iter().zip(low).zip(high) {
+                            assert!(l <= v && v <= h, "{system}: {v} outside [{l}, {h}]");
+                        }
+                    }
+                    system::ActionSpace::Discrete { values, .. } => {
+                        let i = a[0];
+                        assert!(
+                            i.fract() == 0.0 && (i as usize) < values.len(),
+                            "{system}: {i}"
+                        );
+                    }
+                }
+                seen.insert(format!("{:?}", a));
+            }
+        }
+        // The planner acts: more than one action value over 100 steps.
+        assert!(seen.len() > 1, "{system}: always {seen:?}");
+    }
+}
+
+#[test]
+fn bad_planner_settings_are_refused_on_the_command_line() {
+    let base = [
+        "optimum",
+        "--system",
+        "pendulum",
+        "--episodes",
+        "1",
+        "--steps",
+        "5",
+    ];
+    for (extra, needle) in [
+        (&["--planner", "icem:0"][..], "positive integer"),
+        (
+            &["--planner", "mppi:10", "--temperature", "-1"],
+            "temperature must be positive",
+        ),
+        (&["--planner", "pso:10"], "unknown planner 'pso:10'"),
+        (
+            &["--planner", "rs:10", "--beta", "2"],
+            "beta is not a setting of rs",
+        ),
+        (
+            &["--planner", "icem:10", "--horizon", "0"],
+            "positive integer",
+        ),
+    ] {
+        let mut args = base.to_vec();
+        args.extend(extra);
+        fails_with(&args, needle);
+    }
+    fails_with(
+        &[
+            "record",
+            "--system",
+            "pendulum",
+            "--horizon",
+            "30",
+            "--out",
+            "x",
+        ],
+        "planner settings",
+    );
+}
+
+#[test]
+fn bench_plan_times_icem_and_mppi_beside_their_pytorch_peers() {
+    let csv = common::reference_csv("acrobot", "linear");
+    let peer_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("bench");
+    let python = std::env::var("MBRL_PYTHON").expect("MBRL_PYTHON (run through make test)");
+    for (planner, what) in [
+        ("icem:100", "icem_planning_step_darmdn10"),
+        ("mppi:100", "mppi_planning_step_darmdn10"),
+    ] {
+        let started = std::time::Instant::now();
+        let out = ok(&[
+            "bench",
+            "plan",
+            "--planner",
+            planner,
+            "--repeats",
+            "2",
+            "--csv",
+            s(&csv),
+            "--python",
+            &python,
+            "--peer-dir",
+            s(&peer_dir),
+        ]);
+        let wall = started.elapsed().as_secs_f64();
+        assert_eq!(out.trim().lines().count(), 1, "{out}");
+        let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+        assert_eq!(v["planner"], planner);
+        // The peer ran the same planner, not its random shooting.
+        assert_eq!(v["peer_what"], what);
+        let (mbrl, peer) = (v["mbrl_s"].as_f64().unwrap(), v["peer_s"].as_f64().unwrap());
+        assert!(
+            mbrl > 0.0 && peer > 0.0 && 2.0 * (mbrl + peer) < wall,
+            "{v} in {wall} s"
+        );
+        for side in ["mbrl_action", "peer_action"] {
+            assert!(v[side].as_u64().unwrap() < 3, "{v}");
+        }
+    }
+    fails_with(
+        &["bench", "plan", "--planner", "cem:100", "--csv", s(&csv)],
+        "the PyTorch peer implements",
+    );
+}

@@ -10,7 +10,7 @@ use std::process::ExitCode;
 use anyhow::{bail, Result};
 use clap::{Parser, Subcommand};
 
-use commands::{bench, eval, mbrl_loop, planning, render, report, traces, train};
+use commands::{bench, eval, logs, mbrl_loop, planning, render, report, traces, train};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -41,6 +41,10 @@ pub enum Command {
     Loop(mbrl_loop::LoopArgs),
     /// Convert a reference CSV (the paper authors' format) into a trace.
     Import(traces::ImportArgs),
+    /// Map a user's own MCAP log through a log spec (TOML) into a trace of a logged system.
+    ImportMcap(logs::ImportArgs),
+    /// List an MCAP log's topics, schemas, encodings, counts, rates and field paths.
+    InspectMcap(logs::InspectArgs),
     /// Write a trace back in the reference CSV format, losslessly.
     Export(traces::ExportArgs),
     /// Re-simulate the recorded actions with the real dynamics and report the deviations.
@@ -84,6 +88,8 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Optimum(a) => planning::optimum(a),
         Command::Loop(a) => mbrl_loop::run(a),
         Command::Import(a) => traces::import(a),
+        Command::ImportMcap(a) => logs::import(a),
+        Command::InspectMcap(a) => logs::inspect(a),
         Command::Export(a) => traces::export(a),
         Command::Replay(a) => traces::replay(a),
         Command::Train(a) => train::run(a),

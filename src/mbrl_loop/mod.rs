@@ -46,7 +46,7 @@ impl LoopConfig {
         let planner = PlannerSpec::parse(&self.planner)?;
         if planner.on_true_dynamics {
             bail!(
-                "the loop plans with its learned model: use rs:N or cem:N, not {}",
+                "the loop plans with its learned model: use rs:N, cem:N, icem:N or mppi:N, not {}",
                 self.planner
             );
         }

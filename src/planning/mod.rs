@@ -1,7 +1,8 @@
-//! Planners: random shooting and the cross-entropy method, planning through a learned system
-//! model or through the true dynamics, re-planning every step, over discrete action spaces
-//! (the paper's categorical CEM) and box action spaces (the Gaussian CEM, clipped to the box).
-//! Rollouts stop paying rewards once the system's termination rule fires.
+//! Planners: random shooting, the cross-entropy method, iCEM and MPPI, planning through a
+//! learned system model or through the true dynamics, re-planning every step. RS and CEM work
+//! on the action space as it is (the paper's categorical CEM over discrete actions, a Gaussian
+//! CEM clipped to a box); iCEM and MPPI search a box, a discrete space's continuous relaxation
+//! (see [`Relaxation`]). Rollouts stop paying rewards once the system's termination rule fires.
 
 use std::fmt;
 use std::str::FromStr;
@@ -59,87 +60,6 @@ impl Dynamics for TrueDynamics {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Method {
-    RandomShooting,
-    Cem,
-}
-
-/// A planner's settings, parsed from `rs:100`, `cem:500`, `true-rs:100`, `true-cem:500`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct PlannerSpec {
-    pub method: Method,
-    /// Sequences evaluated per planning step (CEM: over all its iterations).
-    pub sequences: usize,
-    pub horizon: usize,
-    /// Plan on the true dynamics instead of a model.
-    pub on_true_dynamics: bool,
-    pub cem_iterations: usize,
-    pub cem_elite: usize,
-    pub cem_smoothing: f64,
-}
-
-impl PlannerSpec {
-    pub fn parse(name: &str) -> Result<Self> {
-        let (on_true, rest) = match name.strip_prefix("true-") {
-            Some(r) => (true, r),
-            None => (false, name),
-        };
-        let (method, n) = rest.split_once(':').with_context(|| {
-            format!("unknown planner '{name}' (known: rs:N, cem:N, true-rs:N, true-cem:N)")
-        })?;
-        let method = match method {
-            "rs" => Method::RandomShooting,
-            "cem" => Method::Cem,
-            _ => bail!("unknown planner '{name}' (known: rs:N, cem:N, true-rs:N, true-cem:N)"),
-        };
-        let sequences: usize = n.parse().ok().filter(|&n| n >= 1).with_context(|| {
-            format!("planner '{name}': the number of sequences must be a positive integer")
-        })?;
-        let spec = PlannerSpec {
-            method,
-            sequences,
-            horizon: 10,
-            on_true_dynamics: on_true,
-            cem_iterations: 5,
-            cem_elite: 50,
-            cem_smoothing: 0.1,
-        };
-        if method == Method::Cem && sequences < spec.cem_iterations {
-            bail!(
-                "planner '{name}': CEM needs at least {} sequences",
-                spec.cem_iterations
-            );
-        }
-        Ok(spec)
-    }
-
-    pub fn name(&self) -> String {
-        let m = match self.method {
-            Method::RandomShooting => "rs",
-            Method::Cem => "cem",
-        };
-        format!(
-            "{}{m}:{}",
-            if self.on_true_dynamics { "true-" } else { "" },
-            self.sequences
-        )
-    }
-}
-
-impl FromStr for PlannerSpec {
-    type Err = anyhow::Error;
-    fn from_str(name: &str) -> Result<Self> {
-        PlannerSpec::parse(name)
-    }
-}
-
-impl fmt::Display for PlannerSpec {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(&self.name())
-    }
-}
-
 /// One planning step's record for debugging logs: the observation planned from, the
 /// particle-mean trajectory of the chosen sequence, and its actions.
 pub type PlanRecord = (Vec<f64>, Vec<Vec<f64>>, Vec<Vec<f64>>);
@@ -160,16 +80,80 @@ pub struct Planner<'a> {
     /// With `keep_plans`, every step's [`PlanRecord`].
     pub keep_plans: bool,
     pub plans: Vec<PlanRecord>,
+    /// Sequences evaluated so far (iCEM's and MPPI's budgets are not `sequences` per step).
+    pub evaluated: usize,
+    /// iCEM's and MPPI's plan from the previous step of this episode.
+    warm: Option<WarmStart>,
 }
 
 /// An action sequence: `horizon` actions of `action_dim` values each, row-major.
 type Sequence = Vec<f64>;
 
-/// A standard normal draw (Box–Muller); used only by the Gaussian CEM.
-fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
-    let u1: f64 = 1.0 - rng.random::<f64>();
-    let u2: f64 = rng.random();
-    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+/// What iCEM and MPPI carry from one planning step to the next (shifted by one step).
+enum WarmStart {
+    Icem {
+        mean: Vec<f64>,
+        elites: Vec<Vec<f64>>,
+    },
+    Mppi {
+        nominal: Vec<f64>,
+    },
+}
+
+/// The box iCEM and MPPI search, in normalised units [−1, 1] per action dimension, and how
+/// its points become actions: a box space's points are scaled to the box; a discrete space
+/// (one dimension of action values) is relaxed to the interval of its values and a point maps
+/// to the nearest value's index.
+pub struct Relaxation {
+    low: Vec<f64>,
+    high: Vec<f64>,
+    /// A discrete space's action values.
+    values: Option<Vec<f64>>,
+}
+
+impl Relaxation {
+    pub fn of(space: &ActionSpace) -> Self {
+        match space {
+            ActionSpace::Box { low, high, .. } => Relaxation {
+                low: low.clone(),
+                high: high.clone(),
+                values: None,
+            },
+            ActionSpace::Discrete { values, .. } => Relaxation {
+                low: vec![values.iter().copied().fold(f64::INFINITY, f64::min)],
+                high: vec![values.iter().copied().fold(f64::NEG_INFINITY, f64::max)],
+                values: Some(values.clone()),
+            },
+        }
+    }
+
+    pub fn dim(&self) -> usize {
+        self.low.len()
+    }
+
+    /// A sequence of normalised points as the actions the system takes.
+    pub fn to_actions(&self, u: &[f64]) -> Sequence {
+        let da = self.dim();
+        u.iter()
+            .enumerate()
+            .map(|(j, &x)| {
+                let (l, h) = (self.low[j % da], self.high[j % da]);
+                let a = l + (x.clamp(-1.0, 1.0) + 1.0) / 2.0 * (h - l);
+                match &self.values {
+                    None => a,
+                    Some(values) => {
+                        let mut nearest = 0;
+                        for (i, v) in values.iter().enumerate() {
+                            if (v - a).abs() < (values[nearest] - a).abs() {
+                                nearest = i;
+                            }
+                        }
+                        nearest as f64
+                    }
+                }
+            })
+            .collect()
+    }
 }
 
 impl<'a> Planner<'a> {
@@ -186,6 +170,8 @@ impl<'a> Planner<'a> {
             latencies: vec![],
             keep_plans: false,
             plans: vec![],
+            evaluated: 0,
+            warm: None,
         }
     }
 
@@ -270,6 +256,7 @@ impl<'a> Planner<'a> {
         let (best, path) = match self.spec.method {
             Method::RandomShooting => {
                 let seqs = self.random_sequences(self.spec.sequences);
+                self.evaluated += seqs.len();
                 let (scores, paths) = self.evaluate(observation, &seqs)?;
                 let i = argmax(&scores);
                 (seqs[i].clone(), paths[i].clone())
@@ -283,6 +270,14 @@ impl<'a> Planner<'a> {
                     self.gaussian_cem(observation, &low, &high)?
                 }
             },
+            Method::Icem => {
+                let relaxation = Relaxation::of(&self.system.spec().action);
+                self.icem(observation, &relaxation)?
+            }
+            Method::Mppi => {
+                let relaxation = Relaxation::of(&self.system.spec().action);
+                self.mppi(observation, &relaxation)?
+            }
         };
         self.latencies.push(started.elapsed().as_secs_f64());
         let da = self.action_dim();
@@ -296,7 +291,7 @@ impl<'a> Planner<'a> {
 
     /// Population per iteration and elite size of the CEM.
     fn cem_sizes(&self) -> (usize, usize) {
-        let per_iter = self.spec.sequences / self.spec.cem_iterations;
+        let per_iter = self.spec.sequences / self.spec.iterations;
         // An elite as large as the population would select nothing: keep at most half.
         let elite = self.spec.cem_elite.min(per_iter / 2).max(1);
         (per_iter, elite)
@@ -310,6 +305,7 @@ impl<'a> Planner<'a> {
         best: &mut Option<(f64, Sequence, Vec<Vec<f64>>)>,
     ) -> Result<Vec<usize>> {
         let (scores, paths) = self.evaluate(observation, seqs)?;
+        self.evaluated += seqs.len();
         let mut order: Vec<usize> = (0..seqs.len()).collect();
         order.sort_by(|&i, &j| scores[j].total_cmp(&scores[i]).then(i.cmp(&j)));
         if best.as_ref().is_none_or(|b| scores[order[0]] > b.0) {
@@ -333,7 +329,7 @@ impl<'a> Planner<'a> {
         let (per_iter, elite) = self.cem_sizes();
         let mut probs = vec![vec![1.0 / a as f64; a]; l];
         let mut best = None;
-        for _ in 0..self.spec.cem_iterations {
+        for _ in 0..self.spec.iterations {
             let seqs: Vec<Sequence> = (0..per_iter)
                 .map(|_| {
                     probs
@@ -375,12 +371,12 @@ impl<'a> Planner<'a> {
             .map(|k| (high[k % da] - low[k % da]) / 2.0)
             .collect();
         let mut best = None;
-        for _ in 0..self.spec.cem_iterations {
+        for _ in 0..self.spec.iterations {
             let seqs: Vec<Sequence> = (0..per_iter)
                 .map(|_| {
                     (0..l * da)
                         .map(|k| {
-                            let v = mean[k] + std[k] * standard_normal(&mut self.rng);
+                            let v = mean[k] + std[k] * noise::standard_normal(&mut self.rng);
                             v.clamp(low[k % da], high[k % da])
                         })
                         .collect()
@@ -428,6 +424,7 @@ impl Policy for Planner<'_> {
         self.spec.name()
     }
     fn begin_episode(&mut self, seed: u64) {
+        self.warm = None;
         self.rng = ChaCha8Rng::seed_from_u64(seed);
         self.model_rng = ChaCha8Rng::seed_from_u64(crate::seeds::derive_seed(seed, 7));
     }
@@ -454,7 +451,7 @@ pub enum PolicyChoice {
     Planner(PlannerSpec),
 }
 
-const POLICIES: &str = "random, rs:N, cem:N with --model, true-rs:N, true-cem:N";
+const POLICIES: &str = "random; rs:N, cem:N, icem:N, mppi:N with --model; true-rs:N, true-cem:N, true-icem:N, true-mppi:N";
 
 impl FromStr for PolicyChoice {
     type Err = anyhow::Error;
@@ -463,10 +460,28 @@ impl FromStr for PolicyChoice {
             return Ok(PolicyChoice::Random);
         }
         let method = name.strip_prefix("true-").unwrap_or(name);
-        if !(method.starts_with("rs:") || method.starts_with("cem:")) {
+        if !["rs:", "cem:", "icem:", "mppi:"]
+            .iter()
+            .any(|m| method.starts_with(m))
+        {
             bail!("unknown policy '{name}' (known: {POLICIES})");
         }
         name.parse().map(PolicyChoice::Planner)
+    }
+}
+
+impl PolicyChoice {
+    /// The policy with command-line planner settings applied; the random policy takes none.
+    pub fn with_settings(&self, settings: &PlannerSettings) -> Result<Self> {
+        match self {
+            PolicyChoice::Random => {
+                if settings.any() {
+                    bail!("planner settings (--horizon, --beta, …) are for planner policies, not random");
+                }
+                Ok(PolicyChoice::Random)
+            }
+            PolicyChoice::Planner(spec) => Ok(PolicyChoice::Planner(settings.apply(spec.clone())?)),
+        }
     }
 }
 
@@ -525,4 +540,10 @@ pub fn with_policy<R>(
     f(&mut Planner::new(spec, m.as_ref(), system))
 }
 
+mod icem;
+mod mppi;
+pub mod noise;
 pub mod recipes;
+mod spec;
+
+pub use spec::{Method, PlannerSettings, PlannerSpec};

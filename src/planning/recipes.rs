@@ -21,6 +21,12 @@ pub struct Optimum {
     /// Mean steps per episode: shorter than asked where the system terminated episodes (for
     /// CartPole, whose every step pays 1, the length is the score that tells planners apart).
     pub mean_steps: f64,
+    /// Sequences the planner evaluated per planning step, on average (iCEM's population
+    /// shrinks over its iterations and keeps elites; MPPI adds its executed plan).
+    pub sequences_per_step: f64,
+    /// Seconds per planning step: median and mean.
+    pub plan_s_p50: f64,
+    pub plan_s_mean: f64,
 }
 
 /// Mean reward ± 90 % CI of a planner on the true dynamics over `episodes` seeded episodes.
@@ -69,8 +75,13 @@ pub fn optimum(
         )?;
     }
     let (mean, std) = sample_mean_std(&per_episode);
+    let planning_steps = p.latencies.len().max(1) as f64;
+    let (plan_s_p50, _) = super::latency_percentiles(&p.latencies);
     Ok(Optimum {
         mean_steps,
+        sequences_per_step: p.evaluated as f64 / planning_steps,
+        plan_s_p50,
+        plan_s_mean: p.latencies.iter().sum::<f64>() / planning_steps,
         planner: p.spec.name(),
         episodes: per_episode.len(),
         mean_reward: mean,

@@ -9,6 +9,7 @@
 pub mod acrobot;
 pub mod cartpole;
 pub mod gym;
+pub mod logged;
 pub mod mountaincar;
 pub mod pendulum;
 pub mod spec;
@@ -127,6 +128,9 @@ pub fn system_names() -> Vec<&'static str> {
 /// Looks a system up by its file/CLI name: a built-in one, or `gym:ENV_ID` (a gymnasium
 /// environment through the bridge, described on first use).
 pub fn by_name(name: &str) -> Result<&'static dyn System> {
+    if name.starts_with(logged::PREFIX) {
+        return Ok(logged::by_name(name)?);
+    }
     if let Some(env_id) = name.strip_prefix(gym::PREFIX) {
         return Ok(gym::by_env_id(env_id)?);
     }
@@ -136,6 +140,17 @@ pub fn by_name(name: &str) -> Result<&'static dyn System> {
 /// Looks up the system of a file that carries its spec (trace metadata): a bridged system is
 /// taken from the spec rather than from a new bridge; a built-in one by name.
 pub fn by_name_with_spec(name: &str, spec_json: Option<&str>) -> Result<&'static dyn System> {
+    if let (true, Some(json)) = (name.starts_with(logged::PREFIX), spec_json) {
+        let spec = SystemSpec::from_json(json)
+            .map_err(|e| anyhow::anyhow!("the embedded spec of {name} is unreadable: {e}"))?;
+        if spec.name != name {
+            bail!(
+                "the embedded spec is of '{}', the file of '{name}'",
+                spec.name
+            );
+        }
+        return Ok(logged::from_spec(spec)?);
+    }
     if let (true, Some(json)) = (name.starts_with(gym::PREFIX), spec_json) {
         let spec = SystemSpec::from_json(json)
             .map_err(|e| anyhow::anyhow!("the embedded spec of {name} is unreadable: {e}"))?;

@@ -253,6 +253,8 @@ fn read_inner(path: &Path) -> Result<(RunMeta, Vec<LoggedFuture>)> {
     }
     let stream = mcap_io::Records::new(&buf);
     let mut meta = None;
+    // The system's spec as the file carries it: a logged or bridged system is known from it.
+    let mut spec: Option<String> = None;
     let mut schemas = BTreeMap::new();
     let mut channel = None;
     let mut futures = vec![];
@@ -260,6 +262,7 @@ fn read_inner(path: &Path) -> Result<(RunMeta, Vec<LoggedFuture>)> {
     for record in stream {
         match record.context("corrupt or truncated MCAP")? {
             Record::Metadata(m) if m.name == RUN_METADATA => {
+                spec = m.metadata.get("spec").cloned();
                 meta = Some(RunMeta::from_map(&m.metadata)?)
             }
             Record::Schema { header, .. } => {
@@ -284,7 +287,7 @@ fn read_inner(path: &Path) -> Result<(RunMeta, Vec<LoggedFuture>)> {
                 let m = meta
                     .as_ref()
                     .context("not an mbrl futures file: no 'mbrl.run' metadata")?;
-                let system = crate::system::by_name(&m.system)?;
+                let system = crate::system::by_name_with_spec(&m.system, spec.as_deref())?;
                 let (id, schema) =
                     channel.context("not an mbrl futures file: no future channel")?;
                 let expected = schema::future_schema_name(&m.system);

@@ -7,6 +7,7 @@
 
 pub mod csv_io;
 pub mod futures_io;
+pub mod logs;
 pub mod mcap_io;
 pub mod parquet_io;
 pub mod replay;

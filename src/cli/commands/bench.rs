@@ -27,9 +27,12 @@ pub struct PeerArgs {
 
 #[derive(clap::Subcommand, Debug)]
 pub enum BenchCommand {
-    /// Median seconds of one RS planning step (100 × 5 × 10) with DARMDN(10), against
-    /// bench/plan_peer.py.
+    /// Median seconds of one planning step (100 sequences × 5 particles × 10 steps for RS)
+    /// with DARMDN(10), against bench/plan_peer.py.
     Plan {
+        /// Planner: rs:100, icem:100 or mppi:100 (the peer implements these).
+        #[arg(long, default_value = "rs:100")]
+        planner: crate::planning::PlannerSpec,
         /// Timed planning steps (both sides).
         #[arg(long, default_value_t = 20, value_parser = bounded::<usize>(1, 10000))]
         repeats: usize,
@@ -49,9 +52,20 @@ pub enum BenchCommand {
 
 pub fn run(what: BenchCommand, threads: i32) -> Result<ExitCode> {
     let result = match what {
-        BenchCommand::Plan { repeats, peer } => {
+        BenchCommand::Plan {
+            repeats,
+            peer,
+            planner,
+        } => {
             let python = peer.python.unwrap_or_else(bench::default_python);
-            bench::bench_plan(&peer.csv, repeats, threads, &python, &peer.peer_dir)?
+            bench::bench_plan(
+                &peer.csv,
+                repeats,
+                threads,
+                &python,
+                &peer.peer_dir,
+                &planner,
+            )?
         }
         BenchCommand::Train { epochs, peer } => {
             let python = peer.python.unwrap_or_else(bench::default_python);

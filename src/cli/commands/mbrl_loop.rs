@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use crate::cli::values::{bounded, system_name, Seeds};
 use crate::mbrl_loop::{self, LoopConfig};
 use crate::model::ModelName;
-use crate::planning::PlannerSpec;
+use crate::planning::{PlannerSettings, PlannerSpec};
 use crate::report::loop_report;
 
 #[derive(clap::Args, Debug)]
@@ -18,9 +18,11 @@ pub struct LoopArgs {
     /// Model trained at every epoch (e.g. darmdn:10).
     #[arg(long)]
     pub model: Option<ModelName>,
-    /// Planner: rs:N or cem:N.
+    /// Planner: rs:N, cem:N, icem:N or mppi:N.
     #[arg(long, default_value = "rs:100")]
     pub planner: PlannerSpec,
+    #[command(flatten)]
+    pub planner_settings: PlannerSettings,
     /// Epochs N (epoch 1 is random).
     #[arg(long, default_value_t = 100, value_parser = bounded::<usize>(1, 10000))]
     pub epochs: usize,
@@ -55,6 +57,12 @@ pub struct LoopArgs {
 pub fn run(a: LoopArgs) -> Result<ExitCode> {
     let (run, config, new) = match a.resume {
         Some(run) => {
+            if a.planner_settings.any() {
+                anyhow::bail!(
+                    "{}: a resumed run keeps the planner of its run.json; planner settings are for a new run",
+                    run.display()
+                );
+            }
             let config = mbrl_loop::read_config(&run)?;
             (run, config, false)
         }
@@ -69,7 +77,7 @@ pub fn run(a: LoopArgs) -> Result<ExitCode> {
                     .context("--model is required for a new run")?
                     .to_string(),
                 overrides: a.overrides,
-                planner: a.planner.to_string(),
+                planner: a.planner_settings.apply(a.planner)?.to_string(),
                 epochs: a.epochs,
                 steps: a.steps,
                 seeds: a.seeds.0,

@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod eval;
+pub mod logs;
 pub mod mbrl_loop;
 pub mod planning;
 pub mod render;

@@ -6,16 +6,18 @@ use std::process::ExitCode;
 use anyhow::Result;
 
 use crate::cli::values::{bounded, system_name};
-use crate::planning::{recipes, PlannerSpec};
+use crate::planning::{recipes, PlannerSettings, PlannerSpec};
 use crate::system;
 
 #[derive(clap::Args, Debug)]
 pub struct OptimumArgs {
     #[arg(long, value_parser = system_name, default_value = "acrobot")]
     pub system: String,
-    /// Planner: rs:N or cem:N (planned on the true dynamics).
+    /// Planner: rs:N, cem:N, icem:N or mppi:N (planned on the true dynamics).
     #[arg(long, default_value = "rs:100")]
     pub planner: PlannerSpec,
+    #[command(flatten)]
+    pub planner_settings: PlannerSettings,
     #[arg(long, default_value_t = 100, value_parser = bounded::<u32>(1, 100000))]
     pub episodes: u32,
     #[arg(long, default_value_t = 200, value_parser = bounded::<usize>(1, 1000000))]
@@ -29,9 +31,10 @@ pub struct OptimumArgs {
 
 pub fn optimum(a: OptimumArgs) -> Result<ExitCode> {
     let system = system::by_name(&a.system)?;
+    let planner = a.planner_settings.apply(a.planner)?;
     let o = recipes::optimum(
         system,
-        &a.planner,
+        &planner,
         a.episodes,
         a.steps,
         a.seed,
@@ -47,6 +50,10 @@ pub fn optimum(a: OptimumArgs) -> Result<ExitCode> {
             "mean_reward": o.mean_reward,
             "ci90": o.ci90,
             "mean_steps": o.mean_steps,
+            "horizon": planner.horizon,
+            "sequences_per_step": o.sequences_per_step,
+            "plan_ms_p50": o.plan_s_p50 * 1e3,
+            "plan_ms_mean": o.plan_s_mean * 1e3,
         })
     );
     Ok(ExitCode::SUCCESS)

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use anyhow::{bail, Context, Result};
 
 use crate::cli::values::{bounded, read_mode, system_name};
-use crate::planning::PolicyChoice;
+use crate::planning::{PlannerSettings, PolicyChoice};
 use crate::trace::replay::ReplayMode;
 use crate::trace::{self, csv_io};
 use crate::{planning, rollout, system};
@@ -16,10 +16,12 @@ pub struct RecordArgs {
     /// System to run (`mbrl systems` lists them).
     #[arg(long, value_parser = system_name)]
     pub system: String,
-    /// Policy: random, rs:N / cem:N (planning with --model), true-rs:N / true-cem:N
-    /// (planning on the true dynamics).
+    /// Policy: random, rs:N / cem:N / icem:N / mppi:N (planning with --model), or
+    /// true-rs:N / true-cem:N / true-icem:N / true-mppi:N (planning on the true dynamics).
     #[arg(long, default_value = "random")]
     pub policy: PolicyChoice,
+    #[command(flatten)]
+    pub planner_settings: PlannerSettings,
     /// Model file a planner policy plans with (models/NAME).
     #[arg(long)]
     pub model: Option<PathBuf>,
@@ -42,7 +44,8 @@ pub fn record(a: RecordArgs) -> Result<ExitCode> {
         bail!("--episodes and --steps must be at least 1");
     }
     let system = system::by_name(&a.system)?;
-    let (mcap, parquet) = planning::with_policy(system, &a.policy, a.model.as_deref(), |policy| {
+    let policy = a.policy.with_settings(&a.planner_settings)?;
+    let (mcap, parquet) = planning::with_policy(system, &policy, a.model.as_deref(), |policy| {
         rollout::record(rollout::RecordRequest {
             system,
             policy,

@@ -1,0 +1,415 @@
+//! A user's own MCAP logs: `inspect-mcap` and `import-mcap` on logs written by real Python
+//! clients, the alignment checked against the writer's own record of what it simulated.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use common::{fails_with, ok, python, rerun_cli, s, tmp};
+use mbrl::trace::{self, ReadMode};
+
+const SPEC: &str = r#"
+name = "pendulum_log"
+dt = 0.05
+time = "log"
+[[observation]]
+name = "theta"
+kind = "angle"
+topic = "/joint_states"
+field = "position[0]"
+[[observation]]
+name = "theta_dot"
+kind = "real"
+topic = "/joint_states"
+field = "velocity[0]"
+[[action]]
+name = "torque"
+low = -2.0
+high = 2.0
+topic = "/effort_command"
+field = "data[0]"
+[reward]
+expr = "-(theta*theta + 0.1*theta_dot*theta_dot + 0.001*torque*torque)"
+[episodes]
+gap_s = 1.0
+"#;
+
+/// Writes the pendulum log with `encoding` (and its truth file); returns (log, truth).
+fn pendulum_log(dir: &Path, encoding: &str, faults: bool) -> (PathBuf, serde_json::Value) {
+    pendulum_log_sized(dir, encoding, faults, &[])
+}
+
+fn pendulum_log_sized(
+    dir: &Path,
+    encoding: &str,
+    faults: bool,
+    sizes: &[&str],
+) -> (PathBuf, serde_json::Value) {
+    let log = dir.join(format!("{encoding}.mcap"));
+    let truth = dir.join(format!("{encoding}.truth.json"));
+    let mut args = vec![encoding, s(&log), s(&truth)];
+    if faults {
+        args.push("--faults");
+    }
+    args.extend(sizes);
+    python("write_pendulum_log.py", &args);
+    let truth = serde_json::from_str(&std::fs::read_to_string(&truth).unwrap()).unwrap();
+    (log, truth)
+}
+
+fn write_spec(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+#[test]
+fn ros2_protobuf_and_json_logs_import_to_exactly_what_their_writer_simulated() {
+    let dir = tmp();
+    let spec = write_spec(dir.path(), "spec.toml", SPEC);
+    let mut hashes = vec![];
+    for encoding in ["ros2", "protobuf", "json"] {
+        let out = dir.path().join(format!("imported_{encoding}"));
+        check_import(dir.path(), encoding, &spec, &out);
+        let t = trace::read_trace(&out.with_extension("mcap"), ReadMode::Strict).unwrap();
+        hashes.push(t.content_hash());
+    }
+    // The same trace from all three writers.
+    assert!(hashes.iter().all(|h| *h == hashes[0]), "{hashes:?}");
+}
+
+fn check_import(dir: &Path, encoding: &str, spec: &Path, out: &Path) {
+    let (log, truth) = pendulum_log(dir, encoding, true);
+    let said = ok(&["import-mcap", s(&log), "--spec", s(spec), "--out", s(out)]);
+    assert!(
+        said.contains("4 episode(s) (118 steps"),
+        "{encoding}: {said}"
+    );
+    let t = trace::read_trace(&out.with_extension("parquet"), ReadMode::Strict).unwrap();
+    assert_eq!(t.meta.system, "log:pendulum_log");
+    let want = truth["episodes"].as_array().unwrap();
+    assert_eq!(t.episodes.len(), want.len());
+    for (e, w) in t.episodes.iter().zip(want) {
+        let obs: Vec<Vec<f64>> = serde_json::from_value(w["observations"].clone()).unwrap();
+        let acts: Vec<Vec<f64>> = serde_json::from_value(w["actions"].clone()).unwrap();
+        // Jittered observations on their ticks, each command on the step it answers, and the
+        // dropped message's step lost: bit for bit what the writer simulated.
+        assert_eq!(e.observations, obs);
+        assert_eq!(e.actions, acts);
+        for ((o, a), r) in e.observations.iter().zip(&e.actions).zip(&e.rewards) {
+            let want = -(o[0] * o[0] + 0.1 * o[1] * o[1] + 0.001 * a[0] * a[0]);
+            assert!(
+                (r - want).abs() <= 1e-12 * want.abs().max(1.0),
+                "{r} vs {want}"
+            );
+        }
+    }
+    // Both files, read by the Python clients, agree value for value.
+    let v: serde_json::Value = serde_json::from_str(&python(
+        "compare_parquet_mcap.py",
+        &[
+            s(&out.with_extension("mcap")),
+            s(&out.with_extension("parquet")),
+        ],
+    ))
+    .unwrap();
+    assert_eq!(v["rows"], 118 + 4);
+    // The trace explains itself: later stages need neither the log nor the spec file.
+    std::fs::remove_file(&log).unwrap();
+    let info = ok(&["info", s(&out.with_extension("mcap"))]);
+    assert!(
+        info.contains("log:pendulum_log") && info.contains("position[0]"),
+        "{info}"
+    );
+}
+
+#[test]
+fn darmdn_learns_an_imported_ros2_log_and_its_futures_are_drawn() {
+    let dir = tmp();
+    let (log, _) = pendulum_log_sized(
+        dir.path(),
+        "ros2",
+        false,
+        &["--episodes", "8", "--steps", "100"],
+    );
+    let spec = write_spec(dir.path(), "spec.toml", SPEC);
+    let t = dir.path().join("t");
+    ok(&["import-mcap", s(&log), "--spec", s(&spec), "--out", s(&t)]);
+    let tp = t.with_extension("parquet");
+    let eval = dir.path().join("eval");
+    ok(&[
+        "eval",
+        "--models",
+        "darmdn:10",
+        "--train",
+        s(&tp),
+        "--out",
+        s(&eval),
+        "--folds",
+        "4",
+        "--starts",
+        "5",
+    ]);
+    // One-step R2 per fold and dimension, averaged, read back by polars.
+    let r2: f64 = python(
+        "mean_metric.py",
+        &[s(&eval.join("metrics.parquet")), "darmdn:10", "valid", "r2"],
+    )
+    .trim()
+    .parse()
+    .unwrap();
+    assert!(r2 >= 0.99, "one-step R2 {r2}");
+    let rrd = dir.path().join("futures.rrd");
+    ok(&[
+        "render",
+        "futures",
+        "--trace",
+        s(&tp),
+        "--futures",
+        s(&eval.join("futures.mcap")),
+        "--models",
+        "darmdn:10",
+        "--out",
+        s(&rrd),
+    ]);
+    rerun_cli(&["rrd", "verify", s(&rrd)]);
+    let printed = rerun_cli(&["rrd", "print", s(&rrd)]);
+    assert!(printed.contains("futures/darmdn"), "{printed}");
+    // The trace may not replace the log it comes from.
+    fails_with(
+        &[
+            "import-mcap",
+            s(&log),
+            "--spec",
+            s(&spec),
+            "--out",
+            s(&log.with_extension("")),
+        ],
+        "would overwrite the log itself",
+    );
+}
+
+#[test]
+fn inspect_lists_topics_encodings_counts_rates_and_field_paths() {
+    let dir = tmp();
+    let (log, _) = pendulum_log(dir.path(), "json", false);
+    let out = ok(&["inspect-mcap", s(&log)]);
+    for needle in [
+        "3 topic(s), 243 message(s)",
+        "/joint_states  schema JointState (jsonschema)  messages json  count 123",
+        "/effort_command  schema Float64MultiArray (jsonschema)  messages json  count 120",
+        "/diagnostics",
+        "(no message)",
+        "  position[0]  number",
+        "  velocity[0]  number",
+        "  name[0]  string",
+        "  data[0]  number",
+    ] {
+        assert!(out.contains(needle), "missing {needle:?} in\n{out}");
+    }
+    // 20 Hz: the median interval between state messages is 50 ms ± the jitter.
+    let rate_line = out
+        .lines()
+        .find(|l| l.starts_with("/joint_states"))
+        .unwrap();
+    let hz: f64 = rate_line
+        .split("rate ")
+        .nth(1)
+        .unwrap()
+        .split(' ')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!((hz - 20.0).abs() < 1.5, "{rate_line}");
+}
+
+#[test]
+fn a_logged_system_trains_and_is_scored_but_is_never_planned_on() {
+    let dir = tmp();
+    let (log, _) = pendulum_log(dir.path(), "json", false);
+    let spec = write_spec(dir.path(), "spec.toml", SPEC);
+    let t = dir.path().join("t");
+    ok(&["import-mcap", s(&log), "--spec", s(&spec), "--out", s(&t)]);
+    let tp = t.with_extension("parquet");
+    let model = dir.path().join("m");
+    ok(&[
+        "train",
+        "--model",
+        "arlin",
+        "--trace",
+        s(&tp),
+        "--out",
+        s(&model),
+    ]);
+    let eval = dir.path().join("eval");
+    ok(&[
+        "eval",
+        "--models",
+        "arlin",
+        "--train",
+        s(&tp),
+        "--out",
+        s(&eval),
+        "--folds",
+        "3",
+        "--starts",
+        "5",
+    ]);
+    let metrics = eval.join("metrics.parquet");
+    assert!(metrics.exists());
+    for (args, needle) in [
+        (
+            vec![
+                "loop",
+                "--system",
+                "log:pendulum_log",
+                "--model",
+                "arlin",
+                "--out",
+                "x",
+            ],
+            "logged system",
+        ),
+        (vec!["replay", s(&tp)], "no simulator"),
+        (
+            vec![
+                "record",
+                "--system",
+                "log:pendulum_log",
+                "--policy",
+                "rs:10",
+                "--model",
+                s(&model),
+                "--out",
+                "x",
+            ],
+            "logged system",
+        ),
+        (
+            vec!["optimum", "--system", "log:pendulum_log"],
+            "logged system",
+        ),
+    ] {
+        fails_with(&args, needle);
+    }
+}
+
+#[test]
+fn bad_logs_and_specs_get_one_line_naming_the_file() {
+    let dir = tmp();
+    let (log, _) = pendulum_log(dir.path(), "json", false);
+    let out = dir.path().join("o");
+    let import = |spec: &Path| {
+        vec![
+            "import-mcap".to_string(),
+            s(&log).into(),
+            "--spec".into(),
+            s(spec).into(),
+            "--out".into(),
+            s(&out).into(),
+        ]
+    };
+    for (name, text, needle) in [
+        (
+            "field.toml",
+            SPEC.replace("velocity[0]", "velocity[3]"),
+            "index 3 is out of range (length 1)",
+        ),
+        (
+            "typo.toml",
+            SPEC.replace("velocity[0]", "speed[0]"),
+            "no field 'speed'",
+        ),
+        (
+            "silent.toml",
+            SPEC.replace("topic = \"/effort_command\"", "topic = \"/diagnostics\""),
+            "topic '/diagnostics' never speaks",
+        ),
+        (
+            "absent.toml",
+            SPEC.replace("/effort_command", "/cmd_vel"),
+            "topic '/cmd_vel' is not in the log",
+        ),
+        (
+            "kind.toml",
+            SPEC.replace("kind = \"angle\"", "kind = \"complex\""),
+            "unknown kind 'complex'",
+        ),
+        (
+            "expr.toml",
+            SPEC.replace("theta_dot*theta_dot", "omega*omega"),
+            "uses 'omega'",
+        ),
+        ("key.toml", format!("{SPEC}\nrate = 3\n"), "unknown field"),
+        (
+            "dt.toml",
+            SPEC.replace("dt = 0.05", "dt = 0.0"),
+            "dt must be a positive",
+        ),
+        // A grid far finer than the log: every tick after the first has no message.
+        (
+            "grid.toml",
+            SPEC.replace("dt = 0.05", "dt = 0.001"),
+            "no complete step could be aligned",
+        ),
+    ] {
+        let spec = write_spec(dir.path(), name, &text);
+        let args = import(&spec);
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let err = fails_with(&args, needle);
+        let file = if ["kind.toml", "expr.toml", "key.toml", "dt.toml"].contains(&name) {
+            s(&spec)
+        } else {
+            s(&log)
+        };
+        assert!(err.contains(file), "{name}: {err}");
+        assert!(
+            !out.with_extension("parquet").exists(),
+            "{name}: nothing is written"
+        );
+    }
+    // A log whose messages are not in a supported encoding, or do not match their encoding.
+    let bad = dir.path().join("bad.mcap");
+    python(
+        "write_pendulum_log.py",
+        &["cbor-topic", s(&bad), s(&dir.path().join("x.json"))],
+    );
+    let spec = write_spec(dir.path(), "ok.toml", SPEC);
+    fails_with(
+        &["import-mcap", s(&bad), "--spec", s(&spec), "--out", s(&out)],
+        "message encoding 'cbor' is not supported",
+    );
+    let broken = dir.path().join("broken.mcap");
+    python(
+        "write_pendulum_log.py",
+        &["not-json", s(&broken), s(&dir.path().join("y.json"))],
+    );
+    fails_with(
+        &[
+            "import-mcap",
+            s(&broken),
+            "--spec",
+            s(&spec),
+            "--out",
+            s(&out),
+        ],
+        "not JSON",
+    );
+    for (variant, needle) in [
+        ("bad-cdr", "not a CDR sensor_msgs/msg/JointState message"),
+        ("bad-protobuf", "is no FileDescriptorSet"),
+    ] {
+        let bad = dir.path().join(format!("{variant}.mcap"));
+        python(
+            "write_pendulum_log.py",
+            &[variant, s(&bad), s(&dir.path().join("z.json"))],
+        );
+        let err = fails_with(
+            &["import-mcap", s(&bad), "--spec", s(&spec), "--out", s(&out)],
+            needle,
+        );
+        assert!(err.contains("topic '/joint_states'"), "{err}");
+    }
+    fails_with(&["inspect-mcap", s(&spec)], "not an MCAP file");
+}
