@@ -730,3 +730,70 @@ fn bench_plan_times_icem_and_mppi_beside_their_pytorch_peers() {
         "the PyTorch peer implements",
     );
 }
+
+#[test]
+fn icem_and_mppi_plan_on_learned_models_in_the_loop_and_as_recording_policies() {
+    let dir = tmp();
+    let run = dir.path().join("run");
+    ok(&[
+        "loop",
+        "--system",
+        "pendulum",
+        "--model",
+        "arlin",
+        "--planner",
+        "icem:20",
+        "--horizon",
+        "15",
+        "--epochs",
+        "3",
+        "--steps",
+        "30",
+        "--seeds",
+        "0",
+        "--log-plans",
+        "--out",
+        s(&run),
+    ]);
+    // The planner's name with its settings is the run's, and the trace's policy.
+    let config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("run.json")).unwrap()).unwrap();
+    assert_eq!(config["planner"], "icem:20,horizon=15");
+    let t = trace::read_trace(&run.join("seed_0/trace.parquet"), ReadMode::Strict).unwrap();
+    assert_eq!(t.episodes[2].policy, "icem:20,horizon=15");
+    // Every planned step logged its 15-step plan.
+    let plans = python(
+        "check_mcap.py",
+        &[
+            s(&run.join("seed_0/plans_from_epoch_1.mcap")),
+            &common::schemas_dir(),
+        ],
+    );
+    let plans: serde_json::Value = serde_json::from_str(&plans).unwrap();
+    assert_eq!(plans["topics"]["/pendulum/future"], 2 * 30, "{plans}");
+    // A resumed run keeps its planner: new settings are refused.
+    fails_with(
+        &["loop", "--resume", s(&run), "--horizon", "30"],
+        "keeps the planner of its run.json",
+    );
+    // MPPI as a recording policy with the loop's last model.
+    let out = dir.path().join("rec");
+    ok(&[
+        "record",
+        "--system",
+        "pendulum",
+        "--policy",
+        "mppi:20",
+        "--model",
+        s(&run.join("seed_0/models/epoch_003")),
+        "--episodes",
+        "1",
+        "--steps",
+        "20",
+        "--out",
+        s(&out),
+    ]);
+    let r = trace::read_trace(&out.with_extension("mcap"), ReadMode::Strict).unwrap();
+    assert_eq!(r.episodes[0].policy, "mppi:20");
+    assert_eq!(r.episodes[0].steps(), 20);
+}

@@ -63,7 +63,7 @@ impl ColouredNoise {
             .collect();
         // The zero frequency, and an even length's Nyquist frequency, are real.
         half[0] = Complex::new(half[0].re * 2f64.sqrt(), 0.0);
-        if n % 2 == 0 {
+        if n.is_multiple_of(2) {
             half[m - 1] = Complex::new(half[m - 1].re * 2f64.sqrt(), 0.0);
         }
         // The full Hermitian spectrum, whose inverse transform is real.

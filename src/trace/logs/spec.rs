@@ -85,7 +85,7 @@ pub struct LogSpec {
 
 /// How a step's reward is obtained.
 pub enum Reward {
-    Expression(exmex::FlatEx<f64>),
+    Expression(Box<exmex::FlatEx<f64>>),
     Field { topic: String, path: FieldPath },
 }
 
@@ -168,7 +168,7 @@ impl Checked {
                         );
                     }
                 }
-                Reward::Expression(parsed)
+                Reward::Expression(Box::new(parsed))
             }
             (None, Some(topic), Some(field)) => Reward::Field {
                 topic: topic.clone(),
