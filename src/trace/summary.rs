@@ -53,6 +53,8 @@ pub fn render(trace: &Trace, names: &[&str]) -> String {
     let _ = writeln!(s, "mbrl_version  {}", m.mbrl_version);
     let _ = writeln!(s, "content_hash  {}", trace.content_hash());
     for (k, v) in &m.extra {
+        // Multi-line values (an imported log's spec) stay in the value column.
+        let v = v.trim_end().replace('\n', "\n              ");
         let _ = writeln!(s, "{:<13} {v}", k);
     }
     let _ = writeln!(
