@@ -13,30 +13,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 /// One damaged copy of `original`.
-const LOG_SPEC: &str = r#"
-name = "fuzz_log"
-dt = 0.05
-[[observation]]
-name = "theta"
-kind = "angle"
-topic = "/joint_states"
-field = "position[0]"
-[[observation]]
-name = "theta_dot"
-kind = "real"
-topic = "/joint_states"
-field = "velocity[0]"
-[[action]]
-name = "torque"
-low = -2.0
-high = 2.0
-topic = "/effort_command"
-field = "data[0]"
-[reward]
-expr = "-(theta*theta + 0.1*theta_dot*theta_dot)"
-[episodes]
-gap_s = 1.0
-"#;
+const LOG_SPEC: &str = common::PENDULUM_LOG_SPEC;
 
 fn mutate(original: &[u8], text: bool, rng: &mut ChaCha8Rng) -> (String, Vec<u8>) {
     let mut b = original.to_vec();

@@ -8,31 +8,7 @@ use std::path::{Path, PathBuf};
 use common::{fails_with, ok, python, rerun_cli, s, tmp};
 use mbrl::trace::{self, ReadMode};
 
-const SPEC: &str = r#"
-name = "pendulum_log"
-dt = 0.05
-time = "log"
-[[observation]]
-name = "theta"
-kind = "angle"
-topic = "/joint_states"
-field = "position[0]"
-[[observation]]
-name = "theta_dot"
-kind = "real"
-topic = "/joint_states"
-field = "velocity[0]"
-[[action]]
-name = "torque"
-low = -2.0
-high = 2.0
-topic = "/effort_command"
-field = "data[0]"
-[reward]
-expr = "-(theta*theta + 0.1*theta_dot*theta_dot + 0.001*torque*torque)"
-[episodes]
-gap_s = 1.0
-"#;
+const SPEC: &str = common::PENDULUM_LOG_SPEC;
 
 /// Writes the pendulum log with `encoding` (and its truth file); returns (log, truth).
 fn pendulum_log(dir: &Path, encoding: &str, faults: bool) -> (PathBuf, serde_json::Value) {

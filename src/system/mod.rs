@@ -137,32 +137,27 @@ pub fn by_name(name: &str) -> Result<&'static dyn System> {
     Ok(simulator_by_name(name)?)
 }
 
-/// Looks up the system of a file that carries its spec (trace metadata): a bridged system is
-/// taken from the spec rather than from a new bridge; a built-in one by name.
+/// Looks up the system of a file that carries its spec (trace metadata): a bridged or logged
+/// system is taken from the spec (no bridge is started; a logged one has no other source); a
+/// built-in one by name.
 pub fn by_name_with_spec(name: &str, spec_json: Option<&str>) -> Result<&'static dyn System> {
-    if let (true, Some(json)) = (name.starts_with(logged::PREFIX), spec_json) {
-        let spec = SystemSpec::from_json(json)
-            .map_err(|e| anyhow::anyhow!("the embedded spec of {name} is unreadable: {e}"))?;
-        if spec.name != name {
-            bail!(
-                "the embedded spec is of '{}', the file of '{name}'",
-                spec.name
-            );
-        }
-        return Ok(logged::from_spec(spec)?);
+    let from_spec = name.starts_with(logged::PREFIX) || name.starts_with(gym::PREFIX);
+    let Some(json) = spec_json.filter(|_| from_spec) else {
+        return by_name(name);
+    };
+    let spec = SystemSpec::from_json(json)
+        .map_err(|e| anyhow::anyhow!("the embedded spec of {name} is unreadable: {e}"))?;
+    if spec.name != name {
+        bail!(
+            "the embedded spec is of '{}', the file of '{name}'",
+            spec.name
+        );
     }
-    if let (true, Some(json)) = (name.starts_with(gym::PREFIX), spec_json) {
-        let spec = SystemSpec::from_json(json)
-            .map_err(|e| anyhow::anyhow!("the embedded spec of {name} is unreadable: {e}"))?;
-        if spec.name != name {
-            bail!(
-                "the embedded spec is of '{}', the file of '{name}'",
-                spec.name
-            );
-        }
-        return Ok(gym::from_spec(spec)?);
+    if name.starts_with(logged::PREFIX) {
+        Ok(logged::from_spec(spec)?)
+    } else {
+        Ok(gym::from_spec(spec)?)
     }
-    by_name(name)
 }
 
 /// Looks a built-in system (one with a simulator) up by name.
