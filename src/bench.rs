@@ -207,3 +207,70 @@ pub fn bench_plan(
         "peer_what": peer["what"],
     }))
 }
+
+/// One MBRL-loop epoch of raw Acrobot at each of `sizes` transitions: DARMDN(10) (with
+/// `overrides`) trained from scratch on the first `sizes[k]` transitions of a seeded
+/// random-policy recording (episodes of `steps`), then one `steps`-step episode planned with
+/// RS(100) on it. One JSON line per size. The loop's own episodes would differ from the random
+/// ones, but the epoch's cost depends on the number of transitions, not on where they come
+/// from. `on_line` hears each size's line as soon as it is measured.
+pub fn bench_loop(
+    sizes: &[usize],
+    steps: usize,
+    overrides: &[String],
+    seed: u64,
+    on_line: &mut dyn FnMut(&Value),
+) -> Result<()> {
+    use crate::policy::RandomPolicy;
+    use crate::rollout::run_episode;
+    use crate::trace::{RunMeta, Trace};
+    let system = crate::system::by_name("acrobot")?;
+    let spec = ModelSpec::parse("darmdn:10", overrides)?;
+    let planner = crate::planning::PlannerSpec::parse("rs:100")?;
+    let largest = sizes.iter().copied().max().context("no --sizes")?;
+    if sizes.contains(&0) || steps == 0 {
+        bail!("--sizes and --steps must be at least 1");
+    }
+    let mut episodes = vec![];
+    let mut policy = RandomPolicy::new(&system.spec().action);
+    for index in 0..largest.div_ceil(steps) {
+        episodes.push(run_episode(
+            system,
+            &mut policy,
+            seed,
+            index as u32,
+            1,
+            steps,
+        )?);
+    }
+    for &n in sizes {
+        let trace = Trace {
+            meta: RunMeta::new(system.name(), "random", Some(seed), steps),
+            episodes: episodes[..n.div_ceil(steps)].to_vec(),
+        };
+        let all = Transitions::from_trace(&trace)?;
+        let data = all.select(&(0..n).collect::<Vec<_>>());
+        let started = Instant::now();
+        let m = model::fit(&spec, &data, seed)?;
+        let train_s = started.elapsed().as_secs_f64();
+        let epochs_run = m.training().map_or(0, |t| t.history.len());
+        let mut p = crate::planning::Planner::new(planner.clone(), m.as_ref(), system);
+        let started = Instant::now();
+        let e = run_episode(system, &mut p, seed, episodes.len() as u32, 2, steps)?;
+        let plan_s = started.elapsed().as_secs_f64();
+        on_line(&json!({
+            "bench": "loop",
+            "model": spec.name.to_string(),
+            "overrides": overrides,
+            "planner": planner.name(),
+            "transitions": n,
+            "steps": steps,
+            "train_s": train_s,
+            "plan_s": plan_s,
+            "epoch_s": train_s + plan_s,
+            "train_epochs_run": epochs_run,
+            "mean_reward": e.mean_reward(),
+        }));
+    }
+    Ok(())
+}

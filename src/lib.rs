@@ -10,6 +10,7 @@
 
 pub mod bench;
 pub mod cli;
+pub mod determinism;
 pub mod guard;
 pub mod interrupt;
 pub mod mbrl_loop;

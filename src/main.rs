@@ -6,12 +6,9 @@ use clap::error::ErrorKind;
 use clap::Parser;
 
 fn main() -> ExitCode {
-    // MKL's default code paths depend on buffer alignment, so identical inputs can give
-    // results that differ in the last bits from run to run; conditional numerical
-    // reproducibility keeps "same seed, same trace" true for the learned models too.
-    if std::env::var_os("MKL_CBWR").is_none() {
-        std::env::set_var("MKL_CBWR", "AUTO,STRICT");
-    }
+    // The same seed must give the same numbers from run to run and from machine to machine:
+    // libtorch's and MKL's CPU code paths are pinned before the first tensor operation.
+    mbrl::determinism::pin_cpu_kernels();
     keep_freed_memory();
     if let Err(e) = mbrl::interrupt::install() {
         eprintln!("error: cannot install the SIGINT/SIGTERM handlers: {e}");

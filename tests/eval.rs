@@ -82,6 +82,8 @@ fn eval_writes_a_polars_readable_table_and_the_futures_it_scored() {
         "10",
         "--seed",
         "4",
+        "--log-futures",
+        "all",
     ]);
     assert!(msg.contains("metrics.parquet"), "{msg}");
     let summary: serde_json::Value = serde_json::from_str(&python(
@@ -101,10 +103,11 @@ fn eval_writes_a_polars_readable_table_and_the_futures_it_scored() {
         ("horizon", "Int64"),
         ("value", "Float64"),
         ("density", "String"),
+        ("note", "String"),
     ] {
         assert_eq!(schema[name], dtype, "column {name}: {schema}");
     }
-    assert_eq!(schema.as_object().unwrap().len(), 10);
+    assert_eq!(schema.as_object().unwrap().len(), 11);
     assert_eq!(summary["folds"], serde_json::json!([0, 1]));
     assert_eq!(
         summary["splits"],
@@ -250,6 +253,72 @@ fn eval_writes_a_polars_readable_table_and_the_futures_it_scored() {
 }
 
 /// The mean over the fold's table rows, read back with the library's own Parquet stack.
+#[test]
+fn by_default_only_the_reported_split_keeps_its_futures() {
+    let dir = tmp();
+    let train = import(dir.path(), "acrobot", "linear");
+    let test = import(dir.path(), "acrobot", "random");
+    let eval = |out: &Path, extra: &[&str]| {
+        let mut args = vec![
+            "eval",
+            "--models",
+            "arlin",
+            "--train",
+            s(&train),
+            "--out",
+            s(out),
+            "--folds",
+            "2",
+            "--starts",
+            "20",
+            "--futures",
+            "10",
+        ];
+        args.extend(extra);
+        ok(&args);
+        let mcap: serde_json::Value = serde_json::from_str(&python(
+            "check_mcap.py",
+            &[s(&out.join("futures.mcap")), &common::schemas_dir()],
+        ))
+        .unwrap();
+        mcap
+    };
+    // With a test trace the report shows test: 2 folds × 20 starts × 10 futures of it alone.
+    let with_test = dir.path().join("with_test");
+    let mcap = eval(&with_test, &["--test", s(&test)]);
+    assert_eq!(
+        mcap["topics"]["futures_by_split"],
+        serde_json::json!({"test": 400}),
+        "{mcap}"
+    );
+    // Without one, valid; with `all`, both; every split is scored all the same.
+    let mcap = eval(&dir.path().join("valid_only"), &[]);
+    assert_eq!(
+        mcap["topics"]["futures_by_split"],
+        serde_json::json!({"valid": 400})
+    );
+    let all = dir.path().join("all");
+    let mcap = eval(&all, &["--test", s(&test), "--log-futures", "all"]);
+    assert_eq!(
+        mcap["topics"]["futures_by_split"],
+        serde_json::json!({"test": 400, "valid": 400})
+    );
+    for split in ["valid", "test"] {
+        assert_eq!(
+            mbrl_table_value(&with_test, "arlin", 0, split, "r2_L"),
+            mbrl_table_value(&all, "arlin", 0, split, "r2_L"),
+            "{split}"
+        );
+    }
+    let size = |d: &Path| std::fs::metadata(d.join("futures.mcap")).unwrap().len();
+    assert!(
+        size(&with_test) * 3 < size(&all) * 2,
+        "{} vs {}",
+        size(&with_test),
+        size(&all)
+    );
+}
+
 fn mbrl_table_value(out: &Path, model: &str, fold: i64, split: &str, metric: &str) -> f64 {
     use arrow::array::{Array, Float64Array, Int64Array, StringArray};
     let file = std::fs::File::open(out.join("metrics.parquet")).unwrap();

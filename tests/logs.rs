@@ -271,6 +271,143 @@ fn a_logged_system_trains_and_is_scored_but_is_never_planned_on() {
     }
 }
 
+/// The pendulum spec with the contact flag as a binary observable, under a name of its own
+/// (the tests share one process, and one name means one system).
+fn contact_spec() -> String {
+    format!(
+        "{}[[observation]]\nname = \"contact\"\nkind = \"binary\"\ntopic = \"/contact\"\nfield = \"data\"\n",
+        SPEC.replace("name = \"pendulum_log\"", "name = \"pendulum_contact\"")
+    )
+}
+
+#[test]
+fn a_binary_observable_gets_a_bernoulli_head_and_is_scored_on_its_mass() {
+    let dir = tmp();
+    let log = dir.path().join("contact.mcap");
+    let truth = dir.path().join("contact.truth.json");
+    python(
+        "write_pendulum_log.py",
+        &[
+            "json",
+            s(&log),
+            s(&truth),
+            "--contact",
+            "--episodes",
+            "6",
+            "--steps",
+            "100",
+        ],
+    );
+    let spec = write_spec(dir.path(), "spec.toml", &contact_spec());
+    let t = dir.path().join("t");
+    ok(&["import-mcap", s(&log), "--spec", s(&spec), "--out", s(&t)]);
+    let tp = t.with_extension("parquet");
+    // The flag arrives as the writer's booleans, 0/1 on every tick.
+    let want: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&truth).unwrap()).unwrap();
+    let imported = trace::read_trace(&tp, ReadMode::Strict).unwrap();
+    for (e, w) in imported
+        .episodes
+        .iter()
+        .zip(want["episodes"].as_array().unwrap())
+    {
+        let obs: Vec<Vec<f64>> = serde_json::from_value(w["observations"].clone()).unwrap();
+        assert_eq!(e.observations, obs);
+    }
+    let eval = dir.path().join("eval");
+    ok(&[
+        "eval",
+        "--models",
+        "darmdn:10,darnn",
+        "--train",
+        s(&tp),
+        "--out",
+        s(&eval),
+        "--folds",
+        "3",
+        "--starts",
+        "20",
+        "--futures",
+        "10",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&python(
+        "check_discrete.py",
+        &[
+            s(&eval.join("metrics.parquet")),
+            s(&eval.join("futures.mcap")),
+            "contact",
+            "theta",
+        ],
+    ))
+    .unwrap();
+    for model in ["darmdn:10", "darnn"] {
+        let m = &v["models"][model];
+        // The flag is a function of the state: the Bernoulli head beats the class frequencies
+        // (LR > 1 on the probability mass) and its mean tracks the flag.
+        let (lr, or, r2) = (
+            m["lr"].as_f64().unwrap(),
+            m["or"].as_f64().unwrap(),
+            m["r2"].as_f64().unwrap(),
+        );
+        assert!(lr > 1.4, "{model}: LR {lr}");
+        assert!(or < 0.02, "{model}: OR {or}");
+        assert!(r2 > 0.7, "{model}: R2 {r2}");
+        // KS of the flag: null, with the reason, one-step and L-step alike.
+        assert!(m["ks_rows"].as_u64().unwrap() > 0, "{m}");
+        assert_eq!(m["ks_non_null"], 0, "{m}");
+        assert_eq!(
+            m["ks_notes"],
+            serde_json::json!([mbrl::metrics::KS_UNDEFINED]),
+            "{m}"
+        );
+        // The angle's and the aggregate KS stay defined.
+        assert!(m["angle_ks_non_null"].as_u64().unwrap() > 0, "{m}");
+        assert!(m["all_ks_non_null"].as_u64().unwrap() > 0, "{m}");
+    }
+    // Sampled futures draw class codes, and a logged system's angles come back wrapped.
+    assert_eq!(v["future_values"], serde_json::json!([0.0, 1.0]), "{v}");
+    let range: Vec<f64> = serde_json::from_value(v["angle_range"].clone()).unwrap();
+    assert!(
+        range[0] >= -std::f64::consts::PI && range[1] < std::f64::consts::PI,
+        "{range:?}"
+    );
+    // The families without class heads refuse the flag by name.
+    for model in ["dmdn:10", "arlin", "gp"] {
+        fails_with(
+            &[
+                "train",
+                "--model",
+                model,
+                "--trace",
+                s(&tp),
+                "--out",
+                s(&dir.path().join("refused")),
+            ],
+            "the binary observable 'contact'",
+        );
+    }
+    // A "binary" field that holds a real value is refused at import, naming it.
+    let wrong = write_spec(
+        dir.path(),
+        "wrong.toml",
+        &contact_spec().replace(
+            "topic = \"/contact\"\nfield = \"data\"",
+            "topic = \"/joint_states\"\nfield = \"velocity[0]\"",
+        ),
+    );
+    fails_with(
+        &[
+            "import-mcap",
+            s(&log),
+            "--spec",
+            s(&wrong),
+            "--out",
+            s(&dir.path().join("wrong")),
+        ],
+        "observation 'contact' is binary (codes 0..1)",
+    );
+}
+
 #[test]
 fn bad_logs_and_specs_get_one_line_naming_the_file() {
     let dir = tmp();

@@ -2,6 +2,12 @@
 
 mod common;
 
+/// As the binary does at start-up, before any test of this process runs a tensor operation:
+/// MKL's automatic branch blocks a batched GEMM differently from the same GEMMs alone.
+fn pin() {
+    mbrl::determinism::pin_cpu_kernels();
+}
+
 use mbrl::model::families::mdn;
 use mbrl::model::{self, Density, Dynamics, ModelSpec, Predictive, TrainOptions, Transitions};
 use mbrl::trace::csv_io;
@@ -45,6 +51,7 @@ use common::one_step_r2;
 
 #[test]
 fn every_model_beats_a_one_step_r2_floor() {
+    pin();
     let (train, test) = split(&linear_data());
     let cases = [
         ("arlin", 1, 0.55),
@@ -81,6 +88,7 @@ fn every_model_beats_a_one_step_r2_floor() {
 
 #[test]
 fn arlin_matches_numpy_least_squares() {
+    pin();
     let csv = common::reference_csv("acrobot", "linear");
     let data = linear_data();
     let arlin = model::families::arlin::ArLin::fit(&spec("arlin", 1), &data).unwrap();
@@ -106,6 +114,7 @@ fn arlin_matches_numpy_least_squares() {
 
 #[test]
 fn deterministic_samples_are_means_and_pets_members_differ() {
+    pin();
     let (train, test) = split(&linear_data());
     let few = test.select(&(0..50).collect::<Vec<_>>());
     for name in ["darmdn_det:10", "dmdn_det:3", "darnn_det", "pets_det"] {
@@ -150,6 +159,7 @@ fn ks(mut samples: Vec<f64>, cdf: impl Fn(f64) -> f64) -> f64 {
 
 #[test]
 fn samples_follow_the_predictive_distribution() {
+    pin();
     let (train, test) = split(&linear_data());
     let n = 4000;
     for name in ["arlin", "darnn", "dmdn:5", "darmdn:10", "pets"] {
@@ -172,6 +182,7 @@ fn samples_follow_the_predictive_distribution() {
 
 #[test]
 fn save_then_load_gives_identical_predictions_and_bad_files_are_clear_errors() {
+    pin();
     let (train, test) = split(&linear_data());
     let dir = common::tmp();
     let few = test.select(&(0..200).collect::<Vec<_>>());
@@ -238,6 +249,7 @@ fn save_then_load_gives_identical_predictions_and_bad_files_are_clear_errors() {
 
 #[test]
 fn batched_training_equals_training_each_model_alone() {
+    pin();
     let data = linear_data();
     let fold_a = data.select(&data.rows_of_episodes(&[0, 1, 2, 3, 4], true));
     let fold_b = data.select(&data.rows_of_episodes(&[5, 6, 7, 8, 9], true));
@@ -301,6 +313,7 @@ fn batched_training_equals_training_each_model_alone() {
 
 #[test]
 fn train_command_writes_a_model_and_rejects_bad_requests() {
+    pin();
     let dir = common::tmp();
     let trace = dir.path().join("lin");
     let csv = common::reference_csv("acrobot_sincos", "linear");
@@ -376,6 +389,7 @@ fn train_command_writes_a_model_and_rejects_bad_requests() {
 
 #[test]
 fn bench_train_prints_both_sides_as_one_json_line() {
+    pin();
     let csv = common::reference_csv("acrobot", "linear");
     let peer_dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("bench");
     let python = std::env::var("MBRL_PYTHON").expect("MBRL_PYTHON (run through make test)");
@@ -411,6 +425,7 @@ fn bench_train_prints_both_sides_as_one_json_line() {
 /// episodes; the density-free ones are scored through KDEs.
 #[test]
 fn gp_vae_and_realnvp_beat_a_one_step_r2_floor() {
+    pin();
     let (train, test) = split(&linear_data());
     let mut report = vec![];
     for (name, epochs, floor, density) in [
@@ -467,6 +482,7 @@ fn gp_vae_and_realnvp_beat_a_one_step_r2_floor() {
 /// the predictive mean and variance.
 #[test]
 fn gp_samples_500_queries_in_one_call() {
+    pin();
     let (train, test) = split(&linear_data());
     let spec = ModelSpec::parse("gp", &["epochs=30".into(), "inducing=200".into()]).unwrap();
     let m = model::fit(&spec, &train, 2).unwrap();
@@ -510,6 +526,7 @@ fn gp_samples_500_queries_in_one_call() {
 /// gave identical schedules (no new loss landed within 1e-4 of the best).
 #[test]
 fn the_plateau_rule_is_a_setting_kept_with_the_model() {
+    pin();
     let (train, _) = split(&linear_data());
     let fit = |rule: Option<&str>| {
         let mut sets = vec!["epochs=5".to_string()];

@@ -1,7 +1,9 @@
-//! Behaviour pinned across the systems-as-specifications refactor: the same commands with the
-//! same seeds give the numbers recorded with the binary from before the change (main at
-//! 3a817eb), bit for bit — trace content hashes, trained weights, planner scores, a short
-//! loop and a short evaluation.
+//! Behaviour pinned across refactors: the same commands with the same seeds give the numbers
+//! recorded with the binary from before the change, bit for bit — trace content hashes,
+//! trained weights, planner scores, a short loop and a short evaluation. The simulator's
+//! numbers date from main at 3a817eb; the learned models' were re-recorded with main at
+//! 93d40cf once the CPU kernels were pinned to AVX2 (`mbrl::determinism`), which makes them
+//! the same on every x86-64 machine with AVX2 (the first recording was an AVX-512 machine's).
 
 mod common;
 
@@ -89,7 +91,7 @@ fn acrobot_numbers_are_those_recorded_before_the_refactor() {
     ]);
     assert_eq!(
         weights(&p("m.json")),
-        "2222c393fe46e8f781baf4e8a182582e0b44cba287f3de91c1b5b1c5ba411646"
+        "fcea9c771444acbbb4eec7f77934e0e9ae42b282204015efd9bc88673af14283"
     );
     for (planner, mean) in [
         ("true-rs:100", 0.30351545836918314),
@@ -130,7 +132,7 @@ fn acrobot_numbers_are_those_recorded_before_the_refactor() {
     ]);
     assert_eq!(
         content_hash(&p("planned.parquet")),
-        "4bc3ccb0b7bf30d7c2d41b4a6e5a2adfca3d72a618d0fde42d3b91ed2f7b7d8d"
+        "28252ef50909e097b636ec2321ec460a1d6e6c1c9e6cc34e8fb873c09f2eeab2"
     );
     ok(&[
         "loop",
@@ -163,7 +165,7 @@ fn acrobot_numbers_are_those_recorded_before_the_refactor() {
     );
     assert_eq!(
         weights(&p("loop/seed_0/models/epoch_003.json")),
-        "001e98b8cb3267e1fd01fb87ec1d4e1aec2cac922909e0f55a7278f71862c602"
+        "cbb88b693b7d344245c4f0b4149d42d95da20f6810fde1cc73e46a51e436eb82"
     );
     ok(&[
         "eval",
@@ -191,9 +193,9 @@ fn acrobot_numbers_are_those_recorded_before_the_refactor() {
     for (cell, folds) in [
         ("arlin/r2", [0.7052010121072185, 0.6667361241868739]),
         ("arlin/lr", [2.7296162603468375, 2.597975225465088]),
-        ("darmdn:10/r2", [0.8325559565998283, 0.8322094702892624]),
-        ("darmdn:10/lr", [6.086687165383731, 6.337298136689053]),
-        ("darmdn:10/r2_L", [-0.9032519814994475, -1.5994792652967187]),
+        ("darmdn:10/r2", [0.820007849384824, 0.8324275009006727]),
+        ("darmdn:10/lr", [6.1433225068343225, 6.3418808777018185]),
+        ("darmdn:10/r2_L", [-0.3168620269069594, -0.7183478026262495]),
     ] {
         let mean = summary["cells"][cell]["mean"].as_f64().unwrap();
         let expected = (folds[0] + folds[1]) / 2.0;

@@ -16,6 +16,7 @@ use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
 use crate::model::{self, ModelSpec, Transitions};
+use crate::model::{AngleWrapped, WrapAngles};
 use crate::planning::{latency_percentiles, Planner, PlannerSpec};
 use crate::policy::RandomPolicy;
 use crate::rollout::{progress_bar, run_episode};
@@ -35,6 +36,10 @@ pub struct LoopConfig {
     pub steps: usize,
     pub seeds: Vec<u64>,
     pub log_plans: bool,
+    /// Whether the planner's predicted angles are wrapped (runs from before the option have
+    /// none in their run.json: `auto`, which is what they did).
+    #[serde(default)]
+    pub wrap_angles: WrapAngles,
 }
 
 impl LoopConfig {
@@ -251,7 +256,8 @@ pub fn run_seed(
             let train_s = started.elapsed().as_secs_f64();
             m.save(&dir.join("models").join(format!("epoch_{epoch:03}")))?;
             let val_loss = m.training().map(model::TrainingInfo::total_best_val_loss);
-            let mut planner = Planner::new(planner_spec.clone(), m.as_ref(), system);
+            let wrapped = AngleWrapped::new(m.as_ref(), system, config.wrap_angles);
+            let mut planner = Planner::new(planner_spec.clone(), &wrapped, system);
             planner.keep_plans = plans.is_some();
             let e = run_episode(
                 system,

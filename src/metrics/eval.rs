@@ -12,7 +12,7 @@ use rand_chacha::ChaCha8Rng;
 use super::futures::{self, Start};
 use super::table::{self, MetricRow};
 use super::{density_scores, r2};
-use crate::model::{self, ModelSpec, SystemModel, Transitions};
+use crate::model::{self, AngleWrapped, ModelSpec, SystemModel, Transitions, WrapAngles};
 use crate::seeds::derive_seed;
 use crate::trace::futures_io::FuturesWriter;
 use crate::trace::{self, Episode, ReadMode, RunMeta, Trace};
@@ -33,6 +33,34 @@ pub struct EvalRequest {
     pub seed: u64,
     /// Refuse a request whose simulated futures are estimated to need more (bytes).
     pub max_memory: u64,
+    /// Whether the simulated futures' angles are wrapped into [−π, π).
+    pub wrap_angles: WrapAngles,
+    /// Which splits' simulated futures go into futures.mcap (all are scored).
+    pub log_futures: LogFutures,
+}
+
+/// Which scored splits keep their simulated futures in `futures.mcap`. Every split's futures
+/// are simulated and scored either way; the log is for rendering and debugging, and at ~8 MB
+/// per model and fold of 100 × 100 futures it dominated what `eval` wrote.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum LogFutures {
+    /// The split that `report static` shows: `test` when a test trace is given, else `valid`.
+    #[default]
+    Reported,
+    /// Every scored split (`valid` and `test`).
+    All,
+    /// None: futures.mcap holds only its metadata.
+    None,
+}
+
+impl LogFutures {
+    fn logs(self, split: &str, has_test: bool) -> bool {
+        match self {
+            LogFutures::All => true,
+            LogFutures::None => false,
+            LogFutures::Reported => split == if has_test { "test" } else { "valid" },
+        }
+    }
 }
 
 /// Bytes the simulated futures of one scored split take while they are scored and logged:
@@ -106,6 +134,8 @@ struct Scorer<'a> {
     system: &'a str,
     dataset: &'a str,
     names: Vec<&'a str>,
+    /// Per observable: binary or categorical.
+    discrete: Vec<bool>,
     req: &'a EvalRequest,
     rows: Vec<MetricRow>,
     calibration: Vec<table::CalibrationRow>,
@@ -135,7 +165,23 @@ impl Scorer<'_> {
             horizon: horizon.map(|h| h as i64),
             value,
             density: density.to_string(),
+            note: None,
         });
+    }
+
+    /// Marks the row just pushed as undefined for a discrete observable (its KS): the table
+    /// says why the value is null. Aggregates over dimensions stay defined when some are
+    /// continuous.
+    fn note_undefined_ks(&mut self, dimension: usize, has_density: bool) {
+        let discrete = self.discrete.get(dimension).copied().unwrap_or_else(|| {
+            // `all`: undefined only when every dimension is discrete.
+            self.discrete.iter().all(|&d| d)
+        });
+        if discrete && has_density {
+            let row = self.rows.last_mut().expect("a row was just pushed");
+            row.value = None;
+            row.note = Some(super::KS_UNDEFINED.to_string());
+        }
     }
 
     /// One-step metrics of `m` on `data` (and, with episodes, R2(L)/KS(L) with logged futures).
@@ -168,7 +214,13 @@ impl Scorer<'_> {
             .columns()
             .map(|cols| density_scores(cols, &truth));
         if let Some(cols) = predictive.columns() {
-            for (j, (col, y)) in cols.iter().zip(&truth).enumerate() {
+            // A discrete column's CDF is a step function: no calibration curve to draw.
+            for (j, (col, y)) in cols
+                .iter()
+                .zip(&truth)
+                .enumerate()
+                .filter(|(_, (c, _))| !c.discrete)
+            {
                 let mut cdf: Vec<f64> = y.iter().enumerate().map(|(i, &v)| col.cdf(i, v)).collect();
                 cdf.sort_by(f64::total_cmp);
                 self.calibration.push(table::CalibrationRow {
@@ -223,9 +275,10 @@ impl Scorer<'_> {
                 &dim,
                 "ks",
                 Some(1),
-                s.map(|s| s.ks),
+                s.and_then(|s| s.ks),
                 density,
             );
+            self.note_undefined_ks(j, s.is_some());
         }
         let Some(episodes) = episodes else {
             return Ok(());
@@ -243,12 +296,18 @@ impl Scorer<'_> {
             self.req.futures_per_start
         };
         let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(self.req.seed, 1000 + fold as u64));
-        let sims = futures::simulate(m, episodes, &starts, per_start, horizon, &mut rng)?;
+        let system = crate::system::by_name(self.system)?;
+        let wrapped = AngleWrapped::new(m, system, self.req.wrap_angles);
+        let sims = futures::simulate(&wrapped, episodes, &starts, per_start, horizon, &mut rng)?;
         let h = futures::score(episodes, &starts, &sims, horizon);
-        for f in futures::to_logged(&name, fold as u32, split, episodes, &starts, &sims, horizon) {
-            futures_log.write(&f)?;
+        if self.req.log_futures.logs(split, self.req.test.is_some()) {
+            for f in
+                futures::to_logged(&name, fold as u32, split, episodes, &starts, &sims, horizon)
+            {
+                futures_log.write(&f)?;
+            }
+            futures_log.flush()?;
         }
-        futures_log.flush()?;
         let dims: Vec<String> = self
             .names
             .iter()
@@ -261,6 +320,16 @@ impl Scorer<'_> {
                     v[j]
                 } else {
                     v.iter().sum::<f64>() / d as f64
+                }
+            };
+            // KS(L) averages the continuous dimensions only.
+            let discrete = self.discrete.clone();
+            let pick_ks = |v: &Vec<f64>| {
+                if j < d {
+                    (!discrete[j]).then_some(v[j])
+                } else {
+                    let kept: Vec<f64> = (0..d).filter(|&k| !discrete[k]).map(|k| v[k]).collect();
+                    (!kept.is_empty()).then(|| kept.iter().sum::<f64>() / kept.len() as f64)
                 }
             };
             self.push(
@@ -280,9 +349,10 @@ impl Scorer<'_> {
                 &dim,
                 "ks_L",
                 Some(horizon),
-                h.ks.as_ref().map(pick),
+                h.ks.as_ref().and_then(pick_ks),
                 density,
             );
+            self.note_undefined_ks(j, h.ks.is_some());
         }
         Ok(())
     }
@@ -365,6 +435,12 @@ pub fn run(req: &EvalRequest, progress: &mut dyn FnMut(EvalEvent<'_>)) -> Result
         system: system.name(),
         dataset: &dataset,
         names: system.spec().observation_names(),
+        discrete: system
+            .spec()
+            .observables
+            .iter()
+            .map(|o| o.kind.is_discrete())
+            .collect(),
         req,
         rows: vec![],
         calibration: vec![],

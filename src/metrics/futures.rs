@@ -211,8 +211,11 @@ pub fn simulate_missing(req: &MissingFutures<'_>) -> Result<Vec<LoggedFuture>> {
             req.per_start
         };
         let mut rng = ChaCha8Rng::seed_from_u64(0);
+        // As `eval` simulates by default: a logged system's angles wrapped.
+        let wrapped =
+            crate::model::AngleWrapped::new(m.as_ref(), req.system, crate::model::WrapAngles::Auto);
         let sims = simulate(
-            m.as_ref(),
+            &wrapped,
             &[req.episode],
             &[(0, req.start)],
             per_start,

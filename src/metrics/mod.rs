@@ -31,7 +31,35 @@ fn gaussian_log_pdf(y: f64, mean: f64, std: f64) -> f64 {
 pub struct DensityScores {
     pub lr: f64,
     pub or: f64,
-    pub ks: f64,
+    /// None for a discrete observable: a CDF with jumps is not uniform at the truth even
+    /// under a perfect model, so the statistic measures nothing ([`KS_UNDEFINED`]). The
+    /// aggregate averages the continuous dimensions (None when there are none).
+    pub ks: Option<f64>,
+}
+
+/// Why a discrete observable's KS is null, as the metric table says it.
+pub const KS_UNDEFINED: &str =
+    "ks is not defined for a discrete observable (its predictive CDF has jumps)";
+
+/// log of the empirical frequency of each value's class: the baseline "density" of a discrete
+/// observable, in the role that the data's own Gaussian plays for a real one.
+fn class_frequency_log_mass(truth: &[f64]) -> Vec<f64> {
+    let mut counts: Vec<(i64, usize)> = vec![];
+    let codes: Vec<i64> = truth.iter().map(|v| v.round() as i64).collect();
+    for &c in &codes {
+        match counts.iter_mut().find(|(k, _)| *k == c) {
+            Some((_, n)) => *n += 1,
+            None => counts.push((c, 1)),
+        }
+    }
+    let n = truth.len() as f64;
+    codes
+        .iter()
+        .map(|c| {
+            let count = counts.iter().find(|(k, _)| k == c).map_or(0, |(_, n)| *n);
+            (count as f64 / n).ln()
+        })
+        .collect()
 }
 
 /// Sums that aggregate over dimensions as the definitions require.
@@ -57,6 +85,8 @@ impl LikelihoodSums {
     }
 }
 
+/// A discrete column scores probability masses against the class frequencies; a valid entry
+/// is one whose mass exceeds the same [`P_MIN`].
 fn likelihood_sums(column: &MixtureColumn, truth: &[f64]) -> LikelihoodSums {
     let (m, s) = mean_std(truth);
     let s = if s > 0.0 { s } else { 1.0 };
@@ -64,13 +94,17 @@ fn likelihood_sums(column: &MixtureColumn, truth: &[f64]) -> LikelihoodSums {
         entries: truth.len(),
         ..Default::default()
     };
+    let frequencies = column.discrete.then(|| class_frequency_log_mass(truth));
     for (i, &y) in truth.iter().enumerate() {
         let log_p = column.log_density(i, y);
         if log_p.exp() > P_MIN {
             sums.valid += 1;
             sums.valid_log_p += log_p;
         }
-        sums.baseline_log_p += gaussian_log_pdf(y, m, s);
+        sums.baseline_log_p += match &frequencies {
+            Some(f) => f[i],
+            None => gaussian_log_pdf(y, m, s),
+        };
     }
     sums
 }
@@ -115,19 +149,22 @@ pub fn density_scores(
         total.entries += sums.entries;
         total.valid_log_p += sums.valid_log_p;
         total.baseline_log_p += sums.baseline_log_p;
-        let ks = ks_statistic(
-            y.iter()
-                .enumerate()
-                .map(|(i, &v)| column.cdf(i, v))
-                .collect(),
-        );
+        let ks = (!column.discrete).then(|| {
+            ks_statistic(
+                y.iter()
+                    .enumerate()
+                    .map(|(i, &v)| column.cdf(i, v))
+                    .collect(),
+            )
+        });
         per_dim.push(DensityScores {
             lr: sums.lr(),
             or: sums.or(),
             ks,
         });
     }
-    let ks = per_dim.iter().map(|d| d.ks).sum::<f64>() / per_dim.len().max(1) as f64;
+    let defined: Vec<f64> = per_dim.iter().filter_map(|d| d.ks).collect();
+    let ks = (!defined.is_empty()).then(|| defined.iter().sum::<f64>() / defined.len() as f64);
     (
         per_dim,
         DensityScores {
@@ -171,7 +208,7 @@ mod tests {
         // E log N(y; μ, 1) = −½ − ½ log 2π; E log N(y; 0, 2) = −½ − log 2 − ½ log 2π.
         let expected = 2f64.ln(); // LR = 2
         assert!((all.lr.ln() - expected).abs() < 0.01, "LR {}", all.lr);
-        assert!(all.ks < 0.01, "KS {}", all.ks);
+        assert!(all.ks.unwrap() < 0.01, "KS {:?}", all.ks);
         assert!(all.or < 1e-5, "OR {}", all.or);
     }
 
@@ -182,11 +219,11 @@ mod tests {
             let col = MixtureColumn::gaussian(vec![shift; n], vec![1.0; n]);
             density_scores(&[col], &[y]).1
         };
-        let small = ks_at(100, 0.0).ks;
-        let large = ks_at(100_000, 0.0).ks;
+        let small = ks_at(100, 0.0).ks.unwrap();
+        let large = ks_at(100_000, 0.0).ks.unwrap();
         assert!(large < small && large < 0.01, "{small} → {large}");
         let shifted = ks_at(100_000, 0.5);
-        assert!(shifted.ks > 0.15, "{}", shifted.ks);
+        assert!(shifted.ks.unwrap() > 0.15, "{:?}", shifted.ks);
         assert!(shifted.lr < ks_at(100_000, 0.0).lr);
     }
 
@@ -219,6 +256,30 @@ mod tests {
         assert_eq!(per_dim[0].or, 0.5);
         assert_eq!(per_dim[1].or, 0.0);
         assert_eq!(all.or, 0.25);
+    }
+
+    #[test]
+    fn a_binary_column_scores_masses_against_the_class_frequencies() {
+        // Truth 1, 1, 0, 1; the model gives P(1) = 0.9, 0.6, 0.2, 1e-7.
+        let p1 = [0.9, 0.6, 0.2, 1e-7];
+        let probs: Vec<f64> = p1.iter().flat_map(|p| [1.0 - p, *p]).collect();
+        let col = MixtureColumn::categorical(probs, 2);
+        let y = vec![1.0, 1.0, 0.0, 1.0];
+        let (per_dim, all) = density_scores(std::slice::from_ref(&col), &[y]);
+        // The last entry's mass 1e-7 is below φ(5): one invalid entry of four.
+        assert_eq!(per_dim[0].or, 0.25);
+        let l = (0.9f64.ln() + 0.6f64.ln() + 0.8f64.ln()) / 3.0;
+        let lb = (3.0 * 0.75f64.ln() + 0.25f64.ln()) / 4.0;
+        assert!((per_dim[0].lr - (l - lb).exp()).abs() < 1e-12);
+        assert_eq!(per_dim[0].ks, None);
+        assert_eq!(all.ks, None);
+        // Beside a real dimension, the aggregate KS is the real one's.
+        let real = MixtureColumn::gaussian(vec![0.0; 4], vec![1.0; 4]);
+        let (per_dim, all) = density_scores(
+            &[col, real],
+            &[vec![1.0, 1.0, 0.0, 1.0], vec![-1.0, 0.0, 0.5, 1.0]],
+        );
+        assert_eq!(all.ks, per_dim[1].ks);
     }
 
     #[test]

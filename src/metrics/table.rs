@@ -31,6 +31,9 @@ pub struct MetricRow {
     pub value: Option<f64>,
     /// How densities were obtained: `exact`, or `none` for deterministic models.
     pub density: String,
+    /// Why `value` is null where the model has a density but the metric is undefined (KS of
+    /// a discrete observable); null otherwise.
+    pub note: Option<String>,
 }
 
 pub fn schema() -> SchemaRef {
@@ -46,6 +49,7 @@ pub fn schema() -> SchemaRef {
         Field::new("horizon", DataType::Int64, true),
         Field::new("value", DataType::Float64, true),
         s("density"),
+        Field::new("note", DataType::Utf8, true),
     ]))
 }
 
@@ -64,6 +68,9 @@ pub fn write(rows: &[MetricRow], path: &Path) -> Result<()> {
         Arc::new(Int64Array::from_iter(rows.iter().map(|r| r.horizon))),
         Arc::new(Float64Array::from_iter(rows.iter().map(|r| r.value))),
         strings(|r| &r.density),
+        Arc::new(StringArray::from_iter(
+            rows.iter().map(|r| r.note.as_deref()),
+        )),
     ];
     let batch = RecordBatch::try_new(schema(), columns)?;
     write_zstd(path, &batch)

@@ -23,7 +23,7 @@ pub enum Family {
 }
 
 /// Keys every trained net reads (the batched engine's optimiser and schedule).
-const ENGINE_KEYS: [&str; 10] = [
+const ENGINE_KEYS: [&str; 11] = [
     "lr",
     "epochs",
     "batch",
@@ -34,6 +34,7 @@ const ENGINE_KEYS: [&str; 10] = [
     "plateau_rule",
     "min_lr",
     "retries",
+    "stop_at_floor",
 ];
 
 impl Family {
@@ -198,6 +199,12 @@ impl fmt::Display for Range {
 
 /// Checks one `--set` value against its key's range; the error names key, value and range.
 fn check_override(key: &str, raw: &str, value: &toml::Value) -> Result<()> {
+    if key == "stop_at_floor" {
+        if !value.is_bool() {
+            bail!("--set '{key}={raw}': {key} must be true or false, got {raw}");
+        }
+        return Ok(());
+    }
     if let Some(choices) = choices_of(key) {
         if !value.as_str().is_some_and(|v| choices.contains(&v)) {
             bail!(
@@ -363,6 +370,10 @@ pub struct TrainerConfig {
     pub weight_decay: f64,
     /// When the plateau schedule counts a validation loss as an improvement.
     pub plateau_rule: PlateauRule,
+    /// End the fit at the first epoch where every net's learning rate is at `min_lr`: from
+    /// there on the schedule can no longer change, and the epochs left are at the smallest
+    /// step size (`reports/stop_at_floor.md` measures what they still change).
+    pub stop_at_floor: bool,
 }
 
 /// The plateau schedule's improvement test, relative threshold 1e-4 either way.
@@ -514,6 +525,9 @@ struct FlatConfig {
     min_lr: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     retries: Option<usize>,
+    /// Absent means false (presets and sidecars written before the key existed).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    stop_at_floor: Option<bool>,
     #[serde(skip_serializing_if = "Option::is_none")]
     weight_decay: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -547,6 +561,7 @@ impl FlatConfig {
             min_lr: need(self.min_lr, family, "min_lr")?,
             retries: need(self.retries, family, "retries")?,
             plateau_rule: self.plateau_rule.unwrap_or_default(),
+            stop_at_floor: self.stop_at_floor.unwrap_or(false),
             weight_decay: if family == Family::Realnvp {
                 need(self.weight_decay, family, "weight_decay")?
             } else {
@@ -567,6 +582,7 @@ impl FlatConfig {
         self.retries = Some(t.retries);
         // Stored only when it is not the default, so default sidecars stay as they were.
         self.plateau_rule = (t.plateau_rule != PlateauRule::default()).then_some(t.plateau_rule);
+        self.stop_at_floor = t.stop_at_floor.then_some(true);
         if family == Family::Realnvp {
             self.weight_decay = Some(t.weight_decay);
         }

@@ -180,6 +180,40 @@ pub fn features(system: &str, observations: &[f64], actions: &[f64], d: usize) -
     out
 }
 
+/// Refuses data whose binary or categorical observables hold anything but their class codes
+/// (0..n), naming the observable and the first bad transition: the class heads would
+/// otherwise train on a label that does not exist.
+pub fn check_class_codes(spec: &SystemSpec, data: &Transitions) -> Result<()> {
+    let d = data.observation_dim;
+    for (j, o) in spec.observables.iter().enumerate() {
+        let Some(n) = o.kind.classes() else { continue };
+        for i in 0..data.len() {
+            for v in [data.observations[i * d + j], data.next[i * d + j]] {
+                if v.fract() != 0.0 || !(0.0..f64::from(n)).contains(&v) {
+                    bail!(
+                        "observable '{}' is {} (codes 0..{}), but transition {i} (episode {}, step {}) holds {v}",
+                        o.name,
+                        o.kind.label(),
+                        n - 1,
+                        data.episode[i],
+                        data.step[i]
+                    );
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Per observable, the number of classes of a discrete one and 0 for a real or angle one:
+/// what the nets need to give each dimension its head.
+pub fn target_classes(spec: &SystemSpec) -> Vec<u32> {
+    spec.observables
+        .iter()
+        .map(|o| o.kind.classes().unwrap_or(0))
+        .collect()
+}
+
 /// Column means and standard deviations (ddof 0) of a row-major matrix; constant columns get
 /// a standard deviation of 1 so that they pass through unscaled.
 #[derive(Debug, Clone, PartialEq)]
@@ -208,6 +242,18 @@ impl Standardizer {
             .map(|v| if v.sqrt() > 1e-12 { v.sqrt() } else { 1.0 })
             .collect();
         Standardizer { mean, std }
+    }
+
+    /// Leaves the columns marked in `keep` unscaled (mean 0, standard deviation 1): class codes
+    /// stay the labels that the class heads are trained on and sample.
+    pub fn pass_through(mut self, keep: &[bool]) -> Self {
+        for (j, &k) in keep.iter().enumerate() {
+            if k {
+                self.mean[j] = 0.0;
+                self.std[j] = 1.0;
+            }
+        }
+        self
     }
 
     pub fn apply(&self, rows: &[f64]) -> Vec<f32> {

@@ -645,8 +645,9 @@ impl<'a> Run<'a> {
     }
 }
 
-/// Trains every group's units together for `cfg.epochs` epochs and keeps, per unit, the
-/// parameters of its best validation epoch.
+/// Trains every group's units together for `cfg.epochs` epochs (with `stop_at_floor`, until
+/// every unit's learning rate is at the floor) and keeps, per unit, the parameters of its best
+/// validation epoch.
 pub fn train(
     arch: &dyn Arch,
     groups: &[GroupData],
@@ -673,6 +674,9 @@ pub fn train(
             record: &record,
         });
         history.push(record);
+        if cfg.stop_at_floor && run.lr.iter().all(|&lr| lr <= cfg.min_lr) {
+            break;
+        }
     }
     run.finish(history)
 }

@@ -1,6 +1,7 @@
-//! One-dimensional Gaussian mixtures, one per row: the per-dimension predictive distributions
-//! that the metrics stage scores (log-density, CDF, mean), and the standard normal draws the
-//! models sample them with.
+//! One-dimensional predictive distributions, one per row: Gaussian mixtures for real and
+//! angle observables, categorical distributions (point masses on the class codes) for binary
+//! and categorical ones. The metrics stage scores them (log-density or log-mass, CDF, mean);
+//! the standard normal draws the models sample with live here too.
 
 use std::f64::consts::{PI, SQRT_2};
 
@@ -23,12 +24,17 @@ pub fn interleave_means(columns: &[MixtureColumn]) -> Vec<f64> {
 }
 
 /// n mixtures of k components each, stored row-major (row i owns `i*k .. (i+1)*k`).
+///
+/// A discrete column (a binary or categorical observable) is a mixture of point masses: its
+/// component c sits at the class code c with standard deviation 0, its weights are the class
+/// probabilities, and its "density" is the probability mass.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MixtureColumn {
     pub k: usize,
     pub weights: Vec<f64>,
     pub means: Vec<f64>,
     pub sigmas: Vec<f64>,
+    pub discrete: bool,
 }
 
 fn normal_log_pdf(y: f64, mu: f64, sigma: f64) -> f64 {
@@ -47,7 +53,26 @@ impl MixtureColumn {
             weights: vec![1.0; means.len()],
             means,
             sigmas,
+            discrete: false,
         }
+    }
+
+    /// Class probabilities of n rows over k classes (row-major n × k), coded 0..k.
+    pub fn categorical(probabilities: Vec<f64>, k: usize) -> Self {
+        let n = probabilities.len() / k;
+        MixtureColumn {
+            k,
+            weights: probabilities,
+            means: (0..n).flat_map(|_| (0..k).map(|c| c as f64)).collect(),
+            sigmas: vec![0.0; n * k],
+            discrete: true,
+        }
+    }
+
+    /// The class a discrete value codes, None when it is not one of 0..k.
+    fn class_of(&self, y: f64) -> Option<usize> {
+        let c = y.round();
+        ((y - c).abs() < 1e-9 && c >= 0.0 && (c as usize) < self.k).then_some(c as usize)
     }
 
     pub fn len(&self) -> usize {
@@ -66,8 +91,14 @@ impl MixtureColumn {
             .map(|((&w, &m), &s)| (w, m, s))
     }
 
-    /// log p_i(y), computed stably (log-sum-exp over the components).
+    /// log p_i(y), computed stably (log-sum-exp over the components); for a discrete column
+    /// the log probability mass of the class y (−∞ for a value that codes no class).
     pub fn log_density(&self, i: usize, y: f64) -> f64 {
+        if self.discrete {
+            return self
+                .class_of(y)
+                .map_or(f64::NEG_INFINITY, |c| self.weights[i * self.k + c].ln());
+        }
         let terms: Vec<f64> = self
             .row(i)
             .filter(|(w, _, _)| *w > 0.0)
@@ -84,8 +115,29 @@ impl MixtureColumn {
         self.log_density(i, y).exp()
     }
 
+    /// P(Y ≤ y); a step function for a discrete column.
     pub fn cdf(&self, i: usize, y: f64) -> f64 {
+        if self.discrete {
+            return self
+                .row(i)
+                .filter(|(_, m, _)| *m <= y)
+                .map(|(w, _, _)| w)
+                .sum();
+        }
         self.row(i).map(|(w, m, s)| w * normal_cdf(y, m, s)).sum()
+    }
+
+    /// The most probable class of row i (a discrete column's point prediction).
+    pub fn mode(&self, i: usize) -> f64 {
+        self.row(i)
+            .fold((f64::NEG_INFINITY, 0.0), |best, (w, m, _)| {
+                if w > best.0 {
+                    (w, m)
+                } else {
+                    best
+                }
+            })
+            .1
     }
 
     pub fn mean(&self, i: usize) -> f64 {
@@ -128,6 +180,7 @@ mod tests {
             weights: vec![0.25, 0.75],
             means: vec![-1.0, 3.0],
             sigmas: vec![0.5, 1.0],
+            discrete: false,
         };
         assert_eq!(m.mean(0), -0.25 + 2.25);
         let p = 0.25 * normal_log_pdf(0.0, -1.0, 0.5).exp()
@@ -136,5 +189,24 @@ mod tests {
         assert!((m.cdf(0, 100.0) - 1.0).abs() < 1e-12);
         assert_eq!(m.sample_with(0, 0.1, 0.0), -1.0);
         assert_eq!(m.sample_with(0, 0.9, 1.0), 4.0);
+    }
+
+    #[test]
+    fn categorical_column_is_a_probability_mass() {
+        // Two rows over three classes.
+        let m = MixtureColumn::categorical(vec![0.2, 0.3, 0.5, 0.9, 0.05, 0.05], 3);
+        assert_eq!(m.len(), 2);
+        assert!((m.log_density(0, 2.0) - 0.5f64.ln()).abs() < 1e-15);
+        assert!((m.log_density(1, 0.0) - 0.9f64.ln()).abs() < 1e-15);
+        // No mass between the codes nor outside them.
+        assert_eq!(m.log_density(0, 0.5), f64::NEG_INFINITY);
+        assert_eq!(m.log_density(0, 3.0), f64::NEG_INFINITY);
+        assert!((m.mean(0) - (0.3 + 2.0 * 0.5)).abs() < 1e-15);
+        assert!((m.cdf(0, 1.0) - 0.5).abs() < 1e-15);
+        assert_eq!(m.mode(0), 2.0);
+        assert_eq!(m.mode(1), 0.0);
+        // Sampling picks the class the uniform falls in; the normal draw adds nothing.
+        assert_eq!(m.sample_with(0, 0.1, 3.0), 0.0);
+        assert_eq!(m.sample_with(0, 0.6, -3.0), 2.0);
     }
 }

@@ -9,7 +9,8 @@
 //! - [`data`] (features by observable kind, standardisation), [`training`] (the split and
 //!   training records every trained family shares), [`engine`] (the batched trainer),
 //!   [`nets`] (the nets it trains), [`mixture`] (the predictive mixtures);
-//! - [`store`]: the file format (safetensors + JSON sidecar), and nothing about families.
+//! - [`store`]: the file format (safetensors + JSON sidecar), and nothing about families;
+//! - [`wrapped`]: predicted angles wrapped into [−π, π), for any model.
 
 pub mod config;
 pub mod data;
@@ -20,6 +21,7 @@ pub mod mixture;
 pub mod nets;
 pub mod store;
 pub mod training;
+pub mod wrapped;
 
 use std::path::Path;
 
@@ -34,6 +36,7 @@ pub use engine::TrainOptions;
 pub use interface::{Density, DensityModel, Dynamics, Persist, Predictive, SystemModel};
 pub use mixture::MixtureColumn;
 pub use training::TrainingInfo;
+pub use wrapped::{AngleWrapped, WrapAngles};
 
 /// About how many bytes fitting `sets` models of `config` at once takes, each on `rows`
 /// transitions with `inputs` input and `outputs` output dimensions: a bound to refuse
@@ -139,7 +142,26 @@ pub fn fit_many(
     if datasets.is_empty() || datasets.len() != seeds.len() {
         bail!("fit_many needs one seed per data set");
     }
+    refuse_discrete_targets(spec.config.family, &datasets[0].system)?;
     families::of(spec.config.family).fit_many(spec, datasets, seeds, options, progress)
+}
+
+/// Only DARNN and DARMDN predict binary and categorical observables (with Bernoulli and
+/// softmax heads on their per-dimension units); every other family models real values and
+/// refuses such a system, naming the observable.
+fn refuse_discrete_targets(family: Family, system: &str) -> Result<()> {
+    if matches!(family, Family::Darnn | Family::Darmdn) {
+        return Ok(());
+    }
+    let spec = crate::system::by_name(system)?.spec();
+    if let Some(o) = spec.observables.iter().find(|o| o.kind.is_discrete()) {
+        bail!(
+            "{family} predicts real values only and cannot model the {} observable '{}' of {system}: use darmdn or darnn, which give it a Bernoulli or softmax head",
+            o.kind.label(),
+            o.name
+        );
+    }
+    Ok(())
 }
 
 /// Loads a model saved by [`Persist::save`]; predictions are bit-identical to the saved

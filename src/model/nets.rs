@@ -4,6 +4,13 @@
 //! Autoregressive families (DARNN, DARMDN) have one unit per target dimension; unit j sees
 //! [s_t, y^1, …, y^{j−1}] as the first inputs of a zero-padded [s_t, y] vector, so all d_y
 //! nets share one input width and stack. DMDN/PETS units see s_t alone.
+//!
+//! A binary or categorical target dimension (the paper's R6) gets a class head on the
+//! autoregressive unit's last hidden layer: one logit (Bernoulli) for a binary observable, n
+//! logits (softmax) for a categorical(n) one, trained on the log-likelihood of the class code.
+//! Every unit carries the head's weights so that the units still stack; a continuous unit's
+//! are never used, and a system with no discrete observable has no class head at all (its
+//! parameter layout, and so its training, is unchanged).
 
 use std::f64::consts::PI;
 
@@ -72,12 +79,77 @@ pub struct Net {
     buffers: Layout,
     /// [d_y, feature_dim + d_y]: which inputs each autoregressive unit sees.
     mask: Tensor,
+    /// Per target dimension, its number of classes (0: a real or angle dimension).
+    pub classes: Vec<u32>,
+    /// Width of the class head: the largest number of logits a dimension needs (0: none).
+    class_width: usize,
+    /// [d_y, class_width, C] and [d_y, 1, C] (C = max(2, classes)): a unit's raw class-head
+    /// outputs → its class logits. A binary unit's one logit l becomes [0, l] (so that
+    /// P(1) = σ(l)); a categorical unit keeps its n logits; classes it does not have, and
+    /// every class of a continuous unit but the first, get a logit of −1e30.
+    class_select: Tensor,
+    class_offset: Tensor,
+    /// [d_y, 1]: which units predict a discrete dimension.
+    discrete_units: Tensor,
     /// xorshift64* state for dropout masks (cheaper than torch's bernoulli on CPU).
     dropout_state: std::sync::atomic::AtomicU64,
 }
 
 impl Net {
-    pub fn new(kind: NetKind, feature_dim: usize, target_dim: usize, cfg: &MdnConfig) -> Self {
+    /// `classes[j]`: dimension j's number of classes, 0 for a continuous one (empty: all
+    /// continuous). Only autoregressive nets have per-dimension units to give class heads;
+    /// the caller refuses discrete targets for the others.
+    pub fn new(
+        kind: NetKind,
+        feature_dim: usize,
+        target_dim: usize,
+        cfg: &MdnConfig,
+        classes: &[u32],
+    ) -> Self {
+        let classes: Vec<u32> = if classes.is_empty() {
+            vec![0; target_dim]
+        } else {
+            classes.to_vec()
+        };
+        assert_eq!(
+            classes.len(),
+            target_dim,
+            "one class count per target dimension"
+        );
+        let head_width = |n: u32| match n {
+            0 => 0,
+            2 => 1,
+            n => n as usize,
+        };
+        let class_width = classes.iter().map(|&n| head_width(n)).max().unwrap_or(0);
+        let logits = classes
+            .iter()
+            .map(|&n| n as usize)
+            .max()
+            .unwrap_or(0)
+            .max(2);
+        let (mut select, mut offset) = (
+            vec![0f32; target_dim * class_width * logits],
+            vec![-1e30f32; target_dim * logits],
+        );
+        for (j, &n) in classes.iter().enumerate() {
+            let at = |row: usize, col: usize| (j * class_width + row) * logits + col;
+            match n {
+                0 => offset[j * logits] = 0.0,
+                2 => {
+                    select[at(0, 1)] = 1.0;
+                    offset[j * logits] = 0.0;
+                    offset[j * logits + 1] = 0.0;
+                }
+                n => {
+                    for c in 0..n as usize {
+                        select[at(c, c)] = 1.0;
+                        offset[j * logits + c] = 0.0;
+                    }
+                }
+            }
+        }
+        let discrete: Vec<f32> = classes.iter().map(|&n| f32::from(n > 0)).collect();
         let mut net = Net {
             kind,
             feature_dim,
@@ -89,6 +161,17 @@ impl Net {
             params: Layout::default(),
             buffers: Layout::default(),
             mask: Tensor::zeros([1], (Kind::Float, tch::Device::Cpu)),
+            class_select: Tensor::from_slice(&select).view([
+                target_dim as i64,
+                class_width as i64,
+                logits as i64,
+            ]),
+            class_offset: Tensor::from_slice(&offset).view([target_dim as i64, 1, logits as i64]),
+            discrete_units: Tensor::from_slice(&discrete)
+                .view([target_dim as i64, 1])
+                .gt(0.5),
+            classes,
+            class_width,
             dropout_state: std::sync::atomic::AtomicU64::new(0x9E37_79B9_7F4A_7C15),
         };
         let (inp, w, d) = (
@@ -132,6 +215,11 @@ impl Net {
                 p.add("sigma_w", &[w, d]);
                 p.add("sigma_b", &[1, d]);
             }
+        }
+        if net.class_width > 0 {
+            let c = net.class_width as i64;
+            net.params.add("class_w", &[w, c]);
+            net.params.add("class_b", &[1, c]);
         }
         let full = feature_dim + target_dim;
         let mask: Vec<f32> = (0..target_dim)
@@ -260,6 +348,23 @@ impl Net {
     }
 
     pub fn forward(&self, params: &[Tensor], buffers: &[Tensor], x: &Tensor, pass: Pass) -> Heads {
+        self.forward_with_classes(params, buffers, x, pass).0
+    }
+
+    /// True when some target dimension is binary or categorical.
+    pub fn has_class_heads(&self) -> bool {
+        self.class_width > 0
+    }
+
+    /// The heads and, where the net has class heads, every unit's raw class-head outputs
+    /// [U, B, class_width] (turn them into log-probabilities with [`Net::class_log_probs`]).
+    pub fn forward_with_classes(
+        &self,
+        params: &[Tensor],
+        buffers: &[Tensor],
+        x: &Tensor,
+        pass: Pass,
+    ) -> (Heads, Option<Tensor>) {
         let train = pass == Pass::Train;
         let mut h = self.linear(params, x, "w0", "b0").tanh();
         match self.kind {
@@ -271,15 +376,16 @@ impl Net {
                 }
                 let out = self.linear(params, &h, "w_out", "b_out");
                 if self.kind == NetKind::Regression {
-                    return Heads::Mean(out);
+                    return (Heads::Mean(out), self.class_head(params, &h));
                 }
                 let (u, bsz) = (out.size()[0], out.size()[1]);
                 let (d, dy) = (self.components as i64, self.target_dim as i64);
-                Heads::Joint {
+                let heads = Heads::Joint {
                     logits: out.narrow(2, 0, d),
                     mu: out.narrow(2, d, d * dy).view([u, bsz, d, dy]),
                     log_sigma: out.narrow(2, d + d * dy, d * dy).view([u, bsz, d, dy]),
-                }
+                };
+                (heads, None)
             }
             NetKind::DimMixture => {
                 for blk in 0..self.blocks() {
@@ -318,13 +424,40 @@ impl Net {
                     1.0,
                     1.0,
                 );
-                Heads::Dim {
+                let classes = self.class_head(params, &h);
+                let heads = Heads::Dim {
                     logits: heads.narrow(2, 2 * w, d),
                     mu,
                     log_sigma,
-                }
+                };
+                (heads, classes)
             }
         }
+    }
+
+    fn class_head(&self, params: &[Tensor], h: &Tensor) -> Option<Tensor> {
+        self.has_class_heads()
+            .then(|| self.linear(params, h, "class_w", "class_b"))
+    }
+
+    /// Class log-probabilities [U, B, C] from raw class-head outputs [U, B, class_width].
+    /// `unit`: Some(j) when the one unit is dimension j's; None when the units are whole
+    /// groups of d_y, in dimension order.
+    pub fn class_log_probs(&self, raw: &Tensor, unit: Option<usize>) -> Tensor {
+        let (select, offset) = match unit {
+            Some(j) => (
+                self.class_select.narrow(0, j as i64, 1),
+                self.class_offset.narrow(0, j as i64, 1),
+            ),
+            None => {
+                let groups = raw.size()[0] / self.target_dim as i64;
+                (
+                    self.class_select.repeat([groups, 1, 1]),
+                    self.class_offset.repeat([groups, 1, 1]),
+                )
+            }
+        };
+        (raw.bmm(&select) + offset).log_softmax(-1, Kind::Float)
     }
 
     /// [G, B, in_full] group inputs → [G·d_y, B, in_full] masked unit inputs.
@@ -332,6 +465,27 @@ impl Net {
         let (g, b, f) = (x_full.size()[0], x_full.size()[1], x_full.size()[2]);
         let d = self.target_dim as i64;
         (x_full.unsqueeze(1) * self.mask.view([1, d, 1, f])).view([g * d, b, f])
+    }
+
+    /// Per-row losses [U, B] with the class heads' negative log-likelihood on the discrete
+    /// units (units in whole groups of d_y, as [`Net::losses`] stacks them).
+    fn row_losses_with_classes(
+        &self,
+        heads: &Heads,
+        classes: Option<&Tensor>,
+        y_units: &Tensor,
+    ) -> Tensor {
+        let rows = self.row_losses(heads, y_units);
+        let Some(raw) = classes else { return rows };
+        let log_p = self.class_log_probs(raw, None);
+        let top = log_p.size()[2] - 1;
+        // Targets of discrete units are their class codes (their standardiser passes them
+        // through); a continuous unit's value is clamped into range and its loss discarded.
+        let codes = y_units.round().clamp(0.0, top as f64).to_kind(Kind::Int64);
+        let class_rows = -log_p.gather(2, &codes, false).squeeze_dim(2);
+        let groups = rows.size()[0] / self.target_dim as i64;
+        let discrete = self.discrete_units.repeat([groups, 1]);
+        class_rows.where_self(&discrete, &rows)
     }
 
     /// Per-row negative log-likelihood or squared error, [U, B].
@@ -433,7 +587,8 @@ impl Arch for Net {
         x: &Tensor,
         y: &Tensor,
     ) -> Option<(Tensor, Vec<Tensor>)> {
-        if self.kind != NetKind::DimMixture {
+        // The hand-written step knows the mixture heads only.
+        if self.kind != NetKind::DimMixture || self.has_class_heads() {
             return None;
         }
         let (g, b) = (x.size()[0], x.size()[1]);
@@ -475,13 +630,13 @@ impl Arch for Net {
         } else {
             (x.shallow_clone(), y.shallow_clone())
         };
-        let heads = self.forward(
+        let (heads, classes) = self.forward_with_classes(
             params,
             buffers,
             &inputs,
             if train { Pass::Train } else { Pass::Eval },
         );
-        let rows = self.row_losses(&heads, &targets);
+        let rows = self.row_losses_with_classes(&heads, classes.as_ref(), &targets);
         // Every unit of a group shares the group's row mask.
         let w = weight.map(|w| {
             w.unsqueeze(1)

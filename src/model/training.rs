@@ -102,6 +102,9 @@ impl Split {
             bail!("need at least 2 transitions to train, got {}", data.len());
         }
         let d = data.observation_dim;
+        let spec = crate::system::by_name(system)?.spec();
+        data::check_class_codes(spec, data)?;
+        let discrete: Vec<bool> = data::target_classes(spec).iter().map(|&n| n > 0).collect();
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5b17_0000);
         let (train_rows, val_rows) = split_rows(data.len(), val_fraction, &mut rng);
         let train = data.select(&train_rows);
@@ -109,7 +112,7 @@ impl Split {
         let fx = data::features(system, &train.observations, &train.actions, d);
         Ok(Split {
             features: Standardizer::fit(&fx, data::feature_dim(system)?),
-            targets: Standardizer::fit(&train.next, d),
+            targets: Standardizer::fit(&train.next, d).pass_through(&discrete),
             sizes: SplitSizes {
                 seed,
                 source_hash: data.source_hash.clone(),

@@ -24,6 +24,11 @@ impl System for LoggedSystem {
     fn reward(&self, _observation: &[f64], _action: &[f64], _next: &[f64]) -> f64 {
         f64::NAN
     }
+    /// A user's encoder reports wrapped angles; a model drifting past ±π would predict
+    /// angles the system never shows.
+    fn wraps_predicted_angles(&self) -> bool {
+        true
+    }
     fn planning_refused(&self) -> Option<String> {
         Some(format!(
             "{} is a logged system (imported from a log): it has no simulator to record, replay or plan on, and no environment to run a loop in",

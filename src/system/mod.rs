@@ -48,6 +48,11 @@ pub trait System: Send + Sync {
     fn simulator(&self) -> Option<&dyn Simulator> {
         None
     }
+    /// Whether a model's predicted angles are wrapped into [−π, π) by default
+    /// (`--wrap-angles auto`): logged systems do, the built-in ones follow the paper.
+    fn wraps_predicted_angles(&self) -> bool {
+        false
+    }
     /// Why a planner cannot score predicted futures of this system (None: it can).
     fn planning_refused(&self) -> Option<String> {
         None

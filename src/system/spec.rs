@@ -29,6 +29,20 @@ impl ObservableKind {
             ObservableKind::Categorical(n) => format!("categorical({n})"),
         }
     }
+
+    /// Binary and categorical observables take class codes 0..n, not real values.
+    pub fn is_discrete(&self) -> bool {
+        self.classes().is_some()
+    }
+
+    /// The number of classes of a discrete observable (2 for a binary one).
+    pub fn classes(&self) -> Option<u32> {
+        match self {
+            ObservableKind::Binary => Some(2),
+            ObservableKind::Categorical(n) => Some(*n),
+            ObservableKind::Real | ObservableKind::Angle => None,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -1,6 +1,7 @@
 """Writes a simulated pendulum run as a user's own MCAP log, the way a robot's recorder would.
 
-Usage: write_pendulum_log.py ENCODING OUT.mcap TRUTH.json [--faults] [--episodes N --steps T]
+Usage: write_pendulum_log.py ENCODING OUT.mcap TRUTH.json [--faults] [--contact]
+                             [--episodes N --steps T]
 
 ENCODING: json (the Python `mcap` writer with JSON Schemas), ros2 (`mcap-ros2-support`:
 sensor_msgs/msg/JointState and std_msgs/msg/Float64MultiArray in CDR), protobuf
@@ -8,14 +9,17 @@ sensor_msgs/msg/JointState and std_msgs/msg/Float64MultiArray in CDR), protobuf
 the error tests, cbor-topic (the commands declared as CBOR), not-json (one state message that
 is no JSON), bad-cdr (states declared as ROS 2 JointState in CDR, their bytes too short for
 it) and bad-protobuf (states declared as protobuf with a schema that is no FileDescriptorSet). The run: 3 episodes of 40 steps
-of gymnasium's Pendulum dynamics (dt 0.05 s) under a seeded smooth random torque, separated by
-2 s of silence. `/joint_states` carries the state 20 times a second with ±3 ms of jitter on
+of gymnasium's Pendulum dynamics (dt 0.05 s) under a seeded smooth random torque (too weak to swing it over the top), separated by
+2 s of silence, each released within a quarter turn of rest. The logged angle is what an absolute encoder zeroed at rest reports: gymnasium's
+θ (0 upright) measured from the hanging position and wrapped into [−π, π). `/joint_states` carries the state 20 times a second with ±3 ms of jitter on
 its log time; `/effort_command` carries each step's torque 5–9 ms after the observation it
 answers. `/diagnostics` is declared and never speaks. With --faults the state message of
-step 20 of episode 1 is dropped.
+step 20 of episode 1 is dropped. With --contact (json only) a `/contact` topic carries, with
+each state, a boolean contact flag: a home switch that closes while the pendulum is within
+0.5 rad of rest.
 
 TRUTH.json holds what an importer must produce, computed here: per episode the observations
-[theta, theta_dot] on the ticks and the torques of the steps, cut as the README's rules say.
+[theta, theta_dot] (and the contact flag as 0/1) on the ticks and the torques of the steps, cut as the README's rules say.
 """
 import json
 import math
@@ -27,6 +31,11 @@ from mcap.writer import Writer
 DT, G, M, L, MAX_SPEED, MAX_TORQUE = 0.05, 10.0, 1.0, 1.0, 8.0, 2.0
 EPISODES, STEPS = 3, 40
 MS = 1_000_000
+
+
+def encoder(th):
+    # The angle from the hanging position, wrapped into [-pi, pi).
+    return (th - math.pi + math.pi) % (2 * math.pi) - math.pi
 
 
 def step(th, thdot, u):
@@ -66,7 +75,7 @@ uint32 stride
 
 
 class JsonLog:
-    def __init__(self, f, encoding):
+    def __init__(self, f, encoding, contact):
         self.w = Writer(f)
         self.w.start(profile="", library="mbrl-tests")
         joint = self.w.register_schema(
@@ -92,6 +101,12 @@ class JsonLog:
             topic="/effort_command",
             message_encoding="cbor" if encoding == "cbor-topic" else "json", schema_id=command)
         self.w.register_channel(topic="/diagnostics", message_encoding="json", schema_id=0)
+        if contact:
+            flag = self.w.register_schema(
+                name="Bool", encoding="jsonschema",
+                data=json.dumps({"type": "object", "properties": {"data": {"type": "boolean"}}}).encode())
+            self.contact_channel = self.w.register_channel(
+                topic="/contact", message_encoding="json", schema_id=flag)
         self.broken = encoding == "not-json"
 
     def state(self, t, th, thdot, corrupt):
@@ -101,6 +116,10 @@ class JsonLog:
         if self.short:
             data = b"\x00\x01\x00\x00\x05\x00"
         self.w.add_message(self.js, log_time=t, publish_time=t - MS, data=data)
+
+    def contact(self, t, flag):
+        self.w.add_message(self.contact_channel, log_time=t, publish_time=t,
+                           data=json.dumps({"data": flag}).encode())
 
     def command(self, t, u):
         self.w.add_message(self.cmd, log_time=t, publish_time=t, data=json.dumps({"data": [u]}).encode())
@@ -159,18 +178,22 @@ class ProtobufLog:
         self.w.finish()
 
 
-def main(encoding, out, truth_path, faults, EPISODES=EPISODES, STEPS=STEPS):
+def main(encoding, out, truth_path, faults, contact=False, EPISODES=EPISODES, STEPS=STEPS):
     if encoding not in ("json", "ros2", "protobuf", "cbor-topic", "not-json", "bad-cdr",
                         "bad-protobuf"):
         raise SystemExit(f"unknown encoding {encoding}")
+    if contact and encoding != "json":
+        raise SystemExit("--contact is written by the json writer only")
     rng = random.Random(7)
     f = open(out, "wb")
     w = {"ros2": Ros2Log, "protobuf": ProtobufLog}.get(encoding)
-    w = w(f) if w else JsonLog(f, encoding)
+    w = w(f) if w else JsonLog(f, encoding, contact)
     truth = []
     t0 = 1_700_000_000_000 * MS
     for e in range(EPISODES):
-        th, thdot = rng.uniform(-math.pi, math.pi), rng.uniform(-1, 1)
+        # Released within a quarter turn of rest, so that the encoder's wrap point (upright)
+        # is rarely crossed.
+        th, thdot = math.pi + rng.uniform(-math.pi, math.pi) / 2, rng.uniform(-1, 1)
         start = t0 + e * (STEPS * 50 + 2000) * MS
         u = 0.0
         obs, acts = [], []
@@ -178,12 +201,16 @@ def main(encoding, out, truth_path, faults, EPISODES=EPISODES, STEPS=STEPS):
             tick = start + k * 50 * MS
             jitter = 0 if k == 0 else rng.randint(-3, 3) * MS
             dropped = faults and e == 1 and k == 20
+            flag = abs(encoder(th)) < 0.5
             if not dropped:
-                w.state(tick + jitter, th, thdot, e == 2 and k == 5)
-            obs.append(None if dropped else [th, thdot])
+                w.state(tick + jitter, encoder(th), thdot, e == 2 and k == 5)
+                if contact:
+                    w.contact(tick + jitter, flag)
+            o = [encoder(th), thdot] + ([1.0 if flag else 0.0] if contact else [])
+            obs.append(None if dropped else o)
             if k == STEPS:
                 break
-            u = min(max(0.8 * u + rng.gauss(0, 0.8), -MAX_TORQUE), MAX_TORQUE)
+            u = min(max(0.8 * u + rng.gauss(0, 0.4), -MAX_TORQUE), MAX_TORQUE)
             later = rng.randint(5, 9) * MS
             w.command(tick + jitter + later, u)
             acts.append([u])
@@ -213,5 +240,5 @@ def main(encoding, out, truth_path, faults, EPISODES=EPISODES, STEPS=STEPS):
 if __name__ == "__main__":
     rest = sys.argv[4:]
     sizes = {k: int(rest[rest.index(f"--{k}") + 1]) for k in ("episodes", "steps") if f"--{k}" in rest}
-    main(sys.argv[1], sys.argv[2], sys.argv[3], "--faults" in rest,
+    main(sys.argv[1], sys.argv[2], sys.argv[3], "--faults" in rest, "--contact" in rest,
          sizes.get("episodes", EPISODES), sizes.get("steps", STEPS))

@@ -39,6 +39,22 @@ pub enum BenchCommand {
         #[command(flatten)]
         peer: PeerArgs,
     },
+    /// One raw-Acrobot loop epoch (DARMDN(10) trained from scratch, then a 200-step RS(100)
+    /// episode) at each size: one JSON line per size. Give `--set KEY=VALUE` to time other
+    /// trainer settings, e.g. `--set stop_at_floor=true`, beside today's defaults.
+    Loop {
+        /// Transitions the model trains on, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "5000,10000,20000")]
+        sizes: Vec<usize>,
+        /// Steps of the planned episode (and of the recorded ones).
+        #[arg(long, default_value_t = 200, value_parser = bounded::<usize>(1, 100000))]
+        steps: usize,
+        /// Override a preset field of DARMDN(10) (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
     /// Seconds per DARMDN(10) training epoch on the 4,500 training transitions of the
     /// reference linear data, against bench/train_peer.py.
     Train {
@@ -52,6 +68,17 @@ pub enum BenchCommand {
 
 pub fn run(what: BenchCommand, threads: i32) -> Result<ExitCode> {
     let result = match what {
+        BenchCommand::Loop {
+            sizes,
+            steps,
+            overrides,
+            seed,
+        } => {
+            bench::bench_loop(&sizes, steps, &overrides, seed, &mut |line| {
+                println!("{line}")
+            })?;
+            return Ok(ExitCode::SUCCESS);
+        }
         BenchCommand::Plan {
             repeats,
             peer,

@@ -6,8 +6,8 @@ use std::process::ExitCode;
 use crate::cli::values::{bounded, MemoryBudget};
 use anyhow::Result;
 
-use crate::metrics::eval::{self, EvalEvent, EvalRequest};
-use crate::model::{self, ModelName};
+use crate::metrics::eval::{self, EvalEvent, EvalRequest, LogFutures};
+use crate::model::{self, ModelName, WrapAngles};
 use crate::rollout;
 
 #[derive(clap::Args, Debug)]
@@ -43,6 +43,14 @@ pub struct EvalArgs {
     /// Seed of folds' training, start positions and futures.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Wrap the simulated futures' angles into [−π, π): auto wraps a logged system's and
+    /// leaves the built-in systems' as the paper does.
+    #[arg(long, value_enum, default_value_t = WrapAngles::Auto)]
+    pub wrap_angles: WrapAngles,
+    /// Which splits' simulated futures go into OUT/futures.mcap (every split is scored):
+    /// `reported` is test with --test, else valid.
+    #[arg(long, value_enum, default_value_t = LogFutures::Reported)]
+    pub log_futures: LogFutures,
     #[command(flatten)]
     pub memory: MemoryBudget,
 }
@@ -60,6 +68,8 @@ pub fn run(a: EvalArgs) -> Result<ExitCode> {
         futures_per_start: a.futures_per_start,
         seed: a.seed,
         max_memory: a.memory.bytes(),
+        wrap_angles: a.wrap_angles,
+        log_futures: a.log_futures,
     };
     let bar = rollout::progress_bar(0, "epochs");
     let outcome = eval::run(&req, &mut |event| match event {

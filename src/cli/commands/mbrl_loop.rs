@@ -47,6 +47,10 @@ pub struct LoopArgs {
     /// Override a preset field of the model (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub overrides: Vec<String>,
+    /// Wrap the planner's predicted angles into [−π, π): auto wraps a logged system's and
+    /// leaves the built-in systems' as the paper does.
+    #[arg(long, value_enum, default_value_t = crate::model::WrapAngles::Auto)]
+    pub wrap_angles: crate::model::WrapAngles,
     /// Internal: run only this seed (used by --jobs).
     #[arg(long, hide = true)]
     pub only_seed: Option<u64>,
@@ -57,9 +61,9 @@ pub struct LoopArgs {
 pub fn run(a: LoopArgs) -> Result<ExitCode> {
     let (run, config, new) = match a.resume {
         Some(run) => {
-            if a.planner_settings.any() {
+            if a.planner_settings.any() || a.wrap_angles != crate::model::WrapAngles::Auto {
                 anyhow::bail!(
-                    "{}: a resumed run keeps the planner of its run.json; planner settings are for a new run",
+                    "{}: a resumed run keeps the planner of its run.json; planner and --wrap-angles settings are for a new run",
                     run.display()
                 );
             }
@@ -82,6 +86,7 @@ pub fn run(a: LoopArgs) -> Result<ExitCode> {
                 steps: a.steps,
                 seeds: a.seeds.0,
                 log_plans: a.log_plans,
+                wrap_angles: a.wrap_angles,
             };
             (out, config, true)
         }

@@ -473,6 +473,7 @@ pub fn kde_columns(
                 weights: vec![1.0 / s as f64; n * s],
                 means,
                 sigmas,
+                discrete: false,
             }
         })
         .collect()

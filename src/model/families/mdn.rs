@@ -10,7 +10,7 @@ use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
 use super::{boxed, ModelFamily};
-use crate::model::config::{Family, ModelSpec};
+use crate::model::config::{Family, MdnConfig, ModelSpec};
 use crate::model::data::{self, Standardizer, Transitions};
 use crate::model::engine::{self, Arch, EpochProgress, GroupData, TrainOptions};
 use crate::model::interface::{Density, DensityModel, Dynamics, Persist, Predictive, SystemModel};
@@ -28,6 +28,30 @@ fn net_kind(family: Family) -> Result<NetKind> {
         Family::Darmdn => NetKind::DimMixture,
         other => bail!("{other} is not a mixture-density net"),
     })
+}
+
+/// The net of `family` for `system`'s data, with class heads for its discrete observables;
+/// the joint mixtures (DMDN, PETS) have no per-dimension unit to carry one and refuse them.
+fn net_for(family: Family, system: &str, observation_dim: usize, cfg: &MdnConfig) -> Result<Net> {
+    let kind = net_kind(family)?;
+    let spec = crate::system::by_name(system)?.spec();
+    let classes = data::target_classes(spec);
+    if kind == NetKind::JointMixture {
+        if let Some(o) = spec.observables.iter().find(|o| o.kind.is_discrete()) {
+            bail!(
+                "{family} models every dimension with one joint Gaussian mixture and cannot predict the {} observable '{}': use darmdn or darnn, whose per-dimension units have class heads",
+                o.kind.label(),
+                o.name
+            );
+        }
+    }
+    Ok(Net::new(
+        kind,
+        data::feature_dim(system)?,
+        observation_dim,
+        cfg,
+        &classes,
+    ))
 }
 
 /// The mixture-density nets' entry in the registry.
@@ -55,7 +79,12 @@ impl ModelFamily for MdnFamily {
         let features = stored.take_standardizer("feature", fdim)?;
         let targets = stored.take_standardizer("target", d)?;
         let spec = stored.sidecar.model.clone();
-        let net = Net::new(net_kind(spec.config.family)?, fdim, d, spec.config.mdn()?);
+        let net = net_for(
+            spec.config.family,
+            &stored.sidecar.system,
+            d,
+            spec.config.mdn()?,
+        )?;
         let params = stored.take("params")?;
         let buffers = stored.take("buffers")?;
         if params.size().len() != 2 || params.size()[1] != net.params().total() {
@@ -165,6 +194,21 @@ fn categorical(weights: &[f32], u: f32) -> usize {
     weights.len() - 1
 }
 
+/// Index of the largest value (the first of ties).
+fn argmax(values: &[f32]) -> usize {
+    values
+        .iter()
+        .enumerate()
+        .fold((0, f32::NEG_INFINITY), |best, (k, &v)| {
+            if v > best.1 {
+                (k, v)
+            } else {
+                best
+            }
+        })
+        .0
+}
+
 fn to_f64(t: &Tensor) -> Result<Vec<f64>> {
     Ok(Vec::<f64>::try_from(
         t.to_kind(Kind::Double).contiguous().view([-1]),
@@ -188,8 +232,7 @@ pub fn fit_many(
     }
     let system = datasets[0].system.clone();
     let d = datasets[0].observation_dim;
-    let fdim = data::feature_dim(&system)?;
-    let net = Net::new(net_kind(family)?, fdim, d, cfg);
+    let net = net_for(family, &system, d, cfg)?;
     let members = cfg.members;
     let started = Instant::now();
 
@@ -290,9 +333,12 @@ impl NeuralModel {
         residual_sigma: Vec<f64>,
         info: TrainingInfo,
     ) -> Result<Self> {
-        let fdim = data::feature_dim(&system)?;
-        let kind = net_kind(spec.config.family)?;
-        let net = Net::new(kind, fdim, observation_dim, spec.config.mdn()?);
+        let net = net_for(
+            spec.config.family,
+            &system,
+            observation_dim,
+            spec.config.mdn()?,
+        )?;
         let views = Views::new(&net, &params, &buffers);
         Ok(NeuralModel {
             spec,
@@ -342,7 +388,7 @@ impl NeuralModel {
     fn training_residual_sigma(&self, train: &Transitions) -> Result<Vec<f64>> {
         let x = self.feature_tensor(&train.observations, &train.actions)?;
         let y = to_tensor(&self.targets.apply(&train.next), self.observation_dim);
-        let means = tch::no_grad(|| self.teacher_forced_heads(&x, &y));
+        let (means, _) = tch::no_grad(|| self.teacher_forced_heads(&x, &y));
         match means {
             Heads::Mean(m) => {
                 let r = (m.squeeze_dim(2) - y.squeeze_dim(0).transpose(0, 1))
@@ -355,11 +401,12 @@ impl NeuralModel {
         }
     }
 
-    /// Heads of all units given the true targets (teacher forcing): x [1, n, fdim], y [1, n, d].
-    fn teacher_forced_heads(&self, x: &Tensor, y: &Tensor) -> Heads {
+    /// Heads of all units given the true targets (teacher forcing): x [1, n, fdim], y [1, n, d];
+    /// with class heads, the units' raw class-head outputs too.
+    fn teacher_forced_heads(&self, x: &Tensor, y: &Tensor) -> (Heads, Option<Tensor>) {
         if self.net.autoregressive() {
             let full = Tensor::cat(&[x, y], 2);
-            self.net.forward(
+            self.net.forward_with_classes(
                 &self.views.params,
                 &self.views.buffers,
                 &self.net.unit_inputs(&full),
@@ -367,7 +414,7 @@ impl NeuralModel {
             )
         } else {
             let m = self.members();
-            self.net.forward(
+            self.net.forward_with_classes(
                 &self.views.params,
                 &self.views.buffers,
                 &x.expand([m, -1, -1], false),
@@ -449,12 +496,29 @@ impl NeuralModel {
         }
         for j in 0..d {
             let input = Tensor::from_slice(&full).view([1, n as i64, width as i64]);
-            let heads = self.net.forward(
+            let (heads, classes) = self.net.forward_with_classes(
                 &self.views.folded_unit_params[j],
                 &self.views.unit_buffers[j],
                 &input,
                 Pass::Folded,
             );
+            let n_classes = self.net.classes[j] as usize;
+            if let (Some(raw), true) = (classes, n_classes > 0) {
+                // A discrete dimension: a draw from its class probabilities, or (no
+                // generator: a deterministic step) its most probable class, so that a
+                // rollout's state keeps a valid class code.
+                let width_c = (self.net.classes.iter().copied().max().unwrap_or(2) as usize).max(2);
+                let p = f32s(&self.net.class_log_probs(&raw, Some(j)).exp())?;
+                for i in 0..n {
+                    let row = &p[i * width_c..i * width_c + n_classes];
+                    let class = match rng.as_deref_mut() {
+                        Some(rng) => categorical(row, rng.random::<f32>()),
+                        None => argmax(row),
+                    };
+                    full[i * width + fdim + j] = class as f32;
+                }
+                continue;
+            }
             match heads {
                 Heads::Mean(m) => {
                     let m = f32s(&m)?;
@@ -497,9 +561,27 @@ impl NeuralModel {
         let d = self.observation_dim;
         let x = self.feature_tensor(&data.observations, &data.actions)?;
         let y = to_tensor(&self.targets.apply(&data.next), d);
-        let heads = tch::no_grad(|| self.teacher_forced_heads(&x, &y));
+        let (heads, classes) = tch::no_grad(|| self.teacher_forced_heads(&x, &y));
         let n = data.len();
         let mut columns = Vec::with_capacity(d);
+        // Discrete dimensions' categorical columns, from the class heads; the rest below.
+        let class_columns: Vec<Option<MixtureColumn>> = match &classes {
+            Some(raw) => {
+                let p = tch::no_grad(|| self.net.class_log_probs(raw, None).exp());
+                (0..d)
+                    .map(|j| {
+                        let k = self.net.classes[j] as i64;
+                        (k > 0)
+                            .then(|| {
+                                to_f64(&p.get(j as i64).narrow(1, 0, k))
+                                    .map(|probs| MixtureColumn::categorical(probs, k as usize))
+                            })
+                            .transpose()
+                    })
+                    .collect::<Result<_>>()?
+            }
+            None => vec![None; d],
+        };
         match heads {
             Heads::Mean(m) => {
                 for j in 0..d {
@@ -534,6 +616,7 @@ impl NeuralModel {
                             .into_iter()
                             .map(|z| z * s)
                             .collect(),
+                        discrete: false,
                     });
                 }
             }
@@ -561,9 +644,15 @@ impl NeuralModel {
                             .into_iter()
                             .map(|z| z * s)
                             .collect(),
+                        discrete: false,
                     });
                     log_post = log_post + log_n.select(2, j as i64);
                 }
+            }
+        }
+        for (j, c) in class_columns.into_iter().enumerate() {
+            if let Some(c) = c {
+                columns[j] = c;
             }
         }
         Ok(columns)

@@ -426,7 +426,7 @@ mod tests {
             cfg.width = 24;
             cfg.layers = 1 + 2 * blocks;
             let (fdim, d) = (5, 3);
-            let net = Net::new(NetKind::DimMixture, fdim, d, &cfg);
+            let net = Net::new(NetKind::DimMixture, fdim, d, &cfg, &[]);
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
             let units: Vec<f32> = (0..d).flat_map(|j| net.init_unit(j, &mut rng)).collect();
             let flat = Tensor::from_slice(&units).view([d as i64, -1]);

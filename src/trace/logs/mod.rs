@@ -192,6 +192,27 @@ fn import_unguarded(log_path: &Path, checked: &Checked) -> Result<(Trace, Import
             series(&o.name, &o.topic, p).with_context(|| format!("observation '{}'", o.name))
         })
         .collect::<Result<Vec<_>>>()?;
+    // A binary or categorical observable must hold its class codes (a boolean reads as 0/1):
+    // the models' class heads train on them as labels.
+    for (series, o) in observations
+        .iter()
+        .zip(&crate::system::System::spec(system).observables)
+    {
+        let Some(n) = o.kind.classes() else { continue };
+        if let Some((t, v)) = series
+            .times
+            .iter()
+            .zip(&series.values)
+            .find(|(_, v)| v.fract() != 0.0 || !(0.0..f64::from(n)).contains(*v))
+        {
+            bail!(
+                "observation '{}' is {} (codes 0..{}), but its message at {t} ns holds {v}",
+                o.name,
+                o.kind.label(),
+                n - 1
+            );
+        }
+    }
     let actions = spec
         .action
         .iter()
