@@ -254,6 +254,8 @@ pub fn bench_loop(
         let m = model::fit(&spec, &data, seed)?;
         let train_s = started.elapsed().as_secs_f64();
         let epochs_run = m.training().map_or(0, |t| t.history.len());
+        // Equal between two settings means equal kept weights (same epochs up to the best).
+        let best_val_loss = m.training().map(model::TrainingInfo::total_best_val_loss);
         let mut p = crate::planning::Planner::new(planner.clone(), m.as_ref(), system);
         let started = Instant::now();
         let e = run_episode(system, &mut p, seed, episodes.len() as u32, 2, steps)?;
@@ -269,6 +271,7 @@ pub fn bench_loop(
             "plan_s": plan_s,
             "epoch_s": train_s + plan_s,
             "train_epochs_run": epochs_run,
+            "best_val_loss": best_val_loss,
             "mean_reward": e.mean_reward(),
         }));
     }

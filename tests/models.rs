@@ -556,3 +556,83 @@ fn the_plateau_rule_is_a_setting_kept_with_the_model() {
         assert_eq!(trainer.plateau_rule, want);
     }
 }
+
+#[test]
+fn stop_at_floor_ends_the_fit_at_the_first_epoch_with_every_rate_at_the_floor() {
+    pin();
+    let data = linear_data();
+    let small = data.select(&(0..500).collect::<Vec<_>>());
+    // A schedule that cuts at every epoch without improvement, down to 1e-5 in three cuts.
+    let spec = |stop: bool| {
+        ModelSpec::parse(
+            "darnn",
+            &[
+                "epochs=80".into(),
+                "plateau_patience=0".into(),
+                "plateau_cooldown=0".into(),
+                "min_lr=1e-5".into(),
+                format!("stop_at_floor={stop}"),
+            ],
+        )
+        .unwrap()
+    };
+    let fit = |stop: bool| {
+        mdn::fit_many(
+            &spec(stop),
+            std::slice::from_ref(&small),
+            &[3],
+            &TrainOptions::default(),
+            &mut |_| {},
+        )
+        .unwrap()
+        .remove(0)
+    };
+    let (full, stopped) = (fit(false), fit(true));
+    assert_eq!(full.info.history.len(), 80);
+    // The first epoch after which every net trains at the floor, read off the full fit.
+    let last = full
+        .info
+        .history
+        .iter()
+        .position(|r| r.lr.iter().all(|&lr| lr <= 1e-5))
+        .expect("the schedule reaches its floor within 80 epochs");
+    assert!(last < 79, "reached the floor only at the end");
+    assert_eq!(stopped.info.history.len(), last + 1);
+    // Up to there the two fits are the same fit, epoch for epoch.
+    for (a, b) in stopped.info.history.iter().zip(&full.info.history) {
+        assert_eq!(a.val_loss, b.val_loss);
+        assert_eq!(a.lr, b.lr);
+    }
+    // The key is kept with the model only when it is on.
+    let on = serde_json::to_value(spec(true)).unwrap();
+    let off = serde_json::to_value(spec(false)).unwrap();
+    assert_eq!(on["config"]["stop_at_floor"], true);
+    assert!(off["config"].get("stop_at_floor").is_none(), "{off}");
+}
+
+#[test]
+fn bench_loop_prints_one_line_per_size() {
+    pin();
+    let out = common::ok(&[
+        "bench", "loop", "--sizes", "100,300", "--steps", "20", "--set", "epochs=2",
+    ]);
+    let lines: Vec<serde_json::Value> = out
+        .trim()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 2, "{out}");
+    for (v, n) in lines.iter().zip([100, 300]) {
+        assert_eq!(v["transitions"], n);
+        assert_eq!(v["train_epochs_run"], 2);
+        assert_eq!(v["planner"], "rs:100");
+        let (train, plan, epoch) = (
+            v["train_s"].as_f64().unwrap(),
+            v["plan_s"].as_f64().unwrap(),
+            v["epoch_s"].as_f64().unwrap(),
+        );
+        assert!(train > 0.0 && plan > 0.0 && (epoch - train - plan).abs() < 1e-9);
+        assert!(v["mean_reward"].as_f64().unwrap().is_finite());
+    }
+    common::fails_with(&["bench", "loop", "--sizes", "0"], "at least 1");
+}

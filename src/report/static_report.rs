@@ -233,7 +233,7 @@ pub fn render(t: &StaticTables, split: &str) -> String {
     }
     let _ = writeln!(
         s,
-        "\n— : the model has no density (deterministic), so LR, OR, KS and KS(L) do not apply."
+        "\n— : does not apply: the model has no density (deterministic), so LR, OR, KS and KS(L) do not; or, for KS and KS(L) of a binary or categorical observable, its CDF has jumps (the metric table's `note` says so)."
     );
     for m in &t.models {
         let how = t.density.get(m).map_or("", String::as_str);
