@@ -271,11 +271,13 @@ fn a_logged_system_trains_and_is_scored_but_is_never_planned_on() {
     }
 }
 
-/// The pendulum spec with the contact flag as a binary observable, under a name of its own
-/// (the tests share one process, and one name means one system).
+/// The pendulum spec with the contact flag as a binary observable and the zone as a
+/// categorical one, under a name of its own (the tests share one process, and one name means
+/// one system).
 fn contact_spec() -> String {
     format!(
-        "{}[[observation]]\nname = \"contact\"\nkind = \"binary\"\ntopic = \"/contact\"\nfield = \"data\"\n",
+        "{}[[observation]]\nname = \"contact\"\nkind = \"binary\"\ntopic = \"/contact\"\nfield = \"data\"\n\
+         [[observation]]\nname = \"zone\"\nkind = \"categorical\"\nclasses = 3\ntopic = \"/zone\"\nfield = \"data\"\n",
         SPEC.replace("name = \"pendulum_log\"", "name = \"pendulum_contact\"")
     )
 }
@@ -366,6 +368,29 @@ fn a_binary_observable_gets_a_bernoulli_head_and_is_scored_on_its_mass() {
     }
     // Sampled futures draw class codes, and a logged system's angles come back wrapped.
     assert_eq!(v["future_values"], serde_json::json!([0.0, 1.0]), "{v}");
+    // The zone, categorical(3), through its softmax head: the same checks, three codes.
+    let zone: serde_json::Value = serde_json::from_str(&python(
+        "check_discrete.py",
+        &[
+            s(&eval.join("metrics.parquet")),
+            s(&eval.join("futures.mcap")),
+            "zone",
+            "theta",
+        ],
+    ))
+    .unwrap();
+    for model in ["darmdn:10", "darnn"] {
+        let m = &zone["models"][model];
+        let (lr, r2) = (m["lr"].as_f64().unwrap(), m["r2"].as_f64().unwrap());
+        assert!(lr > 1.8, "{model}: zone LR {lr}");
+        assert!(r2 > 0.8, "{model}: zone R2 {r2}");
+        assert_eq!(m["ks_non_null"], 0, "{m}");
+    }
+    assert_eq!(
+        zone["future_values"],
+        serde_json::json!([0.0, 1.0, 2.0]),
+        "{zone}"
+    );
     let range: Vec<f64> = serde_json::from_value(v["angle_range"].clone()).unwrap();
     assert!(
         range[0] >= -std::f64::consts::PI && range[1] < std::f64::consts::PI,

@@ -658,12 +658,15 @@ mod tests {
         // Dimensions: real, binary, categorical(3); the class head is 3 wide.
         let net = Net::new(NetKind::DimMixture, 4, 3, cfg, &[0, 2, 3]);
         assert!(net.has_class_heads());
-        let raw = Tensor::from_slice(&[9.0f32, 9.0, 9.0, 0.7, 5.0, 5.0, 1.0, 2.0, 3.0])
-            .view([3, 1, 3]);
+        let raw =
+            Tensor::from_slice(&[9.0f32, 9.0, 9.0, 0.7, 5.0, 5.0, 1.0, 2.0, 3.0]).view([3, 1, 3]);
         let all = Vec::<f32>::try_from(net.class_log_probs(&raw, None).view([-1])).unwrap();
         let sigma = 1.0 / (1.0 + (-0.7f64).exp());
         // The binary unit reads only its first output: P(1) = σ(l), P(0) = 1 − σ(l).
-        assert!((f64::from(all[3]) - (1.0 - sigma).ln()).abs() < 1e-6, "{all:?}");
+        assert!(
+            (f64::from(all[3]) - (1.0 - sigma).ln()).abs() < 1e-6,
+            "{all:?}"
+        );
         assert!((f64::from(all[4]) - sigma.ln()).abs() < 1e-6);
         assert!(all[5] < -1e20);
         // The categorical unit is a softmax over its three logits.
@@ -673,7 +676,8 @@ mod tests {
         }
         // One unit alone gets the same as in the stack.
         let one = Vec::<f32>::try_from(
-            net.class_log_probs(&raw.narrow(0, 1, 1), Some(1)).view([-1]),
+            net.class_log_probs(&raw.narrow(0, 1, 1), Some(1))
+                .view([-1]),
         )
         .unwrap();
         assert_eq!(one, all[3..6].to_vec());

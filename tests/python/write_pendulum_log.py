@@ -16,10 +16,11 @@ its log time; `/effort_command` carries each step's torque 5–9 ms after the ob
 answers. `/diagnostics` is declared and never speaks. With --faults the state message of
 step 20 of episode 1 is dropped. With --contact (json only) a `/contact` topic carries, with
 each state, a boolean contact flag: a home switch that closes while the pendulum is within
-0.5 rad of rest.
+0.5 rad of rest; and `/zone` an integer, the side of the swing the pendulum is on (0: more than
+0.5 rad to the left of rest, 1: within 0.5 rad, 2: more than 0.5 rad to the right).
 
 TRUTH.json holds what an importer must produce, computed here: per episode the observations
-[theta, theta_dot] (and the contact flag as 0/1) on the ticks and the torques of the steps, cut as the README's rules say.
+[theta, theta_dot] (and the contact flag as 0/1 and the zone) on the ticks and the torques of the steps, cut as the README's rules say.
 """
 import json
 import math
@@ -107,6 +108,11 @@ class JsonLog:
                 data=json.dumps({"type": "object", "properties": {"data": {"type": "boolean"}}}).encode())
             self.contact_channel = self.w.register_channel(
                 topic="/contact", message_encoding="json", schema_id=flag)
+            count = self.w.register_schema(
+                name="UInt8", encoding="jsonschema",
+                data=json.dumps({"type": "object", "properties": {"data": {"type": "integer"}}}).encode())
+            self.zone_channel = self.w.register_channel(
+                topic="/zone", message_encoding="json", schema_id=count)
         self.broken = encoding == "not-json"
 
     def state(self, t, th, thdot, corrupt):
@@ -117,9 +123,11 @@ class JsonLog:
             data = b"\x00\x01\x00\x00\x05\x00"
         self.w.add_message(self.js, log_time=t, publish_time=t - MS, data=data)
 
-    def contact(self, t, flag):
+    def contact(self, t, flag, zone):
         self.w.add_message(self.contact_channel, log_time=t, publish_time=t,
                            data=json.dumps({"data": flag}).encode())
+        self.w.add_message(self.zone_channel, log_time=t, publish_time=t,
+                           data=json.dumps({"data": zone}).encode())
 
     def command(self, t, u):
         self.w.add_message(self.cmd, log_time=t, publish_time=t, data=json.dumps({"data": [u]}).encode())
@@ -202,11 +210,12 @@ def main(encoding, out, truth_path, faults, contact=False, EPISODES=EPISODES, ST
             jitter = 0 if k == 0 else rng.randint(-3, 3) * MS
             dropped = faults and e == 1 and k == 20
             flag = abs(encoder(th)) < 0.5
+            zone = 1 if flag else (0 if encoder(th) < 0 else 2)
             if not dropped:
                 w.state(tick + jitter, encoder(th), thdot, e == 2 and k == 5)
                 if contact:
-                    w.contact(tick + jitter, flag)
-            o = [encoder(th), thdot] + ([1.0 if flag else 0.0] if contact else [])
+                    w.contact(tick + jitter, flag, zone)
+            o = [encoder(th), thdot] + ([1.0 if flag else 0.0, float(zone)] if contact else [])
             obs.append(None if dropped else o)
             if k == STEPS:
                 break
