@@ -332,16 +332,20 @@ fn a_binary_observable_gets_a_bernoulli_head_and_is_scored_on_its_mass() {
         "--futures",
         "10",
     ]);
-    let v: serde_json::Value = serde_json::from_str(&python(
-        "check_discrete.py",
-        &[
-            s(&eval.join("metrics.parquet")),
-            s(&eval.join("futures.mcap")),
-            "contact",
-            "theta",
-        ],
-    ))
-    .unwrap();
+    // Read back by polars and the Python `mcap` reader, one discrete observable at a time.
+    let read_back = |dim: &str| -> serde_json::Value {
+        serde_json::from_str(&python(
+            "check_discrete.py",
+            &[
+                s(&eval.join("metrics.parquet")),
+                s(&eval.join("futures.mcap")),
+                dim,
+                "theta",
+            ],
+        ))
+        .unwrap()
+    };
+    let v = read_back("contact");
     for model in ["darmdn:10", "darnn"] {
         let m = &v["models"][model];
         // The flag is a function of the state: the Bernoulli head beats the class frequencies
@@ -369,16 +373,7 @@ fn a_binary_observable_gets_a_bernoulli_head_and_is_scored_on_its_mass() {
     // Sampled futures draw class codes, and a logged system's angles come back wrapped.
     assert_eq!(v["future_values"], serde_json::json!([0.0, 1.0]), "{v}");
     // The zone, categorical(3), through its softmax head: the same checks, three codes.
-    let zone: serde_json::Value = serde_json::from_str(&python(
-        "check_discrete.py",
-        &[
-            s(&eval.join("metrics.parquet")),
-            s(&eval.join("futures.mcap")),
-            "zone",
-            "theta",
-        ],
-    ))
-    .unwrap();
+    let zone = read_back("zone");
     for model in ["darmdn:10", "darnn"] {
         let m = &zone["models"][model];
         let (lr, r2) = (m["lr"].as_f64().unwrap(), m["r2"].as_f64().unwrap());

@@ -169,8 +169,8 @@ impl Scorer<'_> {
         });
     }
 
-    /// Marks the row just pushed as undefined for a discrete observable (its KS): the table
-    /// says why the value is null. Aggregates over dimensions stay defined when some are
+    /// Says, on the row just pushed (a KS whose value is already null for a discrete
+    /// observable), why it is null. Aggregates over dimensions stay defined when some are
     /// continuous.
     fn note_undefined_ks(&mut self, dimension: usize, has_density: bool) {
         let discrete = self.discrete.get(dimension).copied().unwrap_or_else(|| {
@@ -179,7 +179,6 @@ impl Scorer<'_> {
         });
         if discrete && has_density {
             let row = self.rows.last_mut().expect("a row was just pushed");
-            row.value = None;
             row.note = Some(super::KS_UNDEFINED.to_string());
         }
     }
@@ -314,22 +313,23 @@ impl Scorer<'_> {
             .map(|s| s.to_string())
             .chain(["all".to_string()])
             .collect();
+        // KS(L) per dimension, then `all` over the continuous dimensions only.
+        let ks_l: Option<Vec<Option<f64>>> = h.ks.as_ref().map(|v| {
+            let kept: Vec<f64> = (0..d)
+                .filter(|&k| !self.discrete[k])
+                .map(|k| v[k])
+                .collect();
+            (0..d)
+                .map(|k| (!self.discrete[k]).then_some(v[k]))
+                .chain([(!kept.is_empty()).then(|| kept.iter().sum::<f64>() / kept.len() as f64)])
+                .collect()
+        });
         for (j, dim) in dims.into_iter().enumerate() {
             let pick = |v: &Vec<f64>| {
                 if j < d {
                     v[j]
                 } else {
                     v.iter().sum::<f64>() / d as f64
-                }
-            };
-            // KS(L) averages the continuous dimensions only.
-            let discrete = self.discrete.clone();
-            let pick_ks = |v: &Vec<f64>| {
-                if j < d {
-                    (!discrete[j]).then_some(v[j])
-                } else {
-                    let kept: Vec<f64> = (0..d).filter(|&k| !discrete[k]).map(|k| v[k]).collect();
-                    (!kept.is_empty()).then(|| kept.iter().sum::<f64>() / kept.len() as f64)
                 }
             };
             self.push(
@@ -349,7 +349,7 @@ impl Scorer<'_> {
                 &dim,
                 "ks_L",
                 Some(horizon),
-                h.ks.as_ref().and_then(pick_ks),
+                ks_l.as_ref().and_then(|v| v[j]),
                 density,
             );
             self.note_undefined_ks(j, h.ks.is_some());

@@ -189,7 +189,7 @@ pub fn check_class_codes(spec: &SystemSpec, data: &Transitions) -> Result<()> {
         let Some(n) = o.kind.classes() else { continue };
         for i in 0..data.len() {
             for v in [data.observations[i * d + j], data.next[i * d + j]] {
-                if v.fract() != 0.0 || !(0.0..f64::from(n)).contains(&v) {
+                if !o.kind.holds_code(v) {
                     bail!(
                         "observable '{}' is {} (codes 0..{}), but transition {i} (episode {}, step {}) holds {v}",
                         o.name,

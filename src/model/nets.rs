@@ -83,6 +83,8 @@ pub struct Net {
     pub classes: Vec<u32>,
     /// Width of the class head: the largest number of logits a dimension needs (0: none).
     class_width: usize,
+    /// C, the last axis of [`Net::class_log_probs`]: max(2, classes).
+    pub class_logits: usize,
     /// [d_y, class_width, C] and [d_y, 1, C] (C = max(2, classes)): a unit's raw class-head
     /// outputs → its class logits. A binary unit's one logit l becomes [0, l] (so that
     /// P(1) = σ(l)); a categorical unit keeps its n logits; classes it does not have, and
@@ -172,6 +174,7 @@ impl Net {
                 .gt(0.5),
             classes,
             class_width,
+            class_logits: logits,
             dropout_state: std::sync::atomic::AtomicU64::new(0x9E37_79B9_7F4A_7C15),
         };
         let (inp, w, d) = (

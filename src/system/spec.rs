@@ -35,6 +35,12 @@ impl ObservableKind {
         self.classes().is_some()
     }
 
+    /// True when `v` is one of a discrete observable's codes 0..n (false for real kinds).
+    pub fn holds_code(&self, v: f64) -> bool {
+        self.classes()
+            .is_some_and(|n| v.fract() == 0.0 && (0.0..f64::from(n)).contains(&v))
+    }
+
     /// The number of classes of a discrete observable (2 for a binary one).
     pub fn classes(&self) -> Option<u32> {
         match self {

@@ -507,7 +507,7 @@ impl NeuralModel {
                 // A discrete dimension: a draw from its class probabilities, or (no
                 // generator: a deterministic step) its most probable class, so that a
                 // rollout's state keeps a valid class code.
-                let width_c = (self.net.classes.iter().copied().max().unwrap_or(2) as usize).max(2);
+                let width_c = self.net.class_logits;
                 let p = f32s(&self.net.class_log_probs(&raw, Some(j)).exp())?;
                 for i in 0..n {
                     let row = &p[i * width_c..i * width_c + n_classes];

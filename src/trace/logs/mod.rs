@@ -203,7 +203,7 @@ fn import_unguarded(log_path: &Path, checked: &Checked) -> Result<(Trace, Import
             .times
             .iter()
             .zip(&series.values)
-            .find(|(_, v)| v.fract() != 0.0 || !(0.0..f64::from(n)).contains(*v))
+            .find(|(_, v)| !o.kind.holds_code(**v))
         {
             bail!(
                 "observation '{}' is {} (codes 0..{}), but its message at {t} ns holds {v}",
