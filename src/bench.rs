@@ -89,7 +89,10 @@ pub fn bench_train(
         bail!("--epochs must be at least 1");
     }
     // The same training through autograd, for the record of what the hand-written step buys.
-    let autograd = TrainOptions { fused_steps: false };
+    let autograd = TrainOptions {
+        fused_steps: false,
+        ..TrainOptions::default()
+    };
     let (autograd_s, _) = train_seconds_per_epoch(csv, epochs, 0, &autograd)?;
     let (mbrl_s, val) = train_seconds_per_epoch(csv, epochs, 0, &TrainOptions::default())?;
     let peer = run_peer(
@@ -219,6 +222,7 @@ pub fn bench_loop(
     steps: usize,
     overrides: &[String],
     seed: u64,
+    warm_start: Option<usize>,
     on_line: &mut dyn FnMut(&Value),
 ) -> Result<()> {
     use crate::policy::RandomPolicy;
@@ -230,6 +234,9 @@ pub fn bench_loop(
     let largest = sizes.iter().copied().max().context("no --sizes")?;
     if sizes.contains(&0) || steps == 0 {
         bail!("--sizes and --steps must be at least 1");
+    }
+    if warm_start.is_some() && sizes.iter().any(|&n| n <= steps) {
+        bail!("--warm-start needs every size above --steps (the earlier epoch trains on size − steps)");
     }
     let mut episodes = vec![];
     let mut policy = RandomPolicy::new(&system.spec().action);
@@ -243,15 +250,19 @@ pub fn bench_loop(
             steps,
         )?);
     }
-    for &n in sizes {
-        let trace = Trace {
-            meta: RunMeta::new(system.name(), "random", Some(seed), steps),
-            episodes: episodes[..n.div_ceil(steps)].to_vec(),
-        };
-        let all = Transitions::from_trace(&trace)?;
-        let data = all.select(&(0..n).collect::<Vec<_>>());
+    let trace = Trace {
+        meta: RunMeta::new(system.name(), "random", Some(seed), steps),
+        episodes: episodes.clone(),
+    };
+    let all = Transitions::from_trace(&trace)?;
+    let first = |n: usize| all.select(&(0..n).collect::<Vec<_>>());
+    // Trains (timed), plans one episode (timed) and prints the line of one protocol.
+    let mut measure = |n: usize,
+                       protocol: &str,
+                       fit: &mut dyn FnMut() -> Result<Box<dyn model::SystemModel>>|
+     -> Result<()> {
         let started = Instant::now();
-        let m = model::fit(&spec, &data, seed)?;
+        let m = fit()?;
         let train_s = started.elapsed().as_secs_f64();
         let epochs_run = m.training().map_or(0, |t| t.history.len());
         // Equal between two settings means equal kept weights (same epochs up to the best).
@@ -262,6 +273,7 @@ pub fn bench_loop(
         let plan_s = started.elapsed().as_secs_f64();
         on_line(&json!({
             "bench": "loop",
+            "protocol": protocol,
             "model": spec.name.to_string(),
             "overrides": overrides,
             "planner": planner.name(),
@@ -274,6 +286,135 @@ pub fn bench_loop(
             "best_val_loss": best_val_loss,
             "mean_reward": e.mean_reward(),
         }));
+        Ok(())
+    };
+    for &n in sizes {
+        let data = first(n);
+        measure(n, "from_scratch", &mut || model::fit(&spec, &data, seed))?;
+        let Some(budget) = warm_start else { continue };
+        // The loop's warm start at n transitions: the previous epoch's model (trained, not
+        // timed, on the first n − steps transitions) saved, read back and trained on.
+        let models = std::env::temp_dir().join(format!("mbrl-bench-loop-{}", std::process::id()));
+        std::fs::create_dir_all(&models)
+            .with_context(|| format!("{}: cannot create", models.display()))?;
+        let fit = |data: &Transitions, epoch: usize| {
+            crate::mbrl_loop::fit_epoch_model(&spec, data, seed, epoch, &models, Some(budget))
+        };
+        let previous = fit(&first(n - steps), 2)?;
+        previous.save(&models.join(crate::mbrl_loop::epoch_model_name(2)))?;
+        let measured = measure(n, "warm_start", &mut || fit(&data, 3));
+        let _ = std::fs::remove_dir_all(&models);
+        measured?;
     }
     Ok(())
+}
+
+/// The static side of the warm-start comparison, on a warm-started loop run's own data: at
+/// each of `epochs` and for each seed, the model the run planned with (warm-started, read
+/// from `models/`) beside a model trained from scratch on the same rows (the same stable
+/// split and fit seed, the preset's budget). Both are scored on their validation rows (the
+/// best validation loss) and on the episode that epoch then ran, which neither saw: one
+/// JSON line per (seed, epoch).
+pub fn bench_warm_start_static(
+    run: &Path,
+    epochs: &[usize],
+    on_line: &mut dyn FnMut(&Value),
+) -> Result<()> {
+    use crate::mbrl_loop::{epoch_model_name, read_config, seed_dir};
+    use crate::trace::{ReadMode, Trace};
+    let config = read_config(run)?;
+    if config.warm_start.is_none() {
+        bail!(
+            "{}: not a warm-started run (its run.json has no warm_start)",
+            run.display()
+        );
+    }
+    let spec = ModelSpec::parse(&config.model, &config.overrides)?;
+    for &seed in &config.seeds {
+        let dir = seed_dir(run, seed);
+        let mcap = dir.join("trace.mcap");
+        let trace = crate::trace::mcap_io::read(&mcap, ReadMode::Strict)
+            .with_context(|| mcap.display().to_string())?;
+        for &epoch in epochs {
+            if epoch < 3 || epoch > trace.episodes.len() {
+                bail!(
+                    "{}: epoch {epoch} is not a warm-started epoch of this seed (3..={})",
+                    dir.display(),
+                    trace.episodes.len()
+                );
+            }
+            let before = |episodes: &[crate::trace::Episode]| -> Result<Transitions> {
+                Transitions::from_trace(&Trace {
+                    meta: trace.meta.clone(),
+                    episodes: episodes.to_vec(),
+                })
+            };
+            let seen = before(&trace.episodes[..epoch - 1])?;
+            let next = before(&trace.episodes[epoch - 1..epoch])?;
+            let warm = model::load(&dir.join("models").join(epoch_model_name(epoch)))?;
+            // From scratch on the same rows: the loop's fit seed for this epoch and its
+            // stable split (so both validation losses are on the same rows), the preset's
+            // budget.
+            let started = Instant::now();
+            let scratch = model::fit_many(
+                &spec,
+                std::slice::from_ref(&seen),
+                &[crate::seeds::derive_seed(seed, epoch as u64)],
+                &TrainOptions {
+                    split: model::SplitRule::Stable { key: seed },
+                    ..TrainOptions::default()
+                },
+                &mut |_| {},
+            )?
+            .remove(0);
+            let scratch_s = started.elapsed().as_secs_f64();
+            let side = |m: &dyn model::SystemModel, train_s: f64| -> Result<Value> {
+                let info = m
+                    .training()
+                    .context("a trained model has a training record")?;
+                let lr = match m.predictive(&next)? {
+                    model::Predictive::Exact(c) | model::Predictive::Kde(c) => {
+                        let truth = columns_of(&next.next, next.observation_dim);
+                        crate::metrics::density_scores(&c, &truth).1.lr
+                    }
+                    model::Predictive::None => f64::NAN,
+                };
+                let mean = m.predict_mean(&next.observations, &next.actions)?;
+                let d = next.observation_dim;
+                let (pred, truth) = (columns_of(&mean, d), columns_of(&next.next, d));
+                let r2 = pred
+                    .iter()
+                    .zip(&truth)
+                    .map(|(p, t)| crate::metrics::r2(p, t))
+                    .sum::<f64>()
+                    / d as f64;
+                Ok(json!({
+                    "best_val_loss": info.total_best_val_loss(),
+                    "epochs_run": info.history.len(),
+                    "train_s": train_s,
+                    "next_episode_lr": lr,
+                    "next_episode_r2": r2,
+                }))
+            };
+            let warm_s = warm.training().map_or(0.0, |t| t.train_seconds);
+            on_line(&json!({
+                "bench": "warm_start_static",
+                "run": run.display().to_string(),
+                "model": config.model,
+                "seed": seed,
+                "epoch": epoch,
+                "transitions": seen.len(),
+                "warm_start": side(warm.as_ref(), warm_s)?,
+                "from_scratch": side(scratch.as_ref(), scratch_s)?,
+            }));
+        }
+    }
+    Ok(())
+}
+
+/// Row-major n × d values as d columns.
+fn columns_of(rows: &[f64], d: usize) -> Vec<Vec<f64>> {
+    (0..d)
+        .map(|j| rows.iter().skip(j).step_by(d).copied().collect())
+        .collect()
 }

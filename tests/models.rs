@@ -636,3 +636,137 @@ fn bench_loop_prints_one_line_per_size() {
     }
     common::fails_with(&["bench", "loop", "--sizes", "0"], "at least 1");
 }
+
+#[test]
+fn a_warm_started_fit_starts_from_the_earlier_weights_and_refuses_another_architecture() {
+    use mbrl::model::{Persist, SplitRule};
+    use std::sync::Arc;
+    pin();
+    let data = linear_data();
+    let small = data.select(&(0..600).collect::<Vec<_>>());
+    let stable = SplitRule::Stable { key: 5 };
+    let spec = |extra: &[&str]| {
+        let mut o: Vec<String> = vec!["epochs=3".into(), "width=20".into()];
+        o.extend(extra.iter().map(|s| s.to_string()));
+        ModelSpec::parse("darmdn:3", &o).unwrap()
+    };
+    let fit = |spec: &ModelSpec, options: &TrainOptions| {
+        mdn::fit_many(
+            spec,
+            std::slice::from_ref(&small),
+            &[11],
+            options,
+            &mut |_| {},
+        )
+        .map(|mut v| v.remove(0))
+    };
+    let stable_options = TrainOptions {
+        split: stable,
+        ..TrainOptions::default()
+    };
+    let earlier = fit(&spec(&[]), &stable_options).unwrap();
+    let dir = common::tmp();
+    let path = dir.path().join("earlier");
+    earlier.save(&path).unwrap();
+    let weights = |spec: &ModelSpec| model::starting_weights(&path, spec, "acrobot");
+    // A learning rate far below one f32 ulp of any weight: Adam's steps cannot move a weight,
+    // so the kept weights are the starting ones, bit for bit, and nothing else.
+    let frozen = spec(&["lr=1e-30", "min_lr=1e-31", "epochs=2"]);
+    let warm = fit(
+        &frozen,
+        &TrainOptions {
+            initial: Some(Arc::new(weights(&frozen).unwrap())),
+            ..stable_options.clone()
+        },
+    )
+    .unwrap();
+    let flat = |t: &tch::Tensor| Vec::<f32>::try_from(t.contiguous().view([-1])).unwrap();
+    assert_eq!(flat(&warm.params), flat(&earlier.params));
+    assert_eq!(warm.info.history.len(), 2);
+    // The stable split gives the same validation rows, so the same standardisers.
+    assert_eq!(warm.features.mean, earlier.features.mean);
+    assert_eq!(warm.info.val_transitions, earlier.info.val_transitions);
+    // Without the starting weights the same frozen fit keeps a fresh initialisation.
+    let cold = fit(&frozen, &stable_options).unwrap();
+    assert_ne!(flat(&cold.params), flat(&earlier.params));
+    // Another width is another parameter layout; another family another model.
+    let wider = spec(&["width=30"]);
+    let e = fit(
+        &wider,
+        &TrainOptions {
+            initial: Some(Arc::new(weights(&wider).unwrap())),
+            ..stable_options.clone()
+        },
+    )
+    .err()
+    .expect("a wider net cannot start from these weights");
+    assert!(
+        format!("{e:#}").contains("warm start needs a model of the same configuration"),
+        "{e:#}"
+    );
+    let e = weights(&ModelSpec::parse("darnn", &[]).unwrap())
+        .err()
+        .expect("another family");
+    assert!(
+        format!("{e:#}").contains("cannot warm-start a darnn model"),
+        "{e:#}"
+    );
+    // Families fitted without gradient steps refuse starting weights.
+    let e = model::fit_many(
+        &ModelSpec::parse("arlin", &[]).unwrap(),
+        std::slice::from_ref(&small),
+        &[1],
+        &TrainOptions {
+            initial: Some(Arc::new(weights(&spec(&[])).unwrap())),
+            ..TrainOptions::default()
+        },
+        &mut |_| {},
+    )
+    .err()
+    .expect("arlin has no weights to start from");
+    assert!(
+        format!("{e:#}").contains("cannot start from earlier weights"),
+        "{e:#}"
+    );
+}
+
+#[test]
+fn bench_loop_prints_the_warm_start_beside_the_from_scratch_fit() {
+    pin();
+    let out = common::ok(&[
+        "bench",
+        "loop",
+        "--sizes",
+        "100",
+        "--steps",
+        "20",
+        "--set",
+        "epochs=3",
+        "--warm-start",
+        "2",
+    ]);
+    let lines: Vec<serde_json::Value> = out
+        .trim()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 2, "{out}");
+    assert_eq!(lines[0]["protocol"], "from_scratch");
+    assert_eq!(lines[0]["train_epochs_run"], 3);
+    assert_eq!(lines[1]["protocol"], "warm_start");
+    assert_eq!(lines[1]["train_epochs_run"], 2);
+    assert_eq!(lines[1]["transitions"], 100);
+    common::fails_with(
+        &[
+            "bench",
+            "loop",
+            "--sizes",
+            "20",
+            "--steps",
+            "20",
+            "--warm-start",
+            "2",
+        ],
+        "every size above --steps",
+    );
+}

@@ -797,3 +797,120 @@ fn icem_and_mppi_plan_on_learned_models_in_the_loop_and_as_recording_policies() 
     assert_eq!(r.episodes[0].policy, "mppi:20");
     assert_eq!(r.episodes[0].steps(), 20);
 }
+
+#[test]
+fn a_warm_started_loop_trains_from_the_previous_epoch_and_resumes_exactly() {
+    let dir = tmp();
+    let warm = |out: &Path| {
+        let mut a: Vec<String> = loop_args(s(out), "8", "1")
+            .into_iter()
+            .map(String::from)
+            .collect();
+        a[6] = "epochs=4".into();
+        a.extend(["--warm-start".into(), "2".into()]);
+        a
+    };
+    let whole = dir.path().join("whole");
+    let args = warm(&whole);
+    ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(whole.join("run.json")).unwrap()).unwrap();
+    assert_eq!(config["warm_start"], 2);
+    // Epoch 2 trains from scratch with the preset's budget; every later epoch for the
+    // warm-start budget, on all transitions so far.
+    for (epoch, budget) in [(2, 4), (3, 2), (4, 2), (8, 2)] {
+        let sidecar: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(whole.join(format!("seed_1/models/epoch_{epoch:03}.json")))
+                .unwrap(),
+        )
+        .unwrap();
+        let t = &sidecar["training"];
+        assert_eq!(
+            t["history"].as_array().unwrap().len(),
+            budget,
+            "epoch {epoch}"
+        );
+        let rows =
+            t["train_transitions"].as_u64().unwrap() + t["val_transitions"].as_u64().unwrap();
+        assert_eq!(rows, 30 * (epoch as u64 - 1), "epoch {epoch}");
+    }
+    // Killed after a warm-started epoch and resumed: the same episodes, bit for bit.
+    let killed = dir.path().join("killed");
+    let args = warm(&killed);
+    let mut child = common::mbrl()
+        .args(args.iter().map(String::as_str))
+        .spawn()
+        .unwrap();
+    let trace_mcap = killed.join("seed_1/trace.mcap");
+    let started = std::time::Instant::now();
+    while episodes_in(&trace_mcap) < 3 {
+        assert!(
+            started.elapsed().as_secs() < 120,
+            "the loop made no progress"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert!(
+        episodes_in(&trace_mcap) < 8,
+        "killed too late to test resuming"
+    );
+    ok(&["loop", "--resume", s(&killed)]);
+    let a = trace::read_trace(&whole.join("seed_1/trace.parquet"), ReadMode::Strict).unwrap();
+    let b = trace::read_trace(&killed.join("seed_1/trace.parquet"), ReadMode::Strict).unwrap();
+    assert_eq!(a.episodes, b.episodes);
+    // The static comparison reads the run's own models: the warm side is the saved model.
+    let out = ok(&["bench", "warm-start", s(&whole), "--epochs", "3,8"]);
+    let lines: Vec<serde_json::Value> = out
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 2, "{out}");
+    for (line, epoch) in lines.iter().zip([3, 8]) {
+        let sidecar: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(whole.join(format!("seed_1/models/epoch_{epoch:03}.json")))
+                .unwrap(),
+        )
+        .unwrap();
+        let saved: f64 = sidecar["training"]["best_val_loss"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .sum();
+        assert_eq!(line["epoch"], epoch);
+        assert_eq!(line["transitions"], 30 * (epoch - 1));
+        assert_eq!(line["warm_start"]["best_val_loss"].as_f64().unwrap(), saved);
+        assert_eq!(line["warm_start"]["epochs_run"], 2);
+        assert_eq!(line["from_scratch"]["epochs_run"], 4);
+        for side in ["warm_start", "from_scratch"] {
+            let r2 = line[side]["next_episode_r2"].as_f64().unwrap();
+            assert!(r2.is_finite() && r2 <= 1.0, "{line}");
+        }
+    }
+    fails_with(
+        &["bench", "warm-start", s(&whole), "--epochs", "9"],
+        "epoch 9 is not a warm-started epoch",
+    );
+    // The report names the protocol; a resumed run keeps its own.
+    let report = ok(&[
+        "report",
+        "loop",
+        s(&whole),
+        "--out",
+        s(&dir.path().join("r.md")),
+    ]);
+    assert!(report.contains("darmdn:10 (warm start 2)"), "{report}");
+    fails_with(
+        &["loop", "--resume", s(&whole), "--warm-start", "3"],
+        "settings are for a new run",
+    );
+    let mut arlin = warm(&dir.path().join("arlin"));
+    arlin[4] = "arlin".into();
+    arlin.drain(5..9);
+    fails_with(
+        &arlin.iter().map(String::as_str).collect::<Vec<_>>(),
+        "--warm-start needs a model trained by gradient steps",
+    );
+}

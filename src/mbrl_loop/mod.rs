@@ -40,6 +40,11 @@ pub struct LoopConfig {
     /// none in their run.json: `auto`, which is what they did).
     #[serde(default)]
     pub wrap_angles: WrapAngles,
+    /// Warm start: every fit after the first starts from the previous epoch's saved weights
+    /// and trains for this many epochs; all fits split their rows stably. None (and runs from
+    /// before the option) train from scratch, the paper's protocol.
+    #[serde(default)]
+    pub warm_start: Option<usize>,
 }
 
 impl LoopConfig {
@@ -55,7 +60,17 @@ impl LoopConfig {
                 self.planner
             );
         }
-        let _ = spec;
+        if let Some(budget) = self.warm_start {
+            if !spec.config.family.trains_by_gradient() {
+                bail!(
+                    "--warm-start needs a model trained by gradient steps (darmdn, darnn, dmdn, pets, vae, realnvp), not {}",
+                    self.model
+                );
+            }
+            if budget == 0 {
+                bail!("--warm-start needs at least 1 training epoch");
+            }
+        }
         if self.epochs < 2 {
             bail!(
                 "--epochs must be at least 2 (epoch 1 is the random policy), got {}",
@@ -163,6 +178,48 @@ fn existing_episodes(dir: &Path, system: &str) -> Result<Vec<Episode>> {
     Ok(trace.episodes)
 }
 
+/// The file stem of the model an epoch planned with, in the seed's `models` folder.
+pub fn epoch_model_name(epoch: usize) -> String {
+    format!("epoch_{epoch:03}")
+}
+
+/// Trains the model of one epoch: from scratch, or, with a warm start of `budget` epochs,
+/// from the previous epoch's model saved in `models` (read back from disk, so that a resumed
+/// run starts where an uninterrupted one would). The first fit of a warm-started run trains
+/// from scratch with the preset's budget.
+pub fn fit_epoch_model(
+    spec: &ModelSpec,
+    data: &Transitions,
+    seed: u64,
+    epoch: usize,
+    models: &Path,
+    warm_start: Option<usize>,
+) -> Result<Box<dyn model::SystemModel>> {
+    let fit_seed = derive_seed(seed, epoch as u64);
+    let Some(budget) = warm_start else {
+        return model::fit(spec, data, fit_seed);
+    };
+    let mut options = model::TrainOptions {
+        split: model::SplitRule::Stable { key: seed },
+        ..model::TrainOptions::default()
+    };
+    let mut spec = spec.clone();
+    if epoch > 2 {
+        let previous = models.join(epoch_model_name(epoch - 1));
+        let weights = model::starting_weights(&previous, &spec, &data.system)?;
+        options.initial = Some(std::sync::Arc::new(weights));
+        spec.config.set_engine_epochs(budget);
+    }
+    let mut models = model::fit_many(
+        &spec,
+        std::slice::from_ref(data),
+        &[fit_seed],
+        &options,
+        &mut |_| {},
+    )?;
+    Ok(models.remove(0))
+}
+
 /// Runs (or resumes) one seed to the end. `on_epoch` sees every finished epoch's row.
 pub fn run_seed(
     run: &Path,
@@ -196,10 +253,9 @@ pub fn run_seed(
             continue;
         }
         // The saved model's sidecar holds its training time and losses.
-        let sidecar =
-            model::store::read_sidecar(&dir.join("models").join(format!("epoch_{epoch:03}")))
-                .ok()
-                .filter(|_| epoch > 1);
+        let sidecar = model::store::read_sidecar(&dir.join("models").join(epoch_model_name(epoch)))
+            .ok()
+            .filter(|_| epoch > 1);
         rows.push(EpochRow {
             seed,
             epoch,
@@ -249,12 +305,17 @@ pub fn run_seed(
             };
             let data = Transitions::from_trace(&so_far)?;
             let started = Instant::now();
-            let m =
-                model::fit(&spec, &data, derive_seed(seed, epoch as u64)).with_context(|| {
-                    format!("{}: epoch {epoch}: training {}", dir.display(), spec.name)
-                })?;
+            let m = fit_epoch_model(
+                &spec,
+                &data,
+                seed,
+                epoch,
+                &dir.join("models"),
+                config.warm_start,
+            )
+            .with_context(|| format!("{}: epoch {epoch}: training {}", dir.display(), spec.name))?;
             let train_s = started.elapsed().as_secs_f64();
-            m.save(&dir.join("models").join(format!("epoch_{epoch:03}")))?;
+            m.save(&dir.join("models").join(epoch_model_name(epoch)))?;
             let val_loss = m.training().map(model::TrainingInfo::total_best_val_loss);
             let wrapped = AngleWrapped::new(m.as_ref(), system, config.wrap_angles);
             let mut planner = Planner::new(planner_spec.clone(), &wrapped, system);

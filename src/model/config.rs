@@ -62,6 +62,12 @@ impl Family {
         }
     }
 
+    /// The family is trained by the batched gradient engine, so a fit can start from an
+    /// earlier fit's weights (ARLin is least squares, GP optimises its hyperparameters).
+    pub fn trains_by_gradient(self) -> bool {
+        !matches!(self, Family::Arlin | Family::Gp)
+    }
+
     /// The family takes a number of mixture components (`dmdn:D`).
     pub fn has_components(self) -> bool {
         matches!(self, Family::Dmdn | Family::Darmdn)
@@ -475,6 +481,16 @@ impl ModelConfig {
             _ => bail!("{} is not a VAE or RealNVP", self.family),
         }
     }
+    /// Sets the training epochs of a family trained by the gradient engine (the loop's
+    /// warm-start budget); other families are left as they are.
+    pub fn set_engine_epochs(&mut self, epochs: usize) {
+        match &mut self.settings {
+            Settings::Mdn(c) => c.trainer.epochs = epochs,
+            Settings::Generative(c) => c.trainer.epochs = epochs,
+            Settings::ClosedForm | Settings::Gp(_) => {}
+        }
+    }
+
     /// Training epochs (GP: optimiser iterations); None for a closed-form fit.
     pub fn epochs(&self) -> Option<usize> {
         match &self.settings {

@@ -7,6 +7,8 @@
 //! so the result equals training every net alone. All parameters of all units live in one
 //! flat `[units, P]` tensor, which makes the optimiser a handful of operations per step.
 
+use std::sync::Arc;
+
 use anyhow::{bail, Result};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
@@ -333,19 +335,47 @@ fn init_buffers(arch: &dyn Arch, units: usize) -> Tensor {
     Tensor::from_slice(&all).view([units as i64, q])
 }
 
-/// Options of a training run that are not part of a model's configuration: they change how
-/// the numbers are computed, never which model is asked for.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Options of a training run that are not part of a model's configuration: how the numbers
+/// are computed, where the weights start and how the rows are split.
+#[derive(Debug, Clone)]
 pub struct TrainOptions {
     /// Use the hand-written training steps where an architecture has them (the default);
     /// `false` runs autograd everywhere, so that the benchmark can show both.
     pub fused_steps: bool,
+    /// Start from these weights instead of a fresh initialisation (the loop's warm start).
+    pub initial: Option<Arc<InitialWeights>>,
+    /// How the data set's rows are split into training and validation.
+    pub split: SplitRule,
 }
 
 impl Default for TrainOptions {
     fn default() -> Self {
-        TrainOptions { fused_steps: true }
+        TrainOptions {
+            fused_steps: true,
+            initial: None,
+            split: SplitRule::Random,
+        }
     }
+}
+
+/// The flat [U, P] parameters and [U, Q] buffers a training run starts from: a trained
+/// model's, of the same configuration.
+#[derive(Debug)]
+pub struct InitialWeights {
+    pub params: Tensor,
+    pub buffers: Tensor,
+}
+
+/// Which rows of a data set validate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SplitRule {
+    /// A fresh random share per fit (the paper's protocol).
+    Random,
+    /// Row i validates iff a hash of (key, i) falls in the validation share, so a row keeps
+    /// its role as the data set grows. A warm-started fit needs this: with a fresh split,
+    /// rows its starting weights were trained on would judge it, and the best-epoch choice
+    /// would favour memorisation.
+    Stable { key: u64 },
 }
 
 /// The training sets of all groups stacked and padded to one length, and the validation sets
@@ -434,8 +464,23 @@ impl<'a> Run<'a> {
         let data = Stacked::new(arch, groups)?;
         let units = groups.len() * arch.units_per_group();
         let seeds: Vec<u64> = groups.iter().map(|d| d.seed).collect();
-        let params = init_params(arch, &seeds);
-        let buffers = init_buffers(arch, units);
+        let (params, buffers) = match &options.initial {
+            None => (init_params(arch, &seeds), init_buffers(arch, units)),
+            Some(w) => {
+                let (p, b) = (arch.params().total(), arch.buffers().total());
+                let want = [units as i64, p];
+                if w.params.size() != want || w.buffers.size() != [units as i64, b] {
+                    bail!(
+                        "the starting weights have shape {:?}, this training run needs {want:?}: warm start needs a model of the same configuration",
+                        w.params.size()
+                    );
+                }
+                (
+                    w.params.to_kind(Kind::Float).contiguous().copy(),
+                    w.buffers.to_kind(Kind::Float).contiguous().copy(),
+                )
+            }
+        };
         let leaves: Vec<Tensor> = arch
             .params()
             .views(&params)
@@ -655,7 +700,7 @@ pub fn train(
     options: &TrainOptions,
     progress: &mut dyn FnMut(EpochProgress<'_>),
 ) -> Result<Trained> {
-    let mut run = Run::new(arch, groups, cfg, *options)?;
+    let mut run = Run::new(arch, groups, cfg, options.clone())?;
     let mut history = Vec::with_capacity(cfg.epochs);
     for epoch in 0..cfg.epochs {
         crate::interrupt::check()?;

@@ -32,7 +32,7 @@ pub use config::{
     ModelSpec, PlateauRule, Settings, TrainerConfig,
 };
 pub use data::Transitions;
-pub use engine::TrainOptions;
+pub use engine::{InitialWeights, SplitRule, TrainOptions};
 pub use interface::{Density, DensityModel, Dynamics, Persist, Predictive, SystemModel};
 pub use mixture::MixtureColumn;
 pub use training::TrainingInfo;
@@ -143,7 +143,34 @@ pub fn fit_many(
         bail!("fit_many needs one seed per data set");
     }
     refuse_discrete_targets(spec.config.family, &datasets[0].system)?;
+    if options.initial.is_some() && !spec.config.family.trains_by_gradient() {
+        bail!(
+            "{} is not trained by gradient steps and cannot start from earlier weights (warm start is for darmdn, darnn, dmdn, pets, vae and realnvp)",
+            spec.config.family
+        );
+    }
     families::of(spec.config.family).fit_many(spec, datasets, seeds, options, progress)
+}
+
+/// The weights a warm-started fit of `spec` on `system` starts from: those of the model saved
+/// at `path`, which must be of the same family and architecture (the epoch budget may
+/// differ).
+pub fn starting_weights(path: &Path, spec: &ModelSpec, system: &str) -> Result<InitialWeights> {
+    let (_, json) = store::model_paths(path);
+    let mut stored = store::read(path)?;
+    let earlier = &stored.sidecar;
+    if earlier.system != system || earlier.model.name != spec.name {
+        bail!(
+            "{}: a {} model of {}, cannot warm-start a {} model of {system}",
+            json.display(),
+            earlier.model.name,
+            earlier.system,
+            spec.name
+        );
+    }
+    let params = stored.take("params")?;
+    let buffers = stored.take("buffers")?;
+    Ok(InitialWeights { params, buffers })
 }
 
 /// Only DARNN and DARMDN predict binary and categorical observables (with Bernoulli and

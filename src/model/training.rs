@@ -10,7 +10,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use super::data::{self, Standardizer, Transitions};
-use super::engine::{EpochRecord, Trained};
+use super::engine::{EpochRecord, SplitRule, Trained};
 
 /// What training left behind, kept in the model's sidecar.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
@@ -61,6 +61,39 @@ impl TrainingInfo {
     }
 }
 
+/// Splits rows 0..n into (train, val) by `rule`; the random rule draws from `rng`.
+fn split_by(
+    n: usize,
+    val_fraction: f64,
+    rule: SplitRule,
+    rng: &mut ChaCha8Rng,
+) -> (Vec<usize>, Vec<usize>) {
+    match rule {
+        SplitRule::Random => split_rows(n, val_fraction, rng),
+        SplitRule::Stable { key } => stable_split_rows(n, val_fraction, key),
+    }
+}
+
+/// Row i validates iff the uniform number hashed from (key, i) is below `val_fraction`; a row
+/// keeps its role however many rows follow it. At least one row trains.
+fn stable_split_rows(n: usize, val_fraction: f64, key: u64) -> (Vec<usize>, Vec<usize>) {
+    let (mut train, mut val) = (Vec::new(), Vec::new());
+    for i in 0..n {
+        // The top 53 bits of the derived seed as a uniform number in [0, 1).
+        let u = (crate::seeds::derive_seed(key ^ 0x5b17_5ab1, i as u64) >> 11) as f64
+            / (1u64 << 53) as f64;
+        if u < val_fraction {
+            val.push(i);
+        } else {
+            train.push(i);
+        }
+    }
+    if train.is_empty() {
+        train.push(val.remove(0));
+    }
+    (train, val)
+}
+
 /// Splits rows 0..n into (train, val) at random.
 fn split_rows(n: usize, val_fraction: f64, rng: &mut ChaCha8Rng) -> (Vec<usize>, Vec<usize>) {
     let mut rows: Vec<usize> = (0..n).collect();
@@ -94,7 +127,13 @@ pub struct Split {
 }
 
 impl Split {
-    pub fn new(data: &Transitions, system: &str, val_fraction: f64, seed: u64) -> Result<Self> {
+    pub fn new(
+        data: &Transitions,
+        system: &str,
+        val_fraction: f64,
+        rule: SplitRule,
+        seed: u64,
+    ) -> Result<Self> {
         if data.system != system {
             bail!("all data sets of one fit must be of one system");
         }
@@ -106,7 +145,7 @@ impl Split {
         data::check_class_codes(spec, data)?;
         let discrete: Vec<bool> = data::target_classes(spec).iter().map(|&n| n > 0).collect();
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5b17_0000);
-        let (train_rows, val_rows) = split_rows(data.len(), val_fraction, &mut rng);
+        let (train_rows, val_rows) = split_by(data.len(), val_fraction, rule, &mut rng);
         let train = data.select(&train_rows);
         let val = data.select(&val_rows);
         let fx = data::features(system, &train.observations, &train.actions, d);
@@ -158,5 +197,26 @@ mod tests {
         // Never every row for validation.
         let (train, _) = split_rows(2, 0.99, &mut rng);
         assert_eq!(train.len(), 1);
+    }
+
+    #[test]
+    fn a_stable_split_keeps_each_rows_role_as_rows_are_appended() {
+        let (train_small, val_small) = stable_split_rows(2000, 0.1, 7);
+        let (train_big, val_big) = stable_split_rows(4000, 0.1, 7);
+        // The first 2000 rows keep their roles; the share is near 10 %.
+        assert_eq!(
+            val_big
+                .iter()
+                .copied()
+                .filter(|&i| i < 2000)
+                .collect::<Vec<_>>(),
+            val_small
+        );
+        assert!(train_small.iter().all(|i| train_big.contains(i)));
+        let share = val_big.len() as f64 / 4000.0;
+        assert!((0.085..0.115).contains(&share), "{share}");
+        // Another key, another split; at least one row always trains.
+        assert_ne!(stable_split_rows(2000, 0.1, 8).1, val_small);
+        assert_eq!(stable_split_rows(3, 1.0, 7).0.len(), 1);
     }
 }

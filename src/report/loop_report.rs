@@ -158,7 +158,11 @@ pub fn summarize(
                 steps: config.steps,
                 reference,
                 system: config.system,
-                model: config.model,
+                // A warm-started run is another protocol: say so wherever the model is named.
+                model: match config.warm_start {
+                    Some(budget) => format!("{} (warm start {budget})", config.model),
+                    None => config.model,
+                },
                 planner: config.planner,
             })
         })

@@ -54,6 +54,20 @@ pub enum BenchCommand {
         overrides: Vec<String>,
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Also time the loop's warm start with this budget (training epochs) at each size,
+        /// printed beside the from-scratch line.
+        #[arg(long, value_parser = bounded::<usize>(1, 100000))]
+        warm_start: Option<usize>,
+    },
+    /// The static side of a warm-started loop run: at each epoch and seed, the model the
+    /// run planned with beside one trained from scratch on the same rows, scored on their
+    /// validation rows and on the episode that epoch ran. One JSON line per (seed, epoch).
+    WarmStart {
+        /// A loop run folder made with `mbrl loop --warm-start`.
+        run: PathBuf,
+        /// Loop epochs to compare, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "50,100")]
+        epochs: Vec<usize>,
     },
     /// Seconds per DARMDN(10) training epoch on the 4,500 training transitions of the
     /// reference linear data, against bench/train_peer.py.
@@ -73,10 +87,15 @@ pub fn run(what: BenchCommand, threads: i32) -> Result<ExitCode> {
             steps,
             overrides,
             seed,
+            warm_start,
         } => {
-            bench::bench_loop(&sizes, steps, &overrides, seed, &mut |line| {
+            bench::bench_loop(&sizes, steps, &overrides, seed, warm_start, &mut |line| {
                 println!("{line}")
             })?;
+            return Ok(ExitCode::SUCCESS);
+        }
+        BenchCommand::WarmStart { run, epochs } => {
+            bench::bench_warm_start_static(&run, &epochs, &mut |line| println!("{line}"))?;
             return Ok(ExitCode::SUCCESS);
         }
         BenchCommand::Plan {

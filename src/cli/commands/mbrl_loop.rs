@@ -51,6 +51,12 @@ pub struct LoopArgs {
     /// leaves the built-in systems' as the paper does.
     #[arg(long, value_enum, default_value_t = crate::model::WrapAngles::Auto)]
     pub wrap_angles: crate::model::WrapAngles,
+    /// Warm start: every fit after the first starts from the previous epoch's model and
+    /// trains this many epochs (default 50 when given bare); rows keep their
+    /// train/validation role across epochs. Off: the paper's protocol, from scratch.
+    #[arg(long, value_name = "EPOCHS", num_args = 0..=1, default_missing_value = "50",
+          value_parser = bounded::<usize>(1, 100000))]
+    pub warm_start: Option<usize>,
     /// Internal: run only this seed (used by --jobs).
     #[arg(long, hide = true)]
     pub only_seed: Option<u64>,
@@ -61,9 +67,12 @@ pub struct LoopArgs {
 pub fn run(a: LoopArgs) -> Result<ExitCode> {
     let (run, config, new) = match a.resume {
         Some(run) => {
-            if a.planner_settings.any() || a.wrap_angles != crate::model::WrapAngles::Auto {
+            if a.planner_settings.any()
+                || a.wrap_angles != crate::model::WrapAngles::Auto
+                || a.warm_start.is_some()
+            {
                 anyhow::bail!(
-                    "{}: a resumed run keeps the planner of its run.json; planner and --wrap-angles settings are for a new run",
+                    "{}: a resumed run keeps the settings of its run.json; planner, --wrap-angles and --warm-start settings are for a new run",
                     run.display()
                 );
             }
@@ -87,6 +96,7 @@ pub fn run(a: LoopArgs) -> Result<ExitCode> {
                 seeds: a.seeds.0,
                 log_plans: a.log_plans,
                 wrap_angles: a.wrap_angles,
+                warm_start: a.warm_start,
             };
             (out, config, true)
         }

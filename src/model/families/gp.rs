@@ -22,7 +22,7 @@ use tch::{Device, Kind, Tensor};
 use super::{boxed, ModelFamily};
 use crate::model::config::{Family, ModelSpec};
 use crate::model::data::{self, Standardizer, Transitions};
-use crate::model::engine::{EpochProgress, EpochRecord, TrainOptions};
+use crate::model::engine::{EpochProgress, EpochRecord, SplitRule, TrainOptions};
 use crate::model::interface::{Density, DensityModel, Dynamics, Persist, Predictive, SystemModel};
 use crate::model::mixture::{interleave_means, normal, MixtureColumn};
 use crate::model::store::{self, f64_tensor, Sidecar, Stored};
@@ -469,7 +469,7 @@ pub fn fit_many(
         let fdim = data::feature_dim(&system)?;
         // The shared preprocessing with no validation rows: every transition trains, in
         // order, and the standardisers are fitted on all of them.
-        let split = Split::new(data, &system, 0.0, seed)?;
+        let split = Split::new(data, &system, 0.0, SplitRule::Random, seed)?;
         let n = split.train.len();
         let xf: Vec<f64> = split
             .inputs(&split.train)
