@@ -640,7 +640,7 @@ fn bench_loop_prints_one_line_per_size() {
 #[test]
 fn a_warm_started_fit_starts_from_the_earlier_weights_and_refuses_another_architecture() {
     use mbrl::model::{Persist, SplitRule};
-    use std::sync::Arc;
+    use std::rc::Rc;
     pin();
     let data = linear_data();
     let small = data.select(&(0..600).collect::<Vec<_>>());
@@ -675,7 +675,7 @@ fn a_warm_started_fit_starts_from_the_earlier_weights_and_refuses_another_archit
     let warm = fit(
         &frozen,
         &TrainOptions {
-            initial: Some(Arc::new(weights(&frozen).unwrap())),
+            initial: Some(Rc::new(weights(&frozen).unwrap())),
             ..stable_options.clone()
         },
     )
@@ -694,7 +694,7 @@ fn a_warm_started_fit_starts_from_the_earlier_weights_and_refuses_another_archit
     let e = fit(
         &wider,
         &TrainOptions {
-            initial: Some(Arc::new(weights(&wider).unwrap())),
+            initial: Some(Rc::new(weights(&wider).unwrap())),
             ..stable_options.clone()
         },
     )
@@ -717,7 +717,7 @@ fn a_warm_started_fit_starts_from_the_earlier_weights_and_refuses_another_archit
         std::slice::from_ref(&small),
         &[1],
         &TrainOptions {
-            initial: Some(Arc::new(weights(&spec(&[])).unwrap())),
+            initial: Some(Rc::new(weights(&spec(&[])).unwrap())),
             ..TrainOptions::default()
         },
         &mut |_| {},

@@ -207,7 +207,7 @@ pub fn fit_epoch_model(
     if epoch > 2 {
         let previous = models.join(epoch_model_name(epoch - 1));
         let weights = model::starting_weights(&previous, &spec, &data.system)?;
-        options.initial = Some(std::sync::Arc::new(weights));
+        options.initial = Some(std::rc::Rc::new(weights));
         spec.config.set_engine_epochs(budget);
     }
     let mut models = model::fit_many(

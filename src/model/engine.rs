@@ -7,7 +7,7 @@
 //! so the result equals training every net alone. All parameters of all units live in one
 //! flat `[units, P]` tensor, which makes the optimiser a handful of operations per step.
 
-use std::sync::Arc;
+use std::rc::Rc;
 
 use anyhow::{bail, Result};
 use rand::seq::SliceRandom;
@@ -343,7 +343,7 @@ pub struct TrainOptions {
     /// `false` runs autograd everywhere, so that the benchmark can show both.
     pub fused_steps: bool,
     /// Start from these weights instead of a fresh initialisation (the loop's warm start).
-    pub initial: Option<Arc<InitialWeights>>,
+    pub initial: Option<Rc<InitialWeights>>,
     /// How the data set's rows are split into training and validation.
     pub split: SplitRule,
 }
