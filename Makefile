@@ -19,7 +19,7 @@ TRACES := traces
 
 MODELS := models
 
-.PHONY: demo test venv build demo-traces demo-models demo-eval demo-plan demo-loop demo-render bench clean-demo
+.PHONY: demo test slurm-up slurm-down venv build demo-traces demo-models demo-eval demo-plan demo-loop demo-render bench clean-demo
 
 venv:
 	@if ! cmp -s requirements.txt $(VENV)/.mbrl-requirements; then \
@@ -32,8 +32,18 @@ venv:
 build: venv
 	cargo build --release --locked
 
+# The Slurm tests need a cluster: `slurm-up` starts a single-node one (installing Debian's
+# slurm-wlm and munge as root when missing). Where it cannot, the tests say so loudly and
+# skip only themselves.
 test: build
+	@conf=$$(scripts/slurm-cluster.sh up) && eval "$$conf" || echo "!!! make test: no Slurm cluster; the Slurm tests will not run !!!" >&2; \
 	cargo test --release --locked
+
+slurm-up:
+	@scripts/slurm-cluster.sh up
+
+slurm-down:
+	@scripts/slurm-cluster.sh down
 
 REPORTS := reports
 RUNS := runs

@@ -4,7 +4,7 @@
 //! dynamics) → [`trace`] (the data model and its files) → [`policy`] and [`rollout`] (acting
 //! and logging) → [`model`] (learned
 //! system models) → [`metrics`] (static metrics and simulated futures) → [`planning`] →
-//! [`mbrl_loop`] → [`render`] and [`report`]; [`seeds`], [`stats`], [`output`] (safe file
+//! [`mbrl_loop`] → [`sweep`] (many loop runs) → [`render`] and [`report`]; [`seeds`], [`stats`], [`output`] (safe file
 //! writing), [`interrupt`] (clean stops on signals) and [`guard`] (decoder panics as errors) are the small shared utilities every
 //! stage may use, and [`cli`] is a thin layer on top.
 
@@ -24,5 +24,6 @@ pub mod report;
 pub mod rollout;
 pub mod seeds;
 pub mod stats;
+pub mod sweep;
 pub mod system;
 pub mod trace;

@@ -704,9 +704,9 @@ fn a_warm_started_fit_starts_from_the_earlier_weights_and_refuses_another_archit
         format!("{e:#}").contains("warm start needs a model of the same configuration"),
         "{e:#}"
     );
-    let e = weights(&ModelSpec::parse("darnn", &[]).unwrap())
-        .err()
-        .expect("another family");
+    let Err(e) = weights(&ModelSpec::parse("darnn", &[]).unwrap()) else {
+        panic!("another family");
+    };
     assert!(
         format!("{e:#}").contains("cannot warm-start a darnn model"),
         "{e:#}"

@@ -10,7 +10,7 @@ use std::process::ExitCode;
 use anyhow::{bail, Result};
 use clap::{Parser, Subcommand};
 
-use commands::{bench, eval, logs, mbrl_loop, planning, render, report, traces, train};
+use commands::{bench, eval, logs, mbrl_loop, planning, render, report, sweep, traces, train};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -39,6 +39,8 @@ pub enum Command {
     Optimum(planning::OptimumArgs),
     /// The MBRL loop: random epoch 1, then train-from-scratch + plan on the real system.
     Loop(mbrl_loop::LoopArgs),
+    /// Run systems × models × planners × seeds of the loop from a sweep file (resumable).
+    Sweep(sweep::SweepArgs),
     /// Convert a reference CSV (the paper authors' format) into a trace.
     Import(traces::ImportArgs),
     /// Map a user's own MCAP log through a log spec (TOML) into a trace of a logged system.
@@ -87,6 +89,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Dataset { what } => planning::dataset(what),
         Command::Optimum(a) => planning::optimum(a),
         Command::Loop(a) => mbrl_loop::run(a),
+        Command::Sweep(a) => sweep::run(a),
         Command::Import(a) => traces::import(a),
         Command::ImportMcap(a) => logs::import(a),
         Command::InspectMcap(a) => logs::inspect(a),

@@ -478,18 +478,29 @@ struct SeedProcess {
 
 /// Sends SIGTERM to every running seed process and waits for all of them.
 fn stop_children(children: &mut Vec<SeedProcess>) {
-    for p in children.iter() {
-        if let Ok(pid) = i32::try_from(p.child.id()) {
+    stop_processes(
+        &mut children
+            .iter_mut()
+            .map(|p| &mut p.child)
+            .collect::<Vec<_>>(),
+    );
+    children.clear();
+}
+
+/// Sends SIGTERM to each child (a loop process stops at its next safe point, keeping every
+/// complete epoch) and waits for all of them.
+pub fn stop_processes(children: &mut [&mut std::process::Child]) {
+    for child in children.iter() {
+        if let Ok(pid) = i32::try_from(child.id()) {
             // SAFETY: kill(2) with a pid of our own child; no memory is involved.
             unsafe {
                 libc::kill(pid, libc::SIGTERM);
             }
         }
     }
-    for p in children.iter_mut() {
-        let _ = p.child.wait();
+    for child in children.iter_mut() {
+        let _ = child.wait();
     }
-    children.clear();
 }
 
 fn epoch_schema() -> arrow::datatypes::SchemaRef {

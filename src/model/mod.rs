@@ -142,7 +142,7 @@ pub fn fit_many(
     if datasets.is_empty() || datasets.len() != seeds.len() {
         bail!("fit_many needs one seed per data set");
     }
-    refuse_discrete_targets(spec.config.family, &datasets[0].system)?;
+    check_system_support(spec.config.family, &datasets[0].system)?;
     if options.initial.is_some() && !spec.config.family.trains_by_gradient() {
         bail!(
             "{} is not trained by gradient steps and cannot start from earlier weights (warm start is for darmdn, darnn, dmdn, pets, vae and realnvp)",
@@ -176,7 +176,7 @@ pub fn starting_weights(path: &Path, spec: &ModelSpec, system: &str) -> Result<I
 /// Only DARNN and DARMDN predict binary and categorical observables (with Bernoulli and
 /// softmax heads on their per-dimension units); every other family models real values and
 /// refuses such a system, naming the observable.
-fn refuse_discrete_targets(family: Family, system: &str) -> Result<()> {
+pub fn check_system_support(family: Family, system: &str) -> Result<()> {
     if matches!(family, Family::Darnn | Family::Darmdn) {
         return Ok(());
     }

@@ -8,5 +8,6 @@ pub mod mbrl_loop;
 pub mod planning;
 pub mod render;
 pub mod report;
+pub mod sweep;
 pub mod traces;
 pub mod train;

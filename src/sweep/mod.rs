@@ -1,0 +1,570 @@
+//! Sweeps: systems × models × planners × seeds of the MBRL loop, defined in one TOML file.
+//!
+//! Every (system, model, planner) combination is a *cell*, an ordinary loop run folder
+//! `OUT/<cell>/` with its `run.json`; every (cell, seed) is a *task*, one
+//! `mbrl loop --resume OUT/<cell> --only-seed S`. The loop already makes a task idempotent
+//! (a finished seed does nothing, an unfinished one resumes from its last complete epoch),
+//! so a sweep is safe to run again at any time: this module only enumerates tasks, reads
+//! their state from the run folders, estimates their cost and runs them in a local process
+//! pool. The sweep file is copied into `OUT/sweep.toml`, so a sweep folder describes itself.
+
+pub mod slurm;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use serde::Deserialize;
+
+use crate::mbrl_loop::{self, LoopConfig};
+use crate::model::{ModelSpec, WrapAngles};
+
+/// The sweep file as written (`sweeps/NAME.toml`).
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SweepFile {
+    pub systems: Vec<String>,
+    pub models: Vec<String>,
+    pub planners: Vec<String>,
+    pub seeds: Vec<u64>,
+    pub epochs: usize,
+    pub steps: usize,
+    /// `mbrl loop --warm-start EPOCHS` for every cell.
+    #[serde(default)]
+    pub warm_start: Option<usize>,
+    /// `--set` overrides per model, keyed by the model's name as listed in `models`.
+    #[serde(default)]
+    pub set: BTreeMap<String, toml::Table>,
+}
+
+/// One (system, model, planner) combination: a loop run folder of the sweep.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Cell {
+    /// The folder name under the sweep's output folder.
+    pub name: String,
+    pub config: LoopConfig,
+}
+
+/// One (cell, seed): one `mbrl loop --only-seed`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Task {
+    pub cell: usize,
+    pub seed: u64,
+}
+
+/// A checked sweep: its cells and tasks.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sweep {
+    pub file: SweepFile,
+    /// The file's text, kept as `OUT/sweep.toml`.
+    pub text: String,
+    pub cells: Vec<Cell>,
+}
+
+/// The file name a sweep's output folder keeps its definition under.
+pub const SWEEP_FILE: &str = "sweep.toml";
+
+/// A name usable as a folder: `acrobot_sincos__darmdn_det-1__rs-100`.
+fn cell_name(system: &str, model: &str, planner: &str) -> String {
+    let clean = |s: &str| {
+        s.chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || c == '_' || c == '.' {
+                    c
+                } else {
+                    '-'
+                }
+            })
+            .collect::<String>()
+    };
+    format!("{}__{}__{}", clean(system), clean(model), clean(planner))
+}
+
+/// A TOML value as a `--set KEY=VALUE` value.
+fn override_value(key: &str, v: &toml::Value) -> Result<String> {
+    Ok(match v {
+        toml::Value::String(s) => s.clone(),
+        toml::Value::Integer(i) => i.to_string(),
+        toml::Value::Float(f) => f.to_string(),
+        toml::Value::Boolean(b) => b.to_string(),
+        other => bail!(
+            "set.{key}: a value must be a string, number or boolean, not {}",
+            other.type_str()
+        ),
+    })
+}
+
+impl Sweep {
+    /// Reads and checks a sweep file; every error names the file.
+    pub fn read(path: &Path, max_memory_bytes: u64) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("{}: cannot read the sweep file", path.display()))?;
+        Self::parse(&text, max_memory_bytes).with_context(|| path.display().to_string())
+    }
+
+    /// Checks a sweep's text completely: every cell is a loop run that `mbrl loop` would
+    /// accept, so nothing fails at submission that could have failed here.
+    pub fn parse(text: &str, max_memory_bytes: u64) -> Result<Self> {
+        let file: SweepFile = toml::from_str(text).context("not a valid sweep file")?;
+        for (what, empty) in [
+            ("systems", file.systems.is_empty()),
+            ("models", file.models.is_empty()),
+            ("planners", file.planners.is_empty()),
+            ("seeds", file.seeds.is_empty()),
+        ] {
+            if empty {
+                bail!("'{what}' is empty: a sweep needs at least one of each");
+            }
+        }
+        let mut seen = std::collections::BTreeSet::new();
+        if let Some(s) = file.seeds.iter().find(|s| !seen.insert(**s)) {
+            bail!("seed {s} is listed twice");
+        }
+        if let Some(model) = file.set.keys().find(|m| !file.models.contains(m)) {
+            bail!(
+                "[set.\"{model}\"] names a model that 'models' does not list ({})",
+                file.models.join(", ")
+            );
+        }
+        let mut cells = Vec::new();
+        for system in &file.systems {
+            let system_spec = crate::system::by_name(system)?.spec();
+            for model in &file.models {
+                let overrides = match file.set.get(model) {
+                    Some(table) => table
+                        .iter()
+                        .map(|(k, v)| Ok(format!("{k}={}", override_value(k, v)?)))
+                        .collect::<Result<Vec<_>>>()?,
+                    None => vec![],
+                };
+                let spec = ModelSpec::parse(model, &overrides)
+                    .with_context(|| format!("model '{model}'"))?;
+                crate::model::check_system_support(spec.config.family, system)?;
+                crate::model::check_fit_memory(
+                    &spec,
+                    (file.epochs.max(2) - 1) * file.steps,
+                    system_spec.observation_dim() + system_spec.action_dim(),
+                    system_spec.observation_dim(),
+                    1,
+                    max_memory_bytes,
+                )?;
+                for planner in &file.planners {
+                    let config = LoopConfig {
+                        system: system.clone(),
+                        model: model.clone(),
+                        overrides: overrides.clone(),
+                        planner: crate::planning::PlannerSpec::parse(planner)?.to_string(),
+                        epochs: file.epochs,
+                        steps: file.steps,
+                        seeds: file.seeds.clone(),
+                        log_plans: false,
+                        wrap_angles: WrapAngles::Auto,
+                        warm_start: file.warm_start,
+                    };
+                    config
+                        .validate()
+                        .with_context(|| format!("{system} / {model} / {planner}"))?;
+                    cells.push(Cell {
+                        name: cell_name(system, model, planner),
+                        config,
+                    });
+                }
+            }
+        }
+        let mut names = std::collections::BTreeSet::new();
+        if let Some(c) = cells.iter().find(|c| !names.insert(c.name.clone())) {
+            bail!("two cells share the folder name '{}'", c.name);
+        }
+        Ok(Sweep {
+            file,
+            text: text.to_string(),
+            cells,
+        })
+    }
+
+    /// Every task, cell by cell, seed by seed (the order of array indices).
+    pub fn tasks(&self) -> Vec<Task> {
+        (0..self.cells.len())
+            .flat_map(|cell| self.file.seeds.iter().map(move |&seed| Task { cell, seed }))
+            .collect()
+    }
+
+    pub fn cell_dir(&self, out: &Path, task: &Task) -> PathBuf {
+        out.join(&self.cells[task.cell].name)
+    }
+
+    /// Creates the output folder with a copy of the sweep file and every cell's run folder,
+    /// or checks that an existing one holds this very sweep.
+    pub fn prepare(&self, out: &Path) -> Result<()> {
+        let kept = out.join(SWEEP_FILE);
+        if kept.exists() {
+            let existing: SweepFile = toml::from_str(
+                &std::fs::read_to_string(&kept)
+                    .with_context(|| format!("{}: cannot read", kept.display()))?,
+            )
+            .with_context(|| format!("{}: not a valid sweep file", kept.display()))?;
+            if existing != self.file {
+                bail!(
+                    "{}: holds another sweep; give another --out (or run that sweep with `mbrl sweep {}`)",
+                    out.display(),
+                    kept.display()
+                );
+            }
+        } else {
+            std::fs::create_dir_all(out)
+                .with_context(|| format!("{}: cannot create", out.display()))?;
+            crate::output::write_bytes(&kept, self.text.as_bytes())?;
+        }
+        for cell in &self.cells {
+            mbrl_loop::prepare(&out.join(&cell.name), &cell.config)?;
+        }
+        Ok(())
+    }
+
+    /// Reads the sweep a prepared output folder holds.
+    pub fn of_folder(out: &Path, max_memory_bytes: u64) -> Result<Self> {
+        let kept = out.join(SWEEP_FILE);
+        if !kept.exists() {
+            bail!("{}: not a sweep folder (no {SWEEP_FILE})", out.display());
+        }
+        Sweep::read(&kept, max_memory_bytes)
+    }
+}
+
+/// Where a task stands, read from its seed folder alone.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TaskState {
+    NotStarted,
+    /// Some epochs done; no process holds the seed.
+    Stopped,
+    /// A live process holds the seed's lock.
+    Running {
+        pid: u32,
+    },
+    Done,
+}
+
+impl TaskState {
+    pub fn label(self) -> String {
+        match self {
+            TaskState::NotStarted => "not started".into(),
+            TaskState::Stopped => "stopped".into(),
+            TaskState::Running { pid } => format!("running (pid {pid})"),
+            TaskState::Done => "done".into(),
+        }
+    }
+}
+
+/// A task's progress: complete epochs and state.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TaskProgress {
+    pub epochs_done: usize,
+    pub state: TaskState,
+    /// Per complete epoch (≥ 2): (transitions trained on, training seconds, planning seconds
+    /// estimated as p50 × steps).
+    pub timings: Vec<(usize, f64, f64)>,
+}
+
+/// Reads a task's progress from its seed folder.
+pub fn progress(sweep: &Sweep, out: &Path, task: &Task) -> Result<TaskProgress> {
+    let cell = &sweep.cells[task.cell];
+    let dir = mbrl_loop::seed_dir(&out.join(&cell.name), task.seed);
+    let rows = mbrl_loop::read_epoch_rows(&dir.join("epochs.parquet"))?;
+    let epochs_done = rows.len();
+    let state = match mbrl_loop::running_pid(&dir) {
+        Some(pid) => TaskState::Running { pid },
+        None if epochs_done >= cell.config.epochs => TaskState::Done,
+        None if epochs_done == 0 => TaskState::NotStarted,
+        None => TaskState::Stopped,
+    };
+    let steps = cell.config.steps as f64;
+    let timings = rows
+        .iter()
+        .filter_map(|r| {
+            let (train, p50) = (r.train_s?, r.plan_p50_s?);
+            let trained_on = r.steps_so_far.saturating_sub(cell.config.steps);
+            Some((trained_on, train, p50 * steps))
+        })
+        .collect();
+    Ok(TaskProgress {
+        epochs_done,
+        state,
+        timings,
+    })
+}
+
+/// A cost estimate of a task's remaining epochs and what it rests on.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Estimate {
+    pub seconds: Option<f64>,
+    pub source: String,
+}
+
+/// Training time is taken as proportional to the transitions trained on (a least-squares
+/// slope through the origin over the measured epochs) and planning time per epoch as the
+/// measured mean; both from the task's own epochs, else from the other seeds of its cell.
+pub fn estimate(sweep: &Sweep, out: &Path, task: &Task) -> Result<Estimate> {
+    let cell = &sweep.cells[task.cell];
+    let own = progress(sweep, out, task)?;
+    let remaining: Vec<usize> = (own.epochs_done + 1..=cell.config.epochs).collect();
+    if remaining.is_empty() {
+        return Ok(Estimate {
+            seconds: Some(0.0),
+            source: "done".into(),
+        });
+    }
+    let (timings, source) = if !own.timings.is_empty() {
+        (
+            own.timings,
+            format!("this task's {} measured epochs", own.epochs_done),
+        )
+    } else {
+        let mut others = vec![];
+        for seed in &sweep.file.seeds {
+            let t = Task {
+                cell: task.cell,
+                seed: *seed,
+            };
+            others.extend(progress(sweep, out, &t)?.timings);
+        }
+        let n = others.len();
+        (
+            others,
+            format!("{n} measured epochs of this cell's other seeds"),
+        )
+    };
+    if timings.is_empty() {
+        return Ok(Estimate {
+            seconds: None,
+            source: "no measured epoch of this cell yet (run one task first)".into(),
+        });
+    }
+    let (sxy, sxx) = timings.iter().fold((0.0, 0.0), |(sxy, sxx), &(n, t, _)| {
+        (sxy + n as f64 * t, sxx + (n as f64).powi(2))
+    });
+    let per_transition = if sxx > 0.0 { sxy / sxx } else { 0.0 };
+    let plan = timings.iter().map(|t| t.2).sum::<f64>() / timings.len() as f64;
+    let steps = cell.config.steps;
+    let seconds = remaining
+        .iter()
+        .map(|&e| {
+            if e == 1 {
+                // The random epoch: a few seconds of simulation at most.
+                0.0
+            } else {
+                per_transition * ((e - 1) * steps) as f64 + plan
+            }
+        })
+        .sum();
+    Ok(Estimate {
+        seconds: Some(seconds),
+        source,
+    })
+}
+
+/// What one local run of a sweep did.
+#[derive(Debug, Default, Clone, PartialEq)]
+pub struct LocalOutcome {
+    pub skipped_done: usize,
+    pub completed: usize,
+    /// (cell, seed, last error line) of every task that failed.
+    pub failed: Vec<(String, u64, String)>,
+}
+
+/// Runs every unfinished task in a pool of `jobs` child processes (`mbrl loop --resume CELL
+/// --only-seed S`), each task's stderr kept in `CELL/seed_S.log`. A failed task does not stop
+/// the others; a signal stops every child at its next safe point.
+pub fn run_local(sweep: &Sweep, out: &Path, jobs: usize) -> Result<LocalOutcome> {
+    use std::os::unix::process::CommandExt;
+    sweep.prepare(out)?;
+    let exe = std::env::current_exe().context("cannot find the mbrl binary to spawn tasks")?;
+    let mut outcome = LocalOutcome::default();
+    let mut pending = vec![];
+    for task in sweep.tasks() {
+        if progress(sweep, out, &task)?.state == TaskState::Done {
+            outcome.skipped_done += 1;
+        } else {
+            pending.push(task);
+        }
+    }
+    pending.reverse();
+    let mut running: Vec<(Task, std::process::Child)> = vec![];
+    while !pending.is_empty() || !running.is_empty() {
+        while running.len() < jobs.max(1) {
+            let Some(task) = pending.pop() else { break };
+            let dir = sweep.cell_dir(out, &task);
+            let log_path = dir.join(format!("seed_{}.log", task.seed));
+            let log = std::fs::File::create(&log_path)
+                .with_context(|| format!("{}: cannot write the task's log", log_path.display()))?;
+            let child = std::process::Command::new(&exe)
+                // A group of its own: a terminal's Ctrl-C reaches this process only, which
+                // forwards one SIGTERM per child.
+                .process_group(0)
+                .args(["loop", "--resume"])
+                .arg(&dir)
+                .args(["--only-seed", &task.seed.to_string()])
+                .stdout(std::process::Stdio::null())
+                .stderr(log)
+                .spawn()
+                .context("cannot spawn a task process")?;
+            running.push((task, child));
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+        let mut still = vec![];
+        for (task, mut child) in running {
+            match child.try_wait()? {
+                None => still.push((task, child)),
+                Some(status) if status.success() => outcome.completed += 1,
+                Some(_) => {
+                    let dir = sweep.cell_dir(out, &task);
+                    let log = std::fs::read_to_string(dir.join(format!("seed_{}.log", task.seed)))
+                        .unwrap_or_default();
+                    let why = log.lines().last().unwrap_or("no message").to_string();
+                    outcome
+                        .failed
+                        .push((sweep.cells[task.cell].name.clone(), task.seed, why));
+                }
+            }
+        }
+        running = still;
+        if let Err(stop) = crate::interrupt::check() {
+            let mut children: Vec<&mut std::process::Child> =
+                running.iter_mut().map(|(_, c)| c).collect();
+            mbrl_loop::stop_processes(&mut children);
+            return Err(stop.into());
+        }
+    }
+    Ok(outcome)
+}
+
+/// One row per task: its array index, cell, seed, epochs done of planned, state in its
+/// folder, and, for a sweep submitted to Slurm, the array task and Slurm's state of it.
+pub fn status_table(sweep: &Sweep, out: &Path) -> Result<String> {
+    use std::fmt::Write;
+    let slurm = slurm::task_slurm_states(out)?;
+    let mut s = String::new();
+    if slurm.is_empty() {
+        let _ = writeln!(s, "| task | cell | seed | epochs | state |");
+        let _ = writeln!(s, "|---|---|---|---|---|");
+    } else {
+        let _ = writeln!(
+            s,
+            "| task | cell | seed | epochs | state | slurm job | slurm state |"
+        );
+        let _ = writeln!(s, "|---|---|---|---|---|---|---|");
+    }
+    for (i, task) in sweep.tasks().iter().enumerate() {
+        let p = progress(sweep, out, task)?;
+        let cell = &sweep.cells[task.cell];
+        let _ = write!(
+            s,
+            "| {i} | {} | {} | {} of {} | {} |",
+            cell.name,
+            task.seed,
+            p.epochs_done,
+            cell.config.epochs,
+            p.state.label()
+        );
+        if !slurm.is_empty() {
+            match slurm.get(&i) {
+                Some((job, state)) => {
+                    let _ = write!(s, " {job} | {state} |");
+                }
+                None => {
+                    let _ = write!(s, " – | never submitted |");
+                }
+            }
+        }
+        s.push('\n');
+    }
+    Ok(s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GIB: u64 = 1 << 30;
+
+    const FILE: &str = r#"
+systems = ["acrobot_sincos", "acrobot"]
+models = ["darmdn_det:1", "pets_det"]
+planners = ["rs:100"]
+seeds = [0, 1, 2]
+epochs = 100
+steps = 200
+[set."darmdn_det:1"]
+epochs = 300
+lr = 1e-3
+"#;
+
+    #[test]
+    fn cells_are_the_product_and_tasks_the_cells_times_the_seeds() {
+        let sweep = Sweep::parse(FILE, GIB).unwrap();
+        let names: Vec<&str> = sweep.cells.iter().map(|c| c.name.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "acrobot_sincos__darmdn_det-1__rs-100",
+                "acrobot_sincos__pets_det__rs-100",
+                "acrobot__darmdn_det-1__rs-100",
+                "acrobot__pets_det__rs-100"
+            ]
+        );
+        assert_eq!(sweep.cells[0].config.overrides, ["epochs=300", "lr=0.001"]);
+        assert!(sweep.cells[1].config.overrides.is_empty());
+        let tasks = sweep.tasks();
+        assert_eq!(tasks.len(), 12);
+        assert_eq!(tasks[4], Task { cell: 1, seed: 1 });
+        // The Slurm script maps array index i to the same task.
+        let script = slurm::batch_script(
+            &sweep,
+            Path::new("/runs/s"),
+            Path::new("/bin/mbrl"),
+            &slurm::SlurmOptions {
+                cpus_per_task: 1,
+                ..Default::default()
+            },
+        );
+        let listed: Vec<&str> = script
+            .lines()
+            .skip_while(|l| *l != "TASKS=(")
+            .skip(1)
+            .take_while(|l| *l != ")")
+            .collect();
+        assert_eq!(listed.len(), 12);
+        assert_eq!(listed[4].trim(), "\"acrobot_sincos__pets_det__rs-100 1\"");
+    }
+
+    #[test]
+    fn a_bad_sweep_is_refused_with_the_reason() {
+        let bad = |from: &str, to: &str, why: &str| {
+            let text = FILE.replace(from, to);
+            let e = format!("{:#}", Sweep::parse(&text, GIB).unwrap_err());
+            assert!(e.contains(why), "{to}: {e}");
+        };
+        bad(
+            "\"pets_det\"]",
+            "\"pets_det\", \"warp\"]",
+            "unknown model 'warp'",
+        );
+        bad("seeds = [0, 1, 2]", "seeds = []", "'seeds' is empty");
+        bad(
+            "seeds = [0, 1, 2]",
+            "seeds = [0, 0]",
+            "seed 0 is listed twice",
+        );
+        bad(
+            "[set.\"darmdn_det:1\"]",
+            "[set.\"darmdn:1\"]",
+            "names a model that 'models' does not list",
+        );
+        bad("epochs = 300", "epochs = 0", "epochs");
+        bad("rs:100", "true-rs:100", "plans with its learned model");
+        bad(
+            "steps = 200",
+            "steps = 200\ncolour = 1",
+            "unknown field `colour`",
+        );
+    }
+}
