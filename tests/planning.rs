@@ -774,7 +774,7 @@ fn icem_and_mppi_plan_on_learned_models_in_the_loop_and_as_recording_policies() 
     // A resumed run keeps its planner: new settings are refused.
     fails_with(
         &["loop", "--resume", s(&run), "--horizon", "30"],
-        "keeps the planner of its run.json",
+        "keeps the settings of its run.json",
     );
     // MPPI as a recording policy with the loop's last model.
     let out = dir.path().join("rec");
