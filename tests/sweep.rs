@@ -45,6 +45,19 @@ fn a_local_sweep_gives_the_loop_runs_numbers_and_resumes_task_by_task() {
         "{plan}"
     );
     assert!(!out.exists());
+    // A sweep not started yet has a table that says so.
+    let dry = dir.path().join("unstarted");
+    std::fs::create_dir_all(&dry).unwrap();
+    std::fs::copy(&file, dry.join("sweep.toml")).unwrap();
+    let none = ok(&["report", "sweep", s(&dry)]);
+    assert!(
+        none.contains("No cell of this sweep has a complete epoch yet"),
+        "{none}"
+    );
+    assert!(
+        none.contains("Not started: acrobot__darmdn-10__rs-20"),
+        "{none}"
+    );
     let said = ok(&["sweep", &file, "--out", o, "--jobs", "2"]);
     assert!(
         said.contains("8 tasks completed, 0 already done, 0 failed"),
@@ -117,6 +130,15 @@ fn a_local_sweep_gives_the_loop_runs_numbers_and_resumes_task_by_task() {
         "{again}"
     );
     assert_eq!(rewards(&out), swept);
+    // Table 3 of the sweep: every cell, its seeds and epochs, from the folders alone.
+    let table = ok(&["report", "sweep", o]);
+    for cell in [
+        "| acrobot | darmdn:10 | rs:20 | 2 | 4 |",
+        "| acrobot_sincos | darnn_det | rs:20 | 2 | 4 |",
+    ] {
+        assert!(table.contains(cell), "{cell}\n{table}");
+    }
+    assert!(out.join("table3.md").exists() && out.join("table3.curves.parquet").exists());
     // Another sweep file cannot take over the folder.
     let other = write_sweep(dir.path(), &SWEEP.replace("epochs = 4", "epochs = 5"));
     fails_with(&["sweep", &other, "--out", o], "holds another sweep");

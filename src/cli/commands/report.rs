@@ -27,6 +27,15 @@ pub enum ReportCommand {
         #[arg(long, allow_negative_numbers = true)]
         mar_optimum: Option<f64>,
     },
+    /// Table 3 of a sweep folder: `report loop` over every cell that has epochs, the cells
+    /// not started listed below it; works while the sweep runs.
+    Sweep {
+        /// A sweep folder made by `mbrl sweep` (runs/NAME).
+        sweep: PathBuf,
+        /// Where to save the Markdown [default: SWEEP/table3.md]; curves go beside it.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// The paper's Table 4 from `mbrl eval` folders (prints it and saves FIRST/table.md).
     Static {
         /// Report folders (each holding metrics.parquet).
@@ -59,6 +68,39 @@ pub fn run(what: ReportCommand) -> Result<ExitCode> {
             let (text, curves) = loop_report::write_report(&summary, &out)?;
             print!("{text}");
             println!("\nsaved {} and {}", out.display(), curves.display());
+        }
+        ReportCommand::Sweep { sweep, out } => {
+            let spec = crate::sweep::Sweep::of_folder(&sweep, u64::MAX)?;
+            let (mut started, mut waiting) = (vec![], vec![]);
+            for cell in &spec.cells {
+                let dir = sweep.join(&cell.name);
+                let mut epochs = 0;
+                for &seed in &cell.config.seeds {
+                    let seed_dir = crate::mbrl_loop::seed_dir(&dir, seed);
+                    epochs +=
+                        crate::mbrl_loop::read_epoch_rows(&seed_dir.join("epochs.parquet"))?.len();
+                }
+                if epochs == 0 {
+                    waiting.push(cell.name.clone());
+                } else {
+                    started.push(dir);
+                }
+            }
+            let out = out.unwrap_or_else(|| sweep.join("table3.md"));
+            let mut text = if started.is_empty() {
+                "# MBRL loop\n\nNo cell of this sweep has a complete epoch yet.\n".to_string()
+            } else {
+                let summary = loop_report::summarize(&started, None, None)?;
+                let (text, curves) = loop_report::write_report(&summary, &out)?;
+                println!("saved {}", curves.display());
+                text
+            };
+            if !waiting.is_empty() {
+                text += &format!("\nNot started: {}.\n", waiting.join(", "));
+            }
+            crate::output::write_bytes(&out, text.as_bytes())?;
+            print!("{text}");
+            println!("\nsaved {}", out.display());
         }
         ReportCommand::Static { dirs, split, out } => {
             let split = match split {
