@@ -298,7 +298,11 @@ pub fn bench_loop(
         std::fs::create_dir_all(&models)
             .with_context(|| format!("{}: cannot create", models.display()))?;
         let fit = |data: &Transitions, epoch: usize| {
-            crate::mbrl_loop::fit_epoch_model(&spec, data, seed, epoch, &models, Some(budget))
+            let warm = crate::mbrl_loop::WarmStart {
+                epochs: budget,
+                lr: None,
+            };
+            crate::mbrl_loop::fit_epoch_model(&spec, data, seed, epoch, &models, Some(warm))
         };
         let previous = fit(&first(n - steps), 2)?;
         previous.save(&models.join(crate::mbrl_loop::epoch_model_name(2)))?;
@@ -318,6 +322,7 @@ pub fn bench_loop(
 pub fn bench_warm_start_static(
     run: &Path,
     epochs: &[usize],
+    refit_lr: Option<f64>,
     on_line: &mut dyn FnMut(&Value),
 ) -> Result<()> {
     use crate::mbrl_loop::{epoch_model_name, read_config, seed_dir};
@@ -397,6 +402,28 @@ pub fn bench_warm_start_static(
                 }))
             };
             let warm_s = warm.training().map_or(0.0, |t| t.train_seconds);
+            // The same warm start again, from the previous epoch's saved model on the same
+            // rows, at another initial learning rate.
+            let refit = match refit_lr {
+                Some(lr) => {
+                    let started = Instant::now();
+                    let m = crate::mbrl_loop::fit_epoch_model(
+                        &spec,
+                        &seen,
+                        seed,
+                        epoch,
+                        &dir.join("models"),
+                        Some(crate::mbrl_loop::WarmStart {
+                            epochs: config.warm_start.unwrap_or(1),
+                            lr: Some(lr),
+                        }),
+                    )?;
+                    let mut v = side(m.as_ref(), started.elapsed().as_secs_f64())?;
+                    v["lr"] = json!(lr);
+                    Some(v)
+                }
+                None => None,
+            };
             on_line(&json!({
                 "bench": "warm_start_static",
                 "run": run.display().to_string(),
@@ -406,6 +433,7 @@ pub fn bench_warm_start_static(
                 "transitions": seen.len(),
                 "warm_start": side(warm.as_ref(), warm_s)?,
                 "from_scratch": side(scratch.as_ref(), scratch_s)?,
+                "warm_start_refit": refit,
             }));
         }
     }

@@ -893,6 +893,23 @@ fn a_warm_started_loop_trains_from_the_previous_epoch_and_resumes_exactly() {
         &["bench", "warm-start", s(&whole), "--epochs", "9"],
         "epoch 9 is not a warm-started epoch",
     );
+    // Refitting a warm start at the preset's own rate (darmdn: 1e-3) from the previous
+    // epoch's saved model gives the run's model again: the same validation loss, bit for bit.
+    let refit = ok(&[
+        "bench",
+        "warm-start",
+        s(&whole),
+        "--epochs",
+        "5",
+        "--refit-lr",
+        "1e-3",
+    ]);
+    let refit: serde_json::Value = serde_json::from_str(refit.trim()).unwrap();
+    assert_eq!(
+        refit["warm_start_refit"]["best_val_loss"], refit["warm_start"]["best_val_loss"],
+        "{refit}"
+    );
+    assert_eq!(refit["warm_start_refit"]["lr"], 1e-3);
     // The report names the protocol; a resumed run keeps its own.
     let report = ok(&[
         "report",
@@ -905,6 +922,12 @@ fn a_warm_started_loop_trains_from_the_previous_epoch_and_resumes_exactly() {
     fails_with(
         &["loop", "--resume", s(&whole), "--warm-start", "3"],
         "settings are for a new run",
+    );
+    let mut bad_lr = warm(&dir.path().join("bad_lr"));
+    bad_lr.extend(["--warm-start-lr".into(), "0".into()]);
+    fails_with(
+        &bad_lr.iter().map(String::as_str).collect::<Vec<_>>(),
+        "--warm-start-lr must be positive",
     );
     let mut arlin = warm(&dir.path().join("arlin"));
     arlin[4] = "arlin".into();

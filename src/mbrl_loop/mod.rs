@@ -45,10 +45,37 @@ pub struct LoopConfig {
     /// before the option) train from scratch, the paper's protocol.
     #[serde(default)]
     pub warm_start: Option<usize>,
+    /// The initial learning rate of the warm-started fits (None: the preset's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub warm_start_lr: Option<f64>,
+}
+
+/// How the fits after the first start: from the previous epoch's model, for `epochs` epochs,
+/// at `lr` (None: the preset's learning rate).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WarmStart {
+    pub epochs: usize,
+    pub lr: Option<f64>,
 }
 
 impl LoopConfig {
+    /// The run's warm start, if it has one.
+    pub fn warm(&self) -> Option<WarmStart> {
+        self.warm_start.map(|epochs| WarmStart {
+            epochs,
+            lr: self.warm_start_lr,
+        })
+    }
+
     pub fn validate(&self) -> Result<()> {
+        if let Some(lr) = self.warm_start_lr {
+            if self.warm_start.is_none() {
+                bail!("--warm-start-lr needs --warm-start");
+            }
+            if !(lr > 0.0 && lr.is_finite()) {
+                bail!("--warm-start-lr must be positive, got {lr}");
+            }
+        }
         if let Some(why) = system::by_name(&self.system)?.planning_refused() {
             bail!("the loop plans with a learned model: {why}");
         }
@@ -193,10 +220,10 @@ pub fn fit_epoch_model(
     seed: u64,
     epoch: usize,
     models: &Path,
-    warm_start: Option<usize>,
+    warm_start: Option<WarmStart>,
 ) -> Result<Box<dyn model::SystemModel>> {
     let fit_seed = derive_seed(seed, epoch as u64);
-    let Some(budget) = warm_start else {
+    let Some(warm) = warm_start else {
         return model::fit(spec, data, fit_seed);
     };
     let mut options = model::TrainOptions {
@@ -208,7 +235,10 @@ pub fn fit_epoch_model(
         let previous = models.join(epoch_model_name(epoch - 1));
         let weights = model::starting_weights(&previous, &spec, &data.system)?;
         options.initial = Some(std::rc::Rc::new(weights));
-        spec.config.set_engine_epochs(budget);
+        spec.config.set_engine_epochs(warm.epochs);
+        if let Some(lr) = warm.lr {
+            spec.config.set_engine_lr(lr);
+        }
     }
     let mut models = model::fit_many(
         &spec,
@@ -311,7 +341,7 @@ pub fn run_seed(
                 seed,
                 epoch,
                 &dir.join("models"),
-                config.warm_start,
+                config.warm(),
             )
             .with_context(|| format!("{}: epoch {epoch}: training {}", dir.display(), spec.name))?;
             let train_s = started.elapsed().as_secs_f64();

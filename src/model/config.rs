@@ -491,6 +491,16 @@ impl ModelConfig {
         }
     }
 
+    /// Sets the initial learning rate of a family trained by the gradient engine (a warm
+    /// start's own rate); other families are left as they are.
+    pub fn set_engine_lr(&mut self, lr: f64) {
+        match &mut self.settings {
+            Settings::Mdn(c) => c.trainer.lr = lr,
+            Settings::Generative(c) => c.trainer.lr = lr,
+            Settings::ClosedForm | Settings::Gp(_) => {}
+        }
+    }
+
     /// Training epochs (GP: optimiser iterations); None for a closed-form fit.
     pub fn epochs(&self) -> Option<usize> {
         match &self.settings {

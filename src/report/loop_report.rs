@@ -159,9 +159,12 @@ pub fn summarize(
                 reference,
                 system: config.system,
                 // A warm-started run is another protocol: say so wherever the model is named.
-                model: match config.warm_start {
-                    Some(budget) => format!("{} (warm start {budget})", config.model),
-                    None => config.model,
+                model: match (config.warm_start, config.warm_start_lr) {
+                    (Some(budget), None) => format!("{} (warm start {budget})", config.model),
+                    (Some(budget), Some(lr)) => {
+                        format!("{} (warm start {budget}, lr {lr:e})", config.model)
+                    }
+                    _ => config.model,
                 },
                 planner: config.planner,
             })

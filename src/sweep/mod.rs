@@ -32,6 +32,9 @@ pub struct SweepFile {
     /// `mbrl loop --warm-start EPOCHS` for every cell.
     #[serde(default)]
     pub warm_start: Option<usize>,
+    /// `mbrl loop --warm-start-lr LR` for every cell.
+    #[serde(default)]
+    pub warm_start_lr: Option<f64>,
     /// `--set` overrides per model, keyed by the model's name as listed in `models`.
     #[serde(default)]
     pub set: BTreeMap<String, toml::Table>,
@@ -160,6 +163,7 @@ impl Sweep {
                         log_plans: false,
                         wrap_angles: WrapAngles::Auto,
                         warm_start: file.warm_start,
+                        warm_start_lr: file.warm_start_lr,
                     };
                     config
                         .validate()

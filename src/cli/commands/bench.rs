@@ -68,6 +68,10 @@ pub enum BenchCommand {
         /// Loop epochs to compare, comma-separated.
         #[arg(long, value_delimiter = ',', default_value = "50,100")]
         epochs: Vec<usize>,
+        /// Also refit each compared epoch's warm start (from the previous epoch's saved
+        /// model, the run's budget) at this initial learning rate.
+        #[arg(long, value_name = "LR")]
+        refit_lr: Option<f64>,
     },
     /// Seconds per DARMDN(10) training epoch on the 4,500 training transitions of the
     /// reference linear data, against bench/train_peer.py.
@@ -94,8 +98,14 @@ pub fn run(what: BenchCommand, threads: i32) -> Result<ExitCode> {
             })?;
             return Ok(ExitCode::SUCCESS);
         }
-        BenchCommand::WarmStart { run, epochs } => {
-            bench::bench_warm_start_static(&run, &epochs, &mut |line| println!("{line}"))?;
+        BenchCommand::WarmStart {
+            run,
+            epochs,
+            refit_lr,
+        } => {
+            bench::bench_warm_start_static(&run, &epochs, refit_lr, &mut |line| {
+                println!("{line}")
+            })?;
             return Ok(ExitCode::SUCCESS);
         }
         BenchCommand::Plan {

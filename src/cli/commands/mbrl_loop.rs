@@ -57,6 +57,9 @@ pub struct LoopArgs {
     #[arg(long, value_name = "EPOCHS", num_args = 0..=1, default_missing_value = "50",
           value_parser = bounded::<usize>(1, 100000))]
     pub warm_start: Option<usize>,
+    /// The initial learning rate of the warm-started fits [default: the preset's].
+    #[arg(long, value_name = "LR", requires = "warm_start")]
+    pub warm_start_lr: Option<f64>,
     /// Internal: run only this seed (used by --jobs).
     #[arg(long, hide = true)]
     pub only_seed: Option<u64>,
@@ -70,6 +73,7 @@ pub fn run(a: LoopArgs) -> Result<ExitCode> {
             if a.planner_settings.any()
                 || a.wrap_angles != crate::model::WrapAngles::Auto
                 || a.warm_start.is_some()
+                || a.warm_start_lr.is_some()
             {
                 anyhow::bail!(
                     "{}: a resumed run keeps the settings of its run.json; planner, --wrap-angles and --warm-start settings are for a new run",
@@ -97,6 +101,7 @@ pub fn run(a: LoopArgs) -> Result<ExitCode> {
                 log_plans: a.log_plans,
                 wrap_angles: a.wrap_angles,
                 warm_start: a.warm_start,
+                warm_start_lr: a.warm_start_lr,
             };
             (out, config, true)
         }
