@@ -328,12 +328,12 @@ pub fn bench_warm_start_static(
     use crate::mbrl_loop::{epoch_model_name, read_config, seed_dir};
     use crate::trace::{ReadMode, Trace};
     let config = read_config(run)?;
-    if config.warm_start.is_none() {
+    let Some(run_warm) = config.warm() else {
         bail!(
             "{}: not a warm-started run (its run.json has no warm_start)",
             run.display()
         );
-    }
+    };
     let spec = ModelSpec::parse(&config.model, &config.overrides)?;
     for &seed in &config.seeds {
         let dir = seed_dir(run, seed);
@@ -414,8 +414,8 @@ pub fn bench_warm_start_static(
                         epoch,
                         &dir.join("models"),
                         Some(crate::mbrl_loop::WarmStart {
-                            epochs: config.warm_start.unwrap_or(1),
                             lr: Some(lr),
+                            ..run_warm
                         }),
                     )?;
                     let mut v = side(m.as_ref(), started.elapsed().as_secs_f64())?;

@@ -610,17 +610,21 @@ fn stop_at_floor_ends_the_fit_at_the_first_epoch_with_every_rate_at_the_floor() 
     assert!(off["config"].get("stop_at_floor").is_none(), "{off}");
 }
 
+/// The JSON lines a bench command printed.
+fn json_lines(out: &str) -> Vec<serde_json::Value> {
+    out.trim()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
 #[test]
 fn bench_loop_prints_one_line_per_size() {
     pin();
     let out = common::ok(&[
         "bench", "loop", "--sizes", "100,300", "--steps", "20", "--set", "epochs=2",
     ]);
-    let lines: Vec<serde_json::Value> = out
-        .trim()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let lines = json_lines(&out);
     assert_eq!(lines.len(), 2, "{out}");
     for (v, n) in lines.iter().zip([100, 300]) {
         assert_eq!(v["transitions"], n);
@@ -745,11 +749,7 @@ fn bench_loop_prints_the_warm_start_beside_the_from_scratch_fit() {
         "--warm-start",
         "2",
     ]);
-    let lines: Vec<serde_json::Value> = out
-        .trim()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let lines = json_lines(&out);
     assert_eq!(lines.len(), 2, "{out}");
     assert_eq!(lines[0]["protocol"], "from_scratch");
     assert_eq!(lines[0]["train_epochs_run"], 3);

@@ -354,6 +354,18 @@ fn episodes_in(trace_mcap: &Path) -> usize {
         .unwrap_or(0)
 }
 
+/// Polls a running loop's trace every `poll_ms` until it holds `n` complete episodes.
+fn wait_for_episodes(trace_mcap: &Path, n: usize, poll_ms: u64) {
+    let started = std::time::Instant::now();
+    while episodes_in(trace_mcap) < n {
+        assert!(
+            started.elapsed().as_secs() < 120,
+            "the loop made no progress"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(poll_ms));
+    }
+}
+
 #[test]
 fn a_killed_loop_resumes_without_losing_or_duplicating_an_episode() {
     let dir = tmp();
@@ -365,14 +377,7 @@ fn a_killed_loop_resumes_without_losing_or_duplicating_an_episode() {
         .spawn()
         .unwrap();
     let trace_mcap = killed.join("seed_4/trace.mcap");
-    let started = std::time::Instant::now();
-    while episodes_in(&trace_mcap) < 2 {
-        assert!(
-            started.elapsed().as_secs() < 120,
-            "the loop made no progress"
-        );
-        std::thread::sleep(std::time::Duration::from_millis(50));
-    }
+    wait_for_episodes(&trace_mcap, 2, 50);
     child.kill().unwrap(); // SIGKILL, possibly in the middle of a write
     child.wait().unwrap();
     let before = episodes_in(&trace_mcap);
@@ -842,14 +847,7 @@ fn a_warm_started_loop_trains_from_the_previous_epoch_and_resumes_exactly() {
         .spawn()
         .unwrap();
     let trace_mcap = killed.join("seed_1/trace.mcap");
-    let started = std::time::Instant::now();
-    while episodes_in(&trace_mcap) < 3 {
-        assert!(
-            started.elapsed().as_secs() < 120,
-            "the loop made no progress"
-        );
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
+    wait_for_episodes(&trace_mcap, 3, 20);
     child.kill().unwrap();
     child.wait().unwrap();
     assert!(

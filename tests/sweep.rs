@@ -138,7 +138,17 @@ fn a_local_sweep_gives_the_loop_runs_numbers_and_resumes_task_by_task() {
     ] {
         assert!(table.contains(cell), "{cell}\n{table}");
     }
-    assert!(out.join("table3.md").exists() && out.join("table3.curves.parquet").exists());
+    assert!(out.join("table3.md").exists());
+    let curves: serde_json::Value = serde_json::from_str(&python(
+        "check_sweep.py",
+        &["--curves", s(&out.join("table3.curves.parquet"))],
+    ))
+    .unwrap();
+    assert_eq!(curves.as_object().unwrap().len(), 4, "{curves}");
+    assert_eq!(
+        curves["acrobot/darmdn:10/rs:20"],
+        serde_json::json!([1, 2, 3, 4])
+    );
     // Another sweep file cannot take over the folder.
     let other = write_sweep(dir.path(), &SWEEP.replace("epochs = 4", "epochs = 5"));
     fails_with(&["sweep", &other, "--out", o], "holds another sweep");
@@ -198,9 +208,11 @@ fn slurm_ready(test: &str) -> bool {
             .args(["-h", "-o", "%T"])
             .output()
             .is_ok_and(|o| {
-                o.status.success() && String::from_utf8_lossy(&o.stdout).contains("idle")
-                    || String::from_utf8_lossy(&o.stdout).contains("mixed")
-                    || String::from_utf8_lossy(&o.stdout).contains("allocated")
+                let states = String::from_utf8_lossy(&o.stdout);
+                o.status.success()
+                    && ["idle", "mixed", "allocated"]
+                        .iter()
+                        .any(|s| states.contains(s))
             });
     if !up {
         eprintln!(

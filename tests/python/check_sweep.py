@@ -12,6 +12,12 @@ from pathlib import Path
 
 import polars as pl
 
+if sys.argv[1] == "--curves":
+    # report sweep's learning curves: the run labels it holds, and each run's epochs.
+    d = pl.read_parquet(sys.argv[2])
+    print(json.dumps({r: d.filter(pl.col("run") == r)["epoch"].to_list() for r in d["run"].unique().sort()}))
+    sys.exit(0)
+
 if sys.argv[1] == "--run":
     # A plain loop run folder: its seeds' rewards only, for comparison.
     run = Path(sys.argv[2])
