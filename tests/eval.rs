@@ -250,6 +250,48 @@ fn eval_writes_a_polars_readable_table_and_the_futures_it_scored() {
         s(&dir.path().join("t.md")),
     ]);
     assert!(test_report.contains("test split"));
+
+    // Published values beside ours: an R2 no model reaches (arlin is short on it), one every
+    // model beats (dmdn:3 meets it), and a data set we did not score (not shown).
+    let paper = dir.path().join("paper.toml");
+    std::fs::write(
+        &paper,
+        "[acrobot_linear.arlin]\nr2 = 1.5\nsource = \"unreachable\"\n\
+         [acrobot_linear.\"dmdn:3\"]\nr2 = -1e9\nr2_l = -1e9\nsource = \"trivial\"\n\
+         [acrobot_random.\"darmdn_det:10\"]\nr2 = 0.5\nsource = \"elsewhere\"\n",
+    )
+    .unwrap();
+    let beside = ok(&[
+        "report",
+        "static",
+        s(&out),
+        "--paper",
+        s(&paper),
+        "--out",
+        "-",
+    ]);
+    let row = |m: &str| {
+        beside
+            .lines()
+            .find(|l| l.starts_with(&format!("| acrobot_linear | {m} |")))
+            .unwrap_or_else(|| panic!("no {m} row beside the published values:\n{beside}"))
+            .to_string()
+    };
+    assert!(
+        row("arlin").contains("/ 15000 |") && row("arlin").ends_with("| R2/1e-4 | unreachable |"),
+        "{beside}"
+    );
+    assert!(row("dmdn:3").ends_with("| none | trivial |"), "{beside}");
+    assert!(!beside.contains("elsewhere"), "{beside}");
+    // A bad file is one line naming it, before anything is written.
+    std::fs::write(&paper, "[acrobot_linear.arlin]\nsource = \"no value\"\n").unwrap();
+    let table_before = std::fs::read(out.join("table.md")).unwrap();
+    let err = fails_with(
+        &["report", "static", s(&out), "--paper", s(&paper)],
+        "gives no value",
+    );
+    assert!(err.contains("paper.toml"), "{err}");
+    assert_eq!(std::fs::read(out.join("table.md")).unwrap(), table_before);
 }
 
 /// The mean over the fold's table rows, read back with the library's own Parquet stack.

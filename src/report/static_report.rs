@@ -12,6 +12,7 @@ use polars::prelude::{
     UnionArgs,
 };
 
+use super::published::Published;
 use crate::stats::ci90;
 
 /// Mean, sample std and count per (model, dimension, metric) of the chosen split.
@@ -29,6 +30,8 @@ pub struct StaticTables {
     /// (model, dimension, metric) → aggregate
     pub cells: BTreeMap<(String, String, String), Aggregate>,
     pub density: BTreeMap<String, String>,
+    /// model → the data set (training trace's file stem) its rows were scored on.
+    pub dataset: BTreeMap<String, String>,
 }
 
 fn metrics_file(dir: &Path) -> PathBuf {
@@ -115,6 +118,7 @@ fn aggregate_unguarded(dirs: &[PathBuf], split: &str) -> Result<StaticTables> {
             col("value").count().alias("n"),
             col("horizon").max().alias("horizon"),
             col("density").first().alias("density"),
+            col("dataset").first().alias("dataset"),
         ])
         .sort(
             ["model", "dimension", "metric"],
@@ -133,12 +137,14 @@ fn aggregate_unguarded(dirs: &[PathBuf], split: &str) -> Result<StaticTables> {
     let n = chosen.column("n")?.cast(&DataType::UInt64)?.u64()?.clone();
     let horizon = chosen.column("horizon")?.i64()?.clone();
     let density = chosen.column("density")?.str()?.clone();
+    let dataset = chosen.column("dataset")?.str()?.clone();
     let mut tables = StaticTables {
         models: vec![],
         dimensions: vec![],
         horizon: None,
         cells: BTreeMap::new(),
         density: BTreeMap::new(),
+        dataset: BTreeMap::new(),
     };
     for i in 0..chosen.height() {
         let (m, d, k) = (
@@ -159,6 +165,9 @@ fn aggregate_unguarded(dirs: &[PathBuf], split: &str) -> Result<StaticTables> {
             tables
                 .density
                 .insert(m.clone(), density.get(i).unwrap_or_default().to_string());
+            tables
+                .dataset
+                .insert(m.clone(), dataset.get(i).unwrap_or_default().to_string());
         }
         let folds = n.get(i).unwrap_or(0) as usize;
         tables.cells.insert(
@@ -427,15 +436,19 @@ pub fn figures(dir: &Path, split: &str) -> Result<Vec<String>> {
     }
     Ok(lines)
 }
-/// Writes Table 4 of `dirs` on `split`, with the first folder's figures, to `out`
-/// [default: FIRST/table.md]; returns the Markdown and where it went.
+/// Writes Table 4 of `dirs` on `split`, with `published` values beside ours and the first
+/// folder's figures, to `out` [default: FIRST/table.md]; returns the Markdown and where it went.
 pub fn write_report(
     dirs: &[PathBuf],
     split: &str,
+    published: Option<&Published>,
     out: Option<&Path>,
 ) -> Result<(String, PathBuf)> {
     let tables = aggregate(dirs, split)?;
     let mut text = render(&tables, split);
+    if let Some(p) = published {
+        text.push_str(&super::published::beside(&tables, p));
+    }
     let figures = figures(&dirs[0], split)?;
     text.push_str("\n## Figures\n\n");
     if figures.is_empty() {

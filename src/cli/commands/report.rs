@@ -49,6 +49,10 @@ pub enum ReportCommand {
         /// and saves nothing (no figures either).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// A published-values file (`reports/paper_table4.toml`): its rows for our data sets
+        /// and models are shown beside ours, with the metrics where ours falls short.
+        #[arg(long)]
+        paper: Option<PathBuf>,
     },
 }
 
@@ -78,7 +82,16 @@ pub fn run(what: ReportCommand) -> Result<ExitCode> {
             print!("{}", report.text);
             println!("\nsaved {}", out.display());
         }
-        ReportCommand::Static { dirs, split, out } => {
+        ReportCommand::Static {
+            dirs,
+            split,
+            out,
+            paper,
+        } => {
+            let published = paper
+                .as_deref()
+                .map(crate::report::published::read)
+                .transpose()?;
             let split = match split {
                 Some(s) => s,
                 None => static_report::default_split(&dirs)?.to_string(),
@@ -86,9 +99,13 @@ pub fn run(what: ReportCommand) -> Result<ExitCode> {
             if out.as_ref().is_some_and(|o| o.as_os_str() == "-") {
                 let tables = static_report::aggregate(&dirs, &split)?;
                 print!("{}", static_report::render(&tables, &split));
+                if let Some(p) = &published {
+                    print!("{}", crate::report::published::beside(&tables, p));
+                }
                 return Ok(ExitCode::SUCCESS);
             }
-            let (text, out) = static_report::write_report(&dirs, &split, out.as_deref())?;
+            let (text, out) =
+                static_report::write_report(&dirs, &split, published.as_ref(), out.as_deref())?;
             print!("{text}");
             println!("\nsaved {}", out.display());
         }

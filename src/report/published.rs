@@ -1,0 +1,227 @@
+//! Published Table-4 values (`report static --paper FILE`): a TOML file of a paper's static
+//! metrics per (data set, model), shown beside ours with where each value comes from, and
+//! which of ours fall short of them.
+//!
+//! ```toml
+//! [acrobot_linear."darmdn:10"]   # data set = the training trace's file stem, then the model
+//! lr = 143
+//! or = 0.0022                    # fractions, as metrics.parquet holds them
+//! r2 = 0.9571
+//! r2_l = 0.8065                  # R2 of the L-step futures (the paper's L = 10)
+//! source = "Kégl et al. 2021, Table 4"
+//! ```
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+
+use anyhow::{bail, Context, Result};
+use serde::Deserialize;
+
+use super::static_report::{Aggregate, StaticTables};
+
+/// One model's published values on one data set; each is optional, since a paper does not
+/// always print every metric for every model.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PublishedRow {
+    pub lr: Option<f64>,
+    pub or: Option<f64>,
+    pub r2: Option<f64>,
+    pub ks: Option<f64>,
+    pub r2_l: Option<f64>,
+    pub ks_l: Option<f64>,
+    /// Where the values come from (paper, table, version).
+    pub source: String,
+}
+
+impl PublishedRow {
+    /// (metric column of metrics.parquet, value, whether higher is better).
+    fn values(&self) -> [(&'static str, Option<f64>, bool); 6] {
+        [
+            ("lr", self.lr, true),
+            ("or", self.or, false),
+            ("r2", self.r2, true),
+            ("ks", self.ks, false),
+            ("r2_L", self.r2_l, true),
+            ("ks_L", self.ks_l, false),
+        ]
+    }
+}
+
+/// Data set → model → published values.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Published(pub BTreeMap<String, BTreeMap<String, PublishedRow>>);
+
+/// Reads and checks a published-values file; every problem names the file and the row.
+pub fn read(path: &Path) -> Result<Published> {
+    let text = std::fs::read_to_string(path).with_context(|| path.display().to_string())?;
+    parse(&text).with_context(|| path.display().to_string())
+}
+
+fn parse(text: &str) -> Result<Published> {
+    let rows: BTreeMap<String, BTreeMap<String, PublishedRow>> =
+        toml::from_str(text).context("not a published-values file")?;
+    for (dataset, models) in &rows {
+        for (model, row) in models {
+            model
+                .parse::<crate::model::ModelName>()
+                .with_context(|| format!("[{dataset}.\"{model}\"]: unknown model"))?;
+            let given: Vec<f64> = row.values().iter().filter_map(|(_, v, _)| *v).collect();
+            if given.is_empty() {
+                bail!("[{dataset}.\"{model}\"] gives no value (lr, or, r2, ks, r2_l, ks_l)");
+            }
+            if given.iter().any(|v| !v.is_finite()) {
+                bail!("[{dataset}.\"{model}\"]: values must be finite numbers");
+            }
+        }
+    }
+    Ok(Published(rows))
+}
+
+/// Whether ours is short of `published`: its 90 % CI lies wholly on the worse side.
+fn short(ours: &Aggregate, published: f64, higher_is_better: bool) -> bool {
+    match ours.mean {
+        Some(m) if higher_is_better => m + ours.ci < published,
+        Some(m) => m - ours.ci > published,
+        None => false,
+    }
+}
+
+fn ours<'a>(t: &'a StaticTables, model: &str, metric: &str) -> Option<&'a Aggregate> {
+    t.cells
+        .get(&(model.to_string(), "all".to_string(), metric.to_string()))
+}
+
+/// The section `report static` appends: each of our models that the file names for its data
+/// set, ours beside the published values, and the metrics where ours is short. Empty when the
+/// file names none of them.
+pub fn beside(t: &StaticTables, published: &Published) -> String {
+    let h = t.horizon.unwrap_or(10);
+    let columns: [(&str, String, f64, usize); 6] = [
+        ("lr", "LR".into(), 1.0, 1),
+        ("or", "OR/1e-4".into(), 1e-4, 1),
+        ("r2", "R2/1e-4".into(), 1e-4, 0),
+        ("ks", "KS/1e-3".into(), 1e-3, 1),
+        ("r2_L", format!("R2({h})/1e-4"), 1e-4, 0),
+        ("ks_L", format!("KS({h})/1e-3"), 1e-3, 1),
+    ];
+    let mut rows = String::new();
+    for model in &t.models {
+        let Some(dataset) = t.dataset.get(model) else {
+            continue;
+        };
+        let Some(row) = published.0.get(dataset).and_then(|m| m.get(model)) else {
+            continue;
+        };
+        let mut cells = vec![];
+        let mut short_on = vec![];
+        for ((metric, value, higher), (_, label, scale, digits)) in
+            row.values().iter().zip(&columns)
+        {
+            let mine = ours(t, model, metric);
+            let mine_text = match mine {
+                Some(Aggregate {
+                    mean: Some(m), ci, ..
+                }) => format!("{:.*} ± {:.*}", digits, m / scale, digits, ci / scale),
+                _ => "—".to_string(),
+            };
+            let theirs = value.map_or("–".to_string(), |v| format!("{:.*}", digits, v / scale));
+            cells.push(format!("{mine_text} / {theirs}"));
+            if let (Some(a), Some(v)) = (mine, value) {
+                if short(a, *v, *higher) {
+                    short_on.push(label.clone());
+                }
+            }
+        }
+        let short_on = if short_on.is_empty() {
+            "none".to_string()
+        } else {
+            short_on.join(", ")
+        };
+        let _ = writeln!(
+            rows,
+            "| {dataset} | {model} | {} | {short_on} | {} |",
+            cells.join(" | "),
+            row.source
+        );
+    }
+    if rows.is_empty() {
+        return String::new();
+    }
+    let mut s = String::new();
+    let _ = writeln!(s, "\n## Beside the published values\n");
+    let _ = writeln!(
+        s,
+        "Each cell: ours (mean ± 90 % CI over folds) / published.\n"
+    );
+    let headers: Vec<&str> = columns.iter().map(|(_, l, _, _)| l.as_str()).collect();
+    let _ = writeln!(
+        s,
+        "| data set | model | {} | short on | source |",
+        headers.join(" | ")
+    );
+    let _ = writeln!(s, "|---|---|{}---|---|", "---|".repeat(headers.len()));
+    s.push_str(&rows);
+    let _ = writeln!(
+        s,
+        "\n*Short on*: the published value lies beyond our 90 % CI on the worse side (higher is better for LR and R2, lower for OR and KS). The published CIs are not in the file, so a published value inside our CI counts as met."
+    );
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tables(mean: f64, ci: f64) -> StaticTables {
+        let mut t = StaticTables {
+            models: vec!["darmdn:10".into()],
+            dimensions: vec![],
+            horizon: Some(10),
+            cells: BTreeMap::new(),
+            density: BTreeMap::new(),
+            dataset: BTreeMap::from([("darmdn:10".into(), "acrobot_linear".into())]),
+        };
+        for metric in ["lr", "r2", "or"] {
+            t.cells.insert(
+                ("darmdn:10".into(), "all".into(), metric.into()),
+                Aggregate {
+                    mean: Some(mean),
+                    ci,
+                    folds: 10,
+                },
+            );
+        }
+        t
+    }
+
+    const FILE: &str =
+        "[acrobot_linear.\"darmdn:10\"]\nlr = 0.5\nr2 = 0.9\nor = 0.5\nsource = \"p\"\n";
+
+    #[test]
+    fn a_published_value_beyond_our_ci_is_short_and_one_inside_it_is_met() {
+        let p = parse(FILE).unwrap();
+        // ours 0.8 ± 0.05: LR 0.5 below → met; R2 0.9 above the CI → short; OR 0.5 (lower is
+        // better) below our CI → short.
+        let s = beside(&tables(0.8, 0.05), &p);
+        assert!(s.contains("| acrobot_linear | darmdn:10 |"), "{s}");
+        assert!(s.contains("| OR/1e-4, R2/1e-4 |"), "{s}");
+        // A CI wide enough to hold both: met everywhere.
+        let s = beside(&tables(0.8, 0.35), &p);
+        assert!(s.contains("| none |"), "{s}");
+        // Another data set: nothing beside.
+        let other = parse(&FILE.replace("acrobot_linear", "acrobot_random")).unwrap();
+        assert_eq!(beside(&tables(0.8, 0.05), &other), "");
+    }
+
+    #[test]
+    fn bad_files_are_refused_naming_the_row() {
+        let err = |text: &str| format!("{:#}", parse(text).unwrap_err());
+        assert!(err("[acrobot_linear.nosuch]\nlr = 1\nsource = \"p\"\n").contains("nosuch"));
+        assert!(err("[acrobot_linear.arlin]\nsource = \"p\"\n").contains("gives no value"));
+        assert!(err("[acrobot_linear.arlin]\nlr = 1\n").contains("source"));
+        assert!(err("[acrobot_linear.arlin]\nlr = nan\nsource = \"p\"\n").contains("finite"));
+        assert!(err("[acrobot_linear.arlin]\nlrr = 1\nsource = \"p\"\n").contains("lrr"));
+    }
+}
