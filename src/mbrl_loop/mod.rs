@@ -16,7 +16,7 @@ use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
 use crate::model::{self, ModelSpec, Transitions};
-use crate::model::{AngleWrapped, WrapAngles};
+use crate::model::{AngleWrapped, ClipObservations, WrapAngles};
 use crate::planning::{latency_percentiles, Planner, PlannerSpec};
 use crate::policy::RandomPolicy;
 use crate::rollout::{progress_bar, run_episode};
@@ -40,6 +40,10 @@ pub struct LoopConfig {
     /// none in their run.json: `auto`, which is what they did).
     #[serde(default)]
     pub wrap_angles: WrapAngles,
+    /// Whether the planner's predicted bounded observables are clipped (absent: off, what
+    /// runs before the option did).
+    #[serde(default, skip_serializing_if = "ClipObservations::is_off")]
+    pub clip_observations: ClipObservations,
     /// Warm start: every fit after the first starts from the previous epoch's saved weights
     /// and trains for this many epochs; all fits split their rows stably. None (and runs from
     /// before the option) train from scratch, the paper's protocol.
@@ -347,7 +351,8 @@ pub fn run_seed(
             let train_s = started.elapsed().as_secs_f64();
             m.save(&dir.join("models").join(epoch_model_name(epoch)))?;
             let val_loss = m.training().map(model::TrainingInfo::total_best_val_loss);
-            let wrapped = AngleWrapped::new(m.as_ref(), system, config.wrap_angles);
+            let wrapped = AngleWrapped::new(m.as_ref(), system, config.wrap_angles)
+                .clipped(system, config.clip_observations);
             let mut planner = Planner::new(planner_spec.clone(), &wrapped, system);
             planner.keep_plans = plans.is_some();
             let e = run_episode(

@@ -12,7 +12,9 @@ use rand_chacha::ChaCha8Rng;
 use super::futures::{self, Start};
 use super::table::{self, MetricRow};
 use super::{density_scores, r2};
-use crate::model::{self, AngleWrapped, ModelSpec, SystemModel, Transitions, WrapAngles};
+use crate::model::{
+    self, AngleWrapped, ClipObservations, ModelSpec, SystemModel, Transitions, WrapAngles,
+};
 use crate::seeds::derive_seed;
 use crate::trace::futures_io::FuturesWriter;
 use crate::trace::{self, Episode, ReadMode, RunMeta, Trace};
@@ -35,6 +37,8 @@ pub struct EvalRequest {
     pub max_memory: u64,
     /// Whether the simulated futures' angles are wrapped into [−π, π).
     pub wrap_angles: WrapAngles,
+    /// Whether the simulated futures' bounded observables are clipped into their bounds.
+    pub clip_observations: ClipObservations,
     /// Which splits' simulated futures go into futures.mcap (all are scored).
     pub log_futures: LogFutures,
 }
@@ -296,7 +300,8 @@ impl Scorer<'_> {
         };
         let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(self.req.seed, 1000 + fold as u64));
         let system = crate::system::by_name(self.system)?;
-        let wrapped = AngleWrapped::new(m, system, self.req.wrap_angles);
+        let wrapped = AngleWrapped::new(m, system, self.req.wrap_angles)
+            .clipped(system, self.req.clip_observations);
         let sims = futures::simulate(&wrapped, episodes, &starts, per_start, horizon, &mut rng)?;
         let h = futures::score(episodes, &starts, &sims, horizon);
         if self.req.log_futures.logs(split, self.req.test.is_some()) {

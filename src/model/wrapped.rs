@@ -1,10 +1,17 @@
-//! A model's predicted angles wrapped into [−π, π): the adaptor that applies it to any
-//! [`Dynamics`], and the rule for when it applies (`--wrap-angles`).
+//! A model's predictions kept where the system can be: angles wrapped into [−π, π)
+//! (`--wrap-angles`) and bounded observables clipped into their bounds
+//! (`--clip-observations`); the adaptor that applies both to any [`Dynamics`].
 //!
-//! Why it is a choice: a logged system's angle is whatever the user's encoder reports,
+//! Why wrapping is a choice: a logged system's angle is whatever the user's encoder reports,
 //! usually wrapped, and a model that drifts past ±π would predict angles the system never
 //! shows. The paper's raw-Acrobot models are left unwrapped (its code does not wrap), and
 //! `auto` keeps that; `on` and `off` exist to measure the difference.
+//!
+//! Why clipping is a choice: the authors' model environment (`mbrltools/model_env.py` in
+//! `ramp-kits/rl_simulator`) clips every sampled step to the gym observation space before
+//! feeding it back, so a heavy-tailed draw cannot compound over a simulated future; the
+//! paper's text does not say so. Off by default (our futures before the option); `on` clips
+//! every observable with bounds except angles, which wrapping handles.
 
 use anyhow::Result;
 use rand_chacha::ChaCha8Rng;
@@ -43,6 +50,34 @@ impl WrapAngles {
     }
 }
 
+/// Whether predicted observations are clipped into the system's observable bounds.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    clap::ValueEnum,
+    serde::Serialize,
+    serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum ClipObservations {
+    /// Predictions pass unchanged (the default, and what every run before the option did).
+    #[default]
+    Off,
+    /// Every bounded observable that is not an angle is clipped, as the authors' model
+    /// environment clips to the gym observation space.
+    On,
+}
+
+impl ClipObservations {
+    pub fn is_off(&self) -> bool {
+        *self == ClipObservations::Off
+    }
+}
+
 /// θ ↦ θ − 2π·⌊(θ + π) / 2π⌋, in [−π, π).
 pub fn wrap_angle(theta: f64) -> f64 {
     use std::f64::consts::{PI, TAU};
@@ -55,10 +90,13 @@ pub fn wrap_angle(theta: f64) -> f64 {
     }
 }
 
-/// `inner`'s predictions with the angle dimensions wrapped.
+/// `inner`'s predictions with the angle dimensions wrapped and, when asked, the bounded ones
+/// clipped.
 pub struct AngleWrapped<'a> {
     inner: &'a dyn Dynamics,
     angles: Vec<usize>,
+    /// (dimension, low, high) of every clipped observable.
+    bounds: Vec<(usize, f64, f64)>,
 }
 
 impl<'a> AngleWrapped<'a> {
@@ -77,17 +115,48 @@ impl<'a> AngleWrapped<'a> {
         } else {
             vec![]
         };
-        AngleWrapped { inner, angles }
+        AngleWrapped {
+            inner,
+            angles,
+            bounds: vec![],
+        }
+    }
+
+    /// Also clips `system`'s bounded observables (angles excepted) when `rule` is on.
+    pub fn clipped(mut self, system: &dyn System, rule: ClipObservations) -> Self {
+        self.bounds = match rule {
+            ClipObservations::Off => vec![],
+            ClipObservations::On => system
+                .spec()
+                .observables
+                .iter()
+                .enumerate()
+                .filter(|(_, o)| o.kind != ObservableKind::Angle)
+                .filter_map(|(j, o)| match (o.low, o.high) {
+                    (None, None) => None,
+                    (low, high) => Some((
+                        j,
+                        low.unwrap_or(f64::NEG_INFINITY),
+                        high.unwrap_or(f64::INFINITY),
+                    )),
+                })
+                .collect(),
+        };
+        self
     }
 
     fn wrap(&self, mut rows: Vec<f64>) -> Vec<f64> {
         let d = self.inner.observation_dim();
-        if self.angles.is_empty() {
+        if self.angles.is_empty() && self.bounds.is_empty() {
             return rows;
         }
         for row in rows.chunks_mut(d) {
             for &j in &self.angles {
                 row[j] = wrap_angle(row[j]);
+            }
+            for &(j, low, high) in &self.bounds {
+                // NaN stays NaN: a diverged model shows as such, not as a bound.
+                row[j] = row[j].clamp(low, high);
             }
         }
         rows
@@ -119,6 +188,76 @@ impl Dynamics for AngleWrapped<'_> {
 mod tests {
     use super::*;
     use std::f64::consts::PI;
+
+    /// Predicts every observation times `gain` (a model that runs away).
+    struct Scaled(f64);
+    impl Dynamics for Scaled {
+        fn observation_dim(&self) -> usize {
+            4
+        }
+        fn is_deterministic(&self) -> bool {
+            true
+        }
+        fn predict_mean(&self, observations: &[f64], _: &[f64]) -> Result<Vec<f64>> {
+            Ok(observations.iter().map(|v| v * self.0).collect())
+        }
+        fn sample(&self, o: &[f64], a: &[f64], _: &mut ChaCha8Rng) -> Result<Vec<f64>> {
+            self.predict_mean(o, a)
+        }
+    }
+
+    #[test]
+    fn clipping_bounds_the_velocities_and_leaves_the_angles_to_wrapping() {
+        let acrobot = crate::system::by_name("acrobot").unwrap();
+        let model = Scaled(100.0);
+        let obs = [0.5, -0.5, 1.0, -1.0, 0.01, 0.02, 0.03, -0.04];
+        let plain = AngleWrapped::new(&model, acrobot, WrapAngles::Off)
+            .clipped(acrobot, ClipObservations::Off)
+            .predict_mean(&obs, &[0.0, 0.0])
+            .unwrap();
+        assert_eq!(plain, obs.iter().map(|v| v * 100.0).collect::<Vec<_>>());
+        let clipped = AngleWrapped::new(&model, acrobot, WrapAngles::Off)
+            .clipped(acrobot, ClipObservations::On)
+            .predict_mean(&obs, &[0.0, 0.0])
+            .unwrap();
+        // θ1, θ2 unclipped (50, −50); θ̇1 ∈ ±4π, θ̇2 ∈ ±9π (gym's MAX_VEL_1, MAX_VEL_2); the
+        // second row is inside every bound and passes unchanged.
+        assert_eq!(
+            clipped,
+            vec![50.0, -50.0, 4.0 * PI, -9.0 * PI, 1.0, 2.0, 3.0, -4.0]
+        );
+        let both = AngleWrapped::new(&model, acrobot, WrapAngles::On)
+            .clipped(acrobot, ClipObservations::On)
+            .predict_mean(&obs, &[0.0, 0.0])
+            .unwrap();
+        assert_eq!(both[0], wrap_angle(50.0));
+        assert_eq!(both[2], 4.0 * PI);
+        // sincos: cos and sin clipped into [−1, 1].
+        let sincos = crate::system::by_name("acrobot_sincos").unwrap();
+        struct Six;
+        impl Dynamics for Six {
+            fn observation_dim(&self) -> usize {
+                6
+            }
+            fn is_deterministic(&self) -> bool {
+                true
+            }
+            fn predict_mean(&self, o: &[f64], _: &[f64]) -> Result<Vec<f64>> {
+                Ok(o.iter().map(|v| v * 3.0).collect())
+            }
+            fn sample(&self, o: &[f64], a: &[f64], _: &mut ChaCha8Rng) -> Result<Vec<f64>> {
+                self.predict_mean(o, a)
+            }
+        }
+        let six = AngleWrapped::new(&Six, sincos, WrapAngles::Auto)
+            .clipped(sincos, ClipObservations::On)
+            .predict_mean(&[0.5, -0.5, 0.2, 0.9, 5.0, -10.0], &[0.0])
+            .unwrap();
+        assert_eq!(
+            six,
+            vec![1.0, -1.0, 0.6000000000000001, 1.0, 4.0 * PI, -9.0 * PI]
+        );
+    }
 
     #[test]
     fn angles_land_in_the_half_open_interval() {

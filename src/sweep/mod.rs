@@ -17,7 +17,7 @@ use anyhow::{bail, Context, Result};
 use serde::Deserialize;
 
 use crate::mbrl_loop::{self, LoopConfig};
-use crate::model::{ModelSpec, WrapAngles};
+use crate::model::{ClipObservations, ModelSpec, WrapAngles};
 
 /// The sweep file as written (`sweeps/NAME.toml`).
 #[derive(Debug, Clone, Deserialize, PartialEq)]
@@ -35,6 +35,9 @@ pub struct SweepFile {
     /// `mbrl loop --warm-start-lr LR` for every cell.
     #[serde(default)]
     pub warm_start_lr: Option<f64>,
+    /// `mbrl loop --clip-observations on|off` for every cell.
+    #[serde(default)]
+    pub clip_observations: ClipObservations,
     /// `--set` overrides per model, keyed by the model's name as listed in `models`.
     #[serde(default)]
     pub set: BTreeMap<String, toml::Table>,
@@ -204,6 +207,7 @@ impl Sweep {
                         seeds: file.seeds.clone(),
                         log_plans: false,
                         wrap_angles: WrapAngles::Auto,
+                        clip_observations: file.clip_observations,
                         warm_start: file.warm_start,
                         warm_start_lr: file.warm_start_lr,
                     };

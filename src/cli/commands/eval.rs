@@ -7,7 +7,7 @@ use crate::cli::values::{bounded, MemoryBudget};
 use anyhow::Result;
 
 use crate::metrics::eval::{self, EvalEvent, EvalRequest, LogFutures};
-use crate::model::{self, ModelName, WrapAngles};
+use crate::model::{self, ClipObservations, ModelName, WrapAngles};
 use crate::rollout;
 
 #[derive(clap::Args, Debug)]
@@ -47,6 +47,10 @@ pub struct EvalArgs {
     /// leaves the built-in systems' as the paper does.
     #[arg(long, value_enum, default_value_t = WrapAngles::Auto)]
     pub wrap_angles: WrapAngles,
+    /// Clip the simulated futures' observations into the system's bounds (angles excepted),
+    /// as the authors' model environment does; off by default.
+    #[arg(long, value_enum, default_value_t = ClipObservations::Off)]
+    pub clip_observations: ClipObservations,
     /// Which splits' simulated futures go into OUT/futures.mcap (every split is scored):
     /// `reported` is test with --test, else valid.
     #[arg(long, value_enum, default_value_t = LogFutures::Reported)]
@@ -72,6 +76,7 @@ pub fn run(a: EvalArgs) -> Result<ExitCode> {
         seed: a.seed,
         max_memory: a.memory.bytes(),
         wrap_angles: a.wrap_angles,
+        clip_observations: a.clip_observations,
         log_futures: a.log_futures,
     };
     let bar = rollout::progress_bar(0, "epochs");

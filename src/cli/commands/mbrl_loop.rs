@@ -51,6 +51,10 @@ pub struct LoopArgs {
     /// leaves the built-in systems' as the paper does.
     #[arg(long, value_enum, default_value_t = crate::model::WrapAngles::Auto)]
     pub wrap_angles: crate::model::WrapAngles,
+    /// Clip the planner's predicted observations into the system's bounds (angles excepted),
+    /// as the authors' model environment does; off by default.
+    #[arg(long, value_enum, default_value_t = crate::model::ClipObservations::Off)]
+    pub clip_observations: crate::model::ClipObservations,
     /// Warm start: every fit after the first starts from the previous epoch's model and
     /// trains this many epochs (default 50 when given bare); rows keep their
     /// train/validation role across epochs. Off: the paper's protocol, from scratch.
@@ -74,12 +78,13 @@ pub fn run(a: LoopArgs) -> Result<ExitCode> {
         Some(run) => {
             if a.planner_settings.any()
                 || a.wrap_angles != crate::model::WrapAngles::Auto
+                || !a.clip_observations.is_off()
                 || a.warm_start.is_some()
                 || a.warm_start_lr.is_some()
                 || a.preset.preset != crate::cli::values::Preset::Paper
             {
                 anyhow::bail!(
-                    "{}: a resumed run keeps the settings of its run.json; planner, --wrap-angles, --warm-start and --preset settings are for a new run",
+                    "{}: a resumed run keeps the settings of its run.json; planner, --wrap-angles, --clip-observations, --warm-start and --preset settings are for a new run",
                     run.display()
                 );
             }
@@ -103,6 +108,7 @@ pub fn run(a: LoopArgs) -> Result<ExitCode> {
                 seeds: a.seeds.0,
                 log_plans: a.log_plans,
                 wrap_angles: a.wrap_angles,
+                clip_observations: a.clip_observations,
                 warm_start: a.warm_start,
                 warm_start_lr: a.warm_start_lr,
             };
