@@ -376,7 +376,7 @@ fn train_command_writes_a_model_and_rejects_bad_requests() {
         &[
             "train",
             "--model",
-            "dmdn",
+            "pets",
             "--preset",
             "reference",
             "--trace",
@@ -384,7 +384,7 @@ fn train_command_writes_a_model_and_rejects_bad_requests() {
             "--out",
             o,
         ],
-        "dmdn has no @reference preset yet",
+        "pets has no @reference preset yet",
     );
     // Without a GPU, --device cuda says it trains on the CPU and gives the CPU's model bit for
     // bit; auto falls back silently.

@@ -90,7 +90,8 @@ impl Family {
             Family::Arlin => return vec![],
             Family::Gp => return vec!["lr", "epochs", "sparse_above", "inducing", "init_noise"],
             Family::Darnn => &["layers", "width", "dropout"],
-            Family::Dmdn | Family::Darmdn => &["components", "layers", "width", "dropout"],
+            Family::Dmdn => &["components", "layers", "width", "dropout", "residual"],
+            Family::Darmdn => &["components", "layers", "width", "dropout"],
             Family::Pets => &["members", "layers", "width", "dropout"],
             Family::Vae => &["layers", "width", "latent", "kde_samples"],
             Family::Realnvp => &[
@@ -110,6 +111,7 @@ impl Family {
     fn reference_preset(self) -> Option<&'static str> {
         match self {
             Family::Darmdn => Some(include_str!("presets/reference/darmdn.toml")),
+            Family::Dmdn => Some(include_str!("presets/reference/dmdn.toml")),
             _ => None,
         }
     }
@@ -217,7 +219,10 @@ impl fmt::Display for Range {
 
 /// Checks one `--set` value against its key's range; the error names key, value and range.
 fn check_override(key: &str, raw: &str, value: &toml::Value) -> Result<()> {
-    if matches!(key, "stop_at_floor" | "standardize" | "amsgrad") {
+    if matches!(
+        key,
+        "stop_at_floor" | "standardize" | "amsgrad" | "residual"
+    ) {
         if !value.is_bool() {
             bail!("--set '{key}={raw}': {key} must be true or false, got {raw}");
         }
@@ -441,6 +446,9 @@ pub struct MdnConfig {
     pub dropout: f64,
     /// Ensemble members, each trained on its own bootstrap resample (PETS; 1 elsewhere).
     pub members: usize,
+    /// DMDN only: the residual batch-norm trunk and per-dimension μ/σ heads of the authors'
+    /// code instead of the plain tanh MLP (false, the paper's Table 6).
+    pub residual: bool,
     pub trainer: TrainerConfig,
 }
 
@@ -594,6 +602,9 @@ struct FlatConfig {
     /// Absent means true (presets and sidecars written before the key existed).
     #[serde(skip_serializing_if = "Option::is_none")]
     amsgrad: Option<bool>,
+    /// Absent means false (presets and sidecars written before the key existed).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    residual: Option<bool>,
     #[serde(skip_serializing_if = "Option::is_none")]
     weight_decay: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -680,6 +691,7 @@ impl TryFrom<FlatConfig> for ModelConfig {
                     } else {
                         1
                     },
+                    residual: f.residual.unwrap_or(false),
                     trainer: f.trainer(family)?,
                 })
             }
@@ -735,6 +747,8 @@ impl From<ModelConfig> for FlatConfig {
                 f.layers = Some(m.layers);
                 f.width = Some(m.width);
                 f.dropout = Some(m.dropout);
+                // Stored only when set, so default sidecars stay as they were.
+                f.residual = m.residual.then_some(true);
                 f.set_trainer(&m.trainer, family);
             }
             Settings::Gp(g) => {
@@ -804,7 +818,7 @@ impl ModelSpec {
                 .reference_preset()
                 .with_context(|| {
                     format!(
-                        "model '{name}': {family} has no @reference preset yet (the authors' code differs from the paper in ways mbrl cannot follow for it yet); @reference is available for darmdn"
+                        "model '{name}': {family} has no @reference preset yet (the authors' code differs from the paper in ways mbrl cannot follow for it yet); @reference is available for darmdn and dmdn"
                     )
                 })?
                 .parse()
@@ -1018,11 +1032,8 @@ mod tests {
         assert_eq!(mdn("darmdn:10@reference", &["width=70"]).width, 70);
         let paper = mdn("darmdn:10", &[]);
         assert!(paper.trainer.standardize && paper.trainer.plateau_rule == PlateauRule::SignAware);
-        let e = format!(
-            "{:#}",
-            ModelSpec::parse("dmdn:10@reference", &[]).unwrap_err()
-        );
-        assert!(e.contains("dmdn has no @reference preset yet"), "{e}");
+        let e = format!("{:#}", ModelSpec::parse("pets@reference", &[]).unwrap_err());
+        assert!(e.contains("pets has no @reference preset yet"), "{e}");
         let e = format!(
             "{:#}",
             ModelSpec::parse("darmdn:10@authors", &[]).unwrap_err()

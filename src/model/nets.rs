@@ -30,6 +30,17 @@ pub enum NetKind {
     JointMixture,
     /// Residual net with batch norm → 1-D D-component mixture per dimension (DARMDN).
     DimMixture,
+    /// The DARMDN residual trunk, not autoregressive, → one D-component diagonal mixture over
+    /// all dimensions, with a μ and a σ head per dimension and shared weights (the authors'
+    /// DMDN, `residual = true`).
+    JointResidual,
+}
+
+impl NetKind {
+    /// The residual batch-norm trunk (DARMDN's blocks).
+    pub fn residual(self) -> bool {
+        matches!(self, NetKind::DimMixture | NetKind::JointResidual)
+    }
 }
 
 /// Outputs of a forward pass, in standardised target units.
@@ -199,7 +210,7 @@ impl Net {
                 p.add("w_out", &[w, out]);
                 p.add("b_out", &[1, out]);
             }
-            NetKind::DimMixture => {
+            NetKind::DimMixture | NetKind::JointResidual => {
                 for blk in 0..blocks {
                     for half in 0..2 {
                         p.add(&format!("block{blk}_w{half}"), &[w, w]);
@@ -210,13 +221,19 @@ impl Net {
                         net.buffers.add(&format!("block{blk}_var{half}"), &[w]);
                     }
                 }
-                // The μ and σ heads' hidden layers and the weight head share one matmul.
-                p.add("heads_w", &[w, 2 * w + d]);
-                p.add("heads_b", &[1, 2 * w + d]);
-                p.add("mu_w", &[w, d]);
-                p.add("mu_b", &[1, d]);
-                p.add("sigma_w", &[w, d]);
-                p.add("sigma_b", &[1, d]);
+                // The μ and σ heads' hidden layers and the weight head share one matmul; a
+                // joint net has one μ and one σ head per target dimension.
+                let heads = if kind == NetKind::JointResidual {
+                    target_dim as i64
+                } else {
+                    1
+                };
+                p.add("heads_w", &[w, 2 * heads * w + d]);
+                p.add("heads_b", &[1, 2 * heads * w + d]);
+                p.add("mu_w", &[heads * w, d]);
+                p.add("mu_b", &[heads, d]);
+                p.add("sigma_w", &[heads * w, d]);
+                p.add("sigma_b", &[heads, d]);
             }
         }
         if net.class_width > 0 {
@@ -269,7 +286,7 @@ impl Net {
     }
 
     pub fn autoregressive(&self) -> bool {
-        self.kind != NetKind::JointMixture
+        matches!(self.kind, NetKind::Regression | NetKind::DimMixture)
     }
 
     fn blocks(&self) -> usize {
@@ -331,7 +348,7 @@ impl Net {
     /// before it (W·s, (b − μ)·s + β, s = γ/√(σ² + ε)); use with [`Pass::Folded`].
     pub fn fold_batch_norm(&self, params: &[Tensor], buffers: &[Tensor]) -> Vec<Tensor> {
         let mut out: Vec<Tensor> = params.iter().map(Tensor::copy).collect();
-        if self.kind != NetKind::DimMixture {
+        if !self.kind.residual() {
             return out;
         }
         for blk in 0..self.blocks() {
@@ -390,7 +407,7 @@ impl Net {
                 };
                 (heads, None)
             }
-            NetKind::DimMixture => {
+            NetKind::DimMixture | NetKind::JointResidual => {
                 for blk in 0..self.blocks() {
                     let mut r = h.shallow_clone();
                     for half in 0..2 {
@@ -414,6 +431,9 @@ impl Net {
                 let w = self.width as i64;
                 let d = self.components as i64;
                 let heads = self.linear(params, &h, "heads_w", "heads_b");
+                if self.kind == NetKind::JointResidual {
+                    return (self.joint_heads(params, &heads), None);
+                }
                 let hidden = heads.narrow(2, 0, 2 * w).tanh();
                 let mu = self.p(params, "mu_b").baddbmm(
                     &hidden.narrow(2, 0, w),
@@ -435,6 +455,30 @@ impl Net {
                 };
                 (heads, classes)
             }
+        }
+    }
+
+    /// A joint residual net's heads from the shared heads matmul [U, B, 2·d_y·W + D]: per
+    /// target dimension j, μ_j = tanh(hidden_j)·Wμ_j + bμ_j (likewise log σ), each [D].
+    fn joint_heads(&self, params: &[Tensor], heads: &Tensor) -> Heads {
+        let (w, d, dy) = (
+            self.width as i64,
+            self.components as i64,
+            self.target_dim as i64,
+        );
+        let (u, b) = (heads.size()[0], heads.size()[1]);
+        let per_dim = |offset: i64, weight: &str, bias: &str| {
+            // [U, B, d_y, W] · [U, d_y, W, D] → [U, B, d_y, D] → [U, B, D, d_y]
+            let hidden = heads.narrow(2, offset, dy * w).tanh().view([u, b, dy, w]);
+            let weights = self.p(params, weight).view([u, dy, w, d]);
+            let out = Tensor::einsum("ubjw,ujwd->ubjd", &[&hidden, &weights], None::<&[i64]>)
+                + self.p(params, bias).view([u, 1, dy, d]);
+            out.permute([0, 1, 3, 2]).contiguous()
+        };
+        Heads::Joint {
+            logits: heads.narrow(2, 2 * dy * w, d),
+            mu: per_dim(0, "mu_w", "mu_b"),
+            log_sigma: per_dim(dy * w, "sigma_w", "sigma_b"),
         }
     }
 
@@ -577,6 +621,9 @@ impl Arch for Net {
                     } else {
                         self.feature_dim
                     }
+                } else if name == "mu_w" || name == "sigma_w" {
+                    // One W-input layer per head, however many heads are stacked.
+                    self.width
                 } else if name.starts_with('w') || name.contains("_w") {
                     shape[0] as usize
                 } else {
@@ -697,5 +744,163 @@ mod tests {
         let plain = Net::new(NetKind::DimMixture, 4, 3, cfg, &[]);
         assert!(!plain.has_class_heads());
         assert_eq!(plain.params().total() + 100 * 3 + 3, net.params().total());
+    }
+
+    /// The authors' DMDN (`residual = true`), recomputed entry by entry in f64 from the same
+    /// parameters: trunk tanh(x·W0 + b0), one residual block of two (Linear, batch norm with
+    /// the running statistics, tanh) halves, then per target dimension j and component k
+    /// μ_jk = tanh(h·Hμ_j + cμ_j)·Wμ_j[:, k] + bμ_jk (likewise log σ) and shared logits.
+    #[test]
+    fn the_joint_residual_net_computes_the_authors_dmdn() {
+        let spec = crate::model::ModelSpec::parse("dmdn:3@reference", &["width=6".to_string()]).unwrap();
+        let cfg = spec.config.mdn().unwrap();
+        assert!(cfg.residual);
+        let (fin, dy, w, d) = (5usize, 2usize, 6usize, 3usize);
+        let net = Net::new(NetKind::JointResidual, fin, dy, cfg, &[]);
+        assert!(!net.autoregressive());
+        // The torch module's parameter count: first layer, a block of two Linear + BatchNorm1d,
+        // per dimension two heads of Linear(W, W) + Linear(W, D), one Linear(W, D) for weights.
+        let torch_count = (fin * w + w)
+            + 2 * (w * w + w + 2 * w)
+            + dy * 2 * (w * w + w + w * d + d)
+            + (w * d + d);
+        assert_eq!(net.params().total() as usize, torch_count);
+        let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(5);
+        let flat = net.init_unit(0, &mut rng);
+        let params_t = Tensor::from_slice(&flat).view([1, -1]);
+        let params = net.params().views(&params_t);
+        // Running statistics other than (0, 1), so that the test sees them used.
+        let buffers_unit: Vec<f32> = (0..net.buffers().total())
+            .map(|i| {
+                if (i / w as i64) % 2 == 0 {
+                    0.1 * (i % 7) as f32
+                } else {
+                    0.5 + 0.1 * (i % 5) as f32
+                }
+            })
+            .collect();
+        let buffers_t = Tensor::from_slice(&buffers_unit).view([1, -1]);
+        let buffers = net.buffers().views(&buffers_t);
+        let x: Vec<f32> = (0..2 * fin)
+            .map(|i| ((i * 37 % 11) as f32 - 5.0) / 4.0)
+            .collect();
+        let Heads::Joint {
+            logits,
+            mu,
+            log_sigma,
+        } = net.forward(
+            &params,
+            &buffers,
+            &Tensor::from_slice(&x).view([1, 2, fin as i64]),
+            Pass::Eval,
+        )
+        else {
+            panic!("a joint net gives joint heads");
+        };
+        let got = |t: &Tensor| Vec::<f32>::try_from(t.contiguous().view([-1])).unwrap();
+        let (logits, mu, log_sigma) = (got(&logits), got(&mu), got(&log_sigma));
+        let (fold_params, fold) = (net.fold_batch_norm(&params, &buffers), Pass::Folded);
+        let Heads::Joint { mu: mu_folded, .. } = net.forward(
+            &fold_params,
+            &buffers,
+            &Tensor::from_slice(&x).view([1, 2, fin as i64]),
+            fold,
+        ) else {
+            panic!()
+        };
+        // Named parameters as f64 matrices (row-major [rows, cols]).
+        let p = |name: &str| -> Vec<f64> {
+            got(&params[net.params.index(name)])
+                .iter()
+                .map(|&v| f64::from(v))
+                .collect()
+        };
+        let bf = |name: &str| -> Vec<f64> {
+            got(&buffers[net.buffers.index(name)])
+                .iter()
+                .map(|&v| f64::from(v))
+                .collect()
+        };
+        let affine = |input: &[f64], wts: &[f64], bias: &[f64], cols: usize| -> Vec<f64> {
+            (0..cols)
+                .map(|c| {
+                    bias[c]
+                        + input
+                            .iter()
+                            .enumerate()
+                            .map(|(r, v)| v * wts[r * cols + c])
+                            .sum::<f64>()
+                })
+                .collect()
+        };
+        for row in 0..2 {
+            let xi: Vec<f64> = x[row * fin..(row + 1) * fin]
+                .iter()
+                .map(|&v| f64::from(v))
+                .collect();
+            let h0: Vec<f64> = affine(&xi, &p("w0"), &p("b0"), w)
+                .iter()
+                .map(|v| v.tanh())
+                .collect();
+            let mut r = h0.clone();
+            for half in 0..2 {
+                let z = affine(
+                    &r,
+                    &p(&format!("block0_w{half}")),
+                    &p(&format!("block0_b{half}")),
+                    w,
+                );
+                let (m, v) = (
+                    bf(&format!("block0_mean{half}")),
+                    bf(&format!("block0_var{half}")),
+                );
+                let (g, b) = (
+                    p(&format!("block0_gamma{half}")),
+                    p(&format!("block0_beta{half}")),
+                );
+                r = (0..w)
+                    .map(|k| ((z[k] - m[k]) / (v[k] + BN_EPS).sqrt() * g[k] + b[k]).tanh())
+                    .collect();
+            }
+            let h: Vec<f64> = h0.iter().zip(&r).map(|(a, b)| a + b).collect();
+            let heads = affine(&h, &p("heads_w"), &p("heads_b"), 2 * dy * w + d);
+            for k in 0..d {
+                let got_logit = f64::from(logits[row * d + k]);
+                assert!(
+                    (got_logit - heads[2 * dy * w + k]).abs() < 1e-5,
+                    "logit {row} {k}"
+                );
+            }
+            for (what, offset, out) in [("mu", 0, &mu), ("sigma", dy * w, &log_sigma)] {
+                let (wts, bias) = (p(&format!("{what}_w")), p(&format!("{what}_b")));
+                for j in 0..dy {
+                    let hidden: Vec<f64> = heads[offset + j * w..offset + (j + 1) * w]
+                        .iter()
+                        .map(|v| v.tanh())
+                        .collect();
+                    let o = affine(
+                        &hidden,
+                        &wts[j * w * d..(j + 1) * w * d],
+                        &bias[j * d..(j + 1) * d],
+                        d,
+                    );
+                    for k in 0..d {
+                        // Heads are [U, B, D, d_y].
+                        let at = (row * d + k) * dy + j;
+                        assert!(
+                            (f64::from(out[at]) - o[k]).abs() < 1e-5,
+                            "{what} row {row} dim {j} component {k}: {} vs {}",
+                            out[at],
+                            o[k]
+                        );
+                    }
+                }
+            }
+        }
+        // Folding the batch norm into the linear layers gives the same heads.
+        let folded = got(&mu_folded);
+        for (a, b) in mu.iter().zip(&folded) {
+            assert!((a - b).abs() < 1e-5);
+        }
     }
 }

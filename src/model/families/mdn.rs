@@ -20,10 +20,12 @@ use crate::model::store::{self, Sidecar, Stored};
 use crate::model::training::{Split, TrainingInfo};
 
 /// The net each family trains: a regression net per dimension (DARNN), one joint mixture
-/// (DMDN, and each PETS member), or a 1-D mixture per dimension (DARMDN).
-fn net_kind(family: Family) -> Result<NetKind> {
+/// (DMDN, and each PETS member; DMDN's on the residual trunk with `residual = true`), or a
+/// 1-D mixture per dimension (DARMDN).
+fn net_kind(family: Family, cfg: &MdnConfig) -> Result<NetKind> {
     Ok(match family {
         Family::Darnn => NetKind::Regression,
+        Family::Dmdn if cfg.residual => NetKind::JointResidual,
         Family::Dmdn | Family::Pets => NetKind::JointMixture,
         Family::Darmdn => NetKind::DimMixture,
         other => bail!("{other} is not a mixture-density net"),
@@ -33,10 +35,10 @@ fn net_kind(family: Family) -> Result<NetKind> {
 /// The net of `family` for `system`'s data, with class heads for its discrete observables;
 /// the joint mixtures (DMDN, PETS) have no per-dimension unit to carry one and refuse them.
 fn net_for(family: Family, system: &str, observation_dim: usize, cfg: &MdnConfig) -> Result<Net> {
-    let kind = net_kind(family)?;
+    let kind = net_kind(family, cfg)?;
     let spec = crate::system::by_name(system)?.spec();
     let classes = data::target_classes(spec);
-    if kind == NetKind::JointMixture {
+    if matches!(kind, NetKind::JointMixture | NetKind::JointResidual) {
         if let Some(o) = spec.observables.iter().find(|o| o.kind.is_discrete()) {
             bail!(
                 "{family} models every dimension with one joint Gaussian mixture and cannot predict the {} observable '{}': use darmdn or darnn, whose per-dimension units have class heads",
