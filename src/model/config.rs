@@ -89,7 +89,13 @@ impl Family {
         let own: &[&str] = match self {
             Family::Arlin => return vec![],
             Family::Gp => return vec!["lr", "epochs", "sparse_above", "inducing", "init_noise"],
-            Family::Darnn => &["layers", "width", "dropout"],
+            Family::Darnn => &[
+                "layers",
+                "width",
+                "dropout",
+                "activation",
+                "last_hidden_width",
+            ],
             Family::Dmdn => &["components", "layers", "width", "dropout", "residual"],
             Family::Darmdn => &["components", "layers", "width", "dropout"],
             Family::Pets => &["members", "layers", "width", "dropout"],
@@ -112,6 +118,7 @@ impl Family {
         match self {
             Family::Darmdn => Some(include_str!("presets/reference/darmdn.toml")),
             Family::Dmdn => Some(include_str!("presets/reference/dmdn.toml")),
+            Family::Darnn => Some(include_str!("presets/reference/darnn.toml")),
             _ => None,
         }
     }
@@ -167,6 +174,7 @@ pub const MAX_COMPONENTS: usize = 100;
 fn choices_of(key: &str) -> Option<&'static [&'static str]> {
     match key {
         "plateau_rule" => Some(&["sign_aware", "torch"]),
+        "activation" => Some(&["tanh", "leaky_relu"]),
         _ => None,
     }
 }
@@ -176,6 +184,7 @@ fn range_of(key: &str) -> Option<Range> {
         "components" => Range::Int(1, MAX_COMPONENTS as i64),
         "layers" => Range::Int(1, 64),
         "width" => Range::Int(1, 10_000),
+        "last_hidden_width" => Range::Int(0, 10_000),
         "members" => Range::Int(1, 100),
         "epochs" => Range::Int(1, 100_000),
         "batch" => Range::Int(1, 1_000_000),
@@ -421,6 +430,17 @@ pub struct TrainerConfig {
     pub amsgrad: bool,
 }
 
+/// The hidden activation of the plain MLPs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Activation {
+    /// The paper's (Table 6).
+    #[default]
+    Tanh,
+    /// max(x, 0.01·x), PyTorch's default slope: the authors' DARNN code.
+    LeakyRelu,
+}
+
 /// The plateau schedule's improvement test, relative threshold 1e-4 either way.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -449,6 +469,10 @@ pub struct MdnConfig {
     /// DMDN only: the residual batch-norm trunk and per-dimension μ/σ heads of the authors'
     /// code instead of the plain tanh MLP (false, the paper's Table 6).
     pub residual: bool,
+    /// The MLPs' hidden activation (DARNN's key; tanh elsewhere).
+    pub activation: Activation,
+    /// DARNN only: an extra last hidden layer of this width before the output (0: none).
+    pub last_hidden_width: usize,
     pub trainer: TrainerConfig,
 }
 
@@ -605,6 +629,12 @@ struct FlatConfig {
     /// Absent means false (presets and sidecars written before the key existed).
     #[serde(skip_serializing_if = "Option::is_none")]
     residual: Option<bool>,
+    /// Absent means tanh (presets and sidecars written before the key existed).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    activation: Option<Activation>,
+    /// Absent means 0, none (presets and sidecars written before the key existed).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    last_hidden_width: Option<usize>,
     #[serde(skip_serializing_if = "Option::is_none")]
     weight_decay: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -692,6 +722,8 @@ impl TryFrom<FlatConfig> for ModelConfig {
                         1
                     },
                     residual: f.residual.unwrap_or(false),
+                    activation: f.activation.unwrap_or_default(),
+                    last_hidden_width: f.last_hidden_width.unwrap_or(0),
                     trainer: f.trainer(family)?,
                 })
             }
@@ -749,6 +781,8 @@ impl From<ModelConfig> for FlatConfig {
                 f.dropout = Some(m.dropout);
                 // Stored only when set, so default sidecars stay as they were.
                 f.residual = m.residual.then_some(true);
+                f.activation = (m.activation != Activation::default()).then_some(m.activation);
+                f.last_hidden_width = (m.last_hidden_width > 0).then_some(m.last_hidden_width);
                 f.set_trainer(&m.trainer, family);
             }
             Settings::Gp(g) => {

@@ -17,7 +17,7 @@ use std::f64::consts::PI;
 use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
-use super::config::MdnConfig;
+use super::config::{Activation, MdnConfig};
 use super::engine::{uniform_fan_in, Arch, Layout};
 
 mod fused;
@@ -86,6 +86,9 @@ pub struct Net {
     pub width: usize,
     pub components: usize,
     pub dropout: f64,
+    pub activation: Activation,
+    /// Regression nets: an extra last hidden layer of this width (0: none).
+    pub last_hidden_width: usize,
     params: Layout,
     buffers: Layout,
     /// [d_y, feature_dim + d_y]: which inputs each autoregressive unit sees.
@@ -171,6 +174,12 @@ impl Net {
             width: cfg.width,
             components: cfg.components,
             dropout: cfg.dropout,
+            activation: cfg.activation,
+            last_hidden_width: if kind == NetKind::Regression {
+                cfg.last_hidden_width
+            } else {
+                0
+            },
             params: Layout::default(),
             buffers: Layout::default(),
             mask: Tensor::zeros([1], (Kind::Float, tch::Device::Cpu)),
@@ -194,6 +203,7 @@ impl Net {
             cfg.components as i64,
         );
         let blocks = net.blocks();
+        let (top, last) = (net.top_width() as i64, net.last_hidden_width);
         let p = &mut net.params;
         p.add("w0", &[inp, w]);
         p.add("b0", &[1, w]);
@@ -207,7 +217,11 @@ impl Net {
                     NetKind::Regression => 1,
                     _ => d * (1 + 2 * target_dim as i64),
                 };
-                p.add("w_out", &[w, out]);
+                if last > 0 {
+                    p.add("w_last", &[w, top]);
+                    p.add("b_last", &[1, top]);
+                }
+                p.add("w_out", &[top, out]);
                 p.add("b_out", &[1, out]);
             }
             NetKind::DimMixture | NetKind::JointResidual => {
@@ -238,7 +252,7 @@ impl Net {
         }
         if net.class_width > 0 {
             let c = net.class_width as i64;
-            net.params.add("class_w", &[w, c]);
+            net.params.add("class_w", &[top, c]);
             net.params.add("class_b", &[1, c]);
         }
         let full = feature_dim + target_dim;
@@ -287,6 +301,22 @@ impl Net {
 
     pub fn autoregressive(&self) -> bool {
         matches!(self.kind, NetKind::Regression | NetKind::DimMixture)
+    }
+
+    /// Width of the last hidden layer, the one the output and class heads read.
+    fn top_width(&self) -> usize {
+        if self.last_hidden_width > 0 {
+            self.last_hidden_width
+        } else {
+            self.width
+        }
+    }
+
+    fn act(&self, t: Tensor) -> Tensor {
+        match self.activation {
+            Activation::Tanh => t.tanh(),
+            Activation::LeakyRelu => t.leaky_relu(),
+        }
     }
 
     fn blocks(&self) -> usize {
@@ -386,13 +416,19 @@ impl Net {
         pass: Pass,
     ) -> (Heads, Option<Tensor>) {
         let train = pass == Pass::Train;
-        let mut h = self.linear(params, x, "w0", "b0").tanh();
+        let first = self.linear(params, x, "w0", "b0");
+        let mut h = if self.kind.residual() {
+            first.tanh()
+        } else {
+            self.act(first)
+        };
         match self.kind {
             NetKind::Regression | NetKind::JointMixture => {
                 for l in 1..self.layers {
-                    h = self
-                        .linear(params, &h, &format!("w{l}"), &format!("b{l}"))
-                        .tanh();
+                    h = self.act(self.linear(params, &h, &format!("w{l}"), &format!("b{l}")));
+                }
+                if self.last_hidden_width > 0 {
+                    h = self.act(self.linear(params, &h, "w_last", "b_last"));
                 }
                 let out = self.linear(params, &h, "w_out", "b_out");
                 if self.kind == NetKind::Regression {
@@ -624,6 +660,9 @@ impl Arch for Net {
                 } else if name == "mu_w" || name == "sigma_w" {
                     // One W-input layer per head, however many heads are stacked.
                     self.width
+                } else if name == "b_out" || name == "class_b" {
+                    // The output and class heads read the last hidden layer.
+                    self.top_width()
                 } else if name.starts_with('w') || name.contains("_w") {
                     shape[0] as usize
                 } else {
@@ -752,7 +791,8 @@ mod tests {
     /// μ_jk = tanh(h·Hμ_j + cμ_j)·Wμ_j[:, k] + bμ_jk (likewise log σ) and shared logits.
     #[test]
     fn the_joint_residual_net_computes_the_authors_dmdn() {
-        let spec = crate::model::ModelSpec::parse("dmdn:3@reference", &["width=6".to_string()]).unwrap();
+        let spec =
+            crate::model::ModelSpec::parse("dmdn:3@reference", &["width=6".to_string()]).unwrap();
         let cfg = spec.config.mdn().unwrap();
         assert!(cfg.residual);
         let (fin, dy, w, d) = (5usize, 2usize, 6usize, 3usize);
@@ -901,6 +941,87 @@ mod tests {
         let folded = got(&mu_folded);
         for (a, b) in mu.iter().zip(&folded) {
             assert!((a - b).abs() < 1e-5);
+        }
+    }
+
+    /// The authors' DARNN (`darnn@reference`): per dimension Linear(in, W), LeakyReLU(0.01),
+    /// two Linear(W, W), LeakyReLU, Linear(W, 100 → here 4), LeakyReLU, Linear(·, 1),
+    /// recomputed in f64 for every unit from the same parameters.
+    #[test]
+    fn the_reference_darnn_is_leaky_relu_layers_with_a_narrow_last_one() {
+        let spec = crate::model::ModelSpec::parse(
+            "darnn@reference",
+            &["width=6".to_string(), "last_hidden_width=4".to_string()],
+        )
+        .unwrap();
+        let cfg = spec.config.mdn().unwrap();
+        let (fin, dy, w, top) = (3usize, 2usize, 6usize, 4usize);
+        let net = Net::new(NetKind::Regression, fin, dy, cfg, &[]);
+        // One torch module per dimension over fin + dy (masked) inputs.
+        let torch_count = ((fin + dy) * w + w) + 2 * (w * w + w) + (w * top + top) + (top + 1);
+        assert_eq!(net.params().total() as usize, torch_count);
+        let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(9);
+        let flat: Vec<f32> = (0..dy).flat_map(|u| net.init_unit(u, &mut rng)).collect();
+        let params_t = Tensor::from_slice(&flat).view([dy as i64, -1]);
+        let params = net.params().views(&params_t);
+        let buffers_t = Tensor::zeros([dy as i64, 0], (Kind::Float, tch::Device::Cpu));
+        let buffers = net.buffers().views(&buffers_t);
+        let full: Vec<f32> = (0..fin + dy).map(|i| (i as f32 - 2.0) * 0.7).collect();
+        let x = net.unit_inputs(&Tensor::from_slice(&full).view([1, 1, (fin + dy) as i64]));
+        let Heads::Mean(mean) = net.forward(&params, &buffers, &x, Pass::Eval) else {
+            panic!("a regression net gives means");
+        };
+        let mean = Vec::<f32>::try_from(mean.contiguous().view([-1])).unwrap();
+        let leaky = |v: f64| if v > 0.0 { v } else { 0.01 * v };
+        for u in 0..dy {
+            let p = |name: &str| -> Vec<f64> {
+                Vec::<f32>::try_from(
+                    params[net.params.index(name)]
+                        .get(u as i64)
+                        .contiguous()
+                        .view([-1]),
+                )
+                .unwrap()
+                .iter()
+                .map(|&v| f64::from(v))
+                .collect()
+            };
+            let layer = |input: &[f64], wn: &str, bn: &str, cols: usize| -> Vec<f64> {
+                let (wts, b) = (p(wn), p(bn));
+                (0..cols)
+                    .map(|c| {
+                        b[c] + input
+                            .iter()
+                            .enumerate()
+                            .map(|(r, v)| v * wts[r * cols + c])
+                            .sum::<f64>()
+                    })
+                    .collect()
+            };
+            // Unit u sees the features and the targets before its own.
+            let input: Vec<f64> = (0..fin + dy)
+                .map(|i| if i < fin + u { f64::from(full[i]) } else { 0.0 })
+                .collect();
+            let mut h: Vec<f64> = layer(&input, "w0", "b0", w)
+                .into_iter()
+                .map(leaky)
+                .collect();
+            for l in 1..3 {
+                h = layer(&h, &format!("w{l}"), &format!("b{l}"), w)
+                    .into_iter()
+                    .map(leaky)
+                    .collect();
+            }
+            let h: Vec<f64> = layer(&h, "w_last", "b_last", top)
+                .into_iter()
+                .map(leaky)
+                .collect();
+            let out = layer(&h, "w_out", "b_out", 1)[0];
+            assert!(
+                (f64::from(mean[u]) - out).abs() < 1e-5,
+                "unit {u}: {} vs {out}",
+                mean[u]
+            );
         }
     }
 }
