@@ -12,7 +12,6 @@ use polars::prelude::{
     UnionArgs,
 };
 
-use super::published::Published;
 use crate::stats::ci90;
 
 /// Mean, sample std and count per (model, dimension, metric) of the chosen split.
@@ -436,19 +435,18 @@ pub fn figures(dir: &Path, split: &str) -> Result<Vec<String>> {
     }
     Ok(lines)
 }
-/// Writes Table 4 of `dirs` on `split`, with `published` values beside ours and the first
-/// folder's figures, to `out` [default: FIRST/table.md]; returns the Markdown and where it went.
+/// Writes Table 4 of `dirs` on `split`, then what `appendix` makes of the tables (the
+/// published values beside ours, or nothing), then the first folder's figures, to `out`
+/// [default: FIRST/table.md]; returns the Markdown and where it went.
 pub fn write_report(
     dirs: &[PathBuf],
     split: &str,
-    published: Option<&Published>,
+    appendix: &dyn Fn(&StaticTables) -> String,
     out: Option<&Path>,
 ) -> Result<(String, PathBuf)> {
     let tables = aggregate(dirs, split)?;
     let mut text = render(&tables, split);
-    if let Some(p) = published {
-        text.push_str(&super::published::beside(&tables, p));
-    }
+    text.push_str(&appendix(&tables));
     let figures = figures(&dirs[0], split)?;
     text.push_str("\n## Figures\n\n");
     if figures.is_empty() {

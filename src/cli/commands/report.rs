@@ -104,8 +104,16 @@ pub fn run(what: ReportCommand) -> Result<ExitCode> {
                 }
                 return Ok(ExitCode::SUCCESS);
             }
-            let (text, out) =
-                static_report::write_report(&dirs, &split, published.as_ref(), out.as_deref())?;
+            let (text, out) = static_report::write_report(
+                &dirs,
+                &split,
+                &|tables| {
+                    published
+                        .as_ref()
+                        .map_or_else(String::new, |p| crate::report::published::beside(tables, p))
+                },
+                out.as_deref(),
+            )?;
             print!("{text}");
             println!("\nsaved {}", out.display());
         }
