@@ -617,6 +617,26 @@ lr = 1e-3
             "steps = 200\ncolour = 1",
             "unknown field `colour`",
         );
+        bad(
+            "steps = 200",
+            "steps = 200\nclip_observations = \"maybe\"",
+            "unknown variant `maybe`",
+        );
+        // The key reaches every cell's loop configuration (and so its run.json).
+        let clipped = Sweep::parse(
+            &FILE.replace("steps = 200", "steps = 200\nclip_observations = \"on\""),
+            GIB,
+        )
+        .unwrap();
+        assert!(clipped
+            .cells
+            .iter()
+            .all(|c| c.config.clip_observations == ClipObservations::On));
+        let plain = Sweep::parse(FILE, GIB).unwrap();
+        assert!(plain
+            .cells
+            .iter()
+            .all(|c| c.config.clip_observations.is_off()));
         let paper = |table: &str| format!("{FILE}{table}");
         let refused = |text: String, why: &str| {
             let e = format!("{:#}", Sweep::parse(&text, GIB).unwrap_err());
