@@ -111,7 +111,14 @@ pub fn beside(t: &StaticTables, published: &Published) -> String {
         let Some(dataset) = t.dataset.get(model) else {
             continue;
         };
-        let Some(row) = published.0.get(dataset).and_then(|m| m.get(model)) else {
+        // A preset set (`@reference`) is ours, not the paper's: its row compares with the
+        // model's published values unless the file names the preset set itself.
+        let base = model.split('@').next().unwrap_or(model);
+        let Some(row) = published
+            .0
+            .get(dataset)
+            .and_then(|m| m.get(model).or_else(|| m.get(base)))
+        else {
             continue;
         };
         let mut cells = vec![];
@@ -210,6 +217,22 @@ mod tests {
         // A CI wide enough to hold both: met everywhere.
         let s = beside(&tables(0.8, 0.35), &p);
         assert!(s.contains("| none |"), "{s}");
+        // An @reference row compares with the model's published values.
+        let mut reference = tables(0.8, 0.05);
+        reference.models = vec!["darmdn:10@reference".into()];
+        reference.dataset =
+            BTreeMap::from([("darmdn:10@reference".into(), "acrobot_linear".into())]);
+        reference.cells = reference
+            .cells
+            .into_iter()
+            .map(|((_, d, k), a)| (("darmdn:10@reference".to_string(), d, k), a))
+            .collect();
+        let s = beside(&reference, &p);
+        assert!(
+            s.contains("| acrobot_linear | darmdn:10@reference |")
+                && s.contains("| OR/1e-4, R2/1e-4 |"),
+            "{s}"
+        );
         // Another data set: nothing beside.
         let other = parse(&FILE.replace("acrobot_linear", "acrobot_random")).unwrap();
         assert_eq!(beside(&tables(0.8, 0.05), &other), "");
