@@ -790,6 +790,8 @@ mod tests {
     /// the running statistics, tanh) halves, then per target dimension j and component k
     /// μ_jk = tanh(h·Hμ_j + cμ_j)·Wμ_j[:, k] + bμ_jk (likewise log σ) and shared logits.
     #[test]
+    // Indices name the torch layout's axes; iterators would hide them.
+    #[allow(clippy::needless_range_loop)]
     fn the_joint_residual_net_computes_the_authors_dmdn() {
         let spec =
             crate::model::ModelSpec::parse("dmdn:3@reference", &["width=6".to_string()]).unwrap();
@@ -948,6 +950,8 @@ mod tests {
     /// two Linear(W, W), LeakyReLU, Linear(W, 100 → here 4), LeakyReLU, Linear(·, 1),
     /// recomputed in f64 for every unit from the same parameters.
     #[test]
+    // Indices name the torch layout's axes; iterators would hide them.
+    #[allow(clippy::needless_range_loop)]
     fn the_reference_darnn_is_leaky_relu_layers_with_a_narrow_last_one() {
         let spec = crate::model::ModelSpec::parse(
             "darnn@reference",
