@@ -16,7 +16,7 @@ use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
 use crate::model::{self, ModelSpec, Transitions};
-use crate::model::{AngleWrapped, ClipObservations, WrapAngles};
+use crate::model::{ClipObservations, Constrained, WrapAngles};
 use crate::planning::{latency_percentiles, Planner, PlannerSpec};
 use crate::policy::RandomPolicy;
 use crate::rollout::{progress_bar, run_episode};
@@ -351,7 +351,7 @@ pub fn run_seed(
             let train_s = started.elapsed().as_secs_f64();
             m.save(&dir.join("models").join(epoch_model_name(epoch)))?;
             let val_loss = m.training().map(model::TrainingInfo::total_best_val_loss);
-            let wrapped = AngleWrapped::new(m.as_ref(), system, config.wrap_angles)
+            let wrapped = Constrained::new(m.as_ref(), system, config.wrap_angles)
                 .clipped(system, config.clip_observations);
             let mut planner = Planner::new(planner_spec.clone(), &wrapped, system);
             planner.keep_plans = plans.is_some();

@@ -13,7 +13,7 @@ use super::futures::{self, Start};
 use super::table::{self, MetricRow};
 use super::{density_scores, r2};
 use crate::model::{
-    self, AngleWrapped, ClipObservations, ModelSpec, SystemModel, Transitions, WrapAngles,
+    self, ClipObservations, Constrained, ModelSpec, SystemModel, Transitions, WrapAngles,
 };
 use crate::seeds::derive_seed;
 use crate::trace::futures_io::FuturesWriter;
@@ -300,7 +300,7 @@ impl Scorer<'_> {
         };
         let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(self.req.seed, 1000 + fold as u64));
         let system = crate::system::by_name(self.system)?;
-        let wrapped = AngleWrapped::new(m, system, self.req.wrap_angles)
+        let wrapped = Constrained::new(m, system, self.req.wrap_angles)
             .clipped(system, self.req.clip_observations);
         let sims = futures::simulate(&wrapped, episodes, &starts, per_start, horizon, &mut rng)?;
         let h = futures::score(episodes, &starts, &sims, horizon);

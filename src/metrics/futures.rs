@@ -213,7 +213,7 @@ pub fn simulate_missing(req: &MissingFutures<'_>) -> Result<Vec<LoggedFuture>> {
         let mut rng = ChaCha8Rng::seed_from_u64(0);
         // As `eval` simulates by default: a logged system's angles wrapped.
         let wrapped =
-            crate::model::AngleWrapped::new(m.as_ref(), req.system, crate::model::WrapAngles::Auto);
+            crate::model::Constrained::new(m.as_ref(), req.system, crate::model::WrapAngles::Auto);
         let sims = simulate(
             &wrapped,
             &[req.episode],

@@ -38,7 +38,7 @@ pub use engine::{InitialWeights, SplitRule, TrainOptions};
 pub use interface::{Density, DensityModel, Dynamics, Persist, Predictive, SystemModel};
 pub use mixture::MixtureColumn;
 pub use training::TrainingInfo;
-pub use wrapped::{AngleWrapped, ClipObservations, WrapAngles};
+pub use wrapped::{ClipObservations, Constrained, WrapAngles};
 
 /// About how many bytes fitting `sets` models of `config` at once takes, each on `rows`
 /// transitions with `inputs` input and `outputs` output dimensions: a bound to refuse

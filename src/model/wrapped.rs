@@ -92,14 +92,14 @@ pub fn wrap_angle(theta: f64) -> f64 {
 
 /// `inner`'s predictions with the angle dimensions wrapped and, when asked, the bounded ones
 /// clipped.
-pub struct AngleWrapped<'a> {
+pub struct Constrained<'a> {
     inner: &'a dyn Dynamics,
     angles: Vec<usize>,
     /// (dimension, low, high) of every clipped observable.
     bounds: Vec<(usize, f64, f64)>,
 }
 
-impl<'a> AngleWrapped<'a> {
+impl<'a> Constrained<'a> {
     /// Wraps `system`'s angle observables when `rule` applies to it; otherwise the adaptor
     /// passes every prediction through unchanged.
     pub fn new(inner: &'a dyn Dynamics, system: &dyn System, rule: WrapAngles) -> Self {
@@ -115,7 +115,7 @@ impl<'a> AngleWrapped<'a> {
         } else {
             vec![]
         };
-        AngleWrapped {
+        Constrained {
             inner,
             angles,
             bounds: vec![],
@@ -163,7 +163,7 @@ impl<'a> AngleWrapped<'a> {
     }
 }
 
-impl Dynamics for AngleWrapped<'_> {
+impl Dynamics for Constrained<'_> {
     fn observation_dim(&self) -> usize {
         self.inner.observation_dim()
     }
@@ -211,12 +211,12 @@ mod tests {
         let acrobot = crate::system::by_name("acrobot").unwrap();
         let model = Scaled(100.0);
         let obs = [0.5, -0.5, 1.0, -1.0, 0.01, 0.02, 0.03, -0.04];
-        let plain = AngleWrapped::new(&model, acrobot, WrapAngles::Off)
+        let plain = Constrained::new(&model, acrobot, WrapAngles::Off)
             .clipped(acrobot, ClipObservations::Off)
             .predict_mean(&obs, &[0.0, 0.0])
             .unwrap();
         assert_eq!(plain, obs.iter().map(|v| v * 100.0).collect::<Vec<_>>());
-        let clipped = AngleWrapped::new(&model, acrobot, WrapAngles::Off)
+        let clipped = Constrained::new(&model, acrobot, WrapAngles::Off)
             .clipped(acrobot, ClipObservations::On)
             .predict_mean(&obs, &[0.0, 0.0])
             .unwrap();
@@ -226,7 +226,7 @@ mod tests {
             clipped,
             vec![50.0, -50.0, 4.0 * PI, -9.0 * PI, 1.0, 2.0, 3.0, -4.0]
         );
-        let both = AngleWrapped::new(&model, acrobot, WrapAngles::On)
+        let both = Constrained::new(&model, acrobot, WrapAngles::On)
             .clipped(acrobot, ClipObservations::On)
             .predict_mean(&obs, &[0.0, 0.0])
             .unwrap();
@@ -249,7 +249,7 @@ mod tests {
                 self.predict_mean(o, a)
             }
         }
-        let six = AngleWrapped::new(&Six, sincos, WrapAngles::Auto)
+        let six = Constrained::new(&Six, sincos, WrapAngles::Auto)
             .clipped(sincos, ClipObservations::On)
             .predict_mean(&[0.5, -0.5, 0.2, 0.9, 5.0, -10.0], &[0.0])
             .unwrap();

@@ -18,7 +18,7 @@ use std::path::Path;
 use anyhow::{bail, Context, Result};
 use serde::Deserialize;
 
-use super::static_report::{Aggregate, StaticTables};
+use super::static_report::{cell, Aggregate, StaticTables};
 
 /// One model's published values on one data set; each is optional, since a paper does not
 /// always print every metric for every model.
@@ -36,18 +36,74 @@ pub struct PublishedRow {
 }
 
 impl PublishedRow {
-    /// (metric column of metrics.parquet, value, whether higher is better).
-    fn values(&self) -> [(&'static str, Option<f64>, bool); 6] {
-        [
-            ("lr", self.lr, true),
-            ("or", self.or, false),
-            ("r2", self.r2, true),
-            ("ks", self.ks, false),
-            ("r2_L", self.r2_l, true),
-            ("ks_L", self.ks_l, false),
-        ]
+    /// The value for a metrics.parquet metric column.
+    fn value(&self, metric: &str) -> Option<f64> {
+        match metric {
+            "lr" => self.lr,
+            "or" => self.or,
+            "r2" => self.r2,
+            "ks" => self.ks,
+            "r2_L" => self.r2_l,
+            "ks_L" => self.ks_l,
+            _ => None,
+        }
     }
 }
+
+/// One compared metric: its metrics.parquet column, Table 4's label (`{L}`: the horizon), the
+/// scale and digits it is printed with, and whether higher is better.
+struct Column {
+    metric: &'static str,
+    label: &'static str,
+    scale: f64,
+    digits: usize,
+    higher_is_better: bool,
+}
+
+const COLUMNS: [Column; 6] = [
+    Column {
+        metric: "lr",
+        label: "LR",
+        scale: 1.0,
+        digits: 1,
+        higher_is_better: true,
+    },
+    Column {
+        metric: "or",
+        label: "OR/1e-4",
+        scale: 1e-4,
+        digits: 1,
+        higher_is_better: false,
+    },
+    Column {
+        metric: "r2",
+        label: "R2/1e-4",
+        scale: 1e-4,
+        digits: 0,
+        higher_is_better: true,
+    },
+    Column {
+        metric: "ks",
+        label: "KS/1e-3",
+        scale: 1e-3,
+        digits: 1,
+        higher_is_better: false,
+    },
+    Column {
+        metric: "r2_L",
+        label: "R2({L})/1e-4",
+        scale: 1e-4,
+        digits: 0,
+        higher_is_better: true,
+    },
+    Column {
+        metric: "ks_L",
+        label: "KS({L})/1e-3",
+        scale: 1e-3,
+        digits: 1,
+        higher_is_better: false,
+    },
+];
 
 /// Data set → model → published values.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -67,7 +123,7 @@ fn parse(text: &str) -> Result<Published> {
             model
                 .parse::<crate::model::ModelName>()
                 .with_context(|| format!("[{dataset}.\"{model}\"]: unknown model"))?;
-            let given: Vec<f64> = row.values().iter().filter_map(|(_, v, _)| *v).collect();
+            let given: Vec<f64> = COLUMNS.iter().filter_map(|c| row.value(c.metric)).collect();
             if given.is_empty() {
                 bail!("[{dataset}.\"{model}\"] gives no value (lr, or, r2, ks, r2_l, ks_l)");
             }
@@ -98,14 +154,7 @@ fn ours<'a>(t: &'a StaticTables, model: &str, metric: &str) -> Option<&'a Aggreg
 /// file names none of them.
 pub fn beside(t: &StaticTables, published: &Published) -> String {
     let h = t.horizon.unwrap_or(10);
-    let columns: [(&str, String, f64, usize); 6] = [
-        ("lr", "LR".into(), 1.0, 1),
-        ("or", "OR/1e-4".into(), 1e-4, 1),
-        ("r2", "R2/1e-4".into(), 1e-4, 0),
-        ("ks", "KS/1e-3".into(), 1e-3, 1),
-        ("r2_L", format!("R2({h})/1e-4"), 1e-4, 0),
-        ("ks_L", format!("KS({h})/1e-3"), 1e-3, 1),
-    ];
+    let label = |c: &Column| c.label.replace("{L}", &h.to_string());
     let mut rows = String::new();
     for model in &t.models {
         let Some(dataset) = t.dataset.get(model) else {
@@ -123,21 +172,18 @@ pub fn beside(t: &StaticTables, published: &Published) -> String {
         };
         let mut cells = vec![];
         let mut short_on = vec![];
-        for ((metric, value, higher), (_, label, scale, digits)) in
-            row.values().iter().zip(&columns)
-        {
-            let mine = ours(t, model, metric);
-            let mine_text = match mine {
-                Some(Aggregate {
-                    mean: Some(m), ci, ..
-                }) => format!("{:.*} ± {:.*}", digits, m / scale, digits, ci / scale),
-                _ => "—".to_string(),
-            };
-            let theirs = value.map_or("–".to_string(), |v| format!("{:.*}", digits, v / scale));
-            cells.push(format!("{mine_text} / {theirs}"));
-            if let (Some(a), Some(v)) = (mine, value) {
-                if short(a, *v, *higher) {
-                    short_on.push(label.clone());
+        for c in &COLUMNS {
+            let value = row.value(c.metric);
+            let theirs = value.map_or("–".to_string(), |v| {
+                format!("{:.*}", c.digits, v / c.scale)
+            });
+            cells.push(format!(
+                "{} / {theirs}",
+                cell(t, model, "all", c.metric, c.scale, c.digits)
+            ));
+            if let (Some(a), Some(v)) = (ours(t, model, c.metric), value) {
+                if short(a, v, c.higher_is_better) {
+                    short_on.push(label(c));
                 }
             }
         }
@@ -162,7 +208,7 @@ pub fn beside(t: &StaticTables, published: &Published) -> String {
         s,
         "Each cell: ours (mean ± 90 % CI over folds) / published.\n"
     );
-    let headers: Vec<&str> = columns.iter().map(|(_, l, _, _)| l.as_str()).collect();
+    let headers: Vec<String> = COLUMNS.iter().map(label).collect();
     let _ = writeln!(
         s,
         "| data set | model | {} | short on | source |",

@@ -181,7 +181,8 @@ fn aggregate_unguarded(dirs: &[PathBuf], split: &str) -> Result<StaticTables> {
     Ok(tables)
 }
 
-fn cell(
+/// `mean ± CI` of one aggregate, scaled, or — where the tables have none.
+pub(super) fn cell(
     t: &StaticTables,
     model: &str,
     dim: &str,
