@@ -315,6 +315,7 @@ pub fn bench_loop(
             let warm = crate::mbrl_loop::WarmStart {
                 epochs: budget,
                 lr: None,
+                from: crate::mbrl_loop::FIRST_WARM_EPOCH,
             };
             crate::mbrl_loop::fit_epoch_model(&spec, data, seed, epoch, &models, Some(warm))
         };

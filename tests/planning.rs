@@ -927,6 +927,39 @@ fn a_warm_started_loop_trains_from_the_previous_epoch_and_resumes_exactly() {
         &bad_lr.iter().map(String::as_str).collect::<Vec<_>>(),
         "--warm-start-lr must be positive",
     );
+    // --warm-start-from: the fits before that epoch train from scratch with the preset's
+    // budget, the later ones warm-start; the report says from which epoch.
+    let late = dir.path().join("late");
+    let mut args = warm(&late);
+    args[12] = "5".into();
+    args.extend(["--warm-start-from".into(), "4".into()]);
+    ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(late.join("run.json")).unwrap()).unwrap();
+    assert_eq!(config["warm_start_from"], 4);
+    for (epoch, budget) in [(2, 4), (3, 4), (4, 2), (5, 2)] {
+        let sidecar: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(late.join(format!("seed_1/models/epoch_{epoch:03}.json")))
+                .unwrap(),
+        )
+        .unwrap();
+        assert_eq!(
+            sidecar["training"]["history"].as_array().unwrap().len(),
+            budget,
+            "epoch {epoch}"
+        );
+    }
+    let report = ok(&["report", "loop", s(&late), "--out", "-"]);
+    assert!(
+        report.contains("darmdn:10 (warm start 2, from epoch 4)"),
+        "{report}"
+    );
+    let mut too_early = warm(&dir.path().join("too_early"));
+    too_early.extend(["--warm-start-from".into(), "2".into()]);
+    fails_with(
+        &too_early.iter().map(String::as_str).collect::<Vec<_>>(),
+        "--warm-start-from must be at least 3",
+    );
     let mut arlin = warm(&dir.path().join("arlin"));
     arlin[4] = "arlin".into();
     arlin.drain(5..9);

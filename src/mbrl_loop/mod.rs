@@ -52,15 +52,23 @@ pub struct LoopConfig {
     /// The initial learning rate of the warm-started fits (None: the preset's).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub warm_start_lr: Option<f64>,
+    /// The first epoch whose fit warm-starts; the fits before it train from scratch with the
+    /// preset's budget (None: 3, right after the first fit).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub warm_start_from: Option<usize>,
 }
 
-/// How the fits after the first start: from the previous epoch's model, for `epochs` epochs,
-/// at `lr` (None: the preset's learning rate).
+/// How the fits from epoch `from` on start: from the previous epoch's model, for `epochs`
+/// epochs, at `lr` (None: the preset's learning rate).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct WarmStart {
     pub epochs: usize,
     pub lr: Option<f64>,
+    pub from: usize,
 }
+
+/// The first epoch that can warm-start: epoch 1 is random and epoch 2's fit is the first.
+pub const FIRST_WARM_EPOCH: usize = 3;
 
 impl LoopConfig {
     /// The run's warm start, if it has one.
@@ -68,6 +76,7 @@ impl LoopConfig {
         self.warm_start.map(|epochs| WarmStart {
             epochs,
             lr: self.warm_start_lr,
+            from: self.warm_start_from.unwrap_or(FIRST_WARM_EPOCH),
         })
     }
 
@@ -78,6 +87,16 @@ impl LoopConfig {
             }
             if !(lr > 0.0 && lr.is_finite()) {
                 bail!("--warm-start-lr must be positive, got {lr}");
+            }
+        }
+        if let Some(from) = self.warm_start_from {
+            if self.warm_start.is_none() {
+                bail!("--warm-start-from needs --warm-start");
+            }
+            if from < FIRST_WARM_EPOCH {
+                bail!(
+                    "--warm-start-from must be at least {FIRST_WARM_EPOCH} (epoch 1 is random, epoch 2 is the first fit), got {from}"
+                );
             }
         }
         if let Some(why) = system::by_name(&self.system)?.planning_refused() {
@@ -216,8 +235,8 @@ pub fn epoch_model_name(epoch: usize) -> String {
 
 /// Trains the model of one epoch: from scratch, or, with a warm start of `budget` epochs,
 /// from the previous epoch's model saved in `models` (read back from disk, so that a resumed
-/// run starts where an uninterrupted one would). The first fit of a warm-started run trains
-/// from scratch with the preset's budget.
+/// run starts where an uninterrupted one would). The fits of a warm-started run before its
+/// `from` epoch train from scratch with the preset's budget (and the stable split).
 pub fn fit_epoch_model(
     spec: &ModelSpec,
     data: &Transitions,
@@ -235,7 +254,7 @@ pub fn fit_epoch_model(
         ..model::TrainOptions::default()
     };
     let mut spec = spec.clone();
-    if epoch > 2 {
+    if epoch >= warm.from {
         let previous = models.join(epoch_model_name(epoch - 1));
         let weights = model::starting_weights(&previous, &spec, &data.system)?;
         options.initial = Some(std::rc::Rc::new(weights));

@@ -23,7 +23,7 @@ pub enum Family {
 }
 
 /// Keys every trained net reads (the batched engine's optimiser and schedule).
-const ENGINE_KEYS: [&str; 13] = [
+const ENGINE_KEYS: [&str; 14] = [
     "lr",
     "epochs",
     "batch",
@@ -37,6 +37,7 @@ const ENGINE_KEYS: [&str; 13] = [
     "stop_at_floor",
     "standardize",
     "amsgrad",
+    "keep_weights",
 ];
 
 impl Family {
@@ -99,13 +100,23 @@ impl Family {
             Family::Dmdn => &["components", "layers", "width", "dropout", "residual"],
             Family::Darmdn => &["components", "layers", "width", "dropout"],
             Family::Pets => &["members", "layers", "width", "dropout"],
-            Family::Vae => &["layers", "width", "latent", "kde_samples"],
+            Family::Vae => &[
+                "layers",
+                "width",
+                "latent",
+                "kde_samples",
+                "reconstruction",
+                "vae_validation",
+            ],
             Family::Realnvp => &[
                 "layers",
                 "width",
                 "couplings",
                 "weight_decay",
                 "kde_samples",
+                "flow_norm_stats",
+                "scale_output",
+                "first_kept",
             ],
         };
         own.iter().copied().chain(ENGINE_KEYS).collect()
@@ -119,6 +130,8 @@ impl Family {
             Family::Darmdn => Some(include_str!("presets/reference/darmdn.toml")),
             Family::Dmdn => Some(include_str!("presets/reference/dmdn.toml")),
             Family::Darnn => Some(include_str!("presets/reference/darnn.toml")),
+            Family::Vae => Some(include_str!("presets/reference/vae.toml")),
+            Family::Realnvp => Some(include_str!("presets/reference/realnvp.toml")),
             _ => None,
         }
     }
@@ -175,6 +188,12 @@ fn choices_of(key: &str) -> Option<&'static [&'static str]> {
     match key {
         "plateau_rule" => Some(&["sign_aware", "torch"]),
         "activation" => Some(&["tanh", "leaky_relu"]),
+        "keep_weights" => Some(&["best_validation", "last_epoch"]),
+        "reconstruction" => Some(&["sum", "mean"]),
+        "vae_validation" => Some(&["posterior_mean", "prior_draw"]),
+        "flow_norm_stats" => Some(&["running_average", "last_batch"]),
+        "scale_output" => Some(&["tanh", "linear"]),
+        "first_kept" => Some(&["even", "odd"]),
         _ => None,
     }
 }
@@ -428,6 +447,59 @@ pub struct TrainerConfig {
     /// Adam with the AMSGrad maximum of the second moments (the default); false is plain
     /// Adam, as the authors' DARNN code trains.
     pub amsgrad: bool,
+    /// Which epoch's weights a fit keeps.
+    pub keep_weights: KeepWeights,
+}
+
+/// Which epoch's weights a fit keeps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum KeepWeights {
+    /// Each net's weights of its best validation epoch (the paper's protocol).
+    #[default]
+    BestValidation,
+    /// The weights after the last epoch: the authors' RealNVP code returns its model as
+    /// trained (`mbrltools.pytorch_utils.train` without `return_best_model`).
+    LastEpoch,
+}
+
+/// How the VAE's reconstruction error adds up over the target's dimensions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Reconstruction {
+    /// Squared error summed over dimensions: the Gaussian log-likelihood's own weighting
+    /// against the KL term.
+    #[default]
+    Sum,
+    /// Averaged over dimensions, as `F.mse_loss` in the authors' code: the KL term weighs
+    /// d times more.
+    Mean,
+}
+
+/// What the VAE's validation loss (which picks the kept epoch) decodes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VaeValidation {
+    /// The posterior mean of z given (y, s): a noiseless loss.
+    #[default]
+    PosteriorMean,
+    /// A draw of z from the prior N(0, I), as the authors' code scores its validation set
+    /// (it decodes `model.sample(x)`, then adds the posterior's KL).
+    PriorDraw,
+}
+
+/// The statistics RealNVP's batch-norm flow layers use outside training (sampling, density,
+/// validation).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FlowNormStats {
+    /// A running average of the training batches' statistics (momentum 0.1, unbiased
+    /// variance), as torch's BatchNorm1d keeps.
+    #[default]
+    RunningAverage,
+    /// The last training batch's mean and biased variance: the authors' `BatchNormFlow`
+    /// keeps its running statistics with momentum 0.
+    LastBatch,
 }
 
 /// The hidden activation of the plain MLPs.
@@ -503,7 +575,40 @@ pub struct GenerativeConfig {
     pub couplings: usize,
     /// Draws per input behind the kernel density estimates and their Monte Carlo means.
     pub kde_samples: usize,
+    /// VAE only: how the reconstruction error adds up over dimensions.
+    pub reconstruction: Reconstruction,
+    /// VAE only: what the validation loss decodes.
+    pub vae_validation: VaeValidation,
+    /// RealNVP only: the batch-norm flow statistics outside training.
+    pub flow_norm_stats: FlowNormStats,
+    /// RealNVP only: what bounds a coupling's log-scale.
+    pub scale_output: ScaleOutput,
+    /// RealNVP only: which target dimensions the first coupling keeps (passes unchanged).
+    pub first_kept: FirstKept,
     pub trainer: TrainerConfig,
+}
+
+/// The output of RealNVP's scale nets, the log-scale of a coupling.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ScaleOutput {
+    /// tanh of the net's output: every coupling scales by a factor in (1/e, e).
+    #[default]
+    Tanh,
+    /// The net's linear output, unbounded, as the authors' `CouplingLayer` (its scale net
+    /// ends in a Linear layer).
+    Linear,
+}
+
+/// Which target dimensions RealNVP's first coupling keeps; the couplings alternate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FirstKept {
+    /// Dimensions 0, 2, 4, …
+    #[default]
+    Even,
+    /// Dimensions 1, 3, 5, …: the authors' first mask is `arange(d) % 2`.
+    Odd,
 }
 
 /// A family's own settings.
@@ -643,6 +748,20 @@ struct FlatConfig {
     couplings: Option<usize>,
     #[serde(skip_serializing_if = "Option::is_none")]
     kde_samples: Option<usize>,
+    /// Absent means the default (presets and sidecars written before the key existed); the
+    /// same for the five keys below.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    keep_weights: Option<KeepWeights>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    reconstruction: Option<Reconstruction>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    vae_validation: Option<VaeValidation>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    flow_norm_stats: Option<FlowNormStats>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    scale_output: Option<ScaleOutput>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    first_kept: Option<FirstKept>,
     #[serde(skip_serializing_if = "Option::is_none")]
     sparse_above: Option<usize>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -671,6 +790,7 @@ impl FlatConfig {
             stop_at_floor: self.stop_at_floor.unwrap_or(false),
             standardize: self.standardize.unwrap_or(true),
             amsgrad: self.amsgrad.unwrap_or(true),
+            keep_weights: self.keep_weights.unwrap_or_default(),
             weight_decay: if family == Family::Realnvp {
                 need(self.weight_decay, family, "weight_decay")?
             } else {
@@ -694,6 +814,7 @@ impl FlatConfig {
         self.stop_at_floor = t.stop_at_floor.then_some(true);
         self.standardize = (!t.standardize).then_some(false);
         self.amsgrad = (!t.amsgrad).then_some(false);
+        self.keep_weights = (t.keep_weights != KeepWeights::default()).then_some(t.keep_weights);
         if family == Family::Realnvp {
             self.weight_decay = Some(t.weight_decay);
         }
@@ -748,6 +869,11 @@ impl TryFrom<FlatConfig> for ModelConfig {
                     0
                 },
                 kde_samples: need(f.kde_samples, family, "kde_samples")?,
+                reconstruction: f.reconstruction.unwrap_or_default(),
+                vae_validation: f.vae_validation.unwrap_or_default(),
+                flow_norm_stats: f.flow_norm_stats.unwrap_or_default(),
+                scale_output: f.scale_output.unwrap_or_default(),
+                first_kept: f.first_kept.unwrap_or_default(),
                 trainer: f.trainer(family)?,
             }),
         };
@@ -801,6 +927,16 @@ impl From<ModelConfig> for FlatConfig {
                     f.couplings = Some(g.couplings);
                 }
                 f.kde_samples = Some(g.kde_samples);
+                // Stored only when not the default, so default sidecars stay as they were.
+                f.reconstruction =
+                    (g.reconstruction != Reconstruction::default()).then_some(g.reconstruction);
+                f.vae_validation =
+                    (g.vae_validation != VaeValidation::default()).then_some(g.vae_validation);
+                f.flow_norm_stats =
+                    (g.flow_norm_stats != FlowNormStats::default()).then_some(g.flow_norm_stats);
+                f.scale_output =
+                    (g.scale_output != ScaleOutput::default()).then_some(g.scale_output);
+                f.first_kept = (g.first_kept != FirstKept::default()).then_some(g.first_kept);
                 f.set_trainer(&g.trainer, family);
             }
         }
@@ -852,7 +988,7 @@ impl ModelSpec {
                 .reference_preset()
                 .with_context(|| {
                     format!(
-                        "model '{name}': {family} has no @reference preset yet (the authors' code differs from the paper in ways mbrl cannot follow for it yet); @reference is available for darmdn and dmdn"
+                        "model '{name}': {family} has no @reference preset yet (the authors' code differs from the paper in ways mbrl cannot follow for it yet); @reference is available for darmdn, dmdn, darnn, vae and realnvp"
                     )
                 })?
                 .parse()
@@ -1066,6 +1202,71 @@ mod tests {
         assert_eq!(mdn("darmdn:10@reference", &["width=70"]).width, 70);
         let paper = mdn("darmdn:10", &[]);
         assert!(paper.trainer.standardize && paper.trainer.plateau_rule == PlateauRule::SignAware);
+        // The generative families: the authors' loss, validation, coupling and statistics
+        // keys over the paper's numbers; the paper's preset keeps every default, and the keys
+        // are stored (and read back) only when not the default.
+        let gen = |name: &str| {
+            ModelSpec::parse(name, &[])
+                .unwrap()
+                .config
+                .generative()
+                .unwrap()
+                .clone()
+        };
+        let (vae, vae_ref) = (gen("vae"), gen("vae@reference"));
+        assert_eq!(
+            (vae_ref.reconstruction, vae_ref.vae_validation),
+            (Reconstruction::Mean, VaeValidation::PriorDraw)
+        );
+        assert_eq!((vae_ref.latent, vae_ref.width, vae_ref.layers), (5, 60, 3));
+        assert_eq!(vae_ref.trainer.plateau_rule, PlateauRule::Torch);
+        assert_eq!(
+            (vae.reconstruction, vae.vae_validation),
+            (Reconstruction::Sum, VaeValidation::PosteriorMean)
+        );
+        let nvp = gen("realnvp@reference");
+        assert_eq!(
+            (nvp.flow_norm_stats, nvp.scale_output, nvp.first_kept),
+            (
+                FlowNormStats::LastBatch,
+                ScaleOutput::Linear,
+                FirstKept::Odd
+            )
+        );
+        let t = &nvp.trainer;
+        assert_eq!((t.plateau_patience, t.plateau_cooldown), (20, 10));
+        assert_eq!(
+            (t.weight_decay, t.keep_weights),
+            (2e-5, KeepWeights::LastEpoch)
+        );
+        assert_eq!(
+            gen("realnvp").trainer.keep_weights,
+            KeepWeights::BestValidation
+        );
+        let stored =
+            |name: &str| serde_json::to_value(ModelSpec::parse(name, &[]).unwrap().config).unwrap();
+        let (paper, reference) = (stored("realnvp"), stored("realnvp@reference"));
+        for key in [
+            "keep_weights",
+            "flow_norm_stats",
+            "scale_output",
+            "first_kept",
+        ] {
+            assert!(paper.get(key).is_none(), "{key} in {paper}");
+            assert!(reference.get(key).is_some(), "{key} not in {reference}");
+        }
+        assert_eq!(reference["keep_weights"], "last_epoch");
+        let back: ModelConfig = serde_json::from_value(reference).unwrap();
+        assert_eq!(
+            back,
+            ModelSpec::parse("realnvp@reference", &[]).unwrap().config
+        );
+        assert_eq!(stored("vae@reference")["reconstruction"], "mean");
+        let e = format!(
+            "{:#}",
+            ModelSpec::parse("vae", &["reconstruction=median".into()]).unwrap_err()
+        );
+        assert!(e.contains("reconstruction must be one of sum, mean"), "{e}");
         let e = format!("{:#}", ModelSpec::parse("pets@reference", &[]).unwrap_err());
         assert!(e.contains("pets has no @reference preset yet"), "{e}");
         let e = format!(

@@ -15,7 +15,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
-use super::config::{PlateauRule, TrainerConfig};
+use super::config::{KeepWeights, PlateauRule, TrainerConfig};
 
 /// Named slices of a per-unit flat vector.
 #[derive(Debug, Clone, Default)]
@@ -145,12 +145,14 @@ pub struct EpochRecord {
 }
 
 pub struct Trained {
-    /// Best-validation parameters, [U, P].
+    /// The kept parameters, [U, P]: each unit's best-validation epoch's, or the last
+    /// epoch's with `keep_weights = "last_epoch"`.
     pub params: Tensor,
     pub buffers: Tensor,
     pub history: Vec<EpochRecord>,
     /// Re-initialisations per unit after a NaN/inf loss.
     pub retries: Vec<usize>,
+    /// The validation loss of the kept parameters, per unit.
     pub best_val_loss: Vec<f64>,
     /// Where the run trained (the weights above are on the CPU).
     pub device: tch::Device,
@@ -578,6 +580,8 @@ struct Run<'a> {
     lr: Vec<f64>,
     plateaus: Vec<Plateau>,
     best_val: Vec<f64>,
+    /// Each unit's validation loss after the latest epoch.
+    last_val: Vec<f64>,
     retries: Vec<usize>,
     /// Each group's minibatch order.
     rngs: Vec<ChaCha8Rng>,
@@ -639,6 +643,7 @@ impl<'a> Run<'a> {
             lr: vec![cfg.lr; units],
             plateaus: vec![Plateau::new(); units],
             best_val: vec![f64::INFINITY; units],
+            last_val: vec![f64::INFINITY; units],
             retries: vec![0usize; units],
             data,
             seeds,
@@ -803,6 +808,7 @@ impl<'a> Run<'a> {
         let mut improved = vec![false; self.units];
         for u in 0..self.units {
             let (t, v) = (train_loss[u], val_loss[u]);
+            self.last_val[u] = v;
             if !t.is_finite() || !v.is_finite() {
                 self.restart_diverged(u)?;
                 continue;
@@ -819,19 +825,31 @@ impl<'a> Run<'a> {
 
     fn finish(self, history: Vec<EpochRecord>) -> Result<Trained> {
         let upg = self.arch.units_per_group();
-        if let Some(u) = self.best_val.iter().position(|v| !v.is_finite()) {
+        let last = self.cfg.keep_weights == KeepWeights::LastEpoch;
+        let kept_val = if last { &self.last_val } else { &self.best_val };
+        if let Some(u) = kept_val.iter().position(|v| !v.is_finite()) {
             bail!(
-                "training failed: net {} of data set {} never reached a finite validation loss",
+                "training failed: net {} of data set {} {}",
                 u % upg,
-                u / upg
+                u / upg,
+                if last {
+                    "ended on a non-finite validation loss"
+                } else {
+                    "never reached a finite validation loss"
+                }
             );
         }
+        let (params, buffers, kept_val) = if last {
+            (self.params, self.buffers, self.last_val)
+        } else {
+            (self.best_params, self.best_buffers, self.best_val)
+        };
         Ok(Trained {
-            params: self.best_params.to_device(tch::Device::Cpu),
-            buffers: self.best_buffers.to_device(tch::Device::Cpu),
+            params: params.to_device(tch::Device::Cpu),
+            buffers: buffers.to_device(tch::Device::Cpu),
             history,
             retries: self.retries,
-            best_val_loss: self.best_val,
+            best_val_loss: kept_val,
             device: self.options.device,
         })
     }

@@ -150,6 +150,20 @@ pub fn summarize(
                 x.running = crate::mbrl_loop::running_pid(&crate::mbrl_loop::seed_dir(run, x.seed))
                     .is_some();
             }
+            // A warm-started run is another protocol: say so wherever the model is named.
+            let model = match config.warm() {
+                Some(warm) => {
+                    let mut label = format!("{} (warm start {}", config.model, warm.epochs);
+                    if let Some(lr) = warm.lr {
+                        label += &format!(", lr {lr:e}");
+                    }
+                    if config.warm_start_from.is_some() {
+                        label += &format!(", from epoch {}", warm.from);
+                    }
+                    label + ")"
+                }
+                None => config.model.clone(),
+            };
             Ok(RunSummary {
                 seeds,
                 curve: learning_curve(&rows),
@@ -158,14 +172,7 @@ pub fn summarize(
                 steps: config.steps,
                 reference,
                 system: config.system,
-                // A warm-started run is another protocol: say so wherever the model is named.
-                model: match (config.warm_start, config.warm_start_lr) {
-                    (Some(budget), None) => format!("{} (warm start {budget})", config.model),
-                    (Some(budget), Some(lr)) => {
-                        format!("{} (warm start {budget}, lr {lr:e})", config.model)
-                    }
-                    _ => config.model,
-                },
+                model,
                 planner: config.planner,
             })
         })

@@ -35,6 +35,9 @@ pub struct SweepFile {
     /// `mbrl loop --warm-start-lr LR` for every cell.
     #[serde(default)]
     pub warm_start_lr: Option<f64>,
+    /// `mbrl loop --warm-start-from EPOCH` for every cell.
+    #[serde(default)]
+    pub warm_start_from: Option<usize>,
     /// `mbrl loop --clip-observations on|off` for every cell.
     #[serde(default)]
     pub clip_observations: ClipObservations,
@@ -210,6 +213,7 @@ impl Sweep {
                         clip_observations: file.clip_observations,
                         warm_start: file.warm_start,
                         warm_start_lr: file.warm_start_lr,
+                        warm_start_from: file.warm_start_from,
                     };
                     config
                         .validate()

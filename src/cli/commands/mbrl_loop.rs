@@ -64,6 +64,10 @@ pub struct LoopArgs {
     /// The initial learning rate of the warm-started fits [default: the preset's].
     #[arg(long, value_name = "LR", requires = "warm_start")]
     pub warm_start_lr: Option<f64>,
+    /// The first epoch whose fit warm-starts; earlier fits train from scratch with the
+    /// preset's budget [default: 3, right after the first fit].
+    #[arg(long, value_name = "EPOCH", requires = "warm_start")]
+    pub warm_start_from: Option<usize>,
     /// Internal: run only this seed (used by --jobs).
     #[arg(long, hide = true)]
     pub only_seed: Option<u64>,
@@ -81,6 +85,7 @@ pub fn run(a: LoopArgs) -> Result<ExitCode> {
                 || !a.clip_observations.is_off()
                 || a.warm_start.is_some()
                 || a.warm_start_lr.is_some()
+                || a.warm_start_from.is_some()
                 || a.preset.preset != crate::cli::values::Preset::Paper
             {
                 anyhow::bail!(
@@ -111,6 +116,7 @@ pub fn run(a: LoopArgs) -> Result<ExitCode> {
                 clip_observations: a.clip_observations,
                 warm_start: a.warm_start,
                 warm_start_lr: a.warm_start_lr,
+                warm_start_from: a.warm_start_from,
             };
             (out, config, true)
         }

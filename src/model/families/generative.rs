@@ -15,7 +15,10 @@ use rand_chacha::ChaCha8Rng;
 use tch::{Device, Kind, Tensor};
 
 use super::{boxed, ModelFamily};
-use crate::model::config::{Family, GenerativeConfig, ModelSpec};
+use crate::model::config::{
+    Family, FirstKept, FlowNormStats, GenerativeConfig, ModelSpec, Reconstruction, ScaleOutput,
+    VaeValidation,
+};
 use crate::model::data::{self, Standardizer, Transitions};
 use crate::model::engine::{
     self, uniform_fan_in, Arch, EpochProgress, GroupData, Layout, TrainOptions,
@@ -90,6 +93,11 @@ pub struct GenNet {
     hidden: usize,
     latent: usize,
     couplings: usize,
+    reconstruction: Reconstruction,
+    vae_validation: VaeValidation,
+    flow_norm_stats: FlowNormStats,
+    scale_output: ScaleOutput,
+    first_kept: FirstKept,
     params: Layout,
     buffers: Layout,
     /// Reparameterisation noise of the VAE in training, one generator per group so that a
@@ -152,6 +160,11 @@ impl GenNet {
             hidden,
             latent: cfg.latent,
             couplings: cfg.couplings,
+            reconstruction: cfg.reconstruction,
+            vae_validation: cfg.vae_validation,
+            flow_norm_stats: cfg.flow_norm_stats,
+            scale_output: cfg.scale_output,
+            first_kept: cfg.first_kept,
             params,
             buffers,
             noise: std::sync::Mutex::new(vec![]),
@@ -180,8 +193,12 @@ impl GenNet {
 
     /// Coupling c keeps the dimensions where its mask is 1 and transforms the others.
     fn mask(&self, c: usize, device: Device) -> Tensor {
+        let first = match self.first_kept {
+            FirstKept::Even => 0,
+            FirstKept::Odd => 1,
+        };
         let m: Vec<f32> = (0..self.target_dim)
-            .map(|j| ((j + c) % 2 == 0) as i32 as f32)
+            .map(|j| (j + c + first).is_multiple_of(2) as i32 as f32)
             .collect();
         Tensor::from_slice(&m)
             .view([1, 1, self.target_dim as i64])
@@ -198,10 +215,11 @@ impl GenNet {
     ) -> (Tensor, Tensor) {
         let free = 1.0 - self.mask(c, kept.device());
         let input = Tensor::cat(&[kept, cond], 2);
-        let s = self
-            .mlp(params, &format!("c{c}_s"), &input, Act::Tanh)
-            .tanh()
-            * &free;
+        let log_scale = self.mlp(params, &format!("c{c}_s"), &input, Act::Tanh);
+        let s = match self.scale_output {
+            ScaleOutput::Tanh => log_scale.tanh(),
+            ScaleOutput::Linear => log_scale,
+        } * &free;
         let t = self.mlp(params, &format!("c{c}_t"), &input, Act::Relu) * &free;
         (s, t)
     }
@@ -238,10 +256,16 @@ impl GenNet {
                 let mean = h.mean_dim(1i64, true, Kind::Float);
                 let var = (&h - &mean).square().mean_dim(1i64, true, Kind::Float);
                 let n = h.size()[1] as f64;
-                tch::no_grad(|| {
-                    let _ = run_mean.lerp_(&mean.detach(), BN_MOMENTUM);
-                    let unbiased = var.detach() * (n / (n - 1.0).max(1.0));
-                    let _ = run_var.lerp_(&unbiased, BN_MOMENTUM);
+                tch::no_grad(|| match self.flow_norm_stats {
+                    FlowNormStats::RunningAverage => {
+                        let _ = run_mean.lerp_(&mean.detach(), BN_MOMENTUM);
+                        let unbiased = var.detach() * (n / (n - 1.0).max(1.0));
+                        let _ = run_var.lerp_(&unbiased, BN_MOMENTUM);
+                    }
+                    FlowNormStats::LastBatch => {
+                        run_mean.copy_(&mean.detach());
+                        run_var.copy_(&var.detach());
+                    }
                 });
                 (mean, var)
             } else {
@@ -307,43 +331,53 @@ impl GenNet {
         self.mlp(params, "dec", &Tensor::cat(&[z, cond], 2), Act::Tanh)
     }
 
-    /// Per-row VAE loss [U, B]: squared error summed over y's dimensions + KL. Training
-    /// draws z by reparameterisation; evaluation decodes the posterior mean, so that the
-    /// validation loss that picks the best weights is not noisy.
+    /// Per-row VAE loss [U, B]: squared error summed (or averaged, `reconstruction`) over
+    /// y's dimensions + KL. Training draws z by reparameterisation; evaluation decodes the
+    /// posterior mean, so that the validation loss that picks the best weights is not noisy
+    /// (or, with `vae_validation = "prior_draw"`, a draw from the prior, as the authors do).
     fn vae_rows(&self, params: &[Tensor], x: &Tensor, y: &Tensor, train: bool) -> Tensor {
         let l = self.latent as i64;
         let h = self.mlp(params, "enc", &Tensor::cat(&[y, x], 2), Act::Tanh);
         let mu = h.narrow(2, 0, l);
         let log_var = h.narrow(2, l, l);
         let z = if train {
-            let (g, b) = (x.size()[0], x.size()[1]);
-            let mut noise = self.noise.lock().expect("training noise lock");
-            if noise.is_empty() {
-                noise.push(ChaCha8Rng::seed_from_u64(0));
-            }
-            let groups = noise.len();
-            let mut eps = Vec::with_capacity((g * b * l) as usize);
-            for u in 0..g as usize {
-                let rng = &mut noise[u % groups];
-                eps.extend((0..b * l).map(|_| normal(rng)));
-            }
-            let eps = Tensor::from_slice(&eps)
-                .view([g, b, l])
-                .to_device(x.device());
-            &mu + (&log_var * 0.5).exp() * eps
+            &mu + (&log_var * 0.5).exp() * self.training_noise(x, l)
         } else {
-            mu.shallow_clone()
+            match self.vae_validation {
+                VaeValidation::PosteriorMean => mu.shallow_clone(),
+                VaeValidation::PriorDraw => self.training_noise(x, l),
+            }
         };
         let y_hat = self.decode(params, &z, x);
-        let recon = (y - y_hat)
-            .square()
-            .sum_dim_intlist(2i64, false, Kind::Float);
+        let squared = (y - y_hat).square();
+        let recon = match self.reconstruction {
+            Reconstruction::Sum => squared.sum_dim_intlist(2i64, false, Kind::Float),
+            Reconstruction::Mean => squared.mean_dim(2i64, false, Kind::Float),
+        };
         let kl = (mu.square() + log_var.exp() - 1.0 - &log_var).sum_dim_intlist(
             2i64,
             false,
             Kind::Float,
         ) * 0.5;
         recon + kl
+    }
+
+    /// Standard normal draws [G, B, l] from each group's training generator (the batch of x).
+    fn training_noise(&self, x: &Tensor, l: i64) -> Tensor {
+        let (g, b) = (x.size()[0], x.size()[1]);
+        let mut noise = self.noise.lock().expect("training noise lock");
+        if noise.is_empty() {
+            noise.push(ChaCha8Rng::seed_from_u64(0));
+        }
+        let groups = noise.len();
+        let mut eps = Vec::with_capacity((g * b * l) as usize);
+        for u in 0..g as usize {
+            let rng = &mut noise[u % groups];
+            eps.extend((0..b * l).map(|_| normal(rng)));
+        }
+        Tensor::from_slice(&eps)
+            .view([g, b, l])
+            .to_device(x.device())
     }
 
     /// Standardised draws y [1, n, d] for conditions [1, n, cond_dim] from the standard
@@ -809,6 +843,7 @@ unsafe impl Sync for GenerativeModel {}
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::config::KeepWeights;
 
     fn small(kind: &str, d: usize, cond: usize) -> (GenNet, GenerativeConfig) {
         let config = ModelSpec::parse(kind, &[]).unwrap().config;
@@ -889,6 +924,238 @@ mod tests {
         let first = trained.history.first().unwrap().val_loss[0];
         let last = trained.best_val_loss[0];
         assert!(last < first - 0.3, "NLL did not drop: {first} → {last}");
+    }
+
+    /// Zero weights and biases everywhere, so that every MLP outputs its output bias; `set`
+    /// fills named entries.
+    fn constant_params(net: &GenNet, set: &[(&str, f64)]) -> Tensor {
+        let p = Tensor::zeros([1, net.params.total()], (Kind::Float, Device::Cpu));
+        for (name, v) in set {
+            let _ = net.params.view(&p, net.params.index(name)).fill_(*v);
+        }
+        p
+    }
+
+    fn rows_of(t: &Tensor) -> Vec<f64> {
+        Vec::<f64>::try_from(t.to_kind(Kind::Double).flatten(0, -1)).unwrap()
+    }
+
+    /// The authors' coupling (`@reference`): an unbounded log-scale and a first mask that
+    /// keeps the odd dimensions, against the closed form of one coupling whose scale net
+    /// outputs 2 everywhere and whose shift is 0.
+    #[test]
+    fn the_reference_coupling_keeps_the_odd_dimensions_and_an_unbounded_log_scale() {
+        let (d, n) = (4usize, 6i64);
+        let y = Tensor::randn([1, n, d as i64], (Kind::Float, Device::Cpu));
+        let c = Tensor::zeros([1, n, 1], (Kind::Float, Device::Cpu));
+        for (first_kept, scale_output, transformed, log_scale) in [
+            (FirstKept::Even, ScaleOutput::Tanh, [1, 3], 2f64.tanh()),
+            (FirstKept::Odd, ScaleOutput::Linear, [0, 2], 2.0),
+        ] {
+            let (_, mut cfg) = small("realnvp", d, 1);
+            cfg.couplings = 1;
+            cfg.first_kept = first_kept;
+            cfg.scale_output = scale_output;
+            let net = GenNet::new(GenKind::RealNvp, 1, d, &cfg);
+            let p = constant_params(&net, &[("c0_s_bout", 2.0)]);
+            let b = Tensor::from_slice(&net.init_buffers_unit()).view([1, -1]);
+            let (pv, bv) = (net.params.views(&p), net.buffers.views(&b));
+            let (z, log_det) = tch::no_grad(|| net.flow_forward(&pv, &bv, &y, &c, false));
+            // Batch norm with mean 0, variance 1, γ = 1, β = 0 divides by √(1 + ε).
+            let norm = (1.0 + BN_EPS).sqrt();
+            let (yv, zv) = (rows_of(&y), rows_of(&z));
+            for (i, (&yi, &zi)) in yv.iter().zip(&zv).enumerate() {
+                let scale = if transformed.contains(&(i % d)) {
+                    log_scale.exp()
+                } else {
+                    1.0
+                };
+                let want = yi * scale / norm;
+                assert!(
+                    (zi - want).abs() < 1e-5 * want.abs().max(1.0),
+                    "{i}: {zi} vs {want}"
+                );
+            }
+            let want = 2.0 * log_scale - 0.5 * d as f64 * (1.0 + BN_EPS).ln();
+            for ld in rows_of(&log_det) {
+                assert!((ld - want).abs() < 1e-5, "log det {ld} vs {want}");
+            }
+        }
+    }
+
+    /// `flow_norm_stats`: a training pass leaves the running average (momentum 0.1, unbiased
+    /// variance) or, as the authors' momentum-0 BatchNormFlow, the batch's own mean and biased
+    /// variance. One identity coupling (all weights 0), so the statistics are the batch's.
+    #[test]
+    fn the_flow_keeps_running_or_last_batch_statistics() {
+        let (d, n) = (3usize, 7usize);
+        let y = Tensor::randn([1, n as i64, d as i64], (Kind::Float, Device::Cpu)) * 2.0 + 0.5;
+        let c = Tensor::zeros([1, n as i64, 1], (Kind::Float, Device::Cpu));
+        let yv = rows_of(&y);
+        let mean: Vec<f64> = (0..d)
+            .map(|j| (0..n).map(|i| yv[i * d + j]).sum::<f64>() / n as f64)
+            .collect();
+        let ss: Vec<f64> = (0..d)
+            .map(|j| {
+                (0..n)
+                    .map(|i| (yv[i * d + j] - mean[j]).powi(2))
+                    .sum::<f64>()
+            })
+            .collect();
+        for stats in [FlowNormStats::RunningAverage, FlowNormStats::LastBatch] {
+            let (_, mut cfg) = small("realnvp", d, 1);
+            cfg.couplings = 1;
+            cfg.flow_norm_stats = stats;
+            let net = GenNet::new(GenKind::RealNvp, 1, d, &cfg);
+            let p = constant_params(&net, &[]);
+            let b = Tensor::from_slice(&net.init_buffers_unit()).view([1, -1]);
+            let (pv, bv) = (net.params.views(&p), net.buffers.views(&b));
+            let _ = tch::no_grad(|| net.flow_forward(&pv, &bv, &y, &c, true));
+            let (m, v) = (rows_of(&bv[0]), rows_of(&bv[1]));
+            for j in 0..d {
+                let (want_m, want_v) = match stats {
+                    FlowNormStats::RunningAverage => {
+                        (0.1 * mean[j], 0.9 + 0.1 * ss[j] / (n - 1) as f64)
+                    }
+                    FlowNormStats::LastBatch => (mean[j], ss[j] / n as f64),
+                };
+                assert!(
+                    (m[j] - want_m).abs() < 1e-5,
+                    "{stats:?} mean {j}: {} vs {want_m}",
+                    m[j]
+                );
+                assert!(
+                    (v[j] - want_v).abs() < 1e-4,
+                    "{stats:?} var {j}: {} vs {want_v}",
+                    v[j]
+                );
+            }
+        }
+    }
+
+    /// `reconstruction` and `vae_validation` against closed forms.
+    #[test]
+    fn the_reference_vae_averages_its_reconstruction_and_validates_on_a_prior_draw() {
+        let (d, n) = (3usize, 5i64);
+        let y = Tensor::randn([1, n, d as i64], (Kind::Float, Device::Cpu));
+        let x = Tensor::randn([1, n, 2], (Kind::Float, Device::Cpu));
+        // Zero encoder: μ = 0 and log σ² = 0, so KL = 0; the decoder outputs its bias 0.5.
+        let yv = rows_of(&y);
+        for (recon, per) in [
+            (Reconstruction::Sum, 1.0),
+            (Reconstruction::Mean, 1.0 / 3.0),
+        ] {
+            let (_, mut cfg) = small("vae", d, 2);
+            cfg.reconstruction = recon;
+            let net = GenNet::new(GenKind::Vae, 2, d, &cfg);
+            let p = constant_params(&net, &[("dec_bout", 0.5)]);
+            let rows = rows_of(&tch::no_grad(|| {
+                net.vae_rows(&net.params.views(&p), &x, &y, false)
+            }));
+            for (i, r) in rows.iter().enumerate() {
+                let sq: f64 = (0..d).map(|j| (yv[i * d + j] - 0.5).powi(2)).sum();
+                assert!(
+                    (r - sq * per).abs() < 1e-5,
+                    "{recon:?} row {i}: {r} vs {}",
+                    sq * per
+                );
+            }
+        }
+        // The posterior is the prior (μ = 0, σ = 1): a training pass decodes μ + σ·ε = ε, and a
+        // prior-draw validation pass decodes ε from the same generator, so the losses agree bit
+        // for bit; the posterior mean decodes z = 0 instead.
+        let mut losses = vec![];
+        for validation in [VaeValidation::PriorDraw, VaeValidation::PosteriorMean] {
+            let (_, mut cfg) = small("vae", d, 2);
+            cfg.vae_validation = validation;
+            let net = GenNet::new(GenKind::Vae, 2, d, &cfg);
+            // Small enough hidden weights that no tanh saturates: z reaches the output.
+            let mut weights: Vec<(String, f64)> = (0..cfg.layers)
+                .map(|i| (format!("dec_w{i}"), if i == 0 { 0.3 } else { 0.02 }))
+                .collect();
+            weights.push(("dec_wout".into(), 0.7));
+            let weights: Vec<(&str, f64)> = weights.iter().map(|(k, v)| (k.as_str(), *v)).collect();
+            let p = constant_params(&net, &weights);
+            let pv = net.params.views(&p);
+            net.seed_groups(&[9]);
+            let train = rows_of(&tch::no_grad(|| net.vae_rows(&pv, &x, &y, true)));
+            net.seed_groups(&[9]);
+            let val = rows_of(&tch::no_grad(|| net.vae_rows(&pv, &x, &y, false)));
+            losses.push((train, val));
+        }
+        assert_eq!(losses[0].0, losses[0].1, "prior draw = training pass");
+        assert_eq!(losses[0].0, losses[1].0, "same training pass");
+        assert_ne!(
+            losses[1].0, losses[1].1,
+            "the posterior mean decodes another z"
+        );
+    }
+
+    /// `keep_weights`: the last epoch's weights (the authors' RealNVP) or the best
+    /// validation epoch's, each with the validation loss that its history recorded.
+    #[test]
+    fn a_fit_keeps_the_best_or_the_last_epochs_weights() {
+        let (_, mut cfg) = small("vae", 2, 1);
+        cfg.trainer.epochs = 25;
+        cfg.trainer.lr = 3e-2;
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let (x, y): (Vec<f32>, Vec<f32>) = (0..300)
+            .map(|_| {
+                let c = normal(&mut rng);
+                (c, c * 0.8 + 0.3 * normal(&mut rng))
+            })
+            .unzip();
+        let y: Vec<f32> = y.iter().flat_map(|&v| [v, -v]).collect();
+        let group = GroupData {
+            x_train: x[..240].to_vec(),
+            y_train: y[..480].to_vec(),
+            x_val: x[240..].to_vec(),
+            y_val: y[480..].to_vec(),
+            seed: 3,
+        };
+        let mut kept = vec![];
+        for keep in [KeepWeights::BestValidation, KeepWeights::LastEpoch] {
+            cfg.trainer.keep_weights = keep;
+            let net = GenNet::new(GenKind::Vae, 1, 2, &cfg);
+            let t = engine::train(
+                &net,
+                std::slice::from_ref(&group),
+                &cfg.trainer,
+                &TrainOptions::default(),
+                &mut |_| {},
+            )
+            .unwrap();
+            let history: Vec<f64> = t.history.iter().map(|r| r.val_loss[0]).collect();
+            let want = match keep {
+                KeepWeights::BestValidation => {
+                    history.iter().copied().fold(f64::INFINITY, f64::min)
+                }
+                KeepWeights::LastEpoch => *history.last().unwrap(),
+            };
+            assert_eq!(t.best_val_loss[0], want, "{keep:?}: {history:?}");
+            // The kept weights give that validation loss again.
+            let xv = Tensor::from_slice(&group.x_val).view([1, -1, 1]);
+            let yv = Tensor::from_slice(&group.y_val).view([1, -1, 2]);
+            let again = tch::no_grad(|| {
+                engine::mean_rows(
+                    net.vae_rows(&net.params.views(&t.params), &xv, &yv, false),
+                    None,
+                )
+            })
+            .double_value(&[0]);
+            assert!((again - want).abs() < 1e-5, "{keep:?}: {again} vs {want}");
+            kept.push((t.params, history));
+        }
+        let history = &kept[0].1;
+        let best = history.iter().copied().fold(f64::INFINITY, f64::min);
+        assert!(
+            best < *history.last().unwrap(),
+            "the last epoch should not be the best here: {history:?}"
+        );
+        assert!(
+            !kept[0].0.equal(&kept[1].0),
+            "the last epoch's weights are another epoch's"
+        );
     }
 
     #[test]
