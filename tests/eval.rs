@@ -250,6 +250,30 @@ fn eval_writes_a_polars_readable_table_and_the_futures_it_scored() {
         s(&dir.path().join("t.md")),
     ]);
     assert!(test_report.contains("test split"));
+    // A table written elsewhere gets its figures beside it, so that every image link resolves.
+    let elsewhere = dir.path().join("elsewhere");
+    let table = std::fs::read_to_string(elsewhere.join("t.md")).unwrap_or_default();
+    assert!(table.is_empty(), "nothing there before");
+    ok(&[
+        "report",
+        "static",
+        s(&out),
+        "--out",
+        s(&elsewhere.join("t.md")),
+    ]);
+    let table = std::fs::read_to_string(elsewhere.join("t.md")).unwrap();
+    let links: Vec<&str> = table
+        .split("](")
+        .skip(1)
+        .filter_map(|rest| rest.split_once(')').map(|(link, _)| link))
+        .collect();
+    assert_eq!(links.len(), 2 * 3 - 1, "{table}");
+    for link in links {
+        assert!(
+            elsewhere.join(link).is_file(),
+            "{link} is not beside {table}"
+        );
+    }
 
     // Published values beside ours: an R2 no model reaches (arlin is short on it), one every
     // model beats (dmdn:3 meets it), and a data set we did not score (not shown).

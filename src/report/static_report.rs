@@ -272,10 +272,11 @@ const ORANGE: &str = "#ff8c00";
 const RED: &str = "#dc2828";
 const BLACK: &str = "#141414";
 
-/// Writes the report's figures next to its table — per model, the calibration plot (from
+/// Writes the report's figures of the eval folder `dir` into `beside` (the table's folder, so
+/// that the Markdown's relative links resolve) — per model, the calibration plot (from
 /// `calibration.parquet`) and the simulated-futures figure at the first logged start (from
 /// `futures.mcap` and the training trace it names) — and returns Markdown image lines.
-pub fn figures(dir: &Path, split: &str) -> Result<Vec<String>> {
+pub fn figures(dir: &Path, split: &str, beside: &Path) -> Result<Vec<String>> {
     use super::svg::{render, Mark, Panel};
     let mut lines = vec![];
     let calibration = dir.join("calibration.parquet");
@@ -336,7 +337,7 @@ pub fn figures(dir: &Path, split: &str) -> Result<Vec<String>> {
                 })
                 .collect();
             let file = format!("calibration_{}.svg", crate::model::file_stem(&model));
-            crate::output::write_bytes(&dir.join(&file), render(&panels).as_bytes())?;
+            crate::output::write_bytes(&beside.join(&file), render(&panels).as_bytes())?;
             lines.push(format!("![calibration of {model}]({file})"));
         }
     }
@@ -429,7 +430,7 @@ pub fn figures(dir: &Path, split: &str) -> Result<Vec<String>> {
                     })
                     .collect();
                 let file = format!("futures_{}.svg", crate::model::file_stem(&model));
-                crate::output::write_bytes(&dir.join(&file), render(&panels).as_bytes())?;
+                crate::output::write_bytes(&beside.join(&file), render(&panels).as_bytes())?;
                 lines.push(format!("![simulated futures of {model}]({file})"));
             }
         }
@@ -448,7 +449,12 @@ pub fn write_report(
     let tables = aggregate(dirs, split)?;
     let mut text = render(&tables, split);
     text.push_str(&appendix(&tables));
-    let figures = figures(&dirs[0], split)?;
+    let out = out.map_or_else(|| dirs[0].join("table.md"), Path::to_path_buf);
+    let beside = match out.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let figures = figures(&dirs[0], split, &beside)?;
     text.push_str("\n## Figures\n\n");
     if figures.is_empty() {
         text.push_str("(no calibration.parquet or futures.mcap with its trace in this folder)\n");
@@ -456,7 +462,6 @@ pub fn write_report(
     for f in figures {
         text.push_str(&format!("{f}\n\n"));
     }
-    let out = out.map_or_else(|| dirs[0].join("table.md"), Path::to_path_buf);
     crate::output::write_bytes(&out, text.as_bytes())?;
     Ok((text, out))
 }
