@@ -308,6 +308,25 @@ fn a_short_loop_runs_end_to_end_and_its_files_are_readable_by_python() {
     assert_eq!(v["epochs_per_seed"], serde_json::json!([3, 3]));
     assert_eq!(v["trace_episodes"], 3);
     assert!(v["epoch1_train_s_null"].as_bool().unwrap());
+    // Every trained epoch logs its CPU time; together they are at most what the finished
+    // child processes of this test binary used (the kernel's count, all tests included).
+    assert!(v["epoch1_cpu_s_null"].as_bool().unwrap());
+    let cpu: Vec<f64> = v["trained_cpu_s"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c.as_f64().expect("cpu_s of a trained epoch"))
+        .collect();
+    assert_eq!(cpu.len(), 4);
+    assert!(cpu.iter().all(|&c| c > 0.0), "{cpu:?}");
+    let children = {
+        // SAFETY: getrusage fills the struct it is given.
+        let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+        assert_eq!(unsafe { libc::getrusage(libc::RUSAGE_CHILDREN, &mut u) }, 0);
+        let t = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+        t(u.ru_utime) + t(u.ru_stime)
+    };
+    assert!(cpu.iter().sum::<f64>() <= children, "{cpu:?} > {children}");
     assert!(run.join("seed_0/models/epoch_003.safetensors").exists());
     // --log-plans: the chosen sequence's predicted trajectory at every planned step.
     let plans = python(

@@ -128,7 +128,10 @@ fn a_local_sweep_gives_the_loop_runs_numbers_and_resumes_task_by_task() {
         "{status}"
     );
     let plan = ok(&["sweep", &file, "--out", o, "--dry-run"]);
-    assert!(plan.contains("this task's 2 measured epochs"), "{plan}");
+    assert!(
+        plan.contains("this task's 2 measured epochs (CPU time)"),
+        "{plan}"
+    );
     let again = ok(&["sweep", &file, "--out", o]);
     assert!(
         again.contains("1 tasks completed, 7 already done"),

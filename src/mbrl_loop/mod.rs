@@ -145,6 +145,22 @@ pub struct EpochRow {
     pub val_loss: Option<f64>,
     pub plan_p50_s: Option<f64>,
     pub plan_p95_s: Option<f64>,
+    /// The process's CPU time for the epoch (training, planning, the episode), in seconds:
+    /// its cost in core-seconds, which neither other jobs on the machine nor a paused
+    /// process inflate, unlike the wall-clock `train_s`. None for the random epoch, for
+    /// rows rebuilt after a kill, and in files written before the column existed.
+    pub cpu_s: Option<f64>,
+}
+
+/// CPU seconds (user + system) this process has used so far, all threads together.
+pub fn process_cpu_seconds() -> f64 {
+    // SAFETY: getrusage fills the struct it is given; RUSAGE_SELF is always valid.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) } != 0 {
+        return f64::NAN;
+    }
+    let seconds = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    seconds(usage.ru_utime) + seconds(usage.ru_stime)
 }
 
 pub fn seed_dir(run: &Path, seed: u64) -> PathBuf {
@@ -321,6 +337,7 @@ pub fn run_seed(
                 .map(model::TrainingInfo::total_best_val_loss),
             plan_p50_s: None,
             plan_p95_s: None,
+            cpu_s: None,
         });
     }
     rows.sort_by_key(|r| r.epoch);
@@ -349,6 +366,7 @@ pub fn run_seed(
                 val_loss: None,
                 plan_p50_s: None,
                 plan_p95_s: None,
+                cpu_s: None,
             };
             (e, row)
         } else {
@@ -357,6 +375,7 @@ pub fn run_seed(
                 episodes: episodes.clone(),
             };
             let data = Transitions::from_trace(&so_far)?;
+            let cpu_started = process_cpu_seconds();
             let started = Instant::now();
             let m = fit_epoch_model(
                 &spec,
@@ -410,6 +429,7 @@ pub fn run_seed(
                 val_loss,
                 plan_p50_s: Some(p50),
                 plan_p95_s: Some(p95),
+                cpu_s: Some(process_cpu_seconds() - cpu_started).filter(|s| s.is_finite()),
             };
             (e, row)
         };
@@ -568,6 +588,7 @@ fn epoch_schema() -> arrow::datatypes::SchemaRef {
         Field::new("val_loss", DataType::Float64, true),
         Field::new("plan_p50_s", DataType::Float64, true),
         Field::new("plan_p95_s", DataType::Float64, true),
+        Field::new("cpu_s", DataType::Float64, true),
     ]))
 }
 
@@ -593,6 +614,7 @@ pub fn write_epoch_rows(rows: &[EpochRow], path: &Path) -> Result<()> {
             opt(|r| r.val_loss),
             opt(|r| r.plan_p50_s),
             opt(|r| r.plan_p95_s),
+            opt(|r| r.cpu_s),
         ],
     )?;
     crate::output::write_verified(
@@ -642,6 +664,10 @@ fn read_epoch_rows_unguarded(path: &Path) -> Result<Vec<EpochRow>> {
             float("plan_p50_s")?,
             float("plan_p95_s")?,
         );
+        // Absent from files written before the column existed.
+        let cpu = b
+            .column_by_name("cpu_s")
+            .and_then(|c| c.as_any().downcast_ref::<Float64Array>().cloned());
         let get = |a: &Float64Array, i: usize| (!a.is_null(i)).then(|| a.value(i));
         for i in 0..b.num_rows() {
             rows.push(EpochRow {
@@ -653,6 +679,7 @@ fn read_epoch_rows_unguarded(path: &Path) -> Result<Vec<EpochRow>> {
                 val_loss: get(&vl, i),
                 plan_p50_s: get(&p50, i),
                 plan_p95_s: get(&p95, i),
+                cpu_s: cpu.as_ref().and_then(|c| get(c, i)),
             });
         }
     }

@@ -25,6 +25,8 @@ pub struct SeedSummary {
     pub last_train_s: Option<f64>,
     /// Median over epochs of the per-episode p50 planning latency.
     pub plan_p50_s: Option<f64>,
+    /// The seed's CPU hours over its epochs, when every trained epoch logged its CPU time.
+    pub cpu_hours: Option<f64>,
     /// A live process holds the seed's lock (set by `summarize`; rows alone cannot tell).
     pub running: bool,
 }
@@ -61,6 +63,12 @@ pub fn summarize_rows(
                 mrcp_authors: reference.and_then(|_| authors::mrcp(&mr, steps, 0.7, ran, opt)),
                 last_train_s: mine.last().and_then(|r| r.train_s),
                 plan_p50_s: latencies.get(latencies.len() / 2).copied(),
+                cpu_hours: mine
+                    .iter()
+                    .filter(|r| r.epoch > 1)
+                    .map(|r| r.cpu_s)
+                    .sum::<Option<f64>>()
+                    .map(|s| s / 3600.0),
                 running: false,
                 mr,
             })
@@ -322,20 +330,20 @@ pub fn render(runs: &[RunSummary]) -> String {
             c.mrcp_authors
         );
     }
-    let _ = writeln!(s, "\nRMAR = (MAR − MAR_ran) / (MAR_opt − MAR_ran), MAR over epochs ≥ N/2; MRCP(70) in system steps, over the seeds that reached it. The authors' code (`ramp-kits/rl_simulator`) computes them differently, shown in the last two columns: MAR over the epochs after N/2 (50 of 100, ours 51), RMAR's CI over the per-epoch MRs of all seeds pooled with numpy's ddof-0 standard deviation (ours: over the seeds' RMARs), and MRCP(70) = (τ − 1)·T with a zero-padded centred 5-epoch mean, averaged over all seeds (∞ if one never gets there; ours τ·T, the window shrinking at the ends, over the seeds that reached it). Unfinished seeds (fewer epochs than planned) are not scored once a seed of the same run has finished; a run with no finished seed is scored on the epochs it has (N = epochs done). In the per-seed table, \"running\" means a live process holds the seed's lock and \"stopped\" that it waits for `mbrl loop --resume`.");
+    let _ = writeln!(s, "\nRMAR = (MAR − MAR_ran) / (MAR_opt − MAR_ran), MAR over epochs ≥ N/2; MRCP(70) in system steps, over the seeds that reached it. The authors' code (`ramp-kits/rl_simulator`) computes them differently, shown in the last two columns: MAR over the epochs after N/2 (50 of 100, ours 51), RMAR's CI over the per-epoch MRs of all seeds pooled with numpy's ddof-0 standard deviation (ours: over the seeds' RMARs), and MRCP(70) = (τ − 1)·T with a zero-padded centred 5-epoch mean, averaged over all seeds (∞ if one never gets there; ours τ·T, the window shrinking at the ends, over the seeds that reached it). Unfinished seeds (fewer epochs than planned) are not scored once a seed of the same run has finished; a run with no finished seed is scored on the epochs it has (N = epochs done). In the per-seed table, \"running\" means a live process holds the seed's lock and \"stopped\" that it waits for `mbrl loop --resume`; CPU h is the seed's process CPU time over its trained epochs (`cpu_s` in `epochs.parquet`), – when an epoch predates that column or was rebuilt after a kill.");
     render_seeds(&mut s, runs);
     s
 }
 
 /// Every seed on its own, so a wide CI can be traced to the seed behind it, with the cost of
-/// its last epoch (the most data) and its typical planning latency.
+/// its last epoch (the most data), its typical planning latency and its CPU hours.
 fn render_seeds(s: &mut String, runs: &[RunSummary]) {
     let _ = writeln!(s, "\n## Per seed\n");
     let _ = writeln!(
         s,
-        "| system | model | planner | seed | epochs | MAR | RMAR/1e-3 | MRCP(70) | last epoch: steps, train s | plan p50 ms |"
+        "| system | model | planner | seed | epochs | MAR | RMAR/1e-3 | MRCP(70) | last epoch: steps, train s | plan p50 ms | CPU h |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|");
     let or_dash = |v: Option<String>| v.unwrap_or_else(|| "–".to_string());
     for r in runs {
         for x in &r.seeds {
@@ -346,7 +354,7 @@ fn render_seeds(s: &mut String, runs: &[RunSummary]) {
             };
             let _ = writeln!(
                 s,
-                "| {} | {} | {} | {} | {}{running} | {:.4} | {} | {} | {}, {} | {} |",
+                "| {} | {} | {} | {} | {}{running} | {:.4} | {} | {} | {}, {} | {} | {} |",
                 r.system,
                 r.model,
                 r.planner,
@@ -366,6 +374,7 @@ fn render_seeds(s: &mut String, runs: &[RunSummary]) {
                 x.epochs * r.steps,
                 or_dash(x.last_train_s.map(|t| format!("{t:.1}"))),
                 or_dash(x.plan_p50_s.map(|t| format!("{:.1}", t * 1e3))),
+                or_dash(x.cpu_hours.map(|h| format!("{h:.2}"))),
             );
         }
     }
@@ -493,6 +502,7 @@ mod tests {
             mr: vec![],
             last_train_s: Some(epochs as f64),
             plan_p50_s: Some(0.025),
+            cpu_hours: None,
             running: false,
         }
     }
@@ -511,6 +521,7 @@ mod tests {
                     val_loss: None,
                     plan_p50_s: None,
                     plan_p95_s: None,
+                    cpu_s: None,
                 })
             })
             .collect();

@@ -315,8 +315,11 @@ pub struct TaskProgress {
     pub epochs_done: usize,
     pub state: TaskState,
     /// Per complete epoch (≥ 2): (transitions trained on, training seconds, planning seconds
-    /// estimated as p50 × steps).
+    /// estimated as p50 × steps). Where the epoch logged its CPU time, the two are that CPU
+    /// time split in the wall-clock ratio, so that other jobs and pauses do not inflate them.
     pub timings: Vec<(usize, f64, f64)>,
+    /// Whether every timing above is CPU time.
+    pub cpu_timed: bool,
 }
 
 /// Reads a task's progress from its seed folder.
@@ -332,17 +335,28 @@ pub fn progress(sweep: &Sweep, out: &Path, task: &Task) -> Result<TaskProgress> 
         None => TaskState::Stopped,
     };
     let steps = cell.config.steps as f64;
-    let timings = rows
+    let mut cpu_timed = true;
+    let timings: Vec<(usize, f64, f64)> = rows
         .iter()
         .filter_map(|r| {
-            let (train, p50) = (r.train_s?, r.plan_p50_s?);
+            let (train, plan) = (r.train_s?, r.plan_p50_s? * steps);
             let trained_on = r.steps_so_far.saturating_sub(cell.config.steps);
-            Some((trained_on, train, p50 * steps))
+            match r.cpu_s {
+                Some(cpu) if train + plan > 0.0 => {
+                    let share = train / (train + plan);
+                    Some((trained_on, cpu * share, cpu * (1.0 - share)))
+                }
+                _ => {
+                    cpu_timed = false;
+                    Some((trained_on, train, plan))
+                }
+            }
         })
         .collect();
     Ok(TaskProgress {
         epochs_done,
         state,
+        cpu_timed: cpu_timed && !timings.is_empty(),
         timings,
     })
 }
@@ -367,24 +381,34 @@ pub fn estimate(sweep: &Sweep, out: &Path, task: &Task) -> Result<Estimate> {
             source: "done".into(),
         });
     }
+    let clock = |cpu: bool| if cpu { "CPU time" } else { "wall-clock time" };
     let (timings, source) = if !own.timings.is_empty() {
         (
             own.timings,
-            format!("this task's {} measured epochs", own.epochs_done),
+            format!(
+                "this task's {} measured epochs ({})",
+                own.epochs_done,
+                clock(own.cpu_timed)
+            ),
         )
     } else {
-        let mut others = vec![];
+        let (mut others, mut cpu) = (vec![], true);
         for seed in &sweep.file.seeds {
             let t = Task {
                 cell: task.cell,
                 seed: *seed,
             };
-            others.extend(progress(sweep, out, &t)?.timings);
+            let p = progress(sweep, out, &t)?;
+            cpu &= p.cpu_timed || p.timings.is_empty();
+            others.extend(p.timings);
         }
         let n = others.len();
         (
             others,
-            format!("{n} measured epochs of this cell's other seeds"),
+            format!(
+                "{n} measured epochs of this cell's other seeds ({})",
+                clock(cpu)
+            ),
         )
     };
     if timings.is_empty() {

@@ -17,6 +17,8 @@ def main(epochs: str, trace: str, _schemas: str) -> None:
         "columns": df.columns,
         "epochs_per_seed": per_seed,
         "epoch1_train_s_null": first["train_s"].null_count() == first.height,
+        "epoch1_cpu_s_null": first["cpu_s"].null_count() == first.height,
+        "trained_cpu_s": df.filter(pl.col("epoch") > 1)["cpu_s"].to_list(),
         "trace_episodes": len(eps),
     }))
 
