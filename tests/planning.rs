@@ -259,6 +259,16 @@ fn linear_dataset_recipe_records_rs_with_arlin() {
     );
 }
 
+/// A JSON file, parsed.
+fn json_file(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// The sidecar of the model seed 1 of `run` planned with at `epoch`.
+fn epoch_sidecar(run: &Path, epoch: usize) -> serde_json::Value {
+    json_file(&run.join(format!("seed_1/models/epoch_{epoch:03}.json")))
+}
+
 fn loop_args<'a>(out: &'a str, epochs: &'a str, seeds: &'a str) -> Vec<&'a str> {
     vec![
         "loop",
@@ -780,8 +790,7 @@ fn icem_and_mppi_plan_on_learned_models_in_the_loop_and_as_recording_policies() 
         s(&run),
     ]);
     // The planner's name with its settings is the run's, and the trace's policy.
-    let config: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run.join("run.json")).unwrap()).unwrap();
+    let config = json_file(&run.join("run.json"));
     assert_eq!(config["planner"], "icem:20,horizon=15");
     let t = trace::read_trace(&run.join("seed_0/trace.parquet"), ReadMode::Strict).unwrap();
     assert_eq!(t.episodes[2].policy, "icem:20,horizon=15");
@@ -837,17 +846,12 @@ fn a_warm_started_loop_trains_from_the_previous_epoch_and_resumes_exactly() {
     let whole = dir.path().join("whole");
     let args = warm(&whole);
     ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
-    let config: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(whole.join("run.json")).unwrap()).unwrap();
+    let config = json_file(&whole.join("run.json"));
     assert_eq!(config["warm_start"], 2);
     // Epoch 2 trains from scratch with the preset's budget; every later epoch for the
     // warm-start budget, on all transitions so far.
     for (epoch, budget) in [(2, 4), (3, 2), (4, 2), (8, 2)] {
-        let sidecar: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(whole.join(format!("seed_1/models/epoch_{epoch:03}.json")))
-                .unwrap(),
-        )
-        .unwrap();
+        let sidecar = epoch_sidecar(&whole, epoch);
         let t = &sidecar["training"];
         assert_eq!(
             t["history"].as_array().unwrap().len(),
@@ -885,11 +889,7 @@ fn a_warm_started_loop_trains_from_the_previous_epoch_and_resumes_exactly() {
         .collect();
     assert_eq!(lines.len(), 2, "{out}");
     for (line, epoch) in lines.iter().zip([3, 8]) {
-        let sidecar: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(whole.join(format!("seed_1/models/epoch_{epoch:03}.json")))
-                .unwrap(),
-        )
-        .unwrap();
+        let sidecar = epoch_sidecar(&whole, epoch);
         let saved: f64 = sidecar["training"]["best_val_loss"]
             .as_array()
             .unwrap()
@@ -953,15 +953,10 @@ fn a_warm_started_loop_trains_from_the_previous_epoch_and_resumes_exactly() {
     args[12] = "5".into();
     args.extend(["--warm-start-from".into(), "4".into()]);
     ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
-    let config: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(late.join("run.json")).unwrap()).unwrap();
+    let config = json_file(&late.join("run.json"));
     assert_eq!(config["warm_start_from"], 4);
     for (epoch, budget) in [(2, 4), (3, 4), (4, 2), (5, 2)] {
-        let sidecar: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(late.join(format!("seed_1/models/epoch_{epoch:03}.json")))
-                .unwrap(),
-        )
-        .unwrap();
+        let sidecar = epoch_sidecar(&late, epoch);
         assert_eq!(
             sidecar["training"]["history"].as_array().unwrap().len(),
             budget,
