@@ -1,14 +1,15 @@
-//! Running a policy on a real system and logging every episode as it finishes.
+//! Running a policy on a real system and logging every episode as it finishes, and
+//! re-expressing logged episodes in another observation of the same simulator.
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::policy::Policy;
 use crate::seeds;
 use crate::system::System;
-use crate::trace::{Episode, RunMeta, TraceWriter, SOURCE_REAL};
+use crate::trace::{Episode, RunMeta, Trace, TraceWriter, SOURCE_REAL};
 
 /// One episode from a seeded reset: `steps` steps, or fewer when the system terminates the
 /// episode or its spec's episode limit truncates it.
@@ -126,6 +127,56 @@ pub fn record(req: RecordRequest<'_>) -> Result<(PathBuf, PathBuf)> {
     }
     bar.finish_and_clear();
     writer.finish()
+}
+
+/// The same episodes as `to` observes them: every logged full state observed again by `to`'s
+/// simulator, and every reward recomputed by `to`'s rule, as recording on `to` would have.
+/// `to` must share the trace's system's state (same components, same order); the states,
+/// actions and seeds are kept, and the metadata names where the episodes came from.
+pub fn reobserve(trace: &Trace, to: &'static dyn System) -> Result<Trace> {
+    let from = crate::system::by_name(&trace.meta.system)?;
+    let Some(simulator) = to.simulator() else {
+        bail!(
+            "{}: only a built-in system can observe logged states again",
+            to.name()
+        );
+    };
+    if from.spec().state != to.spec().state {
+        bail!(
+            "{} and {} have different states ({:?} and {:?}): the episodes cannot be observed again",
+            from.name(),
+            to.name(),
+            from.spec().state,
+            to.spec().state
+        );
+    }
+    let episodes = trace
+        .episodes
+        .iter()
+        .map(|e| {
+            let observations: Vec<Vec<f64>> = e
+                .states
+                .iter()
+                .map(|s| simulator.observation_of(s))
+                .collect();
+            let rewards = e
+                .actions
+                .iter()
+                .enumerate()
+                .map(|(t, a)| to.reward(&observations[t], a, &observations[t + 1]))
+                .collect();
+            Episode {
+                observations,
+                rewards,
+                ..e.clone()
+            }
+        })
+        .collect();
+    let mut meta = trace.meta.clone();
+    meta.system = to.name().to_string();
+    meta.extra
+        .insert("observed_from".into(), trace.meta.system.clone());
+    Ok(Trace { meta, episodes })
 }
 
 /// A progress bar on stderr; indicatif hides it when stderr is not a terminal.

@@ -172,6 +172,100 @@ fn random_dataset_recipe_records_seeded_train_and_test_files() {
     assert_eq!(test.episodes, test2.episodes);
 }
 
+/// The authors' cos/sin "linear" data are their raw-angle linear trajectories in cos/sin form;
+/// the recipe plans on the raw twin by default and records the same episodes observed as
+/// cos/sin, which Python recomputes from the raw data set made with the same seed.
+#[test]
+fn sincos_linear_dataset_is_the_raw_recipe_observed_as_cos_sin() {
+    let dir = tmp();
+    let args = |system: &str, out: &Path| -> Vec<String> {
+        [
+            "dataset", "linear", "--system", system, "--seed", "3", "--out",
+        ]
+        .iter()
+        .map(|a| a.to_string())
+        .chain([out.display().to_string()])
+        .chain(
+            [
+                "--random-steps",
+                "80",
+                "--train-episodes",
+                "2",
+                "--test-episodes",
+                "1",
+                "--steps",
+                "50",
+                "--planner",
+                "rs:20",
+            ]
+            .iter()
+            .map(|a| a.to_string()),
+        )
+        .collect()
+    };
+    let run = |system: &str, out: &Path, extra: &[&str]| {
+        let mut a = args(system, out);
+        a.extend(extra.iter().map(|e| e.to_string()));
+        let refs: Vec<&str> = a.iter().map(String::as_str).collect();
+        ok(&refs)
+    };
+    let (raw, sincos) = (dir.path().join("raw"), dir.path().join("sc"));
+    run("acrobot", &raw, &[]);
+    let said = run("acrobot_sincos", &sincos, &[]);
+    assert!(said.contains("planned on acrobot"), "{said}");
+    for split in ["train", "test"] {
+        let report: serde_json::Value = serde_json::from_str(&python(
+            "sincos_view.py",
+            &[
+                s(&dir.path().join(format!("raw_{split}.parquet"))),
+                s(&dir.path().join(format!("sc_{split}.parquet"))),
+            ],
+        ))
+        .unwrap();
+        assert!(report["rows"].as_u64().unwrap() > 50, "{report}");
+        assert!(
+            report["observation_error"].as_f64().unwrap() < 1e-15,
+            "{report}"
+        );
+        assert!(report["reward_error"].as_f64().unwrap() < 1e-12, "{report}");
+        for (column, same) in report["identical"].as_object().unwrap() {
+            assert_eq!(same, true, "{split}: {column} differs: {report}");
+        }
+        // The raw view kept beside it is the raw recipe's file, bit for bit.
+        assert_eq!(
+            trace::read_trace(
+                &dir.path().join(format!("sc_acrobot_{split}.parquet")),
+                ReadMode::Strict
+            )
+            .unwrap()
+            .episodes,
+            trace::read_trace(
+                &dir.path().join(format!("raw_{split}.parquet")),
+                ReadMode::Strict
+            )
+            .unwrap()
+            .episodes
+        );
+    }
+    let sc = trace::read_trace(&dir.path().join("sc_test.mcap"), ReadMode::Strict).unwrap();
+    assert_eq!(sc.meta.system, "acrobot_sincos");
+    assert_eq!(sc.meta.extra["observed_from"], "acrobot");
+    // Planning on the cos/sin observation itself is still possible, and gives other episodes.
+    let own = dir.path().join("own");
+    let said = run("acrobot_sincos", &own, &["--plan-on", "acrobot_sincos"]);
+    assert!(!said.contains("planned on"), "{said}");
+    assert!(!dir.path().join("own_acrobot_train.parquet").exists());
+    let own = trace::read_trace(&dir.path().join("own_train.parquet"), ReadMode::Strict).unwrap();
+    let twin = trace::read_trace(&dir.path().join("sc_train.parquet"), ReadMode::Strict).unwrap();
+    assert_ne!(own.episodes[0].states, twin.episodes[0].states);
+    // A twin with another state is refused by name, before anything is written.
+    let mut a = args("acrobot_sincos", &dir.path().join("bad"));
+    a.extend(["--plan-on".to_string(), "cartpole".to_string()]);
+    let refs: Vec<&str> = a.iter().map(String::as_str).collect();
+    fails_with(&refs, "--plan-on cartpole");
+    assert!(!dir.path().join("bad_random.parquet").exists());
+}
+
 #[test]
 fn linear_dataset_recipe_records_rs_with_arlin() {
     let dir = tmp();

@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 
 use super::{with_policy, Planner, PlannerSpec, PolicyChoice, TrueDynamics};
 use crate::model::{self, ModelSpec, Transitions};
@@ -126,13 +126,21 @@ pub struct LinearDataset {
     pub model: PathBuf,
     pub train: PathBuf,
     pub test: PathBuf,
+    /// The (train, test) episodes as the planning system observed them, when it is not the
+    /// recorded one (`OUT_<plan_on>_train`, `OUT_<plan_on>_test`).
+    pub planned: Option<(PathBuf, PathBuf)>,
 }
 
 /// The paper's "linear" data: one random episode, ARLin_σ trained on it, then episodes of
 /// random shooting with that model (`train_episodes` + `test_episodes`, `steps` each).
+///
+/// The random episode, the model and the planning run on `plan_on`; when it is another
+/// observation of `system`'s simulator (the paper planned on raw angles for its cos/sin
+/// data), the episodes are recorded on `plan_on` and observed again as `system` sees them.
 #[allow(clippy::too_many_arguments)]
 pub fn linear_dataset(
     system: &'static dyn System,
+    plan_on: &'static dyn System,
     seed: u64,
     out: &Path,
     random_steps: usize,
@@ -146,10 +154,20 @@ pub fn linear_dataset(
         s.push(suffix);
         PathBuf::from(s)
     };
+    let twin = plan_on.name() != system.name();
+    if twin && plan_on.spec().state != system.spec().state {
+        bail!(
+            "--plan-on {}: its state {:?} is not {}'s {:?}; plan on another observation of the same simulator",
+            plan_on.name(),
+            plan_on.spec().state,
+            system.name(),
+            system.spec().state
+        );
+    }
     let random = name("_random");
-    let mut policy = crate::policy::RandomPolicy::new(&system.spec().action);
+    let mut policy = crate::policy::RandomPolicy::new(&plan_on.spec().action);
     rollout::record(RecordRequest {
-        system,
+        system: plan_on,
         policy: &mut policy,
         episodes: 1,
         steps: random_steps,
@@ -165,27 +183,43 @@ pub fn linear_dataset(
     let model_path = name("_arlin");
     arlin.save(&model_path)?;
     let (train, test) = (name("_train"), name("_test"));
-    for (path, episodes, sub) in [(&train, train_episodes, 1u64), (&test, test_episodes, 2u64)] {
+    let planned = twin.then(|| {
+        (
+            name(&format!("_{}_train", plan_on.name())),
+            name(&format!("_{}_test", plan_on.name())),
+        )
+    });
+    let targets = [(&train, train_episodes, 1u64), (&test, test_episodes, 2u64)];
+    for (i, (path, episodes, sub)) in targets.into_iter().enumerate() {
+        let recorded = match &planned {
+            Some((planned_train, planned_test)) => [planned_train, planned_test][i],
+            None => path,
+        };
         with_policy(
-            system,
+            plan_on,
             &PolicyChoice::Planner(planner.clone()),
             Some(&model_path),
             |p| {
                 rollout::record(RecordRequest {
-                    system,
+                    system: plan_on,
                     policy: p,
                     episodes,
                     steps,
                     seed: crate::seeds::derive_seed(seed, sub),
-                    out: path,
+                    out: recorded,
                 })
             },
         )?;
+        if twin {
+            let t = trace::read_trace(&recorded.with_extension("parquet"), ReadMode::Strict)?;
+            trace::write_trace(&rollout::reobserve(&t, system)?, path)?;
+        }
     }
     Ok(LinearDataset {
         random,
         model: model_path,
         train,
         test,
+        planned,
     })
 }

@@ -215,6 +215,9 @@ impl System for AcrobotSincos {
     fn simulator(&self) -> Option<&dyn Simulator> {
         Some(self)
     }
+    fn linear_recipe_twin(&self) -> Option<&'static str> {
+        Some("acrobot")
+    }
 }
 
 impl Simulator for AcrobotSincos {

@@ -57,6 +57,14 @@ pub trait System: Send + Sync {
     fn planning_refused(&self) -> Option<String> {
         None
     }
+    /// A built-in system with this one's simulator and state but its own observation, which
+    /// the paper's "linear" recipe fitted ARLin_σ and planned on before recording episodes
+    /// as this system sees them: the authors' `acrobot_sincos` linear data are their raw-angle
+    /// linear trajectories in cos/sin form (a linear model of cos/sin observations never
+    /// swings the acrobot up). None: the recipe plans on the system itself.
+    fn linear_recipe_twin(&self) -> Option<&'static str> {
+        None
+    }
     /// A fresh environment to run episodes on.
     fn environment(&'static self) -> Result<Box<dyn Environment>> {
         match self.simulator() {

@@ -67,7 +67,8 @@ pub enum DatasetCommand {
         system: String,
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// Output base path: OUT_random, OUT_arlin, OUT_train, OUT_test.
+        /// Output base path: OUT_random, OUT_arlin, OUT_train, OUT_test (and
+        /// OUT_<plan-on>_train, OUT_<plan-on>_test when planning on a twin).
         #[arg(long)]
         out: PathBuf,
         /// Steps of the random episode the linear model is trained on.
@@ -83,6 +84,12 @@ pub enum DatasetCommand {
         /// The planner run with the linear model.
         #[arg(long, default_value = "rs:100")]
         planner: PlannerSpec,
+        /// Fit ARLin_σ and plan on this observation of the same simulator, then record the
+        /// episodes as --system observes them. Default: the system's twin where the paper
+        /// used one (acrobot_sincos plans on acrobot, as the authors' data were made),
+        /// otherwise the system itself.
+        #[arg(long, value_parser = system_name)]
+        plan_on: Option<String>,
     },
     /// Episodes of the uniform random policy: OUT_train / OUT_test.
     Random {
@@ -131,10 +138,16 @@ pub fn dataset(what: DatasetCommand) -> Result<ExitCode> {
             test_episodes,
             steps,
             planner,
+            plan_on,
         } => {
             let system = system::by_name(&system)?;
+            let plan_on = match plan_on.as_deref().or(system.linear_recipe_twin()) {
+                Some(name) => system::by_name(name)?,
+                None => system,
+            };
             let d = recipes::linear_dataset(
                 system,
+                plan_on,
                 seed,
                 &out,
                 random_steps,
@@ -150,6 +163,14 @@ pub fn dataset(what: DatasetCommand) -> Result<ExitCode> {
                 d.test.display(),
                 d.model.display()
             );
+            if let Some((train, test)) = &d.planned {
+                println!(
+                    "planned on {}: its view of the episodes is in {} and {}",
+                    plan_on.name(),
+                    train.display(),
+                    test.display()
+                );
+            }
         }
     }
     Ok(ExitCode::SUCCESS)
