@@ -297,6 +297,7 @@ pub fn bench_loop(
             "plan_s": plan_s,
             "epoch_s": train_s + plan_s,
             "train_epochs_run": epochs_run,
+            "workers": crate::model::workers::workers(),
             "best_val_loss": best_val_loss,
             "mean_reward": e.mean_reward(),
         }));

@@ -419,6 +419,31 @@ fn train_command_writes_a_model_and_rejects_bad_requests() {
             );
         }
     }
+    // Training steps split between threads of our own give the same model bit for bit
+    // (DARMDN(1) on cos/sin Acrobot: 6 nets, so 2 and 3 workers both split them).
+    for workers in ["2", "3"] {
+        let other = dir.path().join(format!("models/d1_workers{workers}"));
+        common::ok(&[
+            "--workers",
+            workers,
+            "train",
+            "--model",
+            "darmdn:1",
+            "--trace",
+            t,
+            "--out",
+            other.to_str().unwrap(),
+            "--set",
+            "epochs=4",
+            "--seed",
+            "3",
+        ]);
+        assert_eq!(
+            common::sha(&other.with_extension("safetensors")),
+            common::sha(&out.with_extension("safetensors")),
+            "--workers {workers}"
+        );
+    }
     common::fails_with(
         &["train", "--model", "gpt", "--trace", t, "--out", o],
         "unknown model 'gpt'",
@@ -710,6 +735,26 @@ fn bench_loop_prints_one_line_per_size() {
         );
         assert!(train > 0.0 && plan > 0.0 && (epoch - train - plan).abs() < 1e-9);
         assert!(v["mean_reward"].as_f64().unwrap().is_finite());
+        assert_eq!(v["workers"], 1);
+    }
+    // Two workers: the same fit and the same planned episode, to the bit.
+    let two = json_lines(&common::ok(&[
+        "--workers",
+        "2",
+        "bench",
+        "loop",
+        "--sizes",
+        "100,300",
+        "--steps",
+        "20",
+        "--set",
+        "epochs=2",
+    ]));
+    for (one, two) in lines.iter().zip(&two) {
+        assert_eq!(two["workers"], 2);
+        for key in ["best_val_loss", "mean_reward", "train_epochs_run"] {
+            assert_eq!(one[key], two[key], "{key}");
+        }
     }
     common::fails_with(&["bench", "loop", "--sizes", "0"], "at least 1");
 }

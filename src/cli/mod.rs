@@ -22,6 +22,11 @@ pub struct Cli {
     /// Threads for libtorch's intra-op pool. 1 is fastest for the small nets used here.
     #[arg(long, global = true, default_value_t = 1)]
     pub threads: i32,
+    /// Threads of mbrl's own for CPU training: a step's nets (DARMDN's per-dimension nets,
+    /// folds, members) are split between them. The numbers are the same bit for bit for any
+    /// count; use 2 when one run has a 2-core machine to itself.
+    #[arg(long, global = true, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=64))]
+    pub workers: u32,
     /// Where models train: cpu, cuda (falls back to the CPU with a message when libtorch sees
     /// no CUDA device) or auto. Prediction and planning stay on the CPU.
     #[arg(long, global = true, value_enum, default_value_t = crate::model::device::DeviceChoice::Cpu)]
@@ -88,6 +93,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         bail!("--threads must be at least 1");
     }
     tch::set_num_threads(cli.threads);
+    crate::model::workers::set_workers(cli.workers as usize);
     if let Some(note) = crate::model::device::select(cli.device) {
         eprintln!("mbrl: {note}");
     }

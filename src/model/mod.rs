@@ -23,6 +23,7 @@ pub mod mixture;
 pub mod nets;
 pub mod store;
 pub mod training;
+pub mod workers;
 pub mod wrapped;
 
 use std::path::Path;

@@ -693,7 +693,13 @@ impl Arch for Net {
         let upg = self.units_per_group() as i64;
         let inputs = self.unit_inputs(&Tensor::cat(&[x, y], 2));
         let targets = y.permute([0, 2, 1]).reshape([g * upg, b, 1]);
-        Some(self.dim_mixture_step(params, buffers, &inputs, &targets))
+        Some(self.dim_mixture_step_in(
+            params,
+            buffers,
+            &inputs,
+            &targets,
+            super::workers::workers(),
+        ))
     }
 
     fn init_buffers_unit(&self) -> Vec<f32> {

@@ -482,6 +482,7 @@ pub fn run_local(sweep: &Sweep, out: &Path, jobs: usize) -> Result<LocalOutcome>
                 .arg(&dir)
                 .args(["--only-seed", &task.seed.to_string()])
                 .arg(format!("--device={}", crate::model::device::requested()))
+                .arg(format!("--workers={}", crate::model::workers::workers()))
                 .stdout(std::process::Stdio::null())
                 .stderr(log)
                 .spawn()

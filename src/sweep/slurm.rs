@@ -117,8 +117,8 @@ rm -f "$PROBE"
 CANCELLED=0
 trap 'CANCELLED=1' TERM
 # A job step of its own, so that Slurm's signals reach the task once: it stops at its next
-# safe point with every complete epoch on disk and exits 143. One libtorch thread per CPU.
-srun --kill-on-bad-exit=0 "$MBRL" --threads "${SLURM_CPUS_PER_TASK:-1}" --device "$DEVICE" loop --resume "$OUT/$CELL" --only-seed "$SEED"
+# safe point with every complete epoch on disk and exits 143. One training worker per CPU.
+srun --kill-on-bad-exit=0 "$MBRL" --workers "${SLURM_CPUS_PER_TASK:-1}" --device "$DEVICE" loop --resume "$OUT/$CELL" --only-seed "$SEED"
 STATUS=$?
 "#;
     if o.requeue {

@@ -156,6 +156,7 @@ pub fn run(a: LoopArgs) -> Result<ExitCode> {
     let child_args = [
         format!("--max-memory={}", a.memory.max_memory_gib),
         format!("--device={}", crate::model::device::requested()),
+        format!("--workers={}", crate::model::workers::workers()),
     ];
     let rows = mbrl_loop::run_all(&run, &config, a.jobs, &child_args).map_err(resume_hint)?;
     let reference = loop_report::reference_of(&config.system, None, None)?;

@@ -55,7 +55,8 @@ pub struct SlurmArgs {
     pub partition: Option<String>,
     #[arg(long)]
     pub account: Option<String>,
-    /// sbatch --cpus-per-task; the task runs that many libtorch threads.
+    /// sbatch --cpus-per-task; the task trains with that many `--workers` (threads of our own;
+    /// libtorch keeps one intra-op thread, which measured faster on these small nets).
     #[arg(long, default_value_t = 1, value_parser = crate::cli::values::bounded::<usize>(1, 256))]
     pub cpus_per_task: usize,
     /// At most this many array tasks at once (`--array=…%P`).

@@ -8,6 +8,7 @@
 
 use tch::{Kind, Tensor};
 
+use super::super::engine::Layout;
 use super::{Net, NetKind, BN_EPS, BN_MOMENTUM, LOG_DENSITY_FLOOR};
 
 /// Read-only view of a contiguous f32 tensor.
@@ -162,11 +163,23 @@ fn batch_sum(v: &[f32], (u, b, w): (usize, usize, usize)) -> Vec<f32> {
     out
 }
 
+/// What a DARMDN training step needs of its net: the layouts and the shape, owned, so that a
+/// worker thread can step a range of units with its own copy.
+#[derive(Clone)]
+struct MixtureStep {
+    params: Layout,
+    buffers: Layout,
+    width: usize,
+    components: usize,
+    blocks: usize,
+}
+
 impl Net {
     /// Per-unit mean losses [U] and the gradient of their sum, one tensor per parameter
     /// entry ([U, shape…]), for DARMDN units on unit inputs x [U, B, in] and targets
     /// y [U, B, 1]: a training-mode step (batch statistics, dropout), as autograd computes
     /// it. Updates the batch-norm running statistics in `buffers`.
+    #[cfg(test)]
     pub(super) fn dim_mixture_step(
         &self,
         params: &[Tensor],
@@ -174,7 +187,111 @@ impl Net {
         x: &Tensor,
         y: &Tensor,
     ) -> (Tensor, Vec<Tensor>) {
+        self.dim_mixture_step_in(params, buffers, x, y, 1)
+    }
+
+    /// [`Net::dim_mixture_step`] with the units split into up to `workers` contiguous ranges,
+    /// each stepped on a thread of its own. Every unit's arithmetic is its own (per-unit
+    /// matmuls, batch statistics and likelihoods), and the dropout masks are drawn up front in
+    /// the single-thread stream order, so the result is the same bit for bit for every count.
+    pub(super) fn dim_mixture_step_in(
+        &self,
+        params: &[Tensor],
+        buffers: &[Tensor],
+        x: &Tensor,
+        y: &Tensor,
+        workers: usize,
+    ) -> (Tensor, Vec<Tensor>) {
         assert_eq!(self.kind, NetKind::DimMixture);
+        let (u, b) = (x.size()[0] as usize, x.size()[1] as usize);
+        let per_block = u * b * self.width;
+        let masks: Vec<Vec<f32>> = (0..self.blocks())
+            .map(|_| {
+                if self.dropout > 0.0 {
+                    self.dropout_values(per_block)
+                } else {
+                    vec![]
+                }
+            })
+            .collect();
+        // At least two units per worker: libtorch's batched matmul of a single tiny matrix
+        // (DARMDN(1)'s one-output mean head) can round differently from the same matrix
+        // inside a batch, while multi-unit ranges match (the test below checks the presets'
+        // shapes).
+        let workers = workers.clamp(1, (u / 2).max(1));
+        if workers == 1 {
+            let masks: Vec<&[f32]> = masks.iter().map(Vec::as_slice).collect();
+            return self.mixture_step().units(params, buffers, x, y, &masks);
+        }
+        // Balanced contiguous ranges of units.
+        let ranges: Vec<(usize, usize)> = (0..workers)
+            .map(|k| (k * u / workers, (k + 1) * u / workers))
+            .filter(|(a, b)| b > a)
+            .collect();
+        let step = self.mixture_step();
+        let unit_values = b * self.width;
+        let jobs: Vec<Box<dyn FnOnce() -> (Tensor, Vec<Tensor>) + Send>> = ranges
+            .iter()
+            .map(|&(a, e)| {
+                let narrow = |t: &Tensor| t.narrow(0, a as i64, (e - a) as i64);
+                let params: Vec<Tensor> = params.iter().map(narrow).collect();
+                let buffers: Vec<Tensor> = buffers.iter().map(narrow).collect();
+                let (x, y) = (narrow(x), narrow(y));
+                let masks: Vec<Vec<f32>> = masks
+                    .iter()
+                    .map(|m| {
+                        if m.is_empty() {
+                            vec![]
+                        } else {
+                            m[a * unit_values..e * unit_values].to_vec()
+                        }
+                    })
+                    .collect();
+                let step = step.clone();
+                Box::new(move || {
+                    let masks: Vec<&[f32]> = masks.iter().map(Vec::as_slice).collect();
+                    step.units(&params, &buffers, &x, &y, &masks)
+                }) as Box<dyn FnOnce() -> _ + Send>
+            })
+            .collect();
+        let results = super::super::workers::run_all(jobs);
+        let losses = Tensor::cat(&results.iter().map(|r| &r.0).collect::<Vec<_>>(), 0);
+        let grads = (0..self.params.len())
+            .map(|i| Tensor::cat(&results.iter().map(|r| &r.1[i]).collect::<Vec<_>>(), 0))
+            .collect();
+        (losses, grads)
+    }
+
+    fn mixture_step(&self) -> MixtureStep {
+        MixtureStep {
+            params: self.params.clone(),
+            buffers: self.buffers.clone(),
+            width: self.width,
+            components: self.components,
+            blocks: self.blocks(),
+        }
+    }
+}
+
+impl MixtureStep {
+    fn p<'a>(&self, params: &'a [Tensor], name: &str) -> &'a Tensor {
+        &params[self.params.index(name)]
+    }
+
+    fn linear(&self, params: &[Tensor], x: &Tensor, w: &str, b: &str) -> Tensor {
+        self.p(params, b).baddbmm(x, self.p(params, w), 1.0, 1.0)
+    }
+
+    /// The step on units x [U, B, in], y [U, B, 1] with this step's dropout masks, one per
+    /// residual block ([U, B, W] values each; empty without dropout).
+    fn units(
+        &self,
+        params: &[Tensor],
+        buffers: &[Tensor],
+        x: &Tensor,
+        y: &Tensor,
+        masks: &[&[f32]],
+    ) -> (Tensor, Vec<Tensor>) {
         let _guard = tch::no_grad_guard();
         let (u, b) = (x.size()[0] as usize, x.size()[1] as usize);
         let (w, d) = (self.width, self.components);
@@ -188,14 +305,14 @@ impl Net {
         let x = x.contiguous();
         let h0_t = self.linear(params, &x, "w0", "b0").tanh();
         let mut h_in = vec![h0_t.contiguous()];
-        struct Block {
+        struct Block<'m> {
             norm0: Norm,
-            mask: Option<Vec<f32>>,
+            mask: Option<&'m [f32]>,
             r1: Tensor,
             norm1: Norm,
         }
         let mut blocks = vec![];
-        for blk in 0..self.blocks() {
+        for blk in 0..self.blocks {
             let h = h_in.last().expect("input").shallow_clone();
             let bn = |half: usize| {
                 (
@@ -215,9 +332,9 @@ impl Net {
                 .contiguous();
             let (g0, b0, m0, v0) = bn(0);
             let norm0 = norm_tanh(values(&z0), dims, values(&g0), values(&b0), (&m0, &v0));
-            let (r1_values, mask) = if self.dropout > 0.0 {
-                let mask = self.dropout_values(u * b * w);
-                let r: Vec<f32> = norm0.out.iter().zip(&mask).map(|(a, m)| a * m).collect();
+            let (r1_values, mask) = if !masks[blk].is_empty() {
+                let mask = masks[blk];
+                let r: Vec<f32> = norm0.out.iter().zip(mask).map(|(a, m)| a * m).collect();
                 (r, Some(mask))
             } else {
                 (norm0.out.clone(), None)
@@ -370,7 +487,7 @@ impl Net {
                 .bmm(&self.p(params, &name("w", 1)).transpose(1, 2))
                 .contiguous();
             let mut dt0 = values(&dr1_t).to_vec();
-            if let Some(mask) = &block.mask {
+            if let Some(mask) = block.mask {
                 dt0.iter_mut().zip(mask).for_each(|(g, m)| *g *= m);
             }
             let g0 = contiguous(&name("gamma", 0));
@@ -475,6 +592,68 @@ mod tests {
                 );
             }
             assert!(close(&buf_b, &buf_a) < 1e-6, "running statistics");
+        }
+    }
+
+    /// Splitting a step's units between threads changes nothing: losses, every gradient and
+    /// the running statistics are equal bit for bit for 1, 2 and 3 workers, over two steps
+    /// (the second starts where the first left the dropout stream), at the presets' shapes:
+    /// DARMDN(10) and DARMDN(1) on raw and cos/sin Acrobot (4 and 6 nets), batches of 50.
+    #[test]
+    fn a_step_split_between_workers_is_bit_identical() {
+        for (model, features, dims) in [
+            ("darmdn:10", 5, 4),
+            ("darmdn:10", 7, 6),
+            ("darmdn:1", 5, 4),
+            ("darmdn:1", 7, 6),
+        ] {
+            let spec = ModelSpec::parse(model, &[]).unwrap();
+            let cfg = spec.config.mdn().unwrap().clone();
+            let b = cfg.trainer.batch as i64;
+            let net = Net::new(NetKind::DimMixture, features, dims, &cfg, &[]);
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+            let flat_values: Vec<f32> =
+                (0..dims).flat_map(|j| net.init_unit(j, &mut rng)).collect();
+            let flat = Tensor::from_slice(&flat_values).view([dims as i64, -1]);
+            let leaves = net.params().views(&flat);
+            let x = Tensor::randn(
+                [dims as i64, b, net.unit_input_dim() as i64],
+                (Kind::Float, tch::Device::Cpu),
+            );
+            let y = Tensor::randn([dims as i64, b, 1], (Kind::Float, tch::Device::Cpu));
+            let bits = |t: &Tensor| -> Vec<u32> {
+                Vec::<f32>::try_from(t.contiguous().view([-1]))
+                    .unwrap()
+                    .iter()
+                    .map(|v| v.to_bits())
+                    .collect()
+            };
+            let run = |workers: usize| {
+                let buffers = Tensor::from_slice(
+                    &(0..dims)
+                        .flat_map(|_| net.init_buffers_unit())
+                        .collect::<Vec<_>>(),
+                )
+                .view([dims as i64, -1]);
+                net.seed_dropout(5);
+                let mut out = vec![];
+                for _ in 0..2 {
+                    let views = net.buffers().views(&buffers);
+                    let (losses, grads) = net.dim_mixture_step_in(&leaves, &views, &x, &y, workers);
+                    out.push(bits(&losses));
+                    out.extend(grads.iter().map(|g| bits(g)));
+                }
+                out.push(bits(&buffers));
+                out
+            };
+            let one = run(1);
+            assert!(one[0].iter().all(|&v| f32::from_bits(v).is_finite()));
+            for workers in [2, 3] {
+                assert!(
+                    one == run(workers),
+                    "{model}, {dims} nets: {workers} workers differ from one"
+                );
+            }
         }
     }
 }
