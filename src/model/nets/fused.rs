@@ -163,6 +163,9 @@ fn batch_sum(v: &[f32], (u, b, w): (usize, usize, usize)) -> Vec<f32> {
     out
 }
 
+/// One worker's share of a training step: its units' losses and gradients.
+type StepJob = Box<dyn FnOnce() -> (Tensor, Vec<Tensor>) + Send>;
+
 /// What a DARMDN training step needs of its net: the layouts and the shape, owned, so that a
 /// worker thread can step a range of units with its own copy.
 #[derive(Clone)]
@@ -230,7 +233,7 @@ impl Net {
             .collect();
         let step = self.mixture_step();
         let unit_values = b * self.width;
-        let jobs: Vec<Box<dyn FnOnce() -> (Tensor, Vec<Tensor>) + Send>> = ranges
+        let jobs: Vec<StepJob> = ranges
             .iter()
             .map(|&(a, e)| {
                 let narrow = |t: &Tensor| t.narrow(0, a as i64, (e - a) as i64);
@@ -641,7 +644,7 @@ mod tests {
                     let views = net.buffers().views(&buffers);
                     let (losses, grads) = net.dim_mixture_step_in(&leaves, &views, &x, &y, workers);
                     out.push(bits(&losses));
-                    out.extend(grads.iter().map(|g| bits(g)));
+                    out.extend(grads.iter().map(&bits));
                 }
                 out.push(bits(&buffers));
                 out
