@@ -129,6 +129,21 @@ pub fn record(req: RecordRequest<'_>) -> Result<(PathBuf, PathBuf)> {
     writer.finish()
 }
 
+/// Fails unless `a` and `b` have the same full state (components and order), so that one's
+/// logged states can be observed as the other.
+pub fn same_state(a: &dyn System, b: &dyn System) -> Result<()> {
+    if a.spec().state != b.spec().state {
+        bail!(
+            "{} and {} have different states ({:?} and {:?}): one cannot observe the other's episodes",
+            a.name(),
+            b.name(),
+            a.spec().state,
+            b.spec().state
+        );
+    }
+    Ok(())
+}
+
 /// The same episodes as `to` observes them: every logged full state observed again by `to`'s
 /// simulator, and every reward recomputed by `to`'s rule, as recording on `to` would have.
 /// `to` must share the trace's system's state (same components, same order); the states,
@@ -141,15 +156,7 @@ pub fn reobserve(trace: &Trace, to: &'static dyn System) -> Result<Trace> {
             to.name()
         );
     };
-    if from.spec().state != to.spec().state {
-        bail!(
-            "{} and {} have different states ({:?} and {:?}): the episodes cannot be observed again",
-            from.name(),
-            to.name(),
-            from.spec().state,
-            to.spec().state
-        );
-    }
+    same_state(from, to)?;
     let episodes = trace
         .episodes
         .iter()

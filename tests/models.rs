@@ -386,46 +386,15 @@ fn train_command_writes_a_model_and_rejects_bad_requests() {
         ],
         "pets has no @reference preset yet",
     );
-    // Without a GPU, --device cuda says it trains on the CPU and gives the CPU's model bit for
-    // bit; auto falls back silently.
-    if !tch::Cuda::is_available() {
-        for (device, says) in [("cuda", true), ("auto", false)] {
-            let other = dir.path().join(format!("models/d1_{device}"));
-            let (ok, _, err) = common::run(&[
-                "--device",
-                device,
-                "train",
-                "--model",
-                "darmdn:1",
-                "--trace",
-                t,
-                "--out",
-                other.to_str().unwrap(),
-                "--set",
-                "epochs=4",
-                "--seed",
-                "3",
-            ]);
-            assert!(ok, "{err}");
-            assert_eq!(
-                err.contains("--device cuda: libtorch sees no CUDA device"),
-                says,
-                "{err}"
-            );
-            assert_eq!(
-                common::sha(&other.with_extension("safetensors")),
-                common::sha(&out.with_extension("safetensors")),
-                "{device}"
-            );
-        }
-    }
-    // Training steps split between threads of our own give the same model bit for bit
-    // (DARMDN(1) on cos/sin Acrobot: 6 nets, so 2 and 3 workers both split them).
-    for workers in ["2", "3"] {
-        let other = dir.path().join(format!("models/d1_workers{workers}"));
-        common::ok(&[
-            "--workers",
-            workers,
+    // The first model's training again under a global flag: its stderr, and whether its
+    // weights are the first model's bit for bit.
+    let retrain = |flag: &str, value: &str| {
+        let other = dir
+            .path()
+            .join(format!("models/d1_{}{value}", flag.trim_start_matches('-')));
+        let (ok, _, err) = common::run(&[
+            flag,
+            value,
             "train",
             "--model",
             "darmdn:1",
@@ -438,11 +407,28 @@ fn train_command_writes_a_model_and_rejects_bad_requests() {
             "--seed",
             "3",
         ]);
-        assert_eq!(
-            common::sha(&other.with_extension("safetensors")),
-            common::sha(&out.with_extension("safetensors")),
-            "--workers {workers}"
-        );
+        assert!(ok, "{flag} {value}: {err}");
+        let same = common::sha(&other.with_extension("safetensors"))
+            == common::sha(&out.with_extension("safetensors"));
+        (err, same)
+    };
+    // Without a GPU, --device cuda says it trains on the CPU and gives the CPU's model bit for
+    // bit; auto falls back silently.
+    if !tch::Cuda::is_available() {
+        for (device, says) in [("cuda", true), ("auto", false)] {
+            let (err, same) = retrain("--device", device);
+            assert_eq!(
+                err.contains("--device cuda: libtorch sees no CUDA device"),
+                says,
+                "{err}"
+            );
+            assert!(same, "{device}");
+        }
+    }
+    // Training steps split between threads of our own give the same model bit for bit
+    // (DARMDN(1) on cos/sin Acrobot: 6 nets, so 2 and 3 workers both split them).
+    for workers in ["2", "3"] {
+        assert!(retrain("--workers", workers).1, "--workers {workers}");
     }
     common::fails_with(
         &["train", "--model", "gpt", "--trace", t, "--out", o],

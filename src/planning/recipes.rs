@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 
 use super::{with_policy, Planner, PlannerSpec, PolicyChoice, TrueDynamics};
 use crate::model::{self, ModelSpec, Transitions};
@@ -155,14 +155,9 @@ pub fn linear_dataset(
         PathBuf::from(s)
     };
     let twin = plan_on.name() != system.name();
-    if twin && plan_on.spec().state != system.spec().state {
-        bail!(
-            "--plan-on {}: its state {:?} is not {}'s {:?}; plan on another observation of the same simulator",
-            plan_on.name(),
-            plan_on.spec().state,
-            system.name(),
-            system.spec().state
-        );
+    if twin {
+        rollout::same_state(plan_on, system)
+            .with_context(|| format!("--plan-on {}", plan_on.name()))?;
     }
     let random = name("_random");
     let mut policy = crate::policy::RandomPolicy::new(&plan_on.spec().action);
@@ -189,12 +184,14 @@ pub fn linear_dataset(
             name(&format!("_{}_test", plan_on.name())),
         )
     });
+    // Where the planning system's episodes go: beside the final files when they are observed
+    // again, the final files themselves otherwise.
+    let recorded = match &planned {
+        Some((planned_train, planned_test)) => [planned_train, planned_test],
+        None => [&train, &test],
+    };
     let targets = [(&train, train_episodes, 1u64), (&test, test_episodes, 2u64)];
-    for (i, (path, episodes, sub)) in targets.into_iter().enumerate() {
-        let recorded = match &planned {
-            Some((planned_train, planned_test)) => [planned_train, planned_test][i],
-            None => path,
-        };
+    for ((path, episodes, sub), recorded) in targets.into_iter().zip(recorded) {
         with_policy(
             plan_on,
             &PolicyChoice::Planner(planner.clone()),
