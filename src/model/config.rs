@@ -89,7 +89,16 @@ impl Family {
     pub fn keys(self) -> Vec<&'static str> {
         let own: &[&str] = match self {
             Family::Arlin => return vec![],
-            Family::Gp => return vec!["lr", "epochs", "sparse_above", "inducing", "init_noise"],
+            Family::Gp => {
+                return vec![
+                    "lr",
+                    "epochs",
+                    "sparse_above",
+                    "inducing",
+                    "inducing_inputs",
+                    "init_noise",
+                ]
+            }
             Family::Darnn => &[
                 "layers",
                 "width",
@@ -194,6 +203,7 @@ fn choices_of(key: &str) -> Option<&'static [&'static str]> {
         "flow_norm_stats" => Some(&["running_average", "last_batch"]),
         "scale_output" => Some(&["tanh", "linear"]),
         "first_kept" => Some(&["even", "odd"]),
+        "inducing_inputs" => Some(&["fixed", "learned"]),
         _ => None,
     }
 }
@@ -559,6 +569,8 @@ pub struct GpConfig {
     pub sparse_above: usize,
     /// Inducing points of the sparse approximation (a random subset of the inputs).
     pub inducing: usize,
+    /// Whether the optimiser also moves the inducing inputs.
+    pub inducing_inputs: InducingInputs,
     /// Starting noise variance σ², in standardised target units (s² and the lengthscales
     /// start at 1).
     pub init_noise: f64,
@@ -598,6 +610,18 @@ pub enum ScaleOutput {
     /// The net's linear output, unbounded, as the authors' `CouplingLayer` (its scale net
     /// ends in a Linear layer).
     Linear,
+}
+
+/// The inducing inputs of the sparse GP after their random draw from the training inputs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InducingInputs {
+    /// Kept where they were drawn; only the kernel's hyperparameters are optimised.
+    #[default]
+    Fixed,
+    /// Optimised with the hyperparameters, as the authors' gpytorch `InducingPointKernel`
+    /// does (its inducing points are a parameter of the model).
+    Learned,
 }
 
 /// Which target dimensions RealNVP's first coupling keeps; the couplings alternate.
@@ -767,6 +791,8 @@ struct FlatConfig {
     #[serde(skip_serializing_if = "Option::is_none")]
     inducing: Option<usize>,
     #[serde(skip_serializing_if = "Option::is_none")]
+    inducing_inputs: Option<InducingInputs>,
+    #[serde(skip_serializing_if = "Option::is_none")]
     init_noise: Option<f64>,
 }
 
@@ -853,6 +879,7 @@ impl TryFrom<FlatConfig> for ModelConfig {
                 epochs: need(f.epochs, family, "epochs")?,
                 sparse_above: need(f.sparse_above, family, "sparse_above")?,
                 inducing: need(f.inducing, family, "inducing")?,
+                inducing_inputs: f.inducing_inputs.unwrap_or_default(),
                 init_noise: need(f.init_noise, family, "init_noise")?,
             }),
             Family::Vae | Family::Realnvp => Settings::Generative(GenerativeConfig {
@@ -916,6 +943,9 @@ impl From<ModelConfig> for FlatConfig {
                 f.epochs = Some(g.epochs);
                 f.sparse_above = Some(g.sparse_above);
                 f.inducing = Some(g.inducing);
+                // Stored only when set, so default sidecars stay as they were.
+                f.inducing_inputs =
+                    (g.inducing_inputs != InducingInputs::default()).then_some(g.inducing_inputs);
                 f.init_noise = Some(g.init_noise);
             }
             Settings::Generative(g) => {
@@ -1340,7 +1370,9 @@ mod tests {
         let gp = msg(ModelSpec::parse("gp", &["dropout=0.2".into()]));
         assert!(
             gp.contains("gp has no key 'dropout'")
-                && gp.contains("gp's keys: lr, epochs, sparse_above, inducing, init_noise"),
+                && gp.contains(
+                    "gp's keys: lr, epochs, sparse_above, inducing, inducing_inputs, init_noise"
+                ),
             "{gp}"
         );
         assert!(msg(ModelSpec::parse("vae", &["members=3".into()])).contains("vae has no key"));

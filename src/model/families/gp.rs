@@ -20,7 +20,7 @@ use rand_chacha::ChaCha8Rng;
 use tch::{Device, Kind, Tensor};
 
 use super::{boxed, ModelFamily};
-use crate::model::config::{Family, ModelSpec};
+use crate::model::config::{Family, InducingInputs, ModelSpec};
 use crate::model::data::{self, Standardizer, Transitions};
 use crate::model::engine::{EpochProgress, EpochRecord, SplitRule, TrainOptions};
 use crate::model::interface::{Density, DensityModel, Dynamics, Persist, Predictive, SystemModel};
@@ -301,17 +301,31 @@ fn sparse_terms(
     })
 }
 
-/// Plain Adam on the log-hyperparameters, the units' objectives summed (they are independent).
-#[allow(clippy::too_many_arguments)]
+/// What `optimise` moves besides the log-hyperparameters.
+#[derive(Clone, Copy)]
+struct Optimised {
+    iterations: usize,
+    lr: f64,
+    init_noise: f64,
+    /// Also the inducing inputs (`inducing_inputs = "learned"`).
+    inducing_inputs: InducingInputs,
+}
+
+/// Plain Adam on the log-hyperparameters (and, when learned, the inducing inputs), the
+/// units' objectives summed (they are independent). Returns the inducing inputs it ends with.
 fn optimise(
     x: &Tensor,
     y: &Tensor,
     z: Option<&Tensor>,
-    iterations: usize,
-    lr: f64,
-    init_noise: f64,
+    settings: Optimised,
     progress: &mut dyn FnMut(EpochProgress<'_>),
-) -> Result<(Hyper, Vec<EpochRecord>)> {
+) -> Result<(Hyper, Option<Tensor>, Vec<EpochRecord>)> {
+    let Optimised {
+        iterations,
+        lr,
+        init_noise,
+        inducing_inputs,
+    } = settings;
     let (u, w) = (x.size()[0], x.size()[2]);
     let h = Hyper {
         log_inv_l: Tensor::zeros([u, w], F64).set_requires_grad(true),
@@ -320,14 +334,23 @@ fn optimise(
             .log()
             .set_requires_grad(true),
     };
-    let leaves = [&h.log_inv_l, &h.log_scale, &h.log_noise];
+    // A learned copy starts where the inputs were drawn. Zero-padded columns of an early
+    // dimension stay zero: their gradient is zero there (both sides of every distance are).
+    let z = z.map(|z| match inducing_inputs {
+        InducingInputs::Fixed => z.shallow_clone(),
+        InducingInputs::Learned => z.detach().copy().set_requires_grad(true),
+    });
+    let mut leaves = vec![&h.log_inv_l, &h.log_scale, &h.log_noise];
+    if let (Some(z), InducingInputs::Learned) = (&z, inducing_inputs) {
+        leaves.push(z);
+    }
     let mut m: Vec<Tensor> = leaves.iter().map(|t| t.zeros_like()).collect();
     let mut v: Vec<Tensor> = leaves.iter().map(|t| t.zeros_like()).collect();
     let mut history = Vec::with_capacity(iterations);
     let (b1, b2, eps) = (0.9f64, 0.999f64, 1e-8);
     for it in 0..iterations {
         crate::interrupt::check()?;
-        let loss = objective(&h, x, y, z)?;
+        let loss = objective(&h, x, y, z.as_ref())?;
         let values = Vec::<f64>::try_from(loss.detach())?;
         if let Some(k) = values.iter().position(|v| !v.is_finite()) {
             bail!("GP of dimension {k}: the marginal likelihood is not finite at iteration {it}");
@@ -357,7 +380,7 @@ fn optimise(
         });
         history.push(record);
     }
-    Ok((h, history))
+    Ok((h, z.map(|z| z.detach()), history))
 }
 
 /// Support, weights and variance matrix of each unit after optimisation.
@@ -405,6 +428,7 @@ pub fn fit_dimension(
     width: usize,
     y: &[f64],
     inducing: Option<&[usize]>,
+    inducing_inputs: InducingInputs,
     iterations: usize,
     lr: f64,
 ) -> Result<GpDim> {
@@ -415,7 +439,13 @@ pub fn fit_dimension(
         let idx = Tensor::from_slice(&rows.iter().map(|&r| r as i64).collect::<Vec<_>>());
         xt.index_select(1, &idx)
     });
-    let (h, _) = optimise(&xt, &yt, zt.as_ref(), iterations, lr, 0.1, &mut |_| {})?;
+    let settings = Optimised {
+        iterations,
+        lr,
+        init_noise: 0.1,
+        inducing_inputs,
+    };
+    let (h, zt, _) = optimise(&xt, &yt, zt.as_ref(), settings, &mut |_| {})?;
     let mut dims = finish(&h, &xt, &yt, zt.as_ref(), &[width])?;
     Ok(dims.remove(0))
 }
@@ -507,16 +537,14 @@ pub fn fit_many(
             rows.sort_unstable();
             xt.index_select(1, &Tensor::from_slice(&rows))
         });
-        let (h, history) = optimise(
-            &xt,
-            &yt,
-            zt.as_ref(),
-            cfg.epochs,
-            cfg.lr,
-            cfg.init_noise,
-            progress,
-        )
-        .with_context(|| format!("fitting {}", spec.name))?;
+        let settings = Optimised {
+            iterations: cfg.epochs,
+            lr: cfg.lr,
+            init_noise: cfg.init_noise,
+            inducing_inputs: cfg.inducing_inputs,
+        };
+        let (h, zt, history) = optimise(&xt, &yt, zt.as_ref(), settings, progress)
+            .with_context(|| format!("fitting {}", spec.name))?;
         let final_loss = {
             let _guard = tch::no_grad_guard();
             Vec::<f64>::try_from(objective(&h, &xt, &yt, zt.as_ref())?)?
@@ -756,6 +784,75 @@ unsafe impl Sync for GpModel {}
 mod tests {
     use super::*;
 
+    /// y = sin(2x) + noise on [−3, 3], with eight inducing inputs all drawn from x < 0:
+    /// fixed there, the sparse GP cannot follow the function on the right; learned, they
+    /// spread out, the bound improves and the predictions follow sin(2x). A zero second input
+    /// column (a padded column of an early dimension) must stay zero in the learned inputs.
+    #[test]
+    fn learned_inducing_inputs_move_and_fit_better_than_fixed_ones() {
+        use rand::Rng;
+        let n = 300usize;
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let xs: Vec<f64> = (0..n).map(|_| rng.random_range(-3.0..3.0)).collect();
+        let y: Vec<f64> = xs
+            .iter()
+            .map(|x| (2.0 * x).sin() + 0.1 * f64::from(normal(&mut rng)))
+            .collect();
+        let x: Vec<f64> = xs.iter().flat_map(|&v| [v, 0.0]).collect();
+        let xt = Tensor::from_slice(&x).view([1, n as i64, 2]);
+        let yt = Tensor::from_slice(&y).view([1, n as i64]);
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by(|&a, &b| xs[a].total_cmp(&xs[b]));
+        // Eight of the leftmost half, evenly spaced in rank.
+        let left = order.iter().filter(|&&r| xs[r] < 0.0).count();
+        let rows: Vec<i64> = (0..8).map(|k| order[k * left / 8] as i64).collect();
+        let z0 = xt.index_select(1, &Tensor::from_slice(&rows));
+        let grid: Vec<f64> = (0..61).flat_map(|i| [-3.0 + 0.1 * i as f64, 0.0]).collect();
+        let grid_t = Tensor::from_slice(&grid).view([61, 2]);
+        let fit = |inducing_inputs| {
+            let settings = Optimised {
+                iterations: 500,
+                lr: 5e-2,
+                init_noise: 0.1,
+                inducing_inputs,
+            };
+            let (h, z, _) = optimise(&xt, &yt, Some(&z0), settings, &mut |_| {}).unwrap();
+            let z = z.unwrap();
+            let loss = {
+                let _guard = tch::no_grad_guard();
+                Vec::<f64>::try_from(objective(&h, &xt, &yt, Some(&z)).unwrap()).unwrap()[0]
+            };
+            let dim = finish(&h, &xt, &yt, Some(&z), &[2]).unwrap().remove(0);
+            let (mean, _) = Predictor::new(&dim).predict(&grid_t);
+            let mean = f64s(&mean).unwrap();
+            let rmse = (mean
+                .iter()
+                .zip(grid.chunks(2))
+                .map(|(m, g)| (m - (2.0 * g[0]).sin()).powi(2))
+                .sum::<f64>()
+                / 61.0)
+                .sqrt();
+            (loss, rmse, f64s(&z).unwrap())
+        };
+        let (fixed_loss, fixed_rmse, fixed_z) = fit(InducingInputs::Fixed);
+        let (learned_loss, learned_rmse, learned_z) = fit(InducingInputs::Learned);
+        assert_eq!(fixed_z, f64s(&z0).unwrap(), "fixed inducing inputs moved");
+        let right = learned_z.chunks(2).map(|p| p[0]).fold(f64::MIN, f64::max);
+        assert!(
+            right > 2.0,
+            "learned inputs do not reach the right: {learned_z:?}"
+        );
+        assert!(learned_z.chunks(2).all(|p| p[1] == 0.0), "{learned_z:?}");
+        assert!(
+            learned_loss < fixed_loss - 0.5,
+            "{learned_loss} vs {fixed_loss}"
+        );
+        assert!(
+            learned_rmse < 0.05 && fixed_rmse > 5.0 * learned_rmse,
+            "rmse against sin(2x): learned {learned_rmse}, fixed {fixed_rmse}"
+        );
+    }
+
     /// Draws a function from a known GP on 2-D inputs and checks that fitting recovers its
     /// hyperparameters, exactly and with the sparse bound.
     #[test]
@@ -780,9 +877,10 @@ mod tests {
             .map(|v| v + noise.sqrt() * f64::from(normal(&mut rng)))
             .collect();
 
-        let exact = fit_dimension(&x, 2, &y, None, 300, 5e-2).unwrap();
+        let exact = fit_dimension(&x, 2, &y, None, InducingInputs::Fixed, 300, 5e-2).unwrap();
         let inducing: Vec<usize> = (0..n).step_by(2).collect();
-        let sparse = fit_dimension(&x, 2, &y, Some(&inducing), 300, 5e-2).unwrap();
+        let sparse =
+            fit_dimension(&x, 2, &y, Some(&inducing), InducingInputs::Fixed, 300, 5e-2).unwrap();
         for g in [&exact, &sparse] {
             let ratio = |a: f64, b: f64| a / b;
             assert!(
