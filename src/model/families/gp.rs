@@ -301,7 +301,8 @@ fn sparse_terms(
     })
 }
 
-/// What `optimise` moves besides the log-hyperparameters.
+/// How `optimise` runs: its budget, rate and starting noise, and whether the inducing inputs
+/// move with the log-hyperparameters.
 #[derive(Clone, Copy)]
 struct Optimised {
     iterations: usize,
@@ -428,7 +429,6 @@ pub fn fit_dimension(
     width: usize,
     y: &[f64],
     inducing: Option<&[usize]>,
-    inducing_inputs: InducingInputs,
     iterations: usize,
     lr: f64,
 ) -> Result<GpDim> {
@@ -443,7 +443,7 @@ pub fn fit_dimension(
         iterations,
         lr,
         init_noise: 0.1,
-        inducing_inputs,
+        inducing_inputs: InducingInputs::Fixed,
     };
     let (h, zt, _) = optimise(&xt, &yt, zt.as_ref(), settings, &mut |_| {})?;
     let mut dims = finish(&h, &xt, &yt, zt.as_ref(), &[width])?;
@@ -877,10 +877,9 @@ mod tests {
             .map(|v| v + noise.sqrt() * f64::from(normal(&mut rng)))
             .collect();
 
-        let exact = fit_dimension(&x, 2, &y, None, InducingInputs::Fixed, 300, 5e-2).unwrap();
+        let exact = fit_dimension(&x, 2, &y, None, 300, 5e-2).unwrap();
         let inducing: Vec<usize> = (0..n).step_by(2).collect();
-        let sparse =
-            fit_dimension(&x, 2, &y, Some(&inducing), InducingInputs::Fixed, 300, 5e-2).unwrap();
+        let sparse = fit_dimension(&x, 2, &y, Some(&inducing), 300, 5e-2).unwrap();
         for g in [&exact, &sparse] {
             let ratio = |a: f64, b: f64| a / b;
             assert!(
