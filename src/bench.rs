@@ -339,6 +339,7 @@ pub fn bench_warm_start_static(
     run: &Path,
     epochs: &[usize],
     refit_lr: Option<f64>,
+    scratch_overrides: &[String],
     on_line: &mut dyn FnMut(&Value),
 ) -> Result<()> {
     use crate::mbrl_loop::{epoch_model_name, read_config, seed_dir};
@@ -351,6 +352,11 @@ pub fn bench_warm_start_static(
         );
     };
     let spec = ModelSpec::parse(&config.model, &config.overrides)?;
+    // The from-scratch side may differ from the run's model only by the extra overrides.
+    let scratch_spec = ModelSpec::parse(
+        &config.model,
+        &[config.overrides.as_slice(), scratch_overrides].concat(),
+    )?;
     for &seed in &config.seeds {
         let dir = seed_dir(run, seed);
         let mcap = dir.join("trace.mcap");
@@ -378,7 +384,7 @@ pub fn bench_warm_start_static(
             // budget.
             let started = Instant::now();
             let scratch = model::fit_many(
-                &spec,
+                &scratch_spec,
                 std::slice::from_ref(&seen),
                 &[crate::seeds::derive_seed(seed, epoch as u64)],
                 &TrainOptions {
@@ -449,6 +455,7 @@ pub fn bench_warm_start_static(
                 "transitions": seen.len(),
                 "warm_start": side(warm.as_ref(), warm_s)?,
                 "from_scratch": side(scratch.as_ref(), scratch_s)?,
+                "from_scratch_overrides": scratch_overrides,
                 "warm_start_refit": refit,
             }));
         }

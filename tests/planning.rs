@@ -1004,6 +1004,28 @@ fn a_warm_started_loop_trains_from_the_previous_epoch_and_resumes_exactly() {
         &["bench", "warm-start", s(&whole), "--epochs", "9"],
         "epoch 9 is not a warm-started epoch",
     );
+    // Another from-scratch setting changes only the from-scratch side: the run's budget of
+    // 4 epochs becomes 3, and the warm side is the same saved model as above.
+    let scratch_set = |kv: &'static str| {
+        [
+            "bench",
+            "warm-start",
+            s(&whole),
+            "--epochs",
+            "3",
+            "--scratch-set",
+            kv,
+        ]
+    };
+    let other: serde_json::Value =
+        serde_json::from_str(ok(&scratch_set("epochs=3")).trim()).unwrap();
+    assert_eq!(other["from_scratch"]["epochs_run"], 3, "{other}");
+    assert_eq!(other["from_scratch_overrides"][0], "epochs=3");
+    assert_eq!(
+        other["warm_start"]["best_val_loss"],
+        lines[0]["warm_start"]["best_val_loss"]
+    );
+    fails_with(&scratch_set("no_such_key=1"), "no_such_key");
     // Refitting a warm start at the preset's own rate (darmdn: 1e-3) from the previous
     // epoch's saved model gives the run's model again: the same validation loss, bit for bit.
     let refit = ok(&[

@@ -72,6 +72,11 @@ pub enum BenchCommand {
         /// model, the run's budget) at this initial learning rate.
         #[arg(long, value_name = "LR")]
         refit_lr: Option<f64>,
+        /// Override a preset field of the from-scratch fit only (repeatable), on top of the
+        /// run's own overrides: asks whether another from-scratch setting closes the gap
+        /// to the warm start, e.g. `--scratch-set plateau_rule=torch`.
+        #[arg(long = "scratch-set", value_name = "KEY=VALUE")]
+        scratch_overrides: Vec<String>,
     },
     /// Seconds per DARMDN(10) training epoch on the 4,500 training transitions of the
     /// reference linear data, against bench/train_peer.py.
@@ -102,10 +107,15 @@ pub fn run(what: BenchCommand, threads: i32) -> Result<ExitCode> {
             run,
             epochs,
             refit_lr,
+            scratch_overrides,
         } => {
-            bench::bench_warm_start_static(&run, &epochs, refit_lr, &mut |line| {
-                println!("{line}")
-            })?;
+            bench::bench_warm_start_static(
+                &run,
+                &epochs,
+                refit_lr,
+                &scratch_overrides,
+                &mut |line| println!("{line}"),
+            )?;
             return Ok(ExitCode::SUCCESS);
         }
         BenchCommand::Plan {
