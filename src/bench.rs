@@ -381,7 +381,7 @@ pub fn bench_warm_start_static(
             let warm = model::load(&dir.join("models").join(epoch_model_name(epoch)))?;
             // From scratch on the same rows: the loop's fit seed for this epoch and its
             // stable split (so both validation losses are on the same rows), the preset's
-            // budget.
+            // budget unless `scratch_overrides` changes it.
             let started = Instant::now();
             let scratch = model::fit_many(
                 &scratch_spec,
