@@ -2,7 +2,7 @@
 //!
 //! The parquet crate (and polars on top of it) can panic on damaged bytes instead of
 //! returning an error (for example an RLE run whose length varint is too long, found by
-//! `tests/fuzz_readers.rs`), and the Parquet files we write carry no page checksums that
+//! `tests/all/fuzz_readers.rs`), and the Parquet files we write carry no page checksums that
 //! would catch the damage first: the crate does not write them. [`decoding`] runs such a
 //! decoder, turns a panic into an error naming what was being read, and keeps the binary's
 //! panic hook quiet meanwhile (it reads [`active`]).

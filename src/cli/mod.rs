@@ -16,7 +16,7 @@ use commands::{bench, eval, logs, mbrl_loop, planning, render, report, sweep, tr
 #[command(
     name = "mbrl",
     version,
-    about = "Micro-data model-based RL: record, check and analyse Acrobot traces (MCAP + Parquet)"
+    about = "Micro-data model-based RL around MCAP trace logs: record or import traces of a system (built-in, gymnasium, or your own log), train and score its models, plan with them, run the MBRL loop, and render it all in rerun"
 )]
 pub struct Cli {
     /// Threads for libtorch's intra-op pool. 1 is fastest for the small nets used here.
@@ -216,9 +216,9 @@ mod tests {
         let Command::Loop(a) = c.command else {
             panic!()
         };
-        assert_eq!(a.planner.to_string(), "cem:500");
+        assert_eq!(a.planner.map(|p| p.to_string()).as_deref(), Some("cem:500"));
         assert_eq!(a.model.map(|m| m.to_string()).as_deref(), Some("pets"));
-        assert_eq!(a.seeds.0, [1, 4]);
+        assert_eq!(a.seeds.map(|s| s.0), Some(vec![1, 4]));
 
         let c = parse(&["optimum", "--planner", "cem:200", "--threads", "2"]).unwrap();
         assert_eq!(c.threads, 2);

@@ -11,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::futures::{self, Start};
 use super::table::{self, MetricRow};
-use super::{density_scores, r2};
+use super::{circular_mean, circular_r2, density_scores, mixture_circular_mean, r2};
 use crate::model::{
     self, ClipObservations, Constrained, ModelSpec, SystemModel, Transitions, WrapAngles,
 };
@@ -140,6 +140,8 @@ struct Scorer<'a> {
     names: Vec<&'a str>,
     /// Per observable: binary or categorical.
     discrete: Vec<bool>,
+    /// The `angle` observables, which also get the circular R2 rows.
+    angles: Vec<usize>,
     req: &'a EvalRequest,
     rows: Vec<MetricRow>,
     calibration: Vec<table::CalibrationRow>,
@@ -283,6 +285,28 @@ impl Scorer<'_> {
             );
             self.note_undefined_ks(j, s.is_some());
         }
+        // The circular R2 of each angle, from the circular mean of the predictive mixture
+        // (closed form) or, for a model without a density, its point prediction.
+        for j in self.angles.clone() {
+            let pred: Vec<f64> = match predictive.columns() {
+                Some(cols) => (0..data.len())
+                    .map(|i| mixture_circular_mean(&cols[j], i))
+                    .collect(),
+                None => (0..data.len()).map(|i| mean[i * d + j]).collect(),
+            };
+            let dim = self.names[j].to_string();
+            let value = circular_r2(&pred, &truth[j]);
+            self.push(
+                &name,
+                fold,
+                split,
+                &dim,
+                "r2_circ",
+                Some(1),
+                Some(value),
+                density,
+            );
+        }
         let Some(episodes) = episodes else {
             return Ok(());
         };
@@ -304,6 +328,22 @@ impl Scorer<'_> {
             .clipped(system, self.req.clip_observations);
         let sims = futures::simulate(&wrapped, episodes, &starts, per_start, horizon, &mut rng)?;
         let h = futures::score(episodes, &starts, &sims, horizon);
+        // R2(L) of each angle the short way round, from the circular mean of its futures.
+        let circular_l: Vec<(usize, f64)> = self
+            .angles
+            .iter()
+            .map(|&j| {
+                let truth: Vec<f64> = starts
+                    .iter()
+                    .map(|&(e, st)| episodes[e].observations[st + horizon][j])
+                    .collect();
+                let pred: Vec<f64> = sims
+                    .iter()
+                    .map(|fs| circular_mean(fs.iter().map(|f| f[horizon][j])))
+                    .collect();
+                (j, circular_r2(&pred, &truth))
+            })
+            .collect();
         if self.req.log_futures.logs(split, self.req.test.is_some()) {
             for f in
                 futures::to_logged(&name, fold as u32, split, episodes, &starts, &sims, horizon)
@@ -358,6 +398,19 @@ impl Scorer<'_> {
                 density,
             );
             self.note_undefined_ks(j, h.ks.is_some());
+        }
+        for (j, value) in circular_l {
+            let dim = self.names[j].to_string();
+            self.push(
+                &name,
+                fold,
+                split,
+                &dim,
+                "r2_circ_L",
+                Some(horizon),
+                Some(value),
+                density,
+            );
         }
         Ok(())
     }
@@ -446,6 +499,7 @@ pub fn run(req: &EvalRequest, progress: &mut dyn FnMut(EvalEvent<'_>)) -> Result
             .iter()
             .map(|o| o.kind.is_discrete())
             .collect(),
+        angles: system.spec().angle_dimensions(),
         req,
         rows: vec![],
         calibration: vec![],

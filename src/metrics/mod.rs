@@ -135,6 +135,45 @@ pub fn r2(prediction: &[f64], truth: &[f64]) -> f64 {
     1.0 - mse / (s * s)
 }
 
+/// The circular variant of [`r2`] for an `angle` dimension: 1 − mean(wrap(p − t)²) / s², the
+/// error taken the short way round the circle (wrapped into [−π, π)), s² the variance (ddof
+/// 0) of the truth as in the paper's R2. A prediction of −3.1 for a truth of 3.1 is off by
+/// 0.08 rad here, by 6.2 in the paper's R2.
+pub fn circular_r2(prediction: &[f64], truth: &[f64]) -> f64 {
+    let (_, s) = mean_std(truth);
+    let mse = prediction
+        .iter()
+        .zip(truth)
+        .map(|(p, t)| crate::system::spec::wrap_angle(p - t).powi(2))
+        .sum::<f64>()
+        / truth.len().max(1) as f64;
+    if s == 0.0 {
+        return if mse == 0.0 { 1.0 } else { f64::NEG_INFINITY };
+    }
+    1.0 - mse / (s * s)
+}
+
+/// The circular mean atan2(Σ sin, Σ cos) of angles: the point prediction of an angle whose
+/// draws straddle ±π (their plain mean, near 0, would be the opposite side of the circle).
+pub fn circular_mean(angles: impl Iterator<Item = f64>) -> f64 {
+    let (s, c) = angles.fold((0.0, 0.0), |(s, c), a| (s + a.sin(), c + a.cos()));
+    s.atan2(c)
+}
+
+/// The circular mean of row i of a Gaussian mixture, in closed form:
+/// arg E[e^{iθ}] = arg Σ_k w_k e^{−σ_k²/2} e^{iμ_k}.
+pub fn mixture_circular_mean(column: &MixtureColumn, i: usize) -> f64 {
+    let k = column.k;
+    let (mut s, mut c) = (0.0, 0.0);
+    for j in i * k..(i + 1) * k {
+        let (w, m, sd) = (column.weights[j], column.means[j], column.sigmas[j]);
+        let damp = w * (-0.5 * sd * sd).exp();
+        s += damp * m.sin();
+        c += damp * m.cos();
+    }
+    s.atan2(c)
+}
+
 /// Per-dimension density scores and their aggregate (LR over all valid entries, OR over all
 /// entries, KS averaged over dimensions). `truth[j]` holds dimension j's n targets.
 pub fn density_scores(
@@ -280,6 +319,38 @@ mod tests {
             &[vec![1.0, 1.0, 0.0, 1.0], vec![-1.0, 0.0, 0.5, 1.0]],
         );
         assert_eq!(all.ks, per_dim[1].ks);
+    }
+
+    #[test]
+    fn circular_r2_takes_the_short_way_round_and_equals_r2_away_from_the_seam() {
+        use std::f64::consts::PI;
+        let truth = vec![3.1, -3.1, 0.5, -0.5];
+        // Predictions across the seam: off by 2π − 6.2 = 0.0832 rad each the short way round.
+        let across = vec![-3.1, 3.1, 0.5, -0.5];
+        let (_, s) = mean_std(&truth);
+        let short = 2.0 * PI - 6.2;
+        let expected = 1.0 - (2.0 * short * short / 4.0) / (s * s);
+        assert!((circular_r2(&across, &truth) - expected).abs() < 1e-12);
+        assert!(
+            r2(&across, &truth) < 0.0,
+            "the paper's R2 sees a 6.2 rad error"
+        );
+        let near = vec![3.0, -3.0, 0.4, -0.6];
+        assert!((circular_r2(&near, &truth) - r2(&near, &truth)).abs() < 1e-12);
+        // Draws around the seam average to the seam, not to 0.
+        let m = circular_mean([3.1, -3.1, 3.0, -3.0].into_iter());
+        assert!((m.abs() - PI).abs() < 1e-12, "{m}");
+        // A mixture of two components either side of the seam, equal weights and spreads.
+        let col = MixtureColumn {
+            k: 2,
+            weights: vec![0.5, 0.5],
+            means: vec![3.0, -2.9],
+            sigmas: vec![0.1, 0.1],
+            discrete: false,
+        };
+        let m = mixture_circular_mean(&col, 0);
+        let want = circular_mean([3.0, -2.9].into_iter());
+        assert!((m - want).abs() < 1e-12 && m < 0.0, "{m} vs {want}");
     }
 
     #[test]

@@ -23,7 +23,8 @@ pub struct MetricRow {
     pub split: String,
     /// An observable's name or `all`.
     pub dimension: String,
-    /// lr, or, r2, ks, r2_L, ks_L, train_s, test_s.
+    /// lr, or, r2, ks, r2_L, ks_L, train_s, test_s; for `angle` dimensions also r2_circ and
+    /// r2_circ_L (R2 and R2(L) on the error wrapped into [−π, π), from circular means).
     pub metric: String,
     /// 1 for one-step metrics, L for r2_L/ks_L, null for times.
     pub horizon: Option<i64>,

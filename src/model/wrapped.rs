@@ -78,17 +78,7 @@ impl ClipObservations {
     }
 }
 
-/// θ ↦ θ − 2π·⌊(θ + π) / 2π⌋, in [−π, π).
-pub fn wrap_angle(theta: f64) -> f64 {
-    use std::f64::consts::{PI, TAU};
-    let wrapped = theta - TAU * ((theta + PI) / TAU).floor();
-    // Rounding can land exactly on π; the interval is half-open.
-    if wrapped >= PI {
-        wrapped - TAU
-    } else {
-        wrapped
-    }
-}
+pub use crate::system::spec::wrap_angle;
 
 /// `inner`'s predictions with the angle dimensions wrapped and, when asked, the bounded ones
 /// clipped.

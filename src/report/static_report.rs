@@ -244,26 +244,58 @@ pub fn render(t: &StaticTables, split: &str) -> String {
         s,
         "\n— : does not apply: the model has no density (deterministic), so LR, OR, KS and KS(L) do not; or, for KS and KS(L) of a binary or categorical observable, its CDF has jumps (the metric table's `note` says so)."
     );
+    // The circular R2 columns appear beside the paper's for the angle dimensions only.
+    let circular = |d: &str| {
+        t.cells
+            .keys()
+            .any(|(_, dim, k)| dim == d && (k == "r2_circ" || k == "r2_circ_L"))
+    };
+    let any_circular = t.dimensions.iter().any(|d| circular(d));
     for m in &t.models {
         let how = t.density.get(m).map_or("", String::as_str);
         let _ = writeln!(s, "\n## {m} per dimension (densities: {how})\n");
-        let _ = writeln!(
-            s,
-            "| dimension | LR | OR/1e-4 | R2/1e-4 | KS/1e-3 | R2({h})/1e-4 | KS({h})/1e-3 |"
-        );
-        let _ = writeln!(s, "|---|---|---|---|---|---|---|");
-        for d in &t.dimensions {
+        if any_circular {
             let _ = writeln!(
                 s,
-                "| {d} | {} | {} | {} | {} | {} | {} |",
+                "| dimension | LR | OR/1e-4 | R2/1e-4 | R2∘/1e-4 | KS/1e-3 | R2({h})/1e-4 | R2∘({h})/1e-4 | KS({h})/1e-3 |"
+            );
+            let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|");
+        } else {
+            let _ = writeln!(
+                s,
+                "| dimension | LR | OR/1e-4 | R2/1e-4 | KS/1e-3 | R2({h})/1e-4 | KS({h})/1e-3 |"
+            );
+            let _ = writeln!(s, "|---|---|---|---|---|---|---|");
+        }
+        for d in &t.dimensions {
+            let circ = |metric: &str| {
+                if !any_circular {
+                    String::new()
+                } else if circular(d) {
+                    format!(" {} |", cell(t, m, d, metric, 1e-4, 0))
+                } else {
+                    " |".to_string()
+                }
+            };
+            let _ = writeln!(
+                s,
+                "| {d} | {} | {} | {} |{} {} | {} |{} {} |",
                 cell(t, m, d, "lr", 1.0, 1),
                 cell(t, m, d, "or", 1e-4, 1),
                 cell(t, m, d, "r2", 1e-4, 0),
+                circ("r2_circ"),
                 cell(t, m, d, "ks", 1e-3, 1),
                 cell(t, m, d, "r2_L", 1e-4, 0),
+                circ("r2_circ_L"),
                 cell(t, m, d, "ks_L", 1e-3, 1),
             );
         }
+    }
+    if any_circular {
+        let _ = writeln!(
+            s,
+            "\nR2∘ and R2∘({h}): the circular variants for angle dimensions, R2 on the error wrapped into [−π, π) (the short way round), from the circular mean of the model's predictive distribution or futures; R2 and R2({h}) are the paper's, on the wrapped values."
+        );
     }
     s
 }

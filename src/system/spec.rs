@@ -51,6 +51,23 @@ impl ObservableKind {
     }
 }
 
+/// θ ↦ θ − 2π·⌊(θ + π) / 2π⌋, in [−π, π): the one meaning of an `angle` observable inside
+/// mbrl, whatever convention the source counted turns in (a continuous joint's or a multi-turn
+/// encoder's accumulated position). Values already inside are returned bit for bit.
+pub fn wrap_angle(theta: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    if (-PI..PI).contains(&theta) {
+        return theta;
+    }
+    let wrapped = theta - TAU * ((theta + PI) / TAU).floor();
+    // Rounding can land exactly on π; the interval is half-open.
+    if wrapped >= PI {
+        wrapped - TAU
+    } else {
+        wrapped
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Observable {
     pub name: String,
@@ -240,6 +257,13 @@ impl SystemSpec {
     pub fn state_names(&self) -> Vec<&str> {
         self.state.iter().map(String::as_str).collect()
     }
+    /// The positions of the `angle` observables.
+    pub fn angle_dimensions(&self) -> Vec<usize> {
+        (self.observables.iter().enumerate())
+            .filter(|(_, o)| o.kind == ObservableKind::Angle)
+            .map(|(j, _)| j)
+            .collect()
+    }
     /// Log time between two rows, in nanoseconds.
     pub fn step_ns(&self) -> u64 {
         (self.dt * 1e9).round() as u64
@@ -316,6 +340,25 @@ mod tests {
         let s = spec();
         assert_eq!(SystemSpec::from_json(&s.to_json()).unwrap(), s);
         assert_eq!(s.step_ns(), 50_000_000);
+    }
+
+    #[test]
+    fn angles_wrap_into_the_half_open_interval_and_inside_values_stay_bit_for_bit() {
+        use std::f64::consts::{PI, TAU};
+        for theta in [0.0, 1.0, -PI, PI - 1e-12, -3.0] {
+            assert_eq!(wrap_angle(theta).to_bits(), theta.to_bits());
+        }
+        assert_eq!(wrap_angle(PI), -PI);
+        for k in [-7.0, -3.0, -1.0, 1.0, 4.0, 11.0] {
+            for theta in [0.3, -2.9, 3.1] {
+                let w = wrap_angle(theta + k * TAU);
+                assert!(
+                    (-PI..PI).contains(&w) && (w - theta).abs() < 1e-12,
+                    "{k} {theta} {w}"
+                );
+            }
+        }
+        assert_eq!(spec().angle_dimensions(), vec![0]);
     }
 
     #[test]

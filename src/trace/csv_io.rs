@@ -222,9 +222,19 @@ fn parse(text: &str, system_name: &str, policy: &str) -> Result<Trace> {
     if episodes.is_empty() {
         bail!("no episodes in the file");
     }
+    // States were taken from the file's values (what the file held stays recoverable, and a
+    // simulator's dynamics are periodic in its angles); observations read angles as wrapped.
+    let wrapped = super::wrap_observed_angles(
+        spec,
+        episodes.iter_mut().flat_map(|e| e.observations.iter_mut()),
+    );
     let steps = episodes[0].steps();
     let uniform = episodes.iter().all(|e| e.steps() == steps);
-    let meta = RunMeta::new(system_name, policy, None, if uniform { steps } else { 0 });
+    let mut meta = RunMeta::new(system_name, policy, None, if uniform { steps } else { 0 });
+    if !wrapped.is_empty() {
+        let lines: Vec<String> = wrapped.iter().map(super::WrappedAngle::describe).collect();
+        meta.extra.insert("wrapped_angles".into(), lines.join("; "));
+    }
     Ok(Trace { meta, episodes })
 }
 
@@ -321,6 +331,36 @@ t,0.01,0.0,0.0,0.0,,,0.0,0.0
         assert_eq!(t.episodes[0].observations[2], vec![0.12, 0.22, 0.32, 0.42]);
         assert_eq!(t.episodes[1].rewards, vec![0.1]);
         assert_eq!(t.meta.episode_length, 0, "episodes of unequal length");
+    }
+
+    #[test]
+    fn angles_outside_the_circle_are_wrapped_and_kept_in_the_states() {
+        use std::f64::consts::TAU;
+        let turned = RAW.replace(
+            "t,0.11,0.21",
+            &format!("t,{:?},{:?}", 0.11 + 3.0 * TAU, 0.21 - TAU),
+        );
+        let t = parse(&turned, "acrobot", "random").unwrap();
+        let plain = parse(RAW, "acrobot", "random").unwrap();
+        let (o, p) = (
+            &t.episodes[0].observations[1],
+            &plain.episodes[0].observations[1],
+        );
+        assert!(
+            (o[0] - p[0]).abs() < 1e-12 && (o[1] - p[1]).abs() < 1e-12,
+            "{o:?}"
+        );
+        assert_eq!(t.episodes[0].states[1][0], 0.11 + 3.0 * TAU);
+        assert_eq!(
+            t.episodes[0].observations[0],
+            plain.episodes[0].observations[0]
+        );
+        let said = &t.meta.extra["wrapped_angles"];
+        assert!(
+            said.contains("angle 'theta_1'") && said.contains("1 of 5 values"),
+            "{said}"
+        );
+        assert!(!plain.meta.extra.contains_key("wrapped_angles"));
     }
 
     #[test]

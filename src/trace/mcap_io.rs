@@ -304,7 +304,7 @@ struct PendingEpisode {
 /// end magic optional (a killed writer's file has none).
 ///
 /// Damaged files must give errors, so two things are done here rather than by the mcap
-/// crate's `ChunkFlattener` (both found by `tests/fuzz_readers.rs`): every length is bounded
+/// crate's `ChunkFlattener` (both found by `tests/all/fuzz_readers.rs`): every length is bounded
 /// by what the file could hold ([`record_limit`]; a damaged length field made the crate try
 /// to allocate exabytes and abort), and chunks are decompressed in one bounded call of the
 /// `zstd` crate (the crate's streaming decompressor loops forever on some damaged chunks).

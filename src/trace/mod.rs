@@ -553,6 +553,62 @@ pub fn now_rfc3339() -> String {
 }
 
 /// Builds an episode from observations alone (states derived), e.g. for imports and models.
+/// An `angle` observable whose values, as a source brought them, left [−π, π).
+#[derive(Debug, Clone, PartialEq)]
+pub struct WrappedAngle {
+    pub name: String,
+    /// How many of its values were outside, and were wrapped.
+    pub outside: usize,
+    pub values: usize,
+    /// The range the source held.
+    pub min: f64,
+    pub max: f64,
+}
+
+impl WrappedAngle {
+    /// One line for the user and for the trace's metadata (`wrapped_angles`).
+    pub fn describe(&self) -> String {
+        format!(
+            "angle '{}' spans [{:.3}, {:.3}] rad in the source: {} of {} values outside [−π, π) were wrapped (the source's values are kept in the state columns)",
+            self.name, self.min, self.max, self.outside, self.values
+        )
+    }
+}
+
+/// Wraps the `angle` observables of `rows` into [−π, π) in place, where a source (a CSV file,
+/// a user's MCAP log) enters mbrl: a continuous joint or a multi-turn encoder counts turns,
+/// and every later stage reads an angle as wrapped. Returns, per angle that was outside,
+/// what the source held.
+pub fn wrap_observed_angles<'a>(
+    spec: &SystemSpec,
+    rows: impl Iterator<Item = &'a mut Vec<f64>>,
+) -> Vec<WrappedAngle> {
+    let angles = spec.angle_dimensions();
+    let mut seen: Vec<WrappedAngle> = angles
+        .iter()
+        .map(|&j| WrappedAngle {
+            name: spec.observables[j].name.clone(),
+            outside: 0,
+            values: 0,
+            min: f64::INFINITY,
+            max: f64::NEG_INFINITY,
+        })
+        .collect();
+    for row in rows {
+        for (w, &j) in seen.iter_mut().zip(&angles) {
+            let logged = row[j];
+            let wrapped = crate::system::spec::wrap_angle(logged);
+            w.values += 1;
+            w.min = w.min.min(logged);
+            w.max = w.max.max(logged);
+            w.outside += usize::from(wrapped.to_bits() != logged.to_bits());
+            row[j] = wrapped;
+        }
+    }
+    seen.retain(|w| w.outside > 0);
+    seen
+}
+
 pub fn episode_from_observations(
     system: &dyn System,
     index: u32,

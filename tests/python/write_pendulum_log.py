@@ -1,7 +1,7 @@
 """Writes a simulated pendulum run as a user's own MCAP log, the way a robot's recorder would.
 
 Usage: write_pendulum_log.py ENCODING OUT.mcap TRUTH.json [--faults] [--contact]
-                             [--episodes N --steps T]
+                             [--episodes N --steps T] [--swing] [--unwrapped]
 
 ENCODING: json (the Python `mcap` writer with JSON Schemas), ros2 (`mcap-ros2-support`:
 sensor_msgs/msg/JointState and std_msgs/msg/Float64MultiArray in CDR), protobuf
@@ -18,6 +18,13 @@ step 20 of episode 1 is dropped. With --contact (json only) a `/contact` topic c
 each state, a boolean contact flag: a home switch that closes while the pendulum is within
 0.5 rad of rest; and `/zone` an integer, the side of the swing the pendulum is on (0: more than
 0.5 rad to the left of rest, 1: within 0.5 rad, 2: more than 0.5 rad to the right).
+
+With --swing the pendulum swings freely over the top: each episode starts anywhere on the
+circle with up to ±3 rad/s, and the motor's seeded random torque (AR(1), up to ±6 N·m, above
+the 5 N·m that holding it level takes) drives it round and round. With --unwrapped the joint is
+continuous, as `sensor_msgs/msg/JointState.position` of a continuous joint or a multi-turn
+encoder reports it: the angle from the hanging position accumulates turns past ±π instead of
+being wrapped. The same seed gives the same motion with or without --unwrapped.
 
 TRUTH.json holds what an importer must produce, computed here: per episode the observations
 [theta, theta_dot] (and the contact flag as 0/1 and the zone) on the ticks and the torques of the steps, cut as the README's rules say.
@@ -39,9 +46,17 @@ def encoder(th):
     return (th - math.pi + math.pi) % (2 * math.pi) - math.pi
 
 
-def step(th, thdot, u):
-    # gymnasium's Pendulum-v1
-    u = min(max(u, -MAX_TORQUE), MAX_TORQUE)
+def continuous(th):
+    # A continuous joint's position from the hanging position: it counts turns.
+    return th - math.pi
+
+
+SWING_TORQUE = 6.0
+
+
+def step(th, thdot, u, max_torque=MAX_TORQUE):
+    # gymnasium's Pendulum-v1 (with --swing, a stronger motor)
+    u = min(max(u, -max_torque), max_torque)
     thdot = thdot + (3 * G / (2 * L) * math.sin(th) + 3.0 / (M * L * L) * u) * DT
     thdot = min(max(thdot, -MAX_SPEED), MAX_SPEED)
     return th + thdot * DT, thdot
@@ -186,7 +201,8 @@ class ProtobufLog:
         self.w.finish()
 
 
-def main(encoding, out, truth_path, faults, contact=False, EPISODES=EPISODES, STEPS=STEPS):
+def main(encoding, out, truth_path, faults, contact=False, EPISODES=EPISODES, STEPS=STEPS,
+         swing=False, unwrapped=False):
     if encoding not in ("json", "ros2", "protobuf", "cbor-topic", "not-json", "bad-cdr",
                         "bad-protobuf"):
         raise SystemExit(f"unknown encoding {encoding}")
@@ -197,11 +213,16 @@ def main(encoding, out, truth_path, faults, contact=False, EPISODES=EPISODES, ST
     w = {"ros2": Ros2Log, "protobuf": ProtobufLog}.get(encoding)
     w = w(f) if w else JsonLog(f, encoding, contact)
     truth = []
+    position = continuous if unwrapped else encoder
+    max_torque = SWING_TORQUE if swing else MAX_TORQUE
     t0 = 1_700_000_000_000 * MS
     for e in range(EPISODES):
         # Released within a quarter turn of rest, so that the encoder's wrap point (upright)
         # is rarely crossed.
-        th, thdot = math.pi + rng.uniform(-math.pi, math.pi) / 2, rng.uniform(-1, 1)
+        if swing:
+            th, thdot = math.pi + rng.uniform(-math.pi, math.pi), rng.uniform(-3, 3)
+        else:
+            th, thdot = math.pi + rng.uniform(-math.pi, math.pi) / 2, rng.uniform(-1, 1)
         start = t0 + e * (STEPS * 50 + 2000) * MS
         u = 0.0
         obs, acts = [], []
@@ -212,18 +233,21 @@ def main(encoding, out, truth_path, faults, contact=False, EPISODES=EPISODES, ST
             flag = abs(encoder(th)) < 0.5
             zone = 1 if flag else (0 if encoder(th) < 0 else 2)
             if not dropped:
-                w.state(tick + jitter, encoder(th), thdot, e == 2 and k == 5)
+                w.state(tick + jitter, position(th), thdot, e == 2 and k == 5)
                 if contact:
                     w.contact(tick + jitter, flag, zone)
-            o = [encoder(th), thdot] + ([1.0 if flag else 0.0, float(zone)] if contact else [])
+            o = [position(th), thdot] + ([1.0 if flag else 0.0, float(zone)] if contact else [])
             obs.append(None if dropped else o)
             if k == STEPS:
                 break
-            u = min(max(0.8 * u + rng.gauss(0, 0.4), -MAX_TORQUE), MAX_TORQUE)
+            if swing:
+                u = min(max(0.9 * u + rng.gauss(0, 2.0), -max_torque), max_torque)
+            else:
+                u = min(max(0.8 * u + rng.gauss(0, 0.4), -MAX_TORQUE), MAX_TORQUE)
             later = rng.randint(5, 9) * MS
             w.command(tick + jitter + later, u)
             acts.append([u])
-            th, thdot = step(th, thdot, u)
+            th, thdot = step(th, thdot, u, max_torque)
         # Cut where an observation is missing: the step into it is lost, and the next
         # episode starts at the next observation.
         pieces, cur_o, cur_a = [], [], []
@@ -250,4 +274,5 @@ if __name__ == "__main__":
     rest = sys.argv[4:]
     sizes = {k: int(rest[rest.index(f"--{k}") + 1]) for k in ("episodes", "steps") if f"--{k}" in rest}
     main(sys.argv[1], sys.argv[2], sys.argv[3], "--faults" in rest, "--contact" in rest,
-         sizes.get("episodes", EPISODES), sizes.get("steps", STEPS))
+         sizes.get("episodes", EPISODES), sizes.get("steps", STEPS), "--swing" in rest,
+         "--unwrapped" in rest)

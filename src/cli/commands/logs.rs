@@ -11,10 +11,20 @@ use crate::trace::{self, logs};
 pub struct InspectArgs {
     /// The MCAP log.
     pub log: PathBuf,
+    /// A log spec: also report the range of every field it declares an `angle`, and whether
+    /// the log leaves [−π, π) there (a continuous joint counting turns).
+    #[arg(long)]
+    pub spec: Option<PathBuf>,
 }
 
 pub fn inspect(a: InspectArgs) -> Result<ExitCode> {
-    let text = logs::inspect(&a.log).with_context(|| a.log.display().to_string())?;
+    let checked = a
+        .spec
+        .as_ref()
+        .map(|p| logs::spec::Checked::read(p).with_context(|| p.display().to_string()))
+        .transpose()?;
+    let text =
+        logs::inspect(&a.log, checked.as_ref()).with_context(|| a.log.display().to_string())?;
     print!("{text}");
     Ok(ExitCode::SUCCESS)
 }
@@ -68,6 +78,9 @@ pub fn import(a: ImportArgs) -> Result<ExitCode> {
             report.dropped,
             report.cuts.first().map_or("–", String::as_str)
         );
+    }
+    for w in &report.wrapped {
+        eprintln!("{}", w.describe());
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -18,20 +18,20 @@ pub struct LoopArgs {
     /// Model trained at every epoch (e.g. darmdn:10).
     #[arg(long)]
     pub model: Option<ModelName>,
-    /// Planner: rs:N, cem:N, icem:N or mppi:N.
-    #[arg(long, default_value = "rs:100")]
-    pub planner: PlannerSpec,
+    /// Planner: rs:N, cem:N, icem:N or mppi:N [default: rs:100].
+    #[arg(long)]
+    pub planner: Option<PlannerSpec>,
     #[command(flatten)]
     pub planner_settings: PlannerSettings,
-    /// Epochs N (epoch 1 is random).
-    #[arg(long, default_value_t = 100, value_parser = bounded::<usize>(1, 10000))]
-    pub epochs: usize,
-    /// Steps per epoch T.
-    #[arg(long, default_value_t = 200, value_parser = bounded::<usize>(1, 1000000))]
-    pub steps: usize,
-    /// Seeds: a range `0..3` or a list `0,1,2`.
-    #[arg(long, default_value = "0..3")]
-    pub seeds: Seeds,
+    /// Epochs N (epoch 1 is random) [default: 100].
+    #[arg(long, value_parser = bounded::<usize>(1, 10000))]
+    pub epochs: Option<usize>,
+    /// Steps per epoch T [default: 200].
+    #[arg(long, value_parser = bounded::<usize>(1, 1000000))]
+    pub steps: Option<usize>,
+    /// Seeds: a range `0..3` or a list `0,1,2` [default: 0..3].
+    #[arg(long)]
+    pub seeds: Option<Seeds>,
     /// Run folder (runs/NAME).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -77,8 +77,68 @@ pub struct LoopArgs {
     pub preset: crate::cli::values::PresetSet,
 }
 
+fn default_planner() -> PlannerSpec {
+    "rs:100".parse().expect("a valid planner")
+}
+
+/// A resumed run is the run its run.json defines: a flag that would define another (its
+/// system, model, `--set`, planner, sizes, seeds, plan logging) is refused, naming what
+/// run.json holds, unless it says the same.
+fn refuse_redefinition(a: &LoopArgs, config: &LoopConfig) -> Result<()> {
+    let mut differ: Vec<String> = vec![];
+    let mut check = |flag: &str, given: Option<String>, held: String| {
+        if let Some(given) = given.filter(|g| *g != held) {
+            differ.push(format!("{flag} {given} (run.json: {held})"));
+        }
+    };
+    check("--system", a.system.clone(), config.system.clone());
+    check(
+        "--model",
+        a.model.as_ref().map(ToString::to_string),
+        config.model.clone(),
+    );
+    check(
+        "--set",
+        (!a.overrides.is_empty()).then(|| a.overrides.join(",")),
+        config.overrides.join(","),
+    );
+    check(
+        "--planner",
+        a.planner.as_ref().map(ToString::to_string),
+        config.planner.clone(),
+    );
+    check(
+        "--epochs",
+        a.epochs.map(|e| e.to_string()),
+        config.epochs.to_string(),
+    );
+    check(
+        "--steps",
+        a.steps.map(|e| e.to_string()),
+        config.steps.to_string(),
+    );
+    let seeds = |s: &[u64]| s.iter().map(u64::to_string).collect::<Vec<_>>().join(",");
+    check(
+        "--seeds",
+        a.seeds.as_ref().map(|s| seeds(&s.0)),
+        seeds(&config.seeds),
+    );
+    check(
+        "--log-plans",
+        a.log_plans.then(|| "on".to_string()),
+        if config.log_plans { "on" } else { "off" }.to_string(),
+    );
+    if !differ.is_empty() {
+        anyhow::bail!(
+            "a resumed run is the run its run.json defines: {}; start a new run (--out) for other settings",
+            differ.join(", ")
+        );
+    }
+    Ok(())
+}
+
 pub fn run(a: LoopArgs) -> Result<ExitCode> {
-    let (run, config, new) = match a.resume {
+    let (run, config, new) = match a.resume.clone() {
         Some(run) => {
             if a.planner_settings.any()
                 || a.wrap_angles != crate::model::WrapAngles::Auto
@@ -94,6 +154,7 @@ pub fn run(a: LoopArgs) -> Result<ExitCode> {
                 );
             }
             let config = mbrl_loop::read_config(&run)?;
+            refuse_redefinition(&a, &config).with_context(|| run.display().to_string())?;
             (run, config, false)
         }
         None => {
@@ -107,10 +168,13 @@ pub fn run(a: LoopArgs) -> Result<ExitCode> {
                     .apply(a.model.context("--model is required for a new run")?)
                     .to_string(),
                 overrides: a.overrides,
-                planner: a.planner_settings.apply(a.planner)?.to_string(),
-                epochs: a.epochs,
-                steps: a.steps,
-                seeds: a.seeds.0,
+                planner: a
+                    .planner_settings
+                    .apply(a.planner.unwrap_or_else(default_planner))?
+                    .to_string(),
+                epochs: a.epochs.unwrap_or(100),
+                steps: a.steps.unwrap_or(200),
+                seeds: a.seeds.map_or_else(|| vec![0, 1, 2], |s| s.0),
                 log_plans: a.log_plans,
                 wrap_angles: a.wrap_angles,
                 clip_observations: a.clip_observations,

@@ -88,6 +88,9 @@ pub fn import(a: ImportArgs) -> Result<ExitCode> {
         mcap.display(),
         parquet.display()
     );
+    if let Some(wrapped) = t.meta.extra.get("wrapped_angles") {
+        eprintln!("{wrapped}");
+    }
     Ok(ExitCode::SUCCESS)
 }
 

@@ -154,6 +154,10 @@ impl Log {
 pub struct ImportReport {
     pub cuts: Vec<String>,
     pub dropped: usize,
+    /// Per `angle` observable that the log held outside [−π, π) (a continuous joint, a
+    /// multi-turn encoder): its name, how many of its values were wrapped, and the range the
+    /// log held.
+    pub wrapped: Vec<super::WrappedAngle>,
 }
 
 /// Reads `log_path` and maps it through `checked` into a trace of the logged system.
@@ -260,8 +264,23 @@ fn import_unguarded(log_path: &Path, checked: &Checked) -> Result<(Trace, Import
         .map(|o| o.name.as_str())
         .chain(spec.action.iter().map(|a| a.name.as_str()))
         .collect();
+    // One meaning of `angle` from here on: wrapped into [−π, π), for the models, the metrics
+    // and the reward expression alike; what the log held stays in the states.
+    let mut aligned = aligned;
+    let logged: Vec<Vec<Vec<f64>>> = aligned
+        .episodes
+        .iter()
+        .map(|e| e.observations.clone())
+        .collect();
+    let wrapped = super::wrap_observed_angles(
+        crate::system::System::spec(system),
+        aligned
+            .episodes
+            .iter_mut()
+            .flat_map(|e| e.observations.iter_mut()),
+    );
     let mut episodes = vec![];
-    for (i, e) in aligned.episodes.into_iter().enumerate() {
+    for ((i, e), states) in aligned.episodes.into_iter().enumerate().zip(logged) {
         let rewards = match (&checked.reward, e.rewards) {
             (_, Some(r)) => r,
             (Reward::Expression(expr), None) => {
@@ -294,7 +313,7 @@ fn import_unguarded(log_path: &Path, checked: &Checked) -> Result<(Trace, Import
             epoch: 0,
             policy: "logged".into(),
             source: SOURCE_REAL.into(),
-            states: e.observations.clone(),
+            states,
             observations: e.observations,
             actions: e.actions,
             rewards,
@@ -307,22 +326,77 @@ fn import_unguarded(log_path: &Path, checked: &Checked) -> Result<(Trace, Import
     meta.extra
         .insert("imported_from".into(), log_path.display().to_string());
     meta.extra.insert("log_spec".into(), checked.text.clone());
+    if !wrapped.is_empty() {
+        let lines: Vec<String> = wrapped.iter().map(super::WrappedAngle::describe).collect();
+        meta.extra.insert("wrapped_angles".into(), lines.join("; "));
+    }
     Ok((
         Trace { meta, episodes },
         ImportReport {
             cuts: aligned.cuts,
             dropped: aligned.dropped,
+            wrapped,
         },
     ))
 }
 
 /// The `inspect-mcap` listing: per topic its schema, encodings, message count, rate and (for
-/// decodable encodings) every field path of its first message with its type.
-pub fn inspect(log_path: &Path) -> Result<String> {
-    crate::guard::decoding("MCAP log", || inspect_unguarded(log_path))
+/// decodable encodings) every field path of its first message with its type; with a log
+/// spec, the range of every field it declares an `angle`, and whether it leaves [−π, π).
+pub fn inspect(log_path: &Path, spec: Option<&Checked>) -> Result<String> {
+    crate::guard::decoding("MCAP log", || inspect_unguarded(log_path, spec))
 }
 
-fn inspect_unguarded(log_path: &Path) -> Result<String> {
+/// The lines of `inspect-mcap --spec` on the declared angles: a logged position that counts
+/// turns is what a continuous joint or a multi-turn encoder reports, and `import-mcap` wraps it.
+fn declared_angles(log: &Log, checked: &Checked) -> Result<String> {
+    let mut out = String::new();
+    for (o, path) in checked
+        .spec
+        .observation
+        .iter()
+        .zip(&checked.observation_paths)
+    {
+        if o.kind != "angle" {
+            continue;
+        }
+        let values = log
+            .decoded(&o.topic, checked.spec.time)?
+            .iter()
+            .map(|(t, v)| {
+                path.number(v)
+                    .with_context(|| format!("topic '{}', message at {t} ns", o.topic))
+            })
+            .collect::<Result<Vec<f64>>>()
+            .with_context(|| format!("observation '{}'", o.name))?;
+        let (lo, hi) = values
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+                (a.min(v), b.max(v))
+            });
+        let outside = values
+            .iter()
+            .filter(|v| !(-std::f64::consts::PI..std::f64::consts::PI).contains(*v))
+            .count();
+        let verdict = if outside == 0 {
+            "inside [−π, π)".to_string()
+        } else {
+            format!(
+                "LEAVES [−π, π) in {outside} of {} messages ({:.1} turns between its extremes): import-mcap wraps it and keeps the logged values in the state columns",
+                values.len(),
+                (hi - lo) / std::f64::consts::TAU
+            )
+        };
+        writeln!(
+            out,
+            "  {} = {} {}  spans [{lo:.3}, {hi:.3}] rad: {verdict}",
+            o.name, o.topic, o.field
+        )?;
+    }
+    Ok(out)
+}
+
+fn inspect_unguarded(log_path: &Path, spec: Option<&Checked>) -> Result<String> {
     let log = read_log(log_path)?;
     let mut out = String::new();
     let times: Vec<u64> = log.messages.iter().map(|m| m.log_time).collect();
@@ -380,6 +454,19 @@ fn inspect_unguarded(log_path: &Path) -> Result<String> {
                 Err(e) => writeln!(out, "  (fields not listed: {e})")?,
             },
         }
+    }
+    if let Some(checked) = spec {
+        let angles = declared_angles(&log, checked)?;
+        writeln!(
+            out,
+            "\nangles declared by the spec ({}):",
+            if angles.is_empty() {
+                "none"
+            } else {
+                "name = topic field"
+            }
+        )?;
+        out.push_str(&angles);
     }
     Ok(out)
 }

@@ -1,6 +1,6 @@
 //! Rerun recordings, each read back by the `rerun` CLI of the same version as the SDK.
 
-mod common;
+use crate::common;
 
 use common::{fails_with, ok, rerun_cli, s, tmp};
 

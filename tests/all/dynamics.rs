@@ -1,6 +1,6 @@
 //! The simulator against the paper authors' data and against gymnasium's AcrobotEnv.
 
-mod common;
+use crate::common;
 
 use mbrl::system::{self, Simulator};
 use mbrl::trace::csv_io;

@@ -2,7 +2,7 @@
 //! in gymnasium itself from the logged reset seeds, training, scoring and a short loop, the
 //! MuJoCo environments included, and the bridge's failures as clear errors.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 

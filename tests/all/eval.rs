@@ -1,6 +1,6 @@
 //! Static evaluation end to end: cross-validation, metric table, logged futures, report.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 
@@ -114,8 +114,12 @@ fn eval_writes_a_polars_readable_table_and_the_futures_it_scored() {
         serde_json::json!(["test", "train", "valid"])
     );
     assert_eq!(summary["dimensions"].as_array().unwrap().len(), 5);
-    // rows: per model, fold: train (5 dims × 4) + valid and test (5 × 6 each) + 2 times.
-    assert_eq!(summary["rows"], 3 * 2 * (20 + 30 + 30 + 2));
+    // rows: per model, fold: train (5 dims × 4, and r2_circ of the two angles) + valid and
+    // test (5 × 6 each, and r2_circ, r2_circ_L of the two angles) + 2 times.
+    assert_eq!(
+        summary["rows"],
+        3 * 2 * ((20 + 2) + (30 + 4) + (30 + 4) + 2)
+    );
     let cells = &summary["cells"];
     assert_eq!(
         cells["darmdn_det:10/lr"]["nulls"], 2,

@@ -1,7 +1,7 @@
 //! Sweeps run by the local backend: the same numbers as the loop runs they stand for,
 //! resumable task by task, and bad sweep files refused before anything is written.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 

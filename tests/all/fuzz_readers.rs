@@ -2,7 +2,7 @@
 //! truncation, byte flips, swapped fields and extreme numbers, must give an error or a
 //! value, never a panic or a hang. `MBRL_FUZZ_CASES` sets the cases per reader.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::sync::mpsc;
@@ -265,7 +265,7 @@ fn damaged_files_give_errors_never_panics_or_hangs() {
     let import_and_inspect = |spec: std::sync::Arc<mbrl::trace::logs::spec::Checked>| -> Reader {
         Box::new(move |p| {
             let _ = mbrl::trace::logs::import(p, &spec);
-            let _ = mbrl::trace::logs::inspect(p);
+            let _ = mbrl::trace::logs::inspect(p, None);
         })
     };
     let readers: Vec<(&str, PathBuf, bool, Reader)> = vec![

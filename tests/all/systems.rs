@@ -2,7 +2,7 @@
 //! environment, stepped with random actions, compared state by state (float64
 //! `unwrapped.state`), reward by reward and termination by termination.
 
-mod common;
+use crate::common;
 
 use mbrl::system;
 
@@ -353,22 +353,4 @@ fn every_family_trains_and_predicts_on_every_new_system() {
             assert!(r2 > floor, "{system} {name}: one-step R2 {r2:.4} ≤ {floor}");
         }
     }
-}
-
-/// A reader that closes the pipe early (`mbrl systems | head -1`) ends mbrl quietly.
-#[test]
-fn a_closed_stdout_ends_quietly_with_status_zero() {
-    use std::process::Stdio;
-    let mut child = common::mbrl()
-        .arg("systems")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    // Close the only read end at once: mbrl's first line meets a broken pipe.
-    drop(child.stdout.take());
-    let out = child.wait_with_output().unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "status {:?}: {stderr}", out.status);
-    assert!(!stderr.contains("internal error"), "{stderr}");
 }

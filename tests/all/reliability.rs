@@ -2,7 +2,7 @@
 //! points of every writing command. Outputs are checked with the file formats' own crates
 //! (mcap, parquet, serde_json, tch's safetensors reader), not with mbrl's readers alone.
 
-mod common;
+use crate::common;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

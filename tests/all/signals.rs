@@ -3,7 +3,7 @@
 //! its temporary files (a recording keeps its `.partial` MCAP for `--recover`); the loop
 //! stops so that `--resume` continues exactly. A closed stdout ends quietly with status 0.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Stdio};
@@ -374,6 +374,7 @@ fn a_closed_stdout_ends_info_export_and_reports_quietly() {
         s(&ev),
     ]);
     for args in [
+        vec!["systems"],
         vec!["info", s(&mcap)],
         vec!["export", s(&mcap), "--csv", "-"],
         vec!["report", "static", s(&ev), "--out", "-"],

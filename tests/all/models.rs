@@ -1,6 +1,6 @@
 //! System models trained on the paper authors' raw-angle linear data.
 
-mod common;
+use crate::common;
 
 /// As the binary does at start-up, before any test of this process runs a tensor operation:
 /// MKL's automatic branch blocks a batched GEMM differently from the same GEMMs alone.
@@ -469,42 +469,6 @@ fn train_command_writes_a_model_and_rejects_bad_requests() {
     assert!(err.contains("lin.parquet"), "{err}");
 }
 
-#[test]
-fn bench_train_prints_both_sides_as_one_json_line() {
-    pin();
-    let csv = common::reference_csv("acrobot", "linear");
-    let peer_dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("bench");
-    let python = std::env::var("MBRL_PYTHON").expect("MBRL_PYTHON (run through make test)");
-    let started = std::time::Instant::now();
-    let out = common::ok(&[
-        "bench",
-        "train",
-        "--epochs",
-        "1",
-        "--csv",
-        csv.to_str().unwrap(),
-        "--python",
-        &python,
-        "--peer-dir",
-        peer_dir.to_str().unwrap(),
-    ]);
-    assert_eq!(out.trim().lines().count(), 1, "{out}");
-    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
-    let (mbrl, peer) = (v["mbrl_s"].as_f64().unwrap(), v["peer_s"].as_f64().unwrap());
-    // Timed from outside: the process ran the autograd, libtorch-only and fused epochs and
-    // the peer's epoch one after another, so their reported times fit inside its wall-clock time.
-    let wall = started.elapsed().as_secs_f64();
-    let autograd = v["mbrl_autograd_s"].as_f64().unwrap();
-    let libtorch_only = v["mbrl_libtorch_only_s"].as_f64().unwrap();
-    assert!(mbrl > 0.0 && peer > 0.0 && autograd > 0.0 && libtorch_only > 0.0);
-    assert!(
-        mbrl + autograd + libtorch_only + peer < wall,
-        "{mbrl} + {autograd} + {libtorch_only} + {peer} ≥ {wall} s"
-    );
-    assert_eq!(v["device"], "cpu");
-    assert!(v["mbrl_best_val_loss"].as_f64().unwrap().is_finite());
-}
-
 /// The paper's other model families (GP, conditional VAE, RealNVP) on the same held-out
 /// episodes; the density-free ones are scored through KDEs.
 #[test]
@@ -694,57 +658,6 @@ fn stop_at_floor_ends_the_fit_at_the_first_epoch_with_every_rate_at_the_floor() 
     assert!(off["config"].get("stop_at_floor").is_none(), "{off}");
 }
 
-/// The JSON lines a bench command printed.
-fn json_lines(out: &str) -> Vec<serde_json::Value> {
-    out.trim()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect()
-}
-
-#[test]
-fn bench_loop_prints_one_line_per_size() {
-    pin();
-    let out = common::ok(&[
-        "bench", "loop", "--sizes", "100,300", "--steps", "20", "--set", "epochs=2",
-    ]);
-    let lines = json_lines(&out);
-    assert_eq!(lines.len(), 2, "{out}");
-    for (v, n) in lines.iter().zip([100, 300]) {
-        assert_eq!(v["transitions"], n);
-        assert_eq!(v["train_epochs_run"], 2);
-        assert_eq!(v["planner"], "rs:100");
-        let (train, plan, epoch) = (
-            v["train_s"].as_f64().unwrap(),
-            v["plan_s"].as_f64().unwrap(),
-            v["epoch_s"].as_f64().unwrap(),
-        );
-        assert!(train > 0.0 && plan > 0.0 && (epoch - train - plan).abs() < 1e-9);
-        assert!(v["mean_reward"].as_f64().unwrap().is_finite());
-        assert_eq!(v["workers"], 1);
-    }
-    // Two workers: the same fit and the same planned episode, to the bit.
-    let two = json_lines(&common::ok(&[
-        "--workers",
-        "2",
-        "bench",
-        "loop",
-        "--sizes",
-        "100,300",
-        "--steps",
-        "20",
-        "--set",
-        "epochs=2",
-    ]));
-    for (one, two) in lines.iter().zip(&two) {
-        assert_eq!(two["workers"], 2);
-        for key in ["best_val_loss", "mean_reward", "train_epochs_run"] {
-            assert_eq!(one[key], two[key], "{key}");
-        }
-    }
-    common::fails_with(&["bench", "loop", "--sizes", "0"], "at least 1");
-}
-
 #[test]
 fn a_warm_started_fit_starts_from_the_earlier_weights_and_refuses_another_architecture() {
     use mbrl::model::{Persist, SplitRule};
@@ -835,43 +748,6 @@ fn a_warm_started_fit_starts_from_the_earlier_weights_and_refuses_another_archit
     assert!(
         format!("{e:#}").contains("cannot start from earlier weights"),
         "{e:#}"
-    );
-}
-
-#[test]
-fn bench_loop_prints_the_warm_start_beside_the_from_scratch_fit() {
-    pin();
-    let out = common::ok(&[
-        "bench",
-        "loop",
-        "--sizes",
-        "100",
-        "--steps",
-        "20",
-        "--set",
-        "epochs=3",
-        "--warm-start",
-        "2",
-    ]);
-    let lines = json_lines(&out);
-    assert_eq!(lines.len(), 2, "{out}");
-    assert_eq!(lines[0]["protocol"], "from_scratch");
-    assert_eq!(lines[0]["train_epochs_run"], 3);
-    assert_eq!(lines[1]["protocol"], "warm_start");
-    assert_eq!(lines[1]["train_epochs_run"], 2);
-    assert_eq!(lines[1]["transitions"], 100);
-    common::fails_with(
-        &[
-            "bench",
-            "loop",
-            "--sizes",
-            "20",
-            "--steps",
-            "20",
-            "--warm-start",
-            "2",
-        ],
-        "every size above --steps",
     );
 }
 

@@ -1,6 +1,6 @@
 //! Planners, the optimum on the true dynamics, the static data-set recipe and the MBRL loop.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 
@@ -567,6 +567,27 @@ fn bad_loop_requests_are_clear_errors() {
         &["loop", "--resume", s(&dir.path().join("nothing"))],
         "not a loop run folder",
     );
+    // A resumed run is the run its run.json defines: a flag that would make it another is
+    // refused, naming what run.json holds; the same flags again are accepted.
+    fails_with(
+        &["loop", "--resume", r, "--model", "darnn"],
+        "--model darnn (run.json: darmdn:10)",
+    );
+    let said = fails_with(
+        &[
+            "loop", "--resume", r, "--epochs", "5", "--seeds", "0..2", "--set", "lr=1e-2",
+        ],
+        "--epochs 5 (run.json: 2)",
+    );
+    assert!(
+        said.contains("--seeds 0,1 (run.json: 0)")
+            && said.contains("--set lr=1e-2 (run.json: epochs=2,width=20)"),
+        "{said}"
+    );
+    let mut same = loop_args(r, "2", "0");
+    let out = same.iter().position(|a| *a == "--out").unwrap();
+    same[out] = "--resume";
+    ok(&same);
 }
 
 #[test]
@@ -811,51 +832,6 @@ fn bad_planner_settings_are_refused_on_the_command_line() {
             "x",
         ],
         "planner settings",
-    );
-}
-
-#[test]
-fn bench_plan_times_icem_and_mppi_beside_their_pytorch_peers() {
-    let csv = common::reference_csv("acrobot", "linear");
-    let peer_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("bench");
-    let python = std::env::var("MBRL_PYTHON").expect("MBRL_PYTHON (run through make test)");
-    for (planner, what) in [
-        ("icem:100", "icem_planning_step_darmdn10"),
-        ("mppi:100", "mppi_planning_step_darmdn10"),
-    ] {
-        let started = std::time::Instant::now();
-        let out = ok(&[
-            "bench",
-            "plan",
-            "--planner",
-            planner,
-            "--repeats",
-            "2",
-            "--csv",
-            s(&csv),
-            "--python",
-            &python,
-            "--peer-dir",
-            s(&peer_dir),
-        ]);
-        let wall = started.elapsed().as_secs_f64();
-        assert_eq!(out.trim().lines().count(), 1, "{out}");
-        let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
-        assert_eq!(v["planner"], planner);
-        // The peer ran the same planner, not its random shooting.
-        assert_eq!(v["peer_what"], what);
-        let (mbrl, peer) = (v["mbrl_s"].as_f64().unwrap(), v["peer_s"].as_f64().unwrap());
-        assert!(
-            mbrl > 0.0 && peer > 0.0 && 2.0 * (mbrl + peer) < wall,
-            "{v} in {wall} s"
-        );
-        for side in ["mbrl_action", "peer_action"] {
-            assert!(v[side].as_u64().unwrap() < 3, "{v}");
-        }
-    }
-    fails_with(
-        &["bench", "plan", "--planner", "cem:100", "--csv", s(&csv)],
-        "the PyTorch peer implements",
     );
 }
 

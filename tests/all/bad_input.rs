@@ -1,6 +1,6 @@
 //! Bad input of every kind gives one clear error line naming the file, never a panic.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 

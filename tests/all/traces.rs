@@ -1,6 +1,6 @@
 //! Traces end to end through the CLI, checked with the Python `mcap`, polars and pyarrow.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 
@@ -282,4 +282,84 @@ fn help_explains_every_subcommand() {
         out.contains("[default: 200]") && out.contains("[default: random]"),
         "{out}"
     );
+}
+
+#[test]
+fn csv_angles_that_count_turns_import_wrapped_with_the_files_values_in_the_states() {
+    use std::f64::consts::{PI, TAU};
+    let dir = tmp();
+    let csv = common::reference_csv("acrobot", "linear");
+    let turned = dir.path().join("turned.csv");
+    let spans: serde_json::Value = serde_json::from_str(&python(
+        "turn_angles.py",
+        &[s(&csv), s(&turned), "theta_1", "theta_2"],
+    ))
+    .unwrap();
+    let import = |file: &Path, name: &str| {
+        let out = dir.path().join(name);
+        let (success, _, stderr) = common::run(&[
+            "import",
+            s(file),
+            "--system",
+            "acrobot",
+            "--policy",
+            "linear",
+            "--out",
+            s(&out),
+        ]);
+        assert!(success, "{stderr}");
+        (out.with_extension("parquet"), stderr)
+    };
+    let (plain, quiet) = import(&csv, "plain");
+    let (turns, said) = import(&turned, "turns");
+    assert!(!quiet.contains("wrapped"), "{quiet}");
+    assert!(
+        said.contains("angle 'theta_1'") && said.contains("were wrapped"),
+        "{said}"
+    );
+    let (plain, turns) = (
+        trace::read_trace(&plain, ReadMode::Strict).unwrap(),
+        trace::read_trace(&turns, ReadMode::Strict).unwrap(),
+    );
+    let file_values: Vec<Vec<f64>> = std::fs::read_to_string(&turned)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| {
+            l.split(',')
+                .skip(1)
+                .take(4)
+                .map(|v| v.parse().unwrap())
+                .collect()
+        })
+        .collect();
+    let beyond = file_values.iter().filter(|r| r[0].abs() > 3.0 * PI).count();
+    assert!(beyond > 0, "the linear policy swings θ1 past ±3π: {spans}");
+    let mut row = 0;
+    for (t, p) in turns.episodes.iter().zip(&plain.episodes) {
+        for ((o, st), q) in t.observations.iter().zip(&t.states).zip(&p.observations) {
+            for j in 0..2 {
+                assert!((-PI..PI).contains(&o[j]), "{}", o[j]);
+                let gap = (o[j] - q[j]).abs();
+                assert!(
+                    gap < 1e-9 || (TAU - gap).abs() < 1e-9,
+                    "{} vs {}",
+                    o[j],
+                    q[j]
+                );
+                assert_eq!(
+                    st[j], file_values[row][j],
+                    "the file's value stays in the state"
+                );
+            }
+            assert_eq!(o[2..], q[2..]);
+            row += 1;
+        }
+    }
+    // The simulator's dynamics are periodic in the angles: the turned trace replays.
+    ok(&[
+        "replay",
+        s(&dir.path().join("turns.parquet")),
+        "--each-step",
+    ]);
 }

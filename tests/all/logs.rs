@@ -1,7 +1,7 @@
 //! A user's own MCAP logs: `inspect-mcap` and `import-mcap` on logs written by real Python
 //! clients, the alignment checked against the writer's own record of what it simulated.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 
@@ -545,4 +545,189 @@ fn bad_logs_and_specs_get_one_line_naming_the_file() {
         assert!(err.contains("topic '/joint_states'"), "{err}");
     }
     fails_with(&["inspect-mcap", s(&spec)], "not an MCAP file");
+}
+
+/// The log spec of the swinging pendulum (`write_pendulum_log.py --swing`): its motor
+/// reaches ±6 N·m. Its own name: one process (this test binary) knows one spec per name.
+fn swing_spec(dir: &Path) -> PathBuf {
+    let text = SPEC
+        .replace("low = -2.0\nhigh = 2.0", "low = -6.0\nhigh = 6.0")
+        .replace("name = \"pendulum_log\"", "name = \"swinging_pendulum\"");
+    assert!(text.contains("swinging_pendulum") && text.contains("low = -6.0"));
+    write_spec(dir, "swing.toml", &text)
+}
+
+/// Writes the swinging pendulum's log, its joint continuous (`unwrapped`) or wrapped by an
+/// absolute encoder; returns (log, truth).
+fn swing_log(
+    dir: &Path,
+    encoding: &str,
+    unwrapped: bool,
+    sizes: &[&str],
+) -> (PathBuf, serde_json::Value) {
+    let tag = if unwrapped { "continuous" } else { "wrapped" };
+    let log = dir.join(format!("swing_{encoding}_{tag}.mcap"));
+    let truth = dir.join(format!("swing_{encoding}_{tag}.truth.json"));
+    let mut args = vec![encoding, s(&log), s(&truth), "--swing"];
+    if unwrapped {
+        args.push("--unwrapped");
+    }
+    args.extend(sizes);
+    python("write_pendulum_log.py", &args);
+    let truth = serde_json::from_str(&std::fs::read_to_string(&truth).unwrap()).unwrap();
+    (log, truth)
+}
+
+fn logged_observations(truth: &serde_json::Value) -> Vec<Vec<Vec<f64>>> {
+    truth["episodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| serde_json::from_value(e["observations"].clone()).unwrap())
+        .collect()
+}
+
+#[test]
+fn a_continuous_joint_that_counts_turns_imports_wrapped_in_all_three_encodings() {
+    use std::f64::consts::{PI, TAU};
+    let dir = tmp();
+    let spec = swing_spec(dir.path());
+    let sizes = ["--episodes", "6", "--steps", "100"];
+    // The same motion logged by an absolute encoder, wrapped by the writer (Python's %).
+    let (wrapped_log, _) = swing_log(dir.path(), "json", false, &sizes);
+    let wrapped_out = dir.path().join("wrapped");
+    ok(&[
+        "import-mcap",
+        s(&wrapped_log),
+        "--spec",
+        s(&spec),
+        "--out",
+        s(&wrapped_out),
+    ]);
+    let reference =
+        trace::read_trace(&wrapped_out.with_extension("parquet"), ReadMode::Strict).unwrap();
+    assert!(!reference.meta.extra.contains_key("wrapped_angles"));
+    let mut hashes = vec![];
+    for encoding in ["ros2", "protobuf", "json"] {
+        let (log, truth) = swing_log(dir.path(), encoding, true, &sizes);
+        let logged = logged_observations(&truth);
+        let positions: Vec<f64> = logged.iter().flatten().map(|o| o[0]).collect();
+        let beyond = positions.iter().filter(|p| p.abs() > 3.0 * PI).count();
+        assert!(
+            beyond > 50,
+            "{encoding}: the joint must turn past ±3π ({beyond} values)"
+        );
+        // inspect-mcap, given the spec, says where a declared angle leaves [−π, π).
+        let listing = ok(&["inspect-mcap", s(&log), "--spec", s(&spec)]);
+        let line = listing
+            .lines()
+            .find(|l| {
+                l.trim_start()
+                    .starts_with("theta = /joint_states position[0]")
+            })
+            .unwrap_or_else(|| panic!("{encoding}: no angle line in\n{listing}"));
+        assert!(line.contains("LEAVES [−π, π)"), "{line}");
+        let out = dir.path().join(format!("continuous_{encoding}"));
+        let (success, _, stderr) =
+            common::run(&["import-mcap", s(&log), "--spec", s(&spec), "--out", s(&out)]);
+        assert!(success, "{stderr}");
+        assert!(
+            stderr.contains("angle 'theta'") && stderr.contains("were wrapped"),
+            "{stderr}"
+        );
+        let t = trace::read_trace(&out.with_extension("mcap"), ReadMode::Strict).unwrap();
+        assert!(t.meta.extra["wrapped_angles"].contains("angle 'theta'"));
+        assert_eq!(t.episodes.len(), logged.len());
+        for ((e, want), same) in t.episodes.iter().zip(&logged).zip(&reference.episodes) {
+            assert_eq!(e.observations.len(), want.len());
+            for (row, w) in want.iter().enumerate() {
+                let (o, state) = (&e.observations[row], &e.states[row]);
+                // Wrapped into [−π, π), equal to what the writer logged modulo 2π …
+                assert!((-PI..PI).contains(&o[0]), "{encoding}: {}", o[0]);
+                let turns = (w[0] - o[0]) / TAU;
+                assert!(
+                    (turns - turns.round()).abs() < 1e-12,
+                    "{encoding} episode {} row {row}: {} vs logged {}",
+                    e.index,
+                    o[0],
+                    w[0]
+                );
+                // … the logged value kept, bit for bit, in the state columns …
+                assert_eq!(state[0].to_bits(), w[0].to_bits());
+                assert_eq!(o[1].to_bits(), w[1].to_bits());
+                // … and the same as the encoder's wrapped log of the same motion.
+                let r = &same.observations[row];
+                let gap = (o[0] - r[0]).abs();
+                assert!(
+                    gap < 1e-12 || (TAU - gap).abs() < 1e-12,
+                    "{} vs {}",
+                    o[0],
+                    r[0]
+                );
+            }
+            // The reward expression reads the wrapped angle.
+            for (r, want) in e.rewards.iter().zip(&same.rewards) {
+                assert!((r - want).abs() < 1e-9, "{r} vs {want}");
+            }
+        }
+        hashes.push(t.content_hash());
+    }
+    assert!(hashes.iter().all(|h| *h == hashes[0]), "{hashes:?}");
+    // The wrapped log leaves nothing to report.
+    let listing = ok(&["inspect-mcap", s(&wrapped_log), "--spec", s(&spec)]);
+    assert!(listing.contains("inside [−π, π)"), "{listing}");
+}
+
+/// Per (dimension, metric) of one model's `valid` rows: the fold mean and its 90 % CI,
+/// computed by polars (`fold_cells.py`).
+fn fold_cells(metrics: &Path, model: &str) -> serde_json::Value {
+    serde_json::from_str(&python("fold_cells.py", &[s(metrics), model, "valid"])).unwrap()
+}
+
+#[test]
+fn darmdn_scores_a_continuous_joint_log_as_it_scores_the_same_motion_logged_wrapped() {
+    let dir = tmp();
+    let spec = swing_spec(dir.path());
+    let sizes = ["--episodes", "12", "--steps", "100"];
+    let mut cells = vec![];
+    for unwrapped in [false, true] {
+        let (log, _) = swing_log(dir.path(), "json", unwrapped, &sizes);
+        let t = dir.path().join(format!("t_{unwrapped}"));
+        ok(&["import-mcap", s(&log), "--spec", s(&spec), "--out", s(&t)]);
+        let eval = dir.path().join(format!("eval_{unwrapped}"));
+        ok(&[
+            "eval",
+            "--models",
+            "darmdn:10",
+            "--train",
+            s(&t.with_extension("parquet")),
+            "--out",
+            s(&eval),
+            "--folds",
+            "3",
+            "--starts",
+            "20",
+        ]);
+        cells.push(fold_cells(&eval.join("metrics.parquet"), "darmdn:10"));
+    }
+    let (wrapped, continuous) = (&cells[0], &cells[1]);
+    for cell in ["all/lr", "theta_dot/r2", "theta_dot/lr", "theta/r2_circ"] {
+        let (w, c) = (&wrapped[cell], &continuous[cell]);
+        let (wm, ci, cm) = (
+            w["mean"].as_f64().unwrap(),
+            w["ci90"].as_f64().unwrap(),
+            c["mean"].as_f64().unwrap(),
+        );
+        assert!(
+            (cm - wm).abs() <= ci.max(1e-9),
+            "{cell}: continuous {cm} outside wrapped {wm} ± {ci}"
+        );
+    }
+    // And the model is good on held-out episodes, as on the wrapped log.
+    let theta_dot = continuous["theta_dot/r2"]["mean"].as_f64().unwrap();
+    let lr = continuous["all/lr"]["mean"].as_f64().unwrap();
+    assert!(theta_dot >= 0.98 && lr >= 50.0, "θ̇ R2 {theta_dot}, LR {lr}");
+    // The circular rows exist for the angle only.
+    assert!(continuous.get("theta_dot/r2_circ").is_none());
+    assert!(continuous["theta/r2_circ_L"]["mean"].as_f64().is_some());
 }

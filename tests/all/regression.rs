@@ -5,7 +5,7 @@
 //! 93d40cf once the CPU kernels were pinned to AVX2 (`mbrl::determinism`), which makes them
 //! the same on every x86-64 machine with AVX2 (the first recording was an AVX-512 machine's).
 
-mod common;
+use crate::common;
 
 use common::{ok, s, tmp};
 

@@ -1,0 +1,181 @@
+//! `mbrl bench`: each benchmark prints its figures beside its peer's, measured in one run
+//! (`bench train`, `bench plan` against the PyTorch peers in `bench/`, `bench loop`); the
+//! tests check what is printed, not how fast it is.
+
+use std::path::Path;
+
+use crate::common::{self, fails_with, ok, s};
+
+/// As the binary does at start-up (the test binary's constructor already did).
+fn pin() {
+    mbrl::determinism::pin_cpu_kernels();
+}
+
+/// The JSON lines a bench command printed.
+fn json_lines(out: &str) -> Vec<serde_json::Value> {
+    out.trim()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+#[test]
+fn bench_train_prints_both_sides_as_one_json_line() {
+    pin();
+    let csv = common::reference_csv("acrobot", "linear");
+    let peer_dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("bench");
+    let python = std::env::var("MBRL_PYTHON").expect("MBRL_PYTHON (run through make test)");
+    let started = std::time::Instant::now();
+    let out = common::ok(&[
+        "bench",
+        "train",
+        "--epochs",
+        "1",
+        "--csv",
+        csv.to_str().unwrap(),
+        "--python",
+        &python,
+        "--peer-dir",
+        peer_dir.to_str().unwrap(),
+    ]);
+    assert_eq!(out.trim().lines().count(), 1, "{out}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    let (mbrl, peer) = (v["mbrl_s"].as_f64().unwrap(), v["peer_s"].as_f64().unwrap());
+    // Timed from outside: the process ran the autograd, libtorch-only and fused epochs and
+    // the peer's epoch one after another, so their reported times fit inside its wall-clock time.
+    let wall = started.elapsed().as_secs_f64();
+    let autograd = v["mbrl_autograd_s"].as_f64().unwrap();
+    let libtorch_only = v["mbrl_libtorch_only_s"].as_f64().unwrap();
+    assert!(mbrl > 0.0 && peer > 0.0 && autograd > 0.0 && libtorch_only > 0.0);
+    assert!(
+        mbrl + autograd + libtorch_only + peer < wall,
+        "{mbrl} + {autograd} + {libtorch_only} + {peer} ≥ {wall} s"
+    );
+    assert_eq!(v["device"], "cpu");
+    assert!(v["mbrl_best_val_loss"].as_f64().unwrap().is_finite());
+}
+
+#[test]
+fn bench_loop_prints_one_line_per_size() {
+    pin();
+    let out = common::ok(&[
+        "bench", "loop", "--sizes", "100,300", "--steps", "20", "--set", "epochs=2",
+    ]);
+    let lines = json_lines(&out);
+    assert_eq!(lines.len(), 2, "{out}");
+    for (v, n) in lines.iter().zip([100, 300]) {
+        assert_eq!(v["transitions"], n);
+        assert_eq!(v["train_epochs_run"], 2);
+        assert_eq!(v["planner"], "rs:100");
+        let (train, plan, epoch) = (
+            v["train_s"].as_f64().unwrap(),
+            v["plan_s"].as_f64().unwrap(),
+            v["epoch_s"].as_f64().unwrap(),
+        );
+        assert!(train > 0.0 && plan > 0.0 && (epoch - train - plan).abs() < 1e-9);
+        assert!(v["mean_reward"].as_f64().unwrap().is_finite());
+        assert_eq!(v["workers"], 1);
+    }
+    // Two workers: the same fit and the same planned episode, to the bit.
+    let two = json_lines(&common::ok(&[
+        "--workers",
+        "2",
+        "bench",
+        "loop",
+        "--sizes",
+        "100,300",
+        "--steps",
+        "20",
+        "--set",
+        "epochs=2",
+    ]));
+    for (one, two) in lines.iter().zip(&two) {
+        assert_eq!(two["workers"], 2);
+        for key in ["best_val_loss", "mean_reward", "train_epochs_run"] {
+            assert_eq!(one[key], two[key], "{key}");
+        }
+    }
+    common::fails_with(&["bench", "loop", "--sizes", "0"], "at least 1");
+}
+
+#[test]
+fn bench_loop_prints_the_warm_start_beside_the_from_scratch_fit() {
+    pin();
+    let out = common::ok(&[
+        "bench",
+        "loop",
+        "--sizes",
+        "100",
+        "--steps",
+        "20",
+        "--set",
+        "epochs=3",
+        "--warm-start",
+        "2",
+    ]);
+    let lines = json_lines(&out);
+    assert_eq!(lines.len(), 2, "{out}");
+    assert_eq!(lines[0]["protocol"], "from_scratch");
+    assert_eq!(lines[0]["train_epochs_run"], 3);
+    assert_eq!(lines[1]["protocol"], "warm_start");
+    assert_eq!(lines[1]["train_epochs_run"], 2);
+    assert_eq!(lines[1]["transitions"], 100);
+    common::fails_with(
+        &[
+            "bench",
+            "loop",
+            "--sizes",
+            "20",
+            "--steps",
+            "20",
+            "--warm-start",
+            "2",
+        ],
+        "every size above --steps",
+    );
+}
+
+#[test]
+fn bench_plan_times_icem_and_mppi_beside_their_pytorch_peers() {
+    let csv = common::reference_csv("acrobot", "linear");
+    let peer_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("bench");
+    let python = std::env::var("MBRL_PYTHON").expect("MBRL_PYTHON (run through make test)");
+    for (planner, what) in [
+        ("icem:100", "icem_planning_step_darmdn10"),
+        ("mppi:100", "mppi_planning_step_darmdn10"),
+    ] {
+        let started = std::time::Instant::now();
+        let out = ok(&[
+            "bench",
+            "plan",
+            "--planner",
+            planner,
+            "--repeats",
+            "2",
+            "--csv",
+            s(&csv),
+            "--python",
+            &python,
+            "--peer-dir",
+            s(&peer_dir),
+        ]);
+        let wall = started.elapsed().as_secs_f64();
+        assert_eq!(out.trim().lines().count(), 1, "{out}");
+        let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+        assert_eq!(v["planner"], planner);
+        // The peer ran the same planner, not its random shooting.
+        assert_eq!(v["peer_what"], what);
+        let (mbrl, peer) = (v["mbrl_s"].as_f64().unwrap(), v["peer_s"].as_f64().unwrap());
+        assert!(
+            mbrl > 0.0 && peer > 0.0 && 2.0 * (mbrl + peer) < wall,
+            "{v} in {wall} s"
+        );
+        for side in ["mbrl_action", "peer_action"] {
+            assert!(v[side].as_u64().unwrap() < 3, "{v}");
+        }
+    }
+    fails_with(
+        &["bench", "plan", "--planner", "cem:100", "--csv", s(&csv)],
+        "the PyTorch peer implements",
+    );
+}
