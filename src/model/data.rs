@@ -3,7 +3,7 @@
 
 use anyhow::{bail, Result};
 
-use crate::system::{self, ObservableKind, SystemSpec};
+use crate::system::{ObservableKind, SystemSpec};
 use crate::trace::Trace;
 
 /// (observation, action) → next observation, never across an episode boundary.
@@ -116,11 +116,7 @@ impl Transitions {
 }
 
 /// Width of the feature vector s_t (including the action) for a system.
-pub fn feature_dim(system: &str) -> Result<usize> {
-    Ok(spec_feature_dim(system::by_name(system)?.spec()))
-}
-
-fn spec_feature_dim(spec: &SystemSpec) -> usize {
+pub fn feature_dim(spec: &SystemSpec) -> usize {
     let observed: usize = spec
         .observables
         .iter()
@@ -147,8 +143,13 @@ pub fn push_features(spec: &SystemSpec, observation: &[f64], action: &[f64], out
 
 /// The number of rows in a batch of (observation, action) pairs, checking that both hold the
 /// same number of rows for the system's observation and action dimensions.
-pub fn batch_rows(system: &str, observations: &[f64], actions: &[f64], d: usize) -> Result<usize> {
-    let da = system::by_name(system)?.spec().action_dim();
+pub fn batch_rows(
+    spec: &SystemSpec,
+    observations: &[f64],
+    actions: &[f64],
+    d: usize,
+) -> Result<usize> {
+    let da = spec.action_dim();
     let n = observations.len() / d.max(1);
     if observations.len() != n * d || actions.len() != n * da {
         bail!(
@@ -161,14 +162,9 @@ pub fn batch_rows(system: &str, observations: &[f64], actions: &[f64], d: usize)
 }
 
 /// Feature rows (n × feature_dim) for many (observation, action) pairs.
-pub fn features(system: &str, observations: &[f64], actions: &[f64], d: usize) -> Vec<f64> {
-    // Every model checks its system with `feature_dim` when it is fitted or loaded.
-    let spec = match system::by_name(system) {
-        Ok(s) => s.spec(),
-        Err(e) => panic!("features of an unknown system: {e}"),
-    };
+pub fn features(spec: &SystemSpec, observations: &[f64], actions: &[f64], d: usize) -> Vec<f64> {
     let (n, da) = (observations.len() / d, spec.action_dim());
-    let mut out = Vec::with_capacity(n * spec_feature_dim(spec));
+    let mut out = Vec::with_capacity(n * feature_dim(spec));
     for i in 0..n {
         push_features(
             spec,
@@ -276,6 +272,7 @@ impl Standardizer {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::system;
 
     #[test]
     fn standardizer_centres_and_scales() {
@@ -291,9 +288,10 @@ mod tests {
         let mut out = vec![];
         let spec = system::by_name("acrobot").unwrap().spec();
         push_features(spec, &[0.5, -1.0, 2.0, 3.0], &[2.0], &mut out);
-        assert_eq!(feature_dim("acrobot").unwrap(), 9);
-        assert_eq!(feature_dim("acrobot_sincos").unwrap(), 7);
-        assert_eq!(feature_dim("pendulum").unwrap(), 4);
+        let dim = |name: &str| feature_dim(system::by_name(name).unwrap().spec());
+        assert_eq!(dim("acrobot"), 9);
+        assert_eq!(dim("acrobot_sincos"), 7);
+        assert_eq!(dim("pendulum"), 4);
         assert_eq!(out.len(), 9);
         assert_eq!(out[0], 0.5);
         assert_eq!(out[1], 0.5f64.sin());

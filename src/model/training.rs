@@ -130,6 +130,8 @@ pub struct SplitSizes {
 /// validation rows, with the standardisers fitted on the training rows (identities when the
 /// model trains on raw values).
 pub struct Split {
+    /// The data's system, resolved once.
+    pub system: &'static dyn crate::system::System,
     pub train: Transitions,
     pub val: Transitions,
     pub features: Standardizer,
@@ -142,28 +144,28 @@ pub struct Split {
 impl Split {
     pub fn new(
         data: &Transitions,
-        system: &str,
+        system: &'static dyn crate::system::System,
         val_fraction: f64,
         rule: SplitRule,
         seed: u64,
         standardize: bool,
     ) -> Result<Self> {
-        if data.system != system {
+        if data.system != system.name() {
             bail!("all data sets of one fit must be of one system");
         }
         if data.len() < 2 {
             bail!("need at least 2 transitions to train, got {}", data.len());
         }
         let d = data.observation_dim;
-        let spec = crate::system::by_name(system)?.spec();
+        let spec = system.spec();
         data::check_class_codes(spec, data)?;
         let discrete: Vec<bool> = data::target_classes(spec).iter().map(|&n| n > 0).collect();
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5b17_0000);
         let (train_rows, val_rows) = split_by(data.len(), val_fraction, rule, &mut rng);
         let train = data.select(&train_rows);
         let val = data.select(&val_rows);
-        let fx = data::features(system, &train.observations, &train.actions, d);
-        let fdim = data::feature_dim(system)?;
+        let fx = data::features(spec, &train.observations, &train.actions, d);
+        let fdim = data::feature_dim(spec);
         let (features, targets) = if standardize {
             (
                 Standardizer::fit(&fx, fdim),
@@ -173,6 +175,7 @@ impl Split {
             (Standardizer::identity(fdim), Standardizer::identity(d))
         };
         Ok(Split {
+            system,
             features,
             targets,
             sizes: SplitSizes {
@@ -190,7 +193,7 @@ impl Split {
     /// Standardised feature rows of `t`.
     pub fn inputs(&self, t: &Transitions) -> Vec<f32> {
         self.features.apply(&data::features(
-            &t.system,
+            self.system.spec(),
             &t.observations,
             &t.actions,
             t.observation_dim,

@@ -14,6 +14,7 @@ use crate::model::interface::{Density, DensityModel, Dynamics, Persist, Predicti
 use crate::model::mixture::{interleave_means, normal, MixtureColumn};
 use crate::model::store::{self, f64_tensor, Sidecar, Stored};
 use crate::model::training::TrainingInfo;
+use crate::system::System;
 
 /// ARLin's entry in the registry: closed-form fits, one per data set.
 pub struct ArLinFamily;
@@ -39,7 +40,8 @@ impl ModelFamily for ArLinFamily {
 
     fn load(&self, mut stored: Stored) -> Result<Box<dyn SystemModel>> {
         let d = stored.sidecar.observation_dim;
-        let fdim = data::feature_dim(&stored.sidecar.system)?;
+        let system = crate::system::by_name(&stored.sidecar.system)?;
+        let fdim = data::feature_dim(system.spec());
         let coefficients = (0..d)
             .map(|j| stored.take_f64(&format!("coefficients_{j}")))
             .collect::<Result<Vec<_>>>()?;
@@ -56,7 +58,7 @@ impl ModelFamily for ArLinFamily {
         let sidecar = stored.sidecar;
         Ok(Box::new(ArLin {
             spec: sidecar.model,
-            system: sidecar.system,
+            system,
             observation_dim: d,
             coefficients,
             sigma,
@@ -68,7 +70,8 @@ impl ModelFamily for ArLinFamily {
 
 pub struct ArLin {
     pub spec: ModelSpec,
-    pub system: String,
+    /// Resolved once, when the model is fitted or loaded.
+    pub system: &'static dyn System,
     pub observation_dim: usize,
     /// Per dimension j: intercept, then one coefficient per feature, then per earlier y.
     pub coefficients: Vec<Vec<f64>>,
@@ -144,8 +147,9 @@ impl ArLin {
     pub fn fit(spec: &ModelSpec, data: &Transitions) -> Result<Self> {
         let started = std::time::Instant::now();
         let d = data.observation_dim;
-        let fdim = data::feature_dim(&data.system)?;
-        let feats = data::features(&data.system, &data.observations, &data.actions, d);
+        let system = crate::system::by_name(&data.system)?;
+        let fdim = data::feature_dim(system.spec());
+        let feats = data::features(system.spec(), &data.observations, &data.actions, d);
         let n = data.len();
         let mut coefficients = vec![];
         let mut sigma = vec![];
@@ -179,7 +183,7 @@ impl ArLin {
         }
         Ok(ArLin {
             spec: spec.clone(),
-            system: data.system.clone(),
+            system,
             observation_dim: d,
             coefficients,
             sigma,
@@ -209,9 +213,7 @@ impl ArLin {
         let d = self.observation_dim;
         let mut out = Vec::with_capacity(observations.len());
         let mut feats = vec![];
-        let spec = crate::system::by_name(&self.system)
-            .expect("checked when the model was made")
-            .spec();
+        let spec = self.system.spec();
         let da = spec.action_dim();
         for i in 0..observations.len() / d {
             feats.clear();
@@ -232,8 +234,8 @@ impl ArLin {
     }
     fn columns(&self, data: &Transitions) -> Result<Vec<MixtureColumn>> {
         let d = self.observation_dim;
-        let fdim = data::feature_dim(&self.system)?;
-        let feats = data::features(&data.system, &data.observations, &data.actions, d);
+        let fdim = data::feature_dim(self.system.spec());
+        let feats = data::features(self.system.spec(), &data.observations, &data.actions, d);
         let columns = (0..d)
             .map(|j| {
                 let means = (0..data.len())
@@ -287,7 +289,7 @@ impl DensityModel for ArLin {
 
 impl Persist for ArLin {
     fn save(&self, path: &Path) -> Result<()> {
-        let mut meta = Sidecar::new(&self.spec, &self.system, self.observation_dim);
+        let mut meta = Sidecar::new(&self.spec, self.system.name(), self.observation_dim);
         meta.source_hash = Some(self.source_hash.clone());
         meta.train_seconds = self.train_seconds;
         let mut tensors: Vec<_> = self
@@ -306,7 +308,7 @@ impl SystemModel for ArLin {
         &self.spec
     }
     fn system(&self) -> &str {
-        &self.system
+        self.system.name()
     }
     fn training(&self) -> Option<&TrainingInfo> {
         None

@@ -27,6 +27,7 @@ use crate::model::interface::{Density, DensityModel, Dynamics, Persist, Predicti
 use crate::model::mixture::{normal, MixtureColumn};
 use crate::model::store::{self, Sidecar, Stored};
 use crate::model::training::{Split, TrainingInfo};
+use crate::system::System;
 
 /// The VAE's and RealNVP's entry in the registry.
 pub struct GenerativeFamily;
@@ -49,7 +50,8 @@ impl ModelFamily for GenerativeFamily {
 
     fn load(&self, mut stored: Stored) -> Result<Box<dyn SystemModel>> {
         let d = stored.sidecar.observation_dim;
-        let fdim = data::feature_dim(&stored.sidecar.system)?;
+        let system = crate::system::by_name(&stored.sidecar.system)?;
+        let fdim = data::feature_dim(system.spec());
         let features = stored.take_standardizer("feature", fdim)?;
         let targets = stored.take_standardizer("target", d)?;
         let params = stored.take("params")?;
@@ -58,7 +60,7 @@ impl ModelFamily for GenerativeFamily {
         let info = sidecar.training.context("model sidecar lacks 'training'")?;
         Ok(Box::new(GenerativeModel::assemble(
             sidecar.model,
-            sidecar.system,
+            system,
             d,
             params,
             buffers,
@@ -519,7 +521,8 @@ pub fn kde_columns(
 
 pub struct GenerativeModel {
     pub spec: ModelSpec,
-    pub system: String,
+    /// Resolved once, when the model is fitted or loaded.
+    pub system: &'static dyn System,
     pub observation_dim: usize,
     pub net: GenNet,
     /// [1, P] and [1, Q]: one unit.
@@ -551,13 +554,9 @@ pub fn fit_many(
 ) -> Result<Vec<GenerativeModel>> {
     let kind = kind_of(spec.config.family)?;
     let cfg = spec.config.generative()?;
-    let system = datasets
-        .first()
-        .context("no data set to fit")?
-        .system
-        .clone();
+    let system = crate::system::by_name(&datasets.first().context("no data set to fit")?.system)?;
     let d = datasets[0].observation_dim;
-    let fdim = data::feature_dim(&system)?;
+    let fdim = data::feature_dim(system.spec());
     let net = GenNet::new(kind, fdim, d, cfg);
     let started = Instant::now();
     let mut groups = vec![];
@@ -565,7 +564,7 @@ pub fn fit_many(
     for (data, &seed) in datasets.iter().zip(seeds) {
         let sp = Split::new(
             data,
-            &system,
+            system,
             cfg.trainer.val_fraction,
             options.split,
             seed,
@@ -593,7 +592,7 @@ pub fn fit_many(
         let info = TrainingInfo::of_units(&trained, k..k + 1, &sizes, seconds);
         models.push(GenerativeModel::assemble(
             spec.clone(),
-            system.clone(),
+            system,
             d,
             trained.params.narrow(0, k as i64, 1).copy(),
             trained.buffers.narrow(0, k as i64, 1).copy(),
@@ -609,7 +608,7 @@ impl GenerativeModel {
     #[allow(clippy::too_many_arguments)]
     pub fn assemble(
         spec: ModelSpec,
-        system: String,
+        system: &'static dyn System,
         observation_dim: usize,
         params: Tensor,
         buffers: Tensor,
@@ -618,7 +617,7 @@ impl GenerativeModel {
         info: TrainingInfo,
     ) -> Result<Self> {
         let kind = kind_of(spec.config.family)?;
-        let fdim = data::feature_dim(&system)?;
+        let fdim = data::feature_dim(system.spec());
         let net = GenNet::new(kind, fdim, observation_dim, spec.config.generative()?);
         if params.size() != [1, net.params.total()] {
             bail!(
@@ -653,10 +652,11 @@ impl GenerativeModel {
 
     fn condition(&self, observations: &[f64], actions: &[f64], repeat: usize) -> Result<Tensor> {
         let d = self.observation_dim;
-        data::batch_rows(&self.system, observations, actions, d)?;
+        let spec = self.system.spec();
+        data::batch_rows(spec, observations, actions, d)?;
         let x = self
             .features
-            .apply(&data::features(&self.system, observations, actions, d));
+            .apply(&data::features(spec, observations, actions, d));
         let f = self.net.cond_dim;
         let n = observations.len() / d;
         let mut rows = Vec::with_capacity(n * repeat * f);
@@ -816,7 +816,12 @@ impl DensityModel for GenerativeModel {
 
 impl Persist for GenerativeModel {
     fn save(&self, path: &Path) -> Result<()> {
-        let meta = Sidecar::trained(&self.spec, &self.system, self.observation_dim, &self.info);
+        let meta = Sidecar::trained(
+            &self.spec,
+            self.system.name(),
+            self.observation_dim,
+            &self.info,
+        );
         let tensors =
             store::net_tensors(&self.params, &self.buffers, &self.features, &self.targets);
         store::write(path, &tensors, meta).with_context(|| path.display().to_string())
@@ -828,7 +833,7 @@ impl SystemModel for GenerativeModel {
         &self.spec
     }
     fn system(&self) -> &str {
-        &self.system
+        self.system.name()
     }
     fn training(&self) -> Option<&TrainingInfo> {
         Some(&self.info)

@@ -27,6 +27,7 @@ use crate::model::interface::{Density, DensityModel, Dynamics, Persist, Predicti
 use crate::model::mixture::{interleave_means, normal, MixtureColumn};
 use crate::model::store::{self, f64_tensor, Sidecar, Stored};
 use crate::model::training::{Split, TrainingInfo};
+use crate::system::System;
 
 /// The GP's entry in the registry.
 pub struct GpFamily;
@@ -49,7 +50,8 @@ impl ModelFamily for GpFamily {
 
     fn load(&self, mut stored: Stored) -> Result<Box<dyn SystemModel>> {
         let d = stored.sidecar.observation_dim;
-        let fdim = data::feature_dim(&stored.sidecar.system)?;
+        let system = crate::system::by_name(&stored.sidecar.system)?;
+        let fdim = data::feature_dim(system.spec());
         let features = stored.take_standardizer("feature", fdim)?;
         let targets = stored.take_standardizer("target", d)?;
         let dims = (0..d)
@@ -73,7 +75,7 @@ impl ModelFamily for GpFamily {
         let info = sidecar.training.context("model sidecar lacks 'training'")?;
         Ok(Box::new(GpModel::assemble(
             sidecar.model,
-            sidecar.system,
+            system,
             d,
             features,
             targets,
@@ -152,7 +154,8 @@ impl Predictor {
 
 pub struct GpModel {
     pub spec: ModelSpec,
-    pub system: String,
+    /// Resolved once, when the model is fitted or loaded.
+    pub system: &'static dyn System,
     pub observation_dim: usize,
     pub features: Standardizer,
     pub targets: Standardizer,
@@ -495,11 +498,11 @@ pub fn fit_many(
     for (data, &seed) in datasets.iter().zip(seeds) {
         let started = Instant::now();
         let d = data.observation_dim;
-        let system = data.system.clone();
-        let fdim = data::feature_dim(&system)?;
+        let system = crate::system::by_name(&data.system)?;
+        let fdim = data::feature_dim(system.spec());
         // The shared preprocessing with no validation rows: every transition trains, in
         // order, and the standardisers are fitted on all of them.
-        let split = Split::new(data, &system, 0.0, SplitRule::Random, seed, true)?;
+        let split = Split::new(data, system, 0.0, SplitRule::Random, seed, true)?;
         let n = split.train.len();
         let xf: Vec<f64> = split
             .inputs(&split.train)
@@ -579,14 +582,14 @@ pub fn fit_many(
 impl GpModel {
     pub fn assemble(
         spec: ModelSpec,
-        system: String,
+        system: &'static dyn System,
         observation_dim: usize,
         features: Standardizer,
         targets: Standardizer,
         dims: Vec<GpDim>,
         info: TrainingInfo,
     ) -> Result<Self> {
-        let fdim = data::feature_dim(&system)?;
+        let fdim = data::feature_dim(system.spec());
         if dims.len() != observation_dim {
             bail!(
                 "{} GP dimensions for {observation_dim} observation dimensions",
@@ -617,10 +620,11 @@ impl GpModel {
 
     fn standardized_features(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f64>> {
         let d = self.observation_dim;
-        data::batch_rows(&self.system, observations, actions, d)?;
+        let spec = self.system.spec();
+        data::batch_rows(spec, observations, actions, d)?;
         Ok(self
             .features
-            .apply(&data::features(&self.system, observations, actions, d))
+            .apply(&data::features(spec, observations, actions, d))
             .into_iter()
             .map(f64::from)
             .collect())
@@ -744,7 +748,12 @@ impl DensityModel for GpModel {
 
 impl Persist for GpModel {
     fn save(&self, path: &Path) -> Result<()> {
-        let meta = Sidecar::trained(&self.spec, &self.system, self.observation_dim, &self.info);
+        let meta = Sidecar::trained(
+            &self.spec,
+            self.system.name(),
+            self.observation_dim,
+            &self.info,
+        );
         let mut tensors = vec![];
         tensors.extend(Stored::standardizer_tensors("feature", &self.features));
         tensors.extend(Stored::standardizer_tensors("target", &self.targets));
@@ -768,7 +777,7 @@ impl SystemModel for GpModel {
         &self.spec
     }
     fn system(&self) -> &str {
-        &self.system
+        self.system.name()
     }
     fn training(&self) -> Option<&TrainingInfo> {
         Some(&self.info)

@@ -18,6 +18,7 @@ use crate::model::mixture::{interleave_means, normal, MixtureColumn};
 use crate::model::nets::{Heads, Net, NetKind, Pass};
 use crate::model::store::{self, Sidecar, Stored};
 use crate::model::training::{Split, TrainingInfo};
+use crate::system::System;
 
 /// The net each family trains: a regression net per dimension (DARNN), one joint mixture
 /// (DMDN, and each PETS member; DMDN's on the residual trunk with `residual = true`), or a
@@ -34,9 +35,14 @@ fn net_kind(family: Family, cfg: &MdnConfig) -> Result<NetKind> {
 
 /// The net of `family` for `system`'s data, with class heads for its discrete observables;
 /// the joint mixtures (DMDN, PETS) have no per-dimension unit to carry one and refuse them.
-fn net_for(family: Family, system: &str, observation_dim: usize, cfg: &MdnConfig) -> Result<Net> {
+fn net_for(
+    family: Family,
+    system: &dyn System,
+    observation_dim: usize,
+    cfg: &MdnConfig,
+) -> Result<Net> {
     let kind = net_kind(family, cfg)?;
-    let spec = crate::system::by_name(system)?.spec();
+    let spec = system.spec();
     let classes = data::target_classes(spec);
     if matches!(kind, NetKind::JointMixture | NetKind::JointResidual) {
         if let Some(o) = spec.observables.iter().find(|o| o.kind.is_discrete()) {
@@ -49,7 +55,7 @@ fn net_for(family: Family, system: &str, observation_dim: usize, cfg: &MdnConfig
     }
     Ok(Net::new(
         kind,
-        data::feature_dim(system)?,
+        data::feature_dim(spec),
         observation_dim,
         cfg,
         &classes,
@@ -77,16 +83,12 @@ impl ModelFamily for MdnFamily {
 
     fn load(&self, mut stored: Stored) -> Result<Box<dyn SystemModel>> {
         let d = stored.sidecar.observation_dim;
-        let fdim = data::feature_dim(&stored.sidecar.system)?;
+        let system = crate::system::by_name(&stored.sidecar.system)?;
+        let fdim = data::feature_dim(system.spec());
         let features = stored.take_standardizer("feature", fdim)?;
         let targets = stored.take_standardizer("target", d)?;
         let spec = stored.sidecar.model.clone();
-        let net = net_for(
-            spec.config.family,
-            &stored.sidecar.system,
-            d,
-            spec.config.mdn()?,
-        )?;
+        let net = net_for(spec.config.family, system, d, spec.config.mdn()?)?;
         let params = stored.take("params")?;
         let buffers = stored.take("buffers")?;
         if params.size().len() != 2 || params.size()[1] != net.params().total() {
@@ -108,7 +110,7 @@ impl ModelFamily for MdnFamily {
         let info = sidecar.training.context("model sidecar lacks 'training'")?;
         Ok(Box::new(NeuralModel::assemble(
             spec,
-            sidecar.system,
+            system,
             d,
             params,
             buffers,
@@ -122,7 +124,8 @@ impl ModelFamily for MdnFamily {
 
 pub struct NeuralModel {
     pub spec: ModelSpec,
-    pub system: String,
+    /// Resolved once, when the model is fitted or loaded.
+    pub system: &'static dyn System,
     pub observation_dim: usize,
     pub net: Net,
     /// [U, P]: this model's units (d_y nets, or the ensemble members).
@@ -232,9 +235,9 @@ pub fn fit_many(
     if datasets.is_empty() || datasets.len() != seeds.len() {
         bail!("fit_many needs one seed per data set");
     }
-    let system = datasets[0].system.clone();
+    let system = crate::system::by_name(&datasets[0].system)?;
     let d = datasets[0].observation_dim;
-    let net = net_for(family, &system, d, cfg)?;
+    let net = net_for(family, system, d, cfg)?;
     let members = cfg.members;
     let started = Instant::now();
 
@@ -243,7 +246,7 @@ pub fn fit_many(
     for (data, &seed) in datasets.iter().zip(seeds) {
         let sp = Split::new(
             data,
-            &system,
+            system,
             cfg.trainer.val_fraction,
             options.split,
             seed,
@@ -270,7 +273,7 @@ pub fn fit_many(
             let boot = train.select(&rows);
             groups.push(GroupData {
                 x_train: features.apply(&data::features(
-                    &system,
+                    system.spec(),
                     &boot.observations,
                     &boot.actions,
                     d,
@@ -298,7 +301,7 @@ pub fn fit_many(
         );
         let mut model = NeuralModel::assemble(
             spec.clone(),
-            system.clone(),
+            system,
             d,
             trained
                 .params
@@ -333,7 +336,7 @@ impl NeuralModel {
     #[allow(clippy::too_many_arguments)]
     pub fn assemble(
         spec: ModelSpec,
-        system: String,
+        system: &'static dyn System,
         observation_dim: usize,
         params: Tensor,
         buffers: Tensor,
@@ -344,7 +347,7 @@ impl NeuralModel {
     ) -> Result<Self> {
         let net = net_for(
             spec.config.family,
-            &system,
+            system,
             observation_dim,
             spec.config.mdn()?,
         )?;
@@ -371,10 +374,11 @@ impl NeuralModel {
     /// Standardised feature rows (n × fdim) of (observation, action) rows.
     fn standardized_features(&self, observations: &[f64], actions: &[f64]) -> Result<Vec<f32>> {
         let d = self.observation_dim;
-        data::batch_rows(&self.system, observations, actions, d)?;
+        let spec = self.system.spec();
+        data::batch_rows(spec, observations, actions, d)?;
         Ok(self
             .features
-            .apply(&data::features(&self.system, observations, actions, d)))
+            .apply(&data::features(spec, observations, actions, d)))
     }
 
     /// Standardised features [1, n, fdim] of (observation, action) rows.
@@ -712,7 +716,12 @@ impl DensityModel for NeuralModel {
 
 impl Persist for NeuralModel {
     fn save(&self, path: &Path) -> Result<()> {
-        let meta = Sidecar::trained(&self.spec, &self.system, self.observation_dim, &self.info);
+        let meta = Sidecar::trained(
+            &self.spec,
+            self.system.name(),
+            self.observation_dim,
+            &self.info,
+        );
         let mut tensors =
             store::net_tensors(&self.params, &self.buffers, &self.features, &self.targets);
         tensors.push(store::f64_tensor("residual_sigma", &self.residual_sigma));
@@ -725,7 +734,7 @@ impl SystemModel for NeuralModel {
         &self.spec
     }
     fn system(&self) -> &str {
-        &self.system
+        self.system.name()
     }
     fn training(&self) -> Option<&TrainingInfo> {
         Some(&self.info)
