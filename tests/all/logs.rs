@@ -670,6 +670,33 @@ fn a_continuous_joint_that_counts_turns_imports_wrapped_in_all_three_encodings()
                 assert!((r - want).abs() < 1e-9, "{r} vs {want}");
             }
         }
+        // Read back by the Python clients: the MCAP and its Parquet mirror agree value for
+        // value, and polars sees the wrapped angle beside the logged turns.
+        let mirror: serde_json::Value = serde_json::from_str(&python(
+            "compare_parquet_mcap.py",
+            &[
+                s(&out.with_extension("mcap")),
+                s(&out.with_extension("parquet")),
+            ],
+        ))
+        .unwrap();
+        assert_eq!(mirror["rows"], t.total_rows() as u64, "{mirror}");
+        let ranges: serde_json::Value = serde_json::from_str(&python(
+            "column_ranges.py",
+            &[s(&out.with_extension("parquet")), "theta", "state_theta"],
+        ))
+        .unwrap();
+        let range = |c: &str, k: usize| ranges[c][k].as_f64().unwrap();
+        assert!(
+            range("theta", 0) >= -PI && range("theta", 1) < PI,
+            "{ranges}"
+        );
+        let logged_min = positions.iter().copied().fold(f64::INFINITY, f64::min);
+        let logged_max = positions.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        assert_eq!(
+            (range("state_theta", 0), range("state_theta", 1)),
+            (logged_min, logged_max)
+        );
         hashes.push(t.content_hash());
     }
     assert!(hashes.iter().all(|h| *h == hashes[0]), "{hashes:?}");
