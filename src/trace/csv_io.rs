@@ -222,19 +222,16 @@ fn parse(text: &str, system_name: &str, policy: &str) -> Result<Trace> {
     if episodes.is_empty() {
         bail!("no episodes in the file");
     }
-    // States were taken from the file's values (what the file held stays recoverable, and a
-    // simulator's dynamics are periodic in its angles); observations read angles as wrapped.
-    let wrapped = super::wrap_observed_angles(
-        spec,
-        episodes.iter_mut().flat_map(|e| e.observations.iter_mut()),
-    );
     let steps = episodes[0].steps();
     let uniform = episodes.iter().all(|e| e.steps() == steps);
     let mut meta = RunMeta::new(system_name, policy, None, if uniform { steps } else { 0 });
-    if !wrapped.is_empty() {
-        let lines: Vec<String> = wrapped.iter().map(super::WrappedAngle::describe).collect();
-        meta.extra.insert("wrapped_angles".into(), lines.join("; "));
-    }
+    // States were taken from the file's values (what the file held stays recoverable, and a
+    // simulator's dynamics are periodic in its angles); observations read angles as wrapped.
+    super::wrap_observed_angles(
+        spec,
+        episodes.iter_mut().flat_map(|e| e.observations.iter_mut()),
+        &mut meta,
+    );
     Ok(Trace { meta, episodes })
 }
 

@@ -552,7 +552,6 @@ pub fn now_rfc3339() -> String {
     )
 }
 
-/// Builds an episode from observations alone (states derived), e.g. for imports and models.
 /// An `angle` observable whose values, as a source brought them, left [−π, π).
 #[derive(Debug, Clone, PartialEq)]
 pub struct WrappedAngle {
@@ -566,6 +565,36 @@ pub struct WrappedAngle {
 }
 
 impl WrappedAngle {
+    fn new(name: &str) -> Self {
+        WrappedAngle {
+            name: name.to_string(),
+            outside: 0,
+            values: 0,
+            min: f64::INFINITY,
+            max: f64::NEG_INFINITY,
+        }
+    }
+
+    /// Counts one value as the source held it and returns it wrapped.
+    fn add(&mut self, logged: f64) -> f64 {
+        let wrapped = crate::system::spec::wrap_angle(logged);
+        self.values += 1;
+        self.min = self.min.min(logged);
+        self.max = self.max.max(logged);
+        self.outside += usize::from(wrapped.to_bits() != logged.to_bits());
+        wrapped
+    }
+
+    /// The range and count of `values` of the angle `name`, as `inspect-mcap --spec` reports
+    /// them before anything is imported.
+    pub fn measure(name: &str, values: impl Iterator<Item = f64>) -> Self {
+        let mut w = WrappedAngle::new(name);
+        for v in values {
+            w.add(v);
+        }
+        w
+    }
+
     /// One line for the user and for the trace's metadata (`wrapped_angles`).
     pub fn describe(&self) -> String {
         format!(
@@ -577,38 +606,34 @@ impl WrappedAngle {
 
 /// Wraps the `angle` observables of `rows` into [−π, π) in place, where a source (a CSV file,
 /// a user's MCAP log) enters mbrl: a continuous joint or a multi-turn encoder counts turns,
-/// and every later stage reads an angle as wrapped. Returns, per angle that was outside,
-/// what the source held.
+/// and every later stage reads an angle as wrapped. What the source held, per angle that was
+/// outside, goes into `meta` (`wrapped_angles`), one line each, for `info` and the importer.
 pub fn wrap_observed_angles<'a>(
     spec: &SystemSpec,
     rows: impl Iterator<Item = &'a mut Vec<f64>>,
-) -> Vec<WrappedAngle> {
+    meta: &mut RunMeta,
+) {
     let angles = spec.angle_dimensions();
     let mut seen: Vec<WrappedAngle> = angles
         .iter()
-        .map(|&j| WrappedAngle {
-            name: spec.observables[j].name.clone(),
-            outside: 0,
-            values: 0,
-            min: f64::INFINITY,
-            max: f64::NEG_INFINITY,
-        })
+        .map(|&j| WrappedAngle::new(&spec.observables[j].name))
         .collect();
     for row in rows {
         for (w, &j) in seen.iter_mut().zip(&angles) {
-            let logged = row[j];
-            let wrapped = crate::system::spec::wrap_angle(logged);
-            w.values += 1;
-            w.min = w.min.min(logged);
-            w.max = w.max.max(logged);
-            w.outside += usize::from(wrapped.to_bits() != logged.to_bits());
-            row[j] = wrapped;
+            row[j] = w.add(row[j]);
         }
     }
-    seen.retain(|w| w.outside > 0);
-    seen
+    let lines: Vec<String> = seen
+        .iter()
+        .filter(|w| w.outside > 0)
+        .map(WrappedAngle::describe)
+        .collect();
+    if !lines.is_empty() {
+        meta.extra.insert("wrapped_angles".into(), lines.join("; "));
+    }
 }
 
+/// Builds an episode from observations alone (states derived), e.g. for imports and models.
 pub fn episode_from_observations(
     system: &dyn System,
     index: u32,

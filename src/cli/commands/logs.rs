@@ -79,8 +79,8 @@ pub fn import(a: ImportArgs) -> Result<ExitCode> {
             report.cuts.first().map_or("–", String::as_str)
         );
     }
-    for w in &report.wrapped {
-        eprintln!("{}", w.describe());
+    if let Some(wrapped) = t.meta.extra.get("wrapped_angles") {
+        eprintln!("{wrapped}");
     }
     Ok(ExitCode::SUCCESS)
 }

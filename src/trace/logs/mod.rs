@@ -154,10 +154,6 @@ impl Log {
 pub struct ImportReport {
     pub cuts: Vec<String>,
     pub dropped: usize,
-    /// Per `angle` observable that the log held outside [−π, π) (a continuous joint, a
-    /// multi-turn encoder): its name, how many of its values were wrapped, and the range the
-    /// log held.
-    pub wrapped: Vec<super::WrappedAngle>,
 }
 
 /// Reads `log_path` and maps it through `checked` into a trace of the logged system.
@@ -239,7 +235,7 @@ fn import_unguarded(log_path: &Path, checked: &Checked) -> Result<(Trace, Import
         (None, None) => unreachable!("checked by the spec"),
     };
     let dt_ns = (spec.dt * 1e9).round() as u64;
-    let aligned = align::align(
+    let mut aligned = align::align(
         &observations,
         &actions,
         reward_series.as_ref(),
@@ -266,18 +262,25 @@ fn import_unguarded(log_path: &Path, checked: &Checked) -> Result<(Trace, Import
         .collect();
     // One meaning of `angle` from here on: wrapped into [−π, π), for the models, the metrics
     // and the reward expression alike; what the log held stays in the states.
-    let mut aligned = aligned;
+    let longest = aligned
+        .episodes
+        .iter()
+        .map(|e| e.actions.len())
+        .max()
+        .unwrap_or(0);
+    let mut meta = RunMeta::new(crate::system::System::name(system), "logged", None, longest);
     let logged: Vec<Vec<Vec<f64>>> = aligned
         .episodes
         .iter()
         .map(|e| e.observations.clone())
         .collect();
-    let wrapped = super::wrap_observed_angles(
+    super::wrap_observed_angles(
         crate::system::System::spec(system),
         aligned
             .episodes
             .iter_mut()
             .flat_map(|e| e.observations.iter_mut()),
+        &mut meta,
     );
     let mut episodes = vec![];
     for ((i, e), states) in aligned.episodes.into_iter().enumerate().zip(logged) {
@@ -321,21 +324,14 @@ fn import_unguarded(log_path: &Path, checked: &Checked) -> Result<(Trace, Import
             reset_seed: None,
         });
     }
-    let longest = episodes.iter().map(Episode::steps).max().unwrap_or(0);
-    let mut meta = RunMeta::new(crate::system::System::name(system), "logged", None, longest);
     meta.extra
         .insert("imported_from".into(), log_path.display().to_string());
     meta.extra.insert("log_spec".into(), checked.text.clone());
-    if !wrapped.is_empty() {
-        let lines: Vec<String> = wrapped.iter().map(super::WrappedAngle::describe).collect();
-        meta.extra.insert("wrapped_angles".into(), lines.join("; "));
-    }
     Ok((
         Trace { meta, episodes },
         ImportReport {
             cuts: aligned.cuts,
             dropped: aligned.dropped,
-            wrapped,
         },
     ))
 }
@@ -369,21 +365,15 @@ fn declared_angles(log: &Log, checked: &Checked) -> Result<String> {
             })
             .collect::<Result<Vec<f64>>>()
             .with_context(|| format!("observation '{}'", o.name))?;
-        let (lo, hi) = values
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
-                (a.min(v), b.max(v))
-            });
-        let outside = values
-            .iter()
-            .filter(|v| !(-std::f64::consts::PI..std::f64::consts::PI).contains(*v))
-            .count();
-        let verdict = if outside == 0 {
+        let w = super::WrappedAngle::measure(&o.name, values.into_iter());
+        let (lo, hi) = (w.min, w.max);
+        let verdict = if w.outside == 0 {
             "inside [−π, π)".to_string()
         } else {
             format!(
-                "LEAVES [−π, π) in {outside} of {} messages ({:.1} turns between its extremes): import-mcap wraps it and keeps the logged values in the state columns",
-                values.len(),
+                "LEAVES [−π, π) in {} of {} messages ({:.1} turns between its extremes): import-mcap wraps it and keeps the logged values in the state columns",
+                w.outside,
+                w.values,
                 (hi - lo) / std::f64::consts::TAU
             )
         };
