@@ -19,7 +19,7 @@ TRACES := traces
 
 MODELS := models
 
-.PHONY: demo test slurm-up slurm-down venv build demo-traces demo-models demo-eval demo-plan demo-loop demo-render bench clean-demo
+.PHONY: demo test slurm-up slurm-down venv build package demo-traces demo-models demo-eval demo-plan demo-loop demo-render bench clean-demo
 
 venv:
 	@if ! cmp -s requirements.txt $(VENV)/.mbrl-requirements; then \
@@ -32,12 +32,23 @@ venv:
 build: venv
 	cargo build --release --locked
 
+# The Python package `microbrl` (python/): maturin builds its extension against the same
+# target folder and libtorch, then pip installs the wheel into the project venv, so pytest
+# and the examples run against the installed build, not the source folder.
+WHEELS := $(CACHE)/wheels
+package: build
+	rm -rf $(WHEELS)
+	cd python && maturin build --release --locked --auditwheel skip --out $(WHEELS)
+	$(VENV)/bin/pip install --quiet --disable-pip-version-check --force-reinstall --no-deps $(WHEELS)/microbrl-*.whl
+
 # The Slurm tests need a cluster: `slurm-up` starts a single-node one (installing Debian's
 # slurm-wlm and munge as root when missing). Where it cannot, the tests say so loudly and
 # skip only themselves.
-test: build
+test: package
 	@conf=$$(scripts/slurm-cluster.sh up) && eval "$$conf" || echo "!!! make test: no Slurm cluster; the Slurm tests will not run !!!" >&2; \
 	cargo test --release --locked
+	@# pytest exits 5 when it collects nothing: that fails here like any other non-zero exit.
+	MBRL_BIN=$(MBRL) $(VENV)/bin/pytest -p no:cacheprovider -q python/tests
 
 slurm-up:
 	@scripts/slurm-cluster.sh up
@@ -48,7 +59,7 @@ slurm-down:
 REPORTS := reports
 RUNS := runs
 
-demo: build demo-traces demo-models demo-eval demo-plan demo-loop demo-render
+demo: build demo-traces demo-models demo-eval demo-plan demo-loop demo-render demo-python
 
 bench: build
 	$(MBRL) bench train --epochs 5
@@ -117,6 +128,11 @@ demo-render:
 	$(MBRL) render futures --trace $(TRACES)/reference_acrobot_linear.parquet --models gp,vae,realnvp --model-files $(MODELS)/demo_gp,$(MODELS)/demo_vae,$(MODELS)/demo_realnvp --episode 3 --start 18 --out $(REPORTS)/demo_render/futures_simulated_gp_vae_realnvp.rrd
 	$(MBRL) render futures --trace $(TRACES)/reference_acrobot_linear.parquet --futures $(REPORTS)/demo_static/futures.mcap --models arlin,darnn,darmdn:10 --split valid --out $(REPORTS)/demo_render/futures_figure.rrd
 	@echo "recordings in $(REPORTS)/demo_render/: open one with  $(VENV)/bin/rerun $(REPORTS)/demo_render/trace.rrd"
+
+# Stage 7 — the Python package: a trained model as a gymnasium environment, and a committed
+# report's table as a polars frame and a figure.
+demo-python: package
+	$(VENV)/bin/python examples/python_tour.py --trace $(TRACES)/random_pendulum.parquet --report $(REPORTS)/static_acrobot_linear --out $(REPORTS)/demo_python
 
 clean-demo:
 	rm -f $(TRACES)/*.mcap $(TRACES)/*.parquet $(TRACES)/*.partial

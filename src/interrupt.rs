@@ -34,6 +34,17 @@ pub fn install() -> std::io::Result<()> {
     Ok(())
 }
 
+/// Raises the flag as a delivered `signal` would: for a host that catches signals itself
+/// (the Python package polls Python's own handlers and stops mbrl's work through this).
+pub fn request(signal: i32) {
+    received().store(signal.max(1) as usize, Ordering::Relaxed);
+}
+
+/// Lowers the flag once the host has handled the stop, so that the next call runs.
+pub fn clear() {
+    received().store(0, Ordering::Relaxed);
+}
+
 /// A stop requested by a signal; carries which one for the exit status.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Interrupted {

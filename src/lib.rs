@@ -27,3 +27,13 @@ pub mod stats;
 pub mod sweep;
 pub mod system;
 pub mod trace;
+
+// The library's entry points, as the Python package (`python/`) and other hosts use them: a
+// system and its spec, traces, model names, fitting and loading, the model interfaces, and
+// the planners. The modules above hold the rest.
+pub use model::{
+    fit, load, DensityModel, Dynamics, ModelName, ModelSpec, SystemModel, Transitions,
+};
+pub use planning::{Planner, PlannerSpec};
+pub use system::{by_name as system_by_name, Env, System, SystemSpec};
+pub use trace::{read_trace, Episode, ReadMode, Trace};

@@ -2,9 +2,6 @@
 
 use std::process::ExitCode;
 
-use clap::error::ErrorKind;
-use clap::Parser;
-
 fn main() -> ExitCode {
     // The same seed must give the same numbers from run to run and from machine to machine:
     // libtorch's and MKL's CPU code paths are pinned before the first tensor operation.
@@ -27,47 +24,7 @@ fn main() -> ExitCode {
         }
         eprintln!("mbrl: internal error: {info}");
     }));
-    let cli = match mbrl::cli::Cli::try_parse() {
-        Ok(cli) => cli,
-        // A bad flag value reads as one line, like every other error: clap's first line
-        // already names the flag, the value and why (the hint lines after it add nothing).
-        Err(e)
-            if matches!(
-                e.kind(),
-                ErrorKind::InvalidValue | ErrorKind::ValueValidation
-            ) =>
-        {
-            let text = e.render().to_string();
-            eprintln!(
-                "{}",
-                text.lines().next().unwrap_or("error: bad command line")
-            );
-            return ExitCode::from(2);
-        }
-        Err(e) => e.exit(),
-    };
-    match mbrl::cli::run(cli) {
-        Ok(code) => code,
-        Err(e) if is_broken_pipe(&e) => ExitCode::SUCCESS,
-        Err(e) => {
-            // One line, even where a library's message spans several (toml's do).
-            let line = format!("{e:#}").replace('\n', " ");
-            eprintln!("error: {line}");
-            match mbrl::interrupt::of(&e) {
-                Some(stop) => ExitCode::from(stop.exit_status()),
-                None => ExitCode::FAILURE,
-            }
-        }
-    }
-}
-
-/// An error whose cause is a closed standard output (written through a writer rather than
-/// `println!`).
-fn is_broken_pipe(e: &anyhow::Error) -> bool {
-    e.chain().any(|c| {
-        c.downcast_ref::<std::io::Error>()
-            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
-    })
+    ExitCode::from(mbrl::cli::entry(std::env::args_os()))
 }
 
 /// Tells glibc's allocator to keep freed memory instead of returning it to the kernel.

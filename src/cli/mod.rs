@@ -87,6 +87,59 @@ pub enum Command {
     Schemas(traces::SchemasArgs),
 }
 
+/// Parses `args` (the program name first) and runs them as the binary does: any error becomes
+/// one line on stderr. Returns the process's exit status: 0, 1 for an error, 2 for a bad flag
+/// value, `128 + signal` for a stop by a signal. Help and version requests print and exit.
+pub fn entry<I, T>(args: I) -> u8
+where
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    use clap::error::ErrorKind;
+    let cli = match Cli::try_parse_from(args) {
+        Ok(cli) => cli,
+        // A bad flag value reads as one line, like every other error: clap's first line
+        // already names the flag, the value and why (the hint lines after it add nothing).
+        Err(e)
+            if matches!(
+                e.kind(),
+                ErrorKind::InvalidValue | ErrorKind::ValueValidation
+            ) =>
+        {
+            let text = e.render().to_string();
+            eprintln!(
+                "{}",
+                text.lines().next().unwrap_or("error: bad command line")
+            );
+            return 2;
+        }
+        Err(e) => e.exit(),
+    };
+    match run(cli) {
+        Ok(code) if code == ExitCode::SUCCESS => 0,
+        Ok(_) => 1,
+        Err(e) if is_broken_pipe(&e) => 0,
+        Err(e) => {
+            // One line, even where a library's message spans several (toml's do).
+            let line = format!("{e:#}").replace('\n', " ");
+            eprintln!("error: {line}");
+            match crate::interrupt::of(&e) {
+                Some(stop) => stop.exit_status(),
+                None => 1,
+            }
+        }
+    }
+}
+
+/// An error whose cause is a closed standard output (written through a writer rather than
+/// `println!`).
+fn is_broken_pipe(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+    })
+}
+
 /// Runs one parsed command line.
 pub fn run(cli: Cli) -> Result<ExitCode> {
     if cli.threads < 1 {

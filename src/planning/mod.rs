@@ -6,6 +6,7 @@
 
 use std::fmt;
 use std::str::FromStr;
+use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
@@ -67,7 +68,7 @@ pub type PlanRecord = (Vec<f64>, Vec<Vec<f64>>, Vec<Vec<f64>>);
 /// A planner bound to the model it plans with; usable as a recording policy.
 pub struct Planner<'a> {
     pub spec: PlannerSpec,
-    model: &'a dyn Dynamics,
+    model: ModelRef<'a>,
     system: &'static dyn System,
     particles: usize,
     /// The planner's own choices (sequences, CEM draws).
@@ -84,6 +85,23 @@ pub struct Planner<'a> {
     pub evaluated: usize,
     /// iCEM's and MPPI's plan from the previous step of this episode.
     warm: Option<WarmStart>,
+}
+
+/// The model a planner plans with: borrowed for the length of a rollout (the CLI's stages),
+/// or shared, so that a planner can outlive the scope that made it (the Python package keeps
+/// planners as objects of their own).
+enum ModelRef<'a> {
+    Borrowed(&'a dyn Dynamics),
+    Shared(Arc<dyn Dynamics + 'a>),
+}
+
+impl ModelRef<'_> {
+    fn get(&self) -> &dyn Dynamics {
+        match self {
+            ModelRef::Borrowed(m) => *m,
+            ModelRef::Shared(m) => m.as_ref(),
+        }
+    }
 }
 
 /// An action sequence: `horizon` actions of `action_dim` values each, row-major.
@@ -158,8 +176,21 @@ impl Relaxation {
 
 impl<'a> Planner<'a> {
     pub fn new(spec: PlannerSpec, model: &'a dyn Dynamics, system: &'static dyn System) -> Self {
+        Self::with_model(spec, ModelRef::Borrowed(model), system)
+    }
+
+    /// A planner that shares ownership of its model.
+    pub fn shared(
+        spec: PlannerSpec,
+        model: Arc<dyn Dynamics + 'a>,
+        system: &'static dyn System,
+    ) -> Self {
+        Self::with_model(spec, ModelRef::Shared(model), system)
+    }
+
+    fn with_model(spec: PlannerSpec, model: ModelRef<'a>, system: &'static dyn System) -> Self {
         // Deterministic models give identical particles: one is enough.
-        let particles = if model.is_deterministic() { 1 } else { 5 };
+        let particles = if model.get().is_deterministic() { 1 } else { 5 };
         Planner {
             spec,
             model,
@@ -205,7 +236,7 @@ impl<'a> Planner<'a> {
                         .copied()
                 })
                 .collect();
-            let next = self.model.step(&obs, &actions, &mut self.model_rng)?;
+            let next = self.model.get().step(&obs, &actions, &mut self.model_rng)?;
             for (i, path) in mean_paths.iter_mut().enumerate() {
                 let mut mean = vec![0.0; d];
                 for k in 0..p {
@@ -537,7 +568,8 @@ pub fn with_policy<R>(
             system.name()
         );
     }
-    f(&mut Planner::new(spec, m.as_ref(), system))
+    let mut planner = Planner::new(spec, m.as_ref(), system);
+    f(&mut planner)
 }
 
 mod icem;

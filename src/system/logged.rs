@@ -24,6 +24,9 @@ impl System for LoggedSystem {
     fn reward(&self, _observation: &[f64], _action: &[f64], _next: &[f64]) -> f64 {
         f64::NAN
     }
+    fn has_reward_rule(&self) -> bool {
+        false
+    }
     /// A user's encoder reports wrapped angles; a model drifting past ±π would predict
     /// angles the system never shows.
     fn wraps_predicted_angles(&self) -> bool {

@@ -29,6 +29,12 @@ pub trait System: Send + Sync {
     }
     /// The reward of the step `observation` —`action`→ `next`.
     fn reward(&self, observation: &[f64], action: &[f64], next: &[f64]) -> f64;
+    /// False when [`System::reward`] cannot be computed from observations and actions (a
+    /// logged system's rewards were computed once, at import): a model environment then needs
+    /// the user's own reward.
+    fn has_reward_rule(&self) -> bool {
+        true
+    }
     /// True when reaching `observation` ends the episode (gymnasium's `terminated`).
     fn terminated(&self, _observation: &[f64]) -> bool {
         false

@@ -403,7 +403,12 @@ fn resolve_trace_path(path: &Path) -> Result<PathBuf> {
             }
         }
     }
-    bail!("{}: no such trace file", path.display())
+    // An io::Error of kind NotFound underneath, so that hosts can tell a missing file from a
+    // bad one (the Python package raises FileNotFoundError); the line reads as before.
+    Err(anyhow::Error::new(std::io::Error::new(
+        std::io::ErrorKind::NotFound,
+        format!("{}: no such trace file", path.display()),
+    )))
 }
 
 /// `--out traces/NAME` → (`traces/NAME.mcap`, `traces/NAME.parquet`).

@@ -170,28 +170,4 @@ pub fn env_count(name: &str, default: usize) -> usize {
 }
 
 /// The log spec of `tests/python/write_pendulum_log.py`'s logs (tests/logs.rs, the fuzzer).
-pub const PENDULUM_LOG_SPEC: &str = r#"
-name = "pendulum_log"
-dt = 0.05
-time = "log"
-[[observation]]
-name = "theta"
-kind = "angle"
-topic = "/joint_states"
-field = "position[0]"
-[[observation]]
-name = "theta_dot"
-kind = "real"
-topic = "/joint_states"
-field = "velocity[0]"
-[[action]]
-name = "torque"
-low = -2.0
-high = 2.0
-topic = "/effort_command"
-field = "data[0]"
-[reward]
-expr = "-(theta*theta + 0.1*theta_dot*theta_dot + 0.001*torque*torque)"
-[episodes]
-gap_s = 1.0
-"#;
+pub const PENDULUM_LOG_SPEC: &str = include_str!("../data/pendulum_log.toml");

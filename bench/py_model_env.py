@@ -1,0 +1,103 @@
+"""Transitions per second of `microbrl.ModelVectorEnv.step` against a plain PyTorch model env
+of the same nets, in one run.
+
+The peer is what a PyTorch user writes: DARMDN(10)'s per-dimension nets (bench/darmdn_peer.py)
+stepped autoregressively under `torch.no_grad()`, with standardisation, the mixture draw, the
+system's reward and a clip to the observation space, on Pendulum (3 observations, 1 action).
+Both envs step the same batch of random actions; the peer's nets have the same architecture
+with random weights (speed does not depend on the values).
+
+Usage: python bench/py_model_env.py TRACE.parquet [--steps N] [--repeats R]
+Prints a Markdown table: num_envs, microbrl steps/s, peer steps/s, ratio, and microbrl's
+per-call time at num_envs 1.
+"""
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import microbrl  # first: the CLI's kernel pins, then torch
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from darmdn_peer import MDN  # noqa: E402
+
+torch.set_num_threads(1)
+
+
+class PeerEnv:
+    """A plain PyTorch vector model env of DARMDN(10) on Pendulum."""
+
+    def __init__(self, n, seed=0):
+        torch.manual_seed(seed)
+        self.d, self.n = 3, n
+        self.nets = [MDN(4 + j).eval() for j in range(self.d)]
+        self.x_mean, self.x_std = torch.zeros(4), torch.ones(4)
+        self.y_mean, self.y_std = torch.zeros(3), torch.ones(3)
+        self.low = torch.tensor([-1.0, -1.0, -8.0])
+        self.high = torch.tensor([1.0, 1.0, 8.0])
+        self.gen = torch.Generator().manual_seed(seed)
+        self.obs = torch.zeros(n, 3)
+        self.obs[:, 0] = 1.0
+
+    @torch.no_grad()
+    def step(self, actions):
+        a = torch.from_numpy(actions).float()
+        x = (torch.cat([self.obs, a], 1) - self.x_mean) / self.x_std
+        ys = []
+        for m in self.nets:
+            mu, sigma, w = m(torch.cat([x] + [y[:, None] for y in ys], 1))
+            k = torch.multinomial(w, 1, generator=self.gen)
+            eps = torch.randn(self.n, generator=self.gen)
+            ys.append(mu.gather(1, k).squeeze(1) + sigma.gather(1, k).squeeze(1) * eps)
+        nxt = torch.clamp(torch.stack(ys, 1) * self.y_std + self.y_mean, self.low, self.high)
+        theta = torch.atan2(self.obs[:, 1], self.obs[:, 0])
+        reward = -(theta**2 + 0.1 * self.obs[:, 2] ** 2 + 0.001 * a[:, 0] ** 2)
+        self.obs = nxt
+        return nxt.numpy(), reward.numpy()
+
+
+def rate(step, actions, steps, repeats):
+    """Median over repeats of transitions per second."""
+    n = actions.shape[1]
+    out = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        for t in range(steps):
+            step(actions[t])
+        out.append(steps * n / (time.perf_counter() - started))
+    return statistics.median(out)
+
+
+def main():
+    p = argparse.ArgumentParser()
+    p.add_argument("trace")
+    p.add_argument("--steps", type=int, default=200)
+    p.add_argument("--repeats", type=int, default=5)
+    a = p.parse_args()
+    models = {
+        "darmdn:10": microbrl.fit("darmdn:10", a.trace, set={"epochs": 1}, seed=0),
+        "pets": microbrl.fit("pets", a.trace, set={"epochs": 1}, seed=0),
+    }
+    print("| model | num_envs | microbrl steps/s | PyTorch peer steps/s | ratio | microbrl µs per call |")
+    print("|---|---:|---:|---:|---:|---:|")
+    for name, model in models.items():
+        for n in [1, 16, 256]:
+            actions = np.random.default_rng(0).uniform(-2, 2, (a.steps, n, 1))
+            env = microbrl.ModelVectorEnv(model, num_envs=n, max_episode_steps=10**9)
+            env.reset(seed=0)
+            ours = rate(env.step, actions, a.steps, a.repeats)
+            if name == "darmdn:10":
+                peer_env = PeerEnv(n)
+                peer = rate(peer_env.step, actions, a.steps, a.repeats)
+                peer_text, ratio = f"{peer:,.0f}", f"{ours / peer:.2f}×"
+            else:
+                peer_text, ratio = "—", "—"
+            print(f"| {name} | {n} | {ours:,.0f} | {peer_text} | {ratio} | {1e6 * n / ours:,.1f} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,34 @@
+"""microbrl: mbrl from Python.
+
+mbrl's systems, trained models and planners behind NumPy float64 arrays, its model
+environments as standard gymnasium environments, and its traces and tables as polars frames.
+"""
+from ._load import _native  # first: pins the CPU kernels, imports torch, then the extension
+
+from .systems import System, systems
+from .models import Model, fit, load_model
+from .planners import Planner, episode_seeds
+from .frames import open_trace, read_loop, read_metrics
+from .envs import ModelEnv, ModelVectorEnv
+from .cli import run
+
+__version__ = _native.__version__
+
+__all__ = [
+    "System",
+    "systems",
+    "Model",
+    "fit",
+    "load_model",
+    "Planner",
+    "episode_seeds",
+    "open_trace",
+    "read_metrics",
+    "read_loop",
+    "ModelEnv",
+    "ModelVectorEnv",
+    "run",
+    "set_threads",
+]
+
+set_threads = _native.set_threads

@@ -1,0 +1,182 @@
+"""A trained model as a gymnasium environment: `ModelEnv` (one episode) and `ModelVectorEnv`
+(N episodes stepped in one native batched call), for model-free agents trained inside a
+learned model (Dyna) and for debugging a model by acting in it.
+
+What a step is: the model's next observation of (observation, action) — a draw, or the mean
+of a deterministic model — then the system's own reward and termination rule on it (or the
+callables given), and TimeLimit truncation after `max_episode_steps` (the system's episode
+limit by default). Predicted angles are wrapped into [−π, π) and bounded observables clipped
+into their bounds, so every observation lies in `observation_space` (the authors' model
+environment clips the same way; a draw past a bound would otherwise compound).
+
+Initial observations: `initial=None` draws from the system's own reset distribution
+(built-in simulators); a trace path takes its episodes' first observations; an array (M × d)
+gives them directly. Each reset picks one uniformly with the env's `np_random`.
+"""
+from __future__ import annotations
+
+import os
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from ._load import _native
+from .frames import open_trace
+from .models import Model
+from .systems import action_rows, rows
+
+
+def _starts(model: Model, initial):
+    """The initial-observation source: None (the system's reset), or an M × d array."""
+    d = model.system.observation_dim
+    if initial is None:
+        if not model.system.has_simulator:
+            raise ValueError(
+                f"{model.system.name} has no simulator of ours: give initial= (a trace path or an M × d array of observations)"
+            )
+        return None
+    if isinstance(initial, (str, os.PathLike)):
+        frame = open_trace(initial)
+        names = model.system.observation_names
+        firsts = frame.filter(frame["step"] == 0).select(names).to_numpy()
+        if firsts.shape[0] == 0:
+            raise ValueError(f"{initial}: no episode starts in the trace")
+        return np.ascontiguousarray(firsts, dtype=np.float64)
+    starts = rows(initial, d, "initial")
+    if starts.shape[0] == 0 or not np.isfinite(starts).all():
+        raise ValueError("initial must hold at least one row of finite observations")
+    return starts
+
+
+def _initial(model: Model, starts, np_random: np.random.Generator, n: int) -> np.ndarray:
+    if starts is None:
+        seeds = np_random.integers(0, 2**63 - 1, size=n, dtype=np.int64)
+        return model.system.initial_observations(seeds.astype(np.uint64))
+    picked = np_random.integers(0, starts.shape[0], size=n)
+    return starts[picked].copy()
+
+
+def _check_reward(model: Model, reward):
+    if reward is None and not model.system.has_reward_rule:
+        raise ValueError(
+            f"{model.system.name} has no reward rule of its own (a logged system's rewards were computed at import): give reward="
+        )
+
+
+def _spec_limit(model: Model, max_episode_steps):
+    if max_episode_steps is None:
+        return model.system.spec.get("episode_limit")
+    if int(max_episode_steps) < 1:
+        raise ValueError("max_episode_steps must be at least 1")
+    return int(max_episode_steps)
+
+
+class ModelEnv(gym.Env):
+    """`ModelEnv(model, initial=None, reward=None, terminated=None, max_episode_steps=None)`.
+
+    `reward(obs, action, next_obs) -> float` and `terminated(next_obs) -> bool` replace the
+    system's own rules when given.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, model: Model, initial=None, reward=None, terminated=None, max_episode_steps=None):
+        if not isinstance(model, Model):
+            raise ValueError("model must be a microbrl.Model (fit or load_model)")
+        self.model = model
+        self.observation_space = model.system.observation_space
+        self.action_space = model.system.action_space
+        self._starts = _starts(model, initial)
+        _check_reward(model, reward)
+        self._reward = reward
+        self._terminated = terminated
+        self.max_episode_steps = _spec_limit(model, max_episode_steps)
+        self._obs = None
+        self._steps = 0
+        self._rng = None
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self._obs = _initial(self.model, self._starts, self.np_random, 1)
+        self._rng = _native.Rng(int(self.np_random.integers(0, 2**63 - 1)))
+        self._steps = 0
+        return self._obs[0].copy(), {}
+
+    def step(self, action):
+        if self._obs is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        a = action_rows(self.action_space, action, 1)
+        nxt, rew, term = self.model._native.transition(self._obs, a, self._rng)
+        obs = nxt[0]
+        reward = float(rew[0]) if self._reward is None else float(self._reward(self._obs[0].copy(), action, obs.copy()))
+        terminated = bool(term[0]) if self._terminated is None else bool(self._terminated(obs.copy()))
+        self._steps += 1
+        truncated = self.max_episode_steps is not None and self._steps >= self.max_episode_steps
+        self._obs = nxt
+        return obs.copy(), reward, terminated, truncated, {}
+
+
+class ModelVectorEnv(VectorEnv):
+    """`num_envs` model episodes stepped together: one native batched call per `step`, with
+    gymnasium's next-step autoreset (an episode that ended is reset by the following step,
+    which ignores its action and returns reward 0). `reward` and `terminated` callables, when
+    given, take batches: (N × d, N × k, N × d) → N rewards and N × d → N booleans."""
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(self, model: Model, num_envs: int, initial=None, reward=None, terminated=None, max_episode_steps=None):
+        if not isinstance(model, Model):
+            raise ValueError("model must be a microbrl.Model (fit or load_model)")
+        if int(num_envs) < 1:
+            raise ValueError("num_envs must be at least 1")
+        self.model = model
+        self.num_envs = int(num_envs)
+        self.single_observation_space = model.system.observation_space
+        self.single_action_space = model.system.action_space
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._starts = _starts(model, initial)
+        _check_reward(model, reward)
+        self._reward = reward
+        self._terminated = terminated
+        self.max_episode_steps = _spec_limit(model, max_episode_steps)
+        self._obs = None
+        self._steps = np.zeros(self.num_envs, dtype=np.int64)
+        self._ended = np.zeros(self.num_envs, dtype=bool)
+        self._rng = None
+
+    def reset(self, *, seed=None, options=None):
+        if seed is not None:
+            self._np_random, self._np_random_seed = gym.utils.seeding.np_random(seed)
+        self._obs = _initial(self.model, self._starts, self.np_random, self.num_envs)
+        self._rng = _native.Rng(int(self.np_random.integers(0, 2**63 - 1)))
+        self._steps[:] = 0
+        self._ended[:] = False
+        return self._obs.copy(), {}
+
+    def step(self, actions):
+        if self._obs is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        a = action_rows(self.single_action_space, actions, self.num_envs)
+        nxt, rewards, terminated = self.model._native.transition(self._obs, a, self._rng)
+        if self._reward is not None:
+            rewards = np.asarray(self._reward(self._obs.copy(), actions, nxt.copy()), dtype=np.float64).reshape(self.num_envs)
+        if self._terminated is not None:
+            terminated = np.asarray(self._terminated(nxt.copy()), dtype=bool).reshape(self.num_envs)
+        self._steps += 1
+        truncated = (
+            self._steps >= self.max_episode_steps if self.max_episode_steps is not None else np.zeros(self.num_envs, dtype=bool)
+        )
+        # Next-step autoreset: the episodes that ended at the previous step start again now.
+        again = self._ended
+        if again.any():
+            nxt[again] = _initial(self.model, self._starts, self.np_random, int(again.sum()))
+            rewards[again] = 0.0
+            terminated[again] = False
+            truncated[again] = False
+            self._steps[again] = 0
+        self._ended = terminated | truncated
+        self._obs = nxt
+        return nxt.copy(), rewards, terminated, truncated, {}

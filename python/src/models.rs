@@ -1,0 +1,397 @@
+//! Trained models from Python: fit one on a trace or load a saved one, then predict, sample,
+//! score densities and roll out futures over batches. Heavy calls release the GIL; a fit
+//! polls Python's signal handlers at every epoch, so Ctrl-C stops it with a
+//! `KeyboardInterrupt` and leaves the interpreter as it was.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::Context;
+use mbrl::model::{self, ClipObservations, Constrained, Density, TrainOptions, WrapAngles};
+use mbrl::{Dynamics, ModelSpec, System, SystemModel, Transitions};
+use numpy::{
+    PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray2, PyReadonlyArray3,
+    PyUntypedArrayMethods,
+};
+use pyo3::prelude::*;
+
+use crate::arrays::{self, finite, rows};
+use crate::errors::{to_py, value_error, OrPyErr};
+use crate::Rng;
+
+/// A trained system model and the system it models.
+#[pyclass(module = "microbrl._native")]
+pub struct NativeModel {
+    /// None once closed.
+    inner: Option<Arc<dyn SystemModel>>,
+    pub(crate) system: &'static dyn System,
+    /// The sidecar as saved (loaded models) or as it would be saved (fitted ones).
+    sidecar: String,
+}
+
+impl NativeModel {
+    fn from_model(inner: Box<dyn SystemModel>, sidecar: String) -> PyResult<Self> {
+        let system = mbrl::system_by_name(inner.system()).py()?;
+        Ok(NativeModel {
+            inner: Some(Arc::from(inner)),
+            system,
+            sidecar,
+        })
+    }
+
+    pub(crate) fn model(&self) -> PyResult<&Arc<dyn SystemModel>> {
+        self.inner
+            .as_ref()
+            .ok_or_else(|| value_error("this model is closed"))
+    }
+
+    /// Observations and actions of one batch, checked: shapes, finite values, actions in the
+    /// action space (a bad index would otherwise reach the feature extractor).
+    fn inputs<'a>(
+        &self,
+        observations: &'a PyReadonlyArray2<'_, f64>,
+        actions: &'a PyReadonlyArray2<'_, f64>,
+    ) -> PyResult<(&'a [f64], &'a [f64], usize)> {
+        let spec = self.system.spec();
+        let (o, n) = rows(observations, "observations", spec.observation_dim())?;
+        let (a, na) = rows(actions, "actions", spec.action_dim())?;
+        arrays::same_count(&[("observations", n), ("actions", na)])?;
+        finite(o, "observations")?;
+        check_actions(self.system, a)?;
+        Ok((o, a, n))
+    }
+}
+
+fn check_actions(system: &dyn System, actions: &[f64]) -> PyResult<()> {
+    let space = &system.spec().action;
+    for (i, a) in actions.chunks(space.dim().max(1)).enumerate() {
+        space
+            .check(a)
+            .map_err(|e| value_error(format!("actions row {i}: {e:#}")))?;
+    }
+    Ok(())
+}
+
+/// The sidecar fields a fitted model would write, before it is saved.
+fn sidecar_of(model: &dyn SystemModel) -> String {
+    serde_json::json!({
+        "model": model.spec(),
+        "system": model.system(),
+        "observation_dim": model.observation_dim(),
+        "training": model.training(),
+    })
+    .to_string()
+}
+
+#[pymethods]
+impl NativeModel {
+    /// Loads a model saved by `mbrl train` (or `save`): `PATH.safetensors` and `PATH.json`.
+    #[staticmethod]
+    fn load(py: Python<'_>, path: PathBuf) -> PyResult<Self> {
+        let (model, sidecar) = py
+            .detach(|| -> anyhow::Result<_> {
+                let model = mbrl::load(&path)?;
+                let (_, json) = model::store::model_paths(&path);
+                let sidecar =
+                    std::fs::read_to_string(&json).with_context(|| json.display().to_string())?;
+                Ok((model, sidecar))
+            })
+            .py()?;
+        Self::from_model(model, sidecar)
+    }
+
+    /// Trains `name` (`darmdn:10`, `pets@reference`, …) with `overrides` (`key=value`) on the
+    /// trace at `trace`, seeded `seed`: the same model, bit for bit, as `mbrl train`.
+    #[staticmethod]
+    fn fit(
+        py: Python<'_>,
+        name: &str,
+        trace: PathBuf,
+        overrides: Vec<String>,
+        seed: u64,
+        max_memory_gib: f64,
+    ) -> PyResult<Self> {
+        let spec = ModelSpec::parse(name, &overrides).py()?;
+        let mut stop: Option<PyErr> = None;
+        let result = py.detach(|| -> anyhow::Result<Box<dyn SystemModel>> {
+            let t = mbrl::read_trace(&trace, mbrl::ReadMode::Strict)?;
+            let data = Transitions::from_trace(&t).with_context(|| trace.display().to_string())?;
+            model::check_fit_memory(
+                &spec,
+                data.len(),
+                data.observation_dim + data.action_dim,
+                data.observation_dim,
+                1,
+                (max_memory_gib * (1u64 << 30) as f64) as u64,
+            )?;
+            // Every epoch: a pending Python signal (Ctrl-C) raises mbrl's stop flag, which the
+            // trainer's next safe point turns into an error.
+            let mut poll = |_: model::engine::EpochProgress<'_>| {
+                if stop.is_none() {
+                    if let Err(e) = Python::attach(|py| py.check_signals()) {
+                        stop = Some(e);
+                        mbrl::interrupt::request(libc_sigint());
+                    }
+                }
+            };
+            let mut models = model::fit_many(
+                &spec,
+                std::slice::from_ref(&data),
+                &[seed],
+                &TrainOptions::default(),
+                &mut poll,
+            )
+            .with_context(|| format!("{}: training {}", trace.display(), spec.name))?;
+            Ok(models.remove(0))
+        });
+        if let Some(e) = stop {
+            mbrl::interrupt::clear();
+            return Err(e);
+        }
+        let model = result.map_err(to_py)?;
+        let sidecar = sidecar_of(model.as_ref());
+        Self::from_model(model, sidecar)
+    }
+
+    /// Writes `PATH.safetensors` and `PATH.json`, as `mbrl train --out PATH` does.
+    fn save(&self, py: Python<'_>, path: PathBuf) -> PyResult<()> {
+        let model = self.model()?.clone();
+        py.detach(|| model.save(&path)).py()
+    }
+
+    #[getter]
+    fn name(&self) -> PyResult<String> {
+        Ok(self.model()?.spec().name.to_string())
+    }
+
+    #[getter]
+    fn family(&self) -> PyResult<String> {
+        Ok(self.model()?.spec().config.family.to_string())
+    }
+
+    #[getter]
+    fn system_name(&self) -> &str {
+        self.system.name()
+    }
+
+    #[getter]
+    fn system_spec_json(&self) -> String {
+        self.system.spec().to_json()
+    }
+
+    #[getter]
+    fn sidecar_json(&self) -> &str {
+        &self.sidecar
+    }
+
+    #[getter]
+    fn deterministic(&self) -> PyResult<bool> {
+        Ok(self.model()?.is_deterministic())
+    }
+
+    /// "exact" (closed-form mixtures), "kde" (a density over the model's own samples) or
+    /// "none" (a deterministic model).
+    #[getter]
+    fn density(&self) -> PyResult<&'static str> {
+        Ok(self.model()?.density().as_str())
+    }
+
+    #[getter]
+    fn closed(&self) -> bool {
+        self.inner.is_none()
+    }
+
+    /// Frees the model; later calls raise `ValueError` (planners made from it keep their own
+    /// reference).
+    fn close(&mut self) {
+        self.inner = None;
+    }
+
+    /// The mean next observation of each row (N × d).
+    fn predict_mean<'py>(
+        &self,
+        py: Python<'py>,
+        observations: PyReadonlyArray2<'py, f64>,
+        actions: PyReadonlyArray2<'py, f64>,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let (o, a, n) = self.inputs(&observations, &actions)?;
+        let model = self.model()?;
+        let out = py.detach(|| model.predict_mean(o, a)).py()?;
+        arrays::matrix(py, out, n, self.system.observation_dim())
+    }
+
+    /// One draw of the next observation of each row (N × d) from `rng`.
+    fn sample<'py>(
+        &self,
+        py: Python<'py>,
+        observations: PyReadonlyArray2<'py, f64>,
+        actions: PyReadonlyArray2<'py, f64>,
+        rng: &mut Rng,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let (o, a, n) = self.inputs(&observations, &actions)?;
+        let model = self.model()?;
+        let g = &mut rng.inner;
+        let out = py.detach(|| model.sample(o, a, g)).py()?;
+        arrays::matrix(py, out, n, self.system.observation_dim())
+    }
+
+    /// log p(next | observation, action) of each row (N): the product of the model's
+    /// per-dimension predictive densities at the true earlier dimensions, or the model's exact
+    /// joint density where it has one (RealNVP). A deterministic model has none.
+    fn log_density<'py>(
+        &self,
+        py: Python<'py>,
+        observations: PyReadonlyArray2<'py, f64>,
+        actions: PyReadonlyArray2<'py, f64>,
+        next: PyReadonlyArray2<'py, f64>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let (o, a, n) = self.inputs(&observations, &actions)?;
+        let d = self.system.observation_dim();
+        let (x, nx) = rows(&next, "next", d)?;
+        arrays::same_count(&[("observations", n), ("next", nx)])?;
+        finite(x, "next")?;
+        let model = self.model()?;
+        if model.density() == Density::None {
+            return Err(value_error(format!(
+                "{} is deterministic and has no density",
+                model.spec().name
+            )));
+        }
+        let data = Transitions {
+            system: self.system.name().to_string(),
+            observation_dim: d,
+            observations: o.to_vec(),
+            actions: a.to_vec(),
+            action_dim: self.system.spec().action_dim(),
+            next: x.to_vec(),
+            episode: vec![0; n],
+            step: (0..n as u32).collect(),
+            source_hash: String::new(),
+        };
+        let out = py
+            .detach(|| -> anyhow::Result<Vec<f64>> {
+                if let Some(joint) = model.joint_log_density(o, a, x)? {
+                    return Ok(joint);
+                }
+                let predictive = model.predictive(&data)?;
+                let columns = predictive.columns().context("the model gave no density")?;
+                Ok((0..n)
+                    .map(|i| {
+                        columns
+                            .iter()
+                            .enumerate()
+                            .map(|(j, c)| c.log_density(i, x[i * d + j]))
+                            .sum()
+                    })
+                    .collect())
+            })
+            .py()?;
+        Ok(PyArray1::from_vec(py, out))
+    }
+
+    /// L-step futures: from each row of `observations` (N × d), the model steps through that
+    /// row's `actions` (N × L × action_dim), drawing from `rng` (a deterministic model takes
+    /// its mean), with predicted angles wrapped as the planners have them. Returns
+    /// N × (L + 1) × d, the starts included.
+    fn rollout<'py>(
+        &self,
+        py: Python<'py>,
+        observations: PyReadonlyArray2<'py, f64>,
+        actions: PyReadonlyArray3<'py, f64>,
+        rng: &mut Rng,
+    ) -> PyResult<Bound<'py, PyArray3<f64>>> {
+        let spec = self.system.spec();
+        let (d, da) = (spec.observation_dim(), spec.action_dim());
+        let (o, n) = rows(&observations, "observations", d)?;
+        finite(o, "observations")?;
+        let shape = actions.shape().to_vec();
+        if shape[0] != n || shape[2] != da {
+            return Err(value_error(format!(
+                "actions has shape {shape:?}, expected ({n}, L, {da})"
+            )));
+        }
+        let steps = shape[1];
+        let a = actions
+            .as_slice()
+            .map_err(|_| value_error("actions is not a C-contiguous array"))?;
+        check_actions(self.system, a)?;
+        let model = self.model()?;
+        let system = self.system;
+        let g = &mut rng.inner;
+        let out = py
+            .detach(|| -> anyhow::Result<Vec<f64>> {
+                let dynamics = Constrained::new(model.as_ref(), system, WrapAngles::Auto);
+                let mut paths = vec![0.0; n * (steps + 1) * d];
+                let mut current = o.to_vec();
+                let mut step_actions = vec![0.0; n * da];
+                for h in 0..=steps {
+                    for i in 0..n {
+                        let at = (i * (steps + 1) + h) * d;
+                        paths[at..at + d].copy_from_slice(&current[i * d..(i + 1) * d]);
+                    }
+                    if h == steps {
+                        break;
+                    }
+                    for i in 0..n {
+                        let from = (i * steps + h) * da;
+                        step_actions[i * da..(i + 1) * da].copy_from_slice(&a[from..from + da]);
+                    }
+                    current = dynamics.step(&current, &step_actions, g)?;
+                }
+                Ok(paths)
+            })
+            .py()?;
+        PyArray1::from_vec(py, out).reshape([n, steps + 1, d])
+    }
+
+    /// One step of a model environment for N rows at once: the model's next observations
+    /// (a draw from `rng`, or the mean for a deterministic model; angles wrapped and bounded
+    /// observables clipped into their bounds), the system's reward of each step and whether it terminated.
+    fn transition<'py>(
+        &self,
+        py: Python<'py>,
+        observations: PyReadonlyArray2<'py, f64>,
+        actions: PyReadonlyArray2<'py, f64>,
+        rng: &mut Rng,
+    ) -> PyResult<(
+        Bound<'py, PyArray2<f64>>,
+        Bound<'py, PyArray1<f64>>,
+        Bound<'py, PyArray1<bool>>,
+    )> {
+        let (o, a, n) = self.inputs(&observations, &actions)?;
+        let model = self.model()?;
+        let system = self.system;
+        let (d, da) = (system.observation_dim(), system.spec().action_dim());
+        let g = &mut rng.inner;
+        let (next, rewards, ended) = py
+            .detach(|| -> anyhow::Result<_> {
+                // A gymnasium environment's observations lie in its observation space.
+                let dynamics = Constrained::new(model.as_ref(), system, WrapAngles::On)
+                    .clipped(system, ClipObservations::On);
+                let next = dynamics.step(o, a, g)?;
+                let mut rewards = Vec::with_capacity(n);
+                let mut ended = Vec::with_capacity(n);
+                for i in 0..n {
+                    let row = &next[i * d..(i + 1) * d];
+                    rewards.push(system.reward(
+                        &o[i * d..(i + 1) * d],
+                        &a[i * da..(i + 1) * da],
+                        row,
+                    ));
+                    ended.push(system.terminated(row));
+                }
+                Ok((next, rewards, ended))
+            })
+            .py()?;
+        Ok((
+            arrays::matrix(py, next, n, d)?,
+            PyArray1::from_vec(py, rewards),
+            PyArray1::from_vec(py, ended),
+        ))
+    }
+}
+
+/// SIGINT's number, for the stop a Python Ctrl-C stands for.
+fn libc_sigint() -> i32 {
+    2
+}
