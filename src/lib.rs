@@ -7,6 +7,28 @@
 //! [`mbrl_loop`] → [`sweep`] (many loop runs) → [`render`] and [`report`]; [`seeds`], [`stats`], [`output`] (safe file
 //! writing), [`interrupt`] (clean stops on signals) and [`guard`] (decoder panics as errors) are the small shared utilities every
 //! stage may use, and [`cli`] is a thin layer on top.
+//!
+//! The pipeline in a few lines: record a trace, train a model on it, sample from it (the
+//! Python package `microbrl`, in `python/`, is built on the same calls).
+//!
+//! ```
+//! use rand::SeedableRng;
+//! # fn main() -> anyhow::Result<()> {
+//! # let dir = tempfile::tempdir()?;
+//! let system = mbrl::system_by_name("pendulum")?;
+//! let mut policy = mbrl::policy::RandomPolicy::new(&system.spec().action);
+//! let out = dir.path().join("random_pendulum"); // writes .mcap and its .parquet mirror
+//! let request = mbrl::rollout::RecordRequest { system, policy: &mut policy, episodes: 3, steps: 50, seed: 0, out: &out };
+//! mbrl::rollout::record(request)?;
+//! let trace = mbrl::read_trace(&out.with_extension("parquet"), mbrl::ReadMode::Strict)?;
+//! let data = mbrl::Transitions::from_trace(&trace)?;
+//! let model = mbrl::fit(&mbrl::ModelSpec::parse("darmdn:3", &["epochs=2".into()])?, &data, 0)?;
+//! let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+//! let next = model.sample(data.observation(0), data.action(0), &mut rng)?; // one draw of s₁
+//! assert_eq!(next.len(), system.spec().observation_dim());
+//! # Ok(())
+//! # }
+//! ```
 
 pub mod bench;
 pub mod cli;
