@@ -128,6 +128,7 @@ def main():
     p.add_argument("--epochs", type=int, default=None)
     p.add_argument("--converge", type=int, default=20000)
     p.add_argument("--eval", type=int, default=10)
+    p.add_argument("--dyna-only", action="store_true", help="skip the two SAC-on-real arms")
     p.add_argument("--out", required=True)
     a = p.parse_args()
     out = Path(a.out)
@@ -137,7 +138,8 @@ def main():
     rows = []
     for seed in a.seeds:
         d = dyna(seed, a, work)
-        for row in [d, real(seed, d["real_steps"], "sac_real_same_steps", a), real(seed, a.converge, "sac_real_converged", a)]:
+        arms = [d] if a.dyna_only else [d, real(seed, d["real_steps"], "sac_real_same_steps", a), real(seed, a.converge, "sac_real_converged", a)]
+        for row in arms:
             row["seed"] = seed
             rows.append(row)
             print(row, flush=True)

@@ -82,21 +82,27 @@ def main():
         "darmdn:10": microbrl.fit("darmdn:10", a.trace, set={"epochs": 1}, seed=0),
         "pets": microbrl.fit("pets", a.trace, set={"epochs": 1}, seed=0),
     }
-    print("| model | num_envs | microbrl steps/s | PyTorch peer steps/s | ratio | microbrl µs per call |")
-    print("|---|---:|---:|---:|---:|---:|")
+    print("| model | num_envs | microbrl steps/s | PyTorch peer steps/s | ratio | µs per step call | of which the env's Python |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
     for name, model in models.items():
         for n in [1, 16, 256]:
             actions = np.random.default_rng(0).uniform(-2, 2, (a.steps, n, 1))
             env = microbrl.ModelVectorEnv(model, num_envs=n, max_episode_steps=10**9)
             env.reset(seed=0)
             ours = rate(env.step, actions, a.steps, a.repeats)
+            # The native batched step alone (model, reward, termination), without the env's
+            # Python around it: what the env adds per call.
+            rng = microbrl.models.Rng(0)
+            rows = np.ascontiguousarray(env._obs)
+            native = rate(lambda u: model._native.transition(rows, np.ascontiguousarray(u), rng), actions, a.steps, a.repeats)
             if name == "darmdn:10":
                 peer_env = PeerEnv(n)
                 peer = rate(peer_env.step, actions, a.steps, a.repeats)
                 peer_text, ratio = f"{peer:,.0f}", f"{ours / peer:.2f}×"
             else:
                 peer_text, ratio = "—", "—"
-            print(f"| {name} | {n} | {ours:,.0f} | {peer_text} | {ratio} | {1e6 * n / ours:,.1f} |")
+            per_call, native_call = 1e6 * n / ours, 1e6 * n / native
+            print(f"| {name} | {n} | {ours:,.0f} | {peer_text} | {ratio} | {per_call:,.1f} | {per_call - native_call:,.1f} |")
 
 
 if __name__ == "__main__":
