@@ -1,9 +1,11 @@
 """Transitions per second of `microbrl.ModelVectorEnv.step` against a plain PyTorch model env
 of the same nets, in one run.
 
-The peer is what a PyTorch user writes: DARMDN(10)'s per-dimension nets (bench/darmdn_peer.py)
-stepped autoregressively under `torch.no_grad()`, with standardisation, the mixture draw, the
-system's reward and a clip to the observation space, on Pendulum (3 observations, 1 action).
+The peers are what a PyTorch user writes, under `torch.no_grad()`, on Pendulum (3
+observations, 1 action), each with the system's reward and a clip to the observation space:
+DARMDN(10)'s per-dimension nets (bench/darmdn_peer.py) stepped autoregressively with
+standardisation and the mixture draw; PETS's five members (3 × 200) on every row, each row's
+draw from a member picked at random.
 Both envs step the same batch of random actions; the peer's nets have the same architecture
 with random weights (speed does not depend on the values).
 
@@ -24,8 +26,56 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
 from darmdn_peer import MDN  # noqa: E402
+from torch import nn  # noqa: E402
 
 torch.set_num_threads(1)
+
+
+class PetsMember(nn.Module):
+    """One PETS member as the preset has it (`model/presets/pets.toml`): 3 hidden layers of
+    200, a Gaussian head (mean and log σ) per output dimension."""
+
+    def __init__(self, n_in, n_out, w=200, layers=3):
+        super().__init__()
+        dims = [n_in] + [w] * layers
+        self.trunk = nn.Sequential(*[m for a, b in zip(dims, dims[1:]) for m in (nn.Linear(a, b), nn.Tanh())])
+        self.mu = nn.Linear(w, n_out)
+        self.log_sigma = nn.Linear(w, n_out)
+
+    def forward(self, x):
+        h = self.trunk(x)
+        return self.mu(h), torch.exp(self.log_sigma(h))
+
+
+class PetsPeerEnv:
+    """A plain PyTorch vector model env of PETS (5 members) on Pendulum: every member on every
+    row, then each row's draw from a member picked at random (TS-1 particles)."""
+
+    def __init__(self, n, seed=0):
+        torch.manual_seed(seed)
+        self.n = n
+        self.members = [PetsMember(4, 3).eval() for _ in range(5)]
+        self.low = torch.tensor([-1.0, -1.0, -8.0])
+        self.high = torch.tensor([1.0, 1.0, 8.0])
+        self.gen = torch.Generator().manual_seed(seed)
+        self.obs = torch.zeros(n, 3)
+        self.obs[:, 0] = 1.0
+
+    @torch.no_grad()
+    def step(self, actions):
+        a = torch.from_numpy(actions).float()
+        x = torch.cat([self.obs, a], 1)
+        outs = [m(x) for m in self.members]
+        mu = torch.stack([o[0] for o in outs])
+        sigma = torch.stack([o[1] for o in outs])
+        pick = torch.randint(0, len(self.members), (self.n,), generator=self.gen)
+        rows = torch.arange(self.n)
+        eps = torch.randn(self.n, 3, generator=self.gen)
+        nxt = torch.clamp(mu[pick, rows] + sigma[pick, rows] * eps, self.low, self.high)
+        theta = torch.atan2(self.obs[:, 1], self.obs[:, 0])
+        reward = -(theta**2 + 0.1 * self.obs[:, 2] ** 2 + 0.001 * a[:, 0] ** 2)
+        self.obs = nxt
+        return nxt.numpy(), reward.numpy()
 
 
 class PeerEnv:
@@ -95,12 +145,9 @@ def main():
             rng = microbrl.models.Rng(0)
             rows = np.ascontiguousarray(env._obs)
             native = rate(lambda u: model._native.transition(rows, np.ascontiguousarray(u), rng), actions, a.steps, a.repeats)
-            if name == "darmdn:10":
-                peer_env = PeerEnv(n)
-                peer = rate(peer_env.step, actions, a.steps, a.repeats)
-                peer_text, ratio = f"{peer:,.0f}", f"{ours / peer:.2f}×"
-            else:
-                peer_text, ratio = "—", "—"
+            peer_env = PeerEnv(n) if name == "darmdn:10" else PetsPeerEnv(n)
+            peer = rate(peer_env.step, actions, a.steps, a.repeats)
+            peer_text, ratio = f"{peer:,.0f}", f"{ours / peer:.2f}×"
             per_call, native_call = 1e6 * n / ours, 1e6 * n / native
             print(f"| {name} | {n} | {ours:,.0f} | {peer_text} | {ratio} | {per_call:,.1f} | {per_call - native_call:,.1f} |")
 
