@@ -12,7 +12,7 @@
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, OnceLock};
 
-use signal_hook::consts::signal::{SIGINT, SIGTERM};
+pub use signal_hook::consts::signal::{SIGINT, SIGTERM};
 
 /// The signal received (0 while none), shared with the handlers.
 fn received() -> &'static Arc<AtomicUsize> {

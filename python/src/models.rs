@@ -130,7 +130,7 @@ impl NativeModel {
                 if stop.is_none() {
                     if let Err(e) = Python::attach(|py| py.check_signals()) {
                         stop = Some(e);
-                        mbrl::interrupt::request(libc_sigint());
+                        mbrl::interrupt::request(mbrl::interrupt::SIGINT);
                     }
                 }
             };
@@ -389,9 +389,4 @@ impl NativeModel {
             PyArray1::from_vec(py, ended),
         ))
     }
-}
-
-/// SIGINT's number, for the stop a Python Ctrl-C stands for.
-fn libc_sigint() -> i32 {
-    2
 }
