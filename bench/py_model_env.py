@@ -128,9 +128,12 @@ def main():
     p.add_argument("--steps", type=int, default=200)
     p.add_argument("--repeats", type=int, default=5)
     a = p.parse_args()
+    # One epoch: the benchmark times stepping, not the fit, which it keeps whatever its
+    # health check says (checked once, as `mbrl bench` does).
+    short = dict(set={"epochs": 1}, seed=0, fit_attempts=1, keep_unhealthy=True)
     models = {
-        "darmdn:10": microbrl.fit("darmdn:10", a.trace, set={"epochs": 1}, seed=0),
-        "pets": microbrl.fit("pets", a.trace, set={"epochs": 1}, seed=0),
+        "darmdn:10": microbrl.fit("darmdn:10", a.trace, **short),
+        "pets": microbrl.fit("pets", a.trace, **short),
     }
     print("| model | num_envs | microbrl steps/s | PyTorch peer steps/s | ratio | µs per step call | of which the env's Python |")
     print("|---|---:|---:|---:|---:|---:|---:|")

@@ -8,6 +8,7 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use serde_json::{json, Value};
 
+use crate::metrics::health::HealthPolicy;
 use crate::model::{self, ModelSpec, TrainOptions, Transitions};
 use crate::trace::csv_io;
 
@@ -305,7 +306,18 @@ pub fn bench_loop(
     };
     for &n in sizes {
         let data = first(n);
-        measure(n, "from_scratch", &mut || model::fit(&spec, &data, seed))?;
+        // As the loop fits: health-checked, so the warm start beside it pays the same check.
+        measure(n, "from_scratch", &mut || {
+            crate::metrics::health::fit_one_checked(
+                &spec,
+                &data,
+                seed,
+                &TrainOptions::default(),
+                HealthPolicy::TIMING,
+                "",
+                &mut |_| {},
+            )
+        })?;
         let Some(budget) = warm_start else { continue };
         // The loop's warm start at n transitions: the previous epoch's model (trained, not
         // timed, on the first n − steps transitions) saved, read back and trained on.
@@ -318,7 +330,15 @@ pub fn bench_loop(
                 lr: None,
                 from: crate::mbrl_loop::FIRST_WARM_EPOCH,
             };
-            crate::mbrl_loop::fit_epoch_model(&spec, data, seed, epoch, &models, Some(warm))
+            crate::mbrl_loop::fit_epoch_model(
+                &spec,
+                data,
+                seed,
+                epoch,
+                &models,
+                Some(warm),
+                HealthPolicy::TIMING,
+            )
         };
         let previous = fit(&first(n - steps), 2)?;
         previous.save(&models.join(crate::mbrl_loop::epoch_model_name(2)))?;
@@ -439,6 +459,7 @@ pub fn bench_warm_start_static(
                             lr: Some(lr),
                             ..run_warm
                         }),
+                        HealthPolicy::TIMING,
                     )?;
                     let mut v = side(m.as_ref(), started.elapsed().as_secs_f64())?;
                     v["lr"] = json!(lr);

@@ -52,7 +52,9 @@ pub mod trace;
 
 // The library's entry points, as the Python package (`python/`) and other hosts use them: a
 // system and its spec, traces, model names, fitting and loading, the model interfaces, and
-// the planners. The modules above hold the rest.
+// the planners. The modules above hold the rest. `fit` trains; `fit_one_checked` trains and
+// health-checks (retrying a failed fit), as every command does.
+pub use metrics::health::{fit_one_checked, HealthPolicy};
 pub use model::{
     fit, load, DensityModel, Dynamics, ModelName, ModelSpec, SystemModel, Transitions,
 };

@@ -13,6 +13,7 @@ from .envs import ModelEnv, ModelVectorEnv
 from .cli import run
 
 __version__ = _native.__version__
+UnhealthyFitError = _native.UnhealthyFitError
 
 __all__ = [
     "System",
@@ -30,6 +31,7 @@ __all__ = [
     "ModelVectorEnv",
     "run",
     "set_threads",
+    "UnhealthyFitError",
 ]
 
 set_threads = _native.set_threads

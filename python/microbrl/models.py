@@ -58,6 +58,12 @@ class Model:
         return json.loads(self._native.sidecar_json)
 
     @property
+    def health(self) -> dict | None:
+        """The fit's health checks (`attempts`, one per fit, and `kept_unhealthy`), as in
+        the sidecar; None for a closed-form model or one saved before the checks existed."""
+        return (self.sidecar.get("training") or {}).get("health")
+
+    @property
     def deterministic(self) -> bool:
         return self._native.deterministic
 
@@ -116,7 +122,29 @@ def load_model(path) -> Model:
     return Model(_native.NativeModel.load(os.fspath(path)))
 
 
-def fit(model: str, trace, set: dict | None = None, seed: int = 0, max_memory_gib: float = 8.0) -> Model:
+def fit(
+    model: str,
+    trace,
+    set: dict | None = None,
+    seed: int = 0,
+    max_memory_gib: float = 8.0,
+    fit_attempts: int = 3,
+    keep_unhealthy: bool = False,
+) -> Model:
     """Trains `model` (`darmdn:10`, `pets@reference`, …) on the trace at `trace` with the
-    preset keys in `set` overridden: bit for bit `mbrl train --model M --trace T --set … --seed S`."""
-    return Model(_native.NativeModel.fit(model, os.fspath(trace), _overrides(set), int(seed), float(max_memory_gib)))
+    preset keys in `set` overridden: bit for bit `mbrl train --model M --trace T --set … --seed S`.
+
+    Like `mbrl train`, the fit is health-checked on its own rows and a failed fit retried
+    from a derived seed, `fit_attempts` fits in all; when none passes,
+    `microbrl.UnhealthyFitError` (a `RuntimeError`) names the check that failed, unless
+    `keep_unhealthy` keeps the last one (marked in `Model.health`)."""
+    native = _native.NativeModel.fit(
+        model,
+        os.fspath(trace),
+        _overrides(set),
+        int(seed),
+        float(max_memory_gib),
+        int(fit_attempts),
+        bool(keep_unhealthy),
+    )
+    return Model(native)

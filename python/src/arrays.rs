@@ -47,6 +47,20 @@ pub fn matrix<'py>(
     PyArray1::from_vec(py, values).reshape([n, d])
 }
 
+/// A model's predictions (N × d), which must be finite before they reach Python: a NaN would
+/// travel silently into a learner's replay buffer. Finite but huge inputs (far outside the
+/// training data) are what makes a net overflow.
+pub fn finite_predictions(values: &[f64], d: usize, model: &str) -> PyResult<()> {
+    if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+        return Err(value_error(format!(
+            "{model} predicted a non-finite value ({}) for row {}: its inputs lie far outside what it was trained on",
+            values[i],
+            i / d.max(1)
+        )));
+    }
+    Ok(())
+}
+
 /// Values that must be finite before they reach a model (NaN would travel silently).
 pub fn finite(values: &[f64], what: &str) -> PyResult<()> {
     if let Some(i) = values.iter().position(|v| !v.is_finite()) {

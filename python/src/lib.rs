@@ -72,6 +72,10 @@ fn set_threads(threads: i32) -> PyResult<()> {
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     tch::set_num_threads(1);
     m.add_class::<Rng>()?;
+    m.add(
+        "UnhealthyFitError",
+        m.py().get_type::<errors::UnhealthyFitError>(),
+    )?;
     m.add_class::<systems::NativeSystem>()?;
     m.add_class::<models::NativeModel>()?;
     m.add_class::<planners::NativePlanner>()?;

@@ -110,8 +110,14 @@ impl NativeModel {
         overrides: Vec<String>,
         seed: u64,
         max_memory_gib: f64,
+        fit_attempts: usize,
+        keep_unhealthy: bool,
     ) -> PyResult<Self> {
         let spec = ModelSpec::parse(name, &overrides).py()?;
+        let policy = mbrl::HealthPolicy {
+            attempts: fit_attempts.max(1),
+            keep_unhealthy,
+        };
         let mut stop: Option<PyErr> = None;
         let result = py.detach(|| -> anyhow::Result<Box<dyn SystemModel>> {
             let t = mbrl::read_trace(&trace, mbrl::ReadMode::Strict)?;
@@ -134,15 +140,16 @@ impl NativeModel {
                     }
                 }
             };
-            let mut models = model::fit_many(
+            mbrl::fit_one_checked(
                 &spec,
-                std::slice::from_ref(&data),
-                &[seed],
+                &data,
+                seed,
                 &TrainOptions::default(),
+                policy,
+                "",
                 &mut poll,
             )
-            .with_context(|| format!("{}: training {}", trace.display(), spec.name))?;
-            Ok(models.remove(0))
+            .with_context(|| format!("{}: training {}", trace.display(), spec.name))
         });
         if let Some(e) = stop {
             mbrl::interrupt::clear();
@@ -217,7 +224,9 @@ impl NativeModel {
         let (o, a, n) = self.inputs(&observations, &actions)?;
         let model = self.model()?;
         let out = py.detach(|| model.predict_mean(o, a)).py()?;
-        arrays::matrix(py, out, n, self.system.observation_dim())
+        let d = self.system.observation_dim();
+        arrays::finite_predictions(&out, d, &model.spec().name.to_string())?;
+        arrays::matrix(py, out, n, d)
     }
 
     /// One draw of the next observation of each row (N × d) from `rng`.
@@ -232,7 +241,9 @@ impl NativeModel {
         let model = self.model()?;
         let g = &mut rng.inner;
         let out = py.detach(|| model.sample(o, a, g)).py()?;
-        arrays::matrix(py, out, n, self.system.observation_dim())
+        let d = self.system.observation_dim();
+        arrays::finite_predictions(&out, d, &model.spec().name.to_string())?;
+        arrays::matrix(py, out, n, d)
     }
 
     /// log p(next | observation, action) of each row (N): the product of the model's
@@ -341,6 +352,7 @@ impl NativeModel {
                 Ok(paths)
             })
             .py()?;
+        arrays::finite_predictions(&out, (steps + 1) * d, &model.spec().name.to_string())?;
         PyArray1::from_vec(py, out).reshape([n, steps + 1, d])
     }
 
@@ -383,6 +395,7 @@ impl NativeModel {
                 Ok((next, rewards, ended))
             })
             .py()?;
+        arrays::finite_predictions(&next, d, &model.spec().name.to_string())?;
         Ok((
             arrays::matrix(py, next, n, d)?,
             PyArray1::from_vec(py, rewards),

@@ -28,7 +28,7 @@ def test_gymnasiums_checker_passes_for_every_built_in_system(arlin_models, pendu
 
 
 def test_a_logged_system_without_a_simulator_starts_from_its_traces_episodes(logged_trace):
-    model = microbrl.fit("darmdn:3", f"{logged_trace}.parquet", set={"epochs": 2})
+    model = microbrl.fit("darmdn:3", f"{logged_trace}.parquet", set={"epochs": 2}, fit_attempts=1, keep_unhealthy=True)
     assert model.system.name == "log:pendulum_log" and not model.system.has_simulator
     with pytest.raises(ValueError, match="no simulator"):
         microbrl.ModelEnv(model)

@@ -162,6 +162,42 @@ def test_bad_inputs_raise_python_errors_with_the_clis_lines(work, traces, pendul
     assert model.closed
     with pytest.raises(ValueError, match="closed"):
         model.predict_mean(obs, act)
-    deterministic = microbrl.fit("darmdn_det:3", f"{traces['pendulum']}.parquet", set={"epochs": 1})
+    # One epoch is a smoke fit, not a healthy one: checked once and kept.
+    deterministic = microbrl.fit("darmdn_det:3", f"{traces['pendulum']}.parquet", set={"epochs": 1}, fit_attempts=1, keep_unhealthy=True)
     with pytest.raises(ValueError, match="no density"):
         deterministic.log_density(obs, act, obs)
+
+
+def test_fits_are_health_checked_and_a_fit_that_cannot_train_raises(traces):
+    trace = f"{traces['pendulum']}.parquet"
+    system = microbrl.System("pendulum")
+    o, a, x = transitions(pl.read_parquet(trace), system)
+    # A healthy fit: checked once, on its own rows, R2 as numpy computes it from its means
+    # (DMDN(1): one Gaussian over all dimensions, so its teacher-forced mean, which the check
+    # scores, is the mean `predict_mean` gives).
+    model = microbrl.fit("dmdn:1", trace, set={"epochs": 3}, seed=5)
+    health = model.health
+    assert health["kept_unhealthy"] is False and len(health["attempts"]) == 1
+    check = health["attempts"][0]
+    assert check["failed"] is None and check["rows"] == len(o)
+    mean = model.predict_mean(o, a)
+    r2 = np.mean([1 - np.mean((mean[:, j] - x[:, j]) ** 2) / np.var(x[:, j]) for j in range(x.shape[1])])
+    assert check["r2"] == pytest.approx(r2, abs=1e-9)
+    # ARLin's R2 on the same rows: numpy's autoregressive least squares.
+    baseline = []
+    for j in range(x.shape[1]):
+        features = np.column_stack([np.ones(len(o)), o, a, x[:, :j]])
+        beta, *_ = np.linalg.lstsq(features, x[:, j], rcond=None)
+        baseline.append(1 - np.mean((x[:, j] - features @ beta) ** 2) / np.var(x[:, j]))
+    assert check["baseline_r2"] == pytest.approx(np.mean(baseline), abs=1e-9)
+
+    # A learning rate that cannot move a weight: never healthy, so an error naming the check…
+    frozen = {"lr": 1e-30, "min_lr": 1e-31, "epochs": 2}
+    assert issubclass(microbrl.UnhealthyFitError, RuntimeError)
+    with pytest.raises(microbrl.UnhealthyFitError, match=r"darmdn:3 failed its health check after 2 attempt\(s\): R2 .* below ARLin's"):
+        microbrl.fit("darmdn:3", trace, set=frozen, fit_attempts=2)
+    # …or, kept on request, a model that says so.
+    kept = microbrl.fit("darmdn:3", trace, set=frozen, fit_attempts=2, keep_unhealthy=True)
+    assert kept.health["kept_unhealthy"] is True
+    assert [c["failed"] is not None for c in kept.health["attempts"]] == [True, True]
+    assert microbrl.fit("arlin", trace).health is None

@@ -88,3 +88,26 @@ impl MemoryBudget {
         (self.max_memory_gib.max(0.0) * (1u64 << 30) as f64) as u64
     }
 }
+
+/// The flags of the commands that fit models: how a fit that fails its health check
+/// (`metrics::health`) is retried, and whether its last attempt may be kept.
+#[derive(clap::Args, Debug, Clone, Copy)]
+pub struct FitHealthArgs {
+    /// Fits a model may take in all when its health check fails (the first and its retries,
+    /// each from a seed derived from the fit's).
+    #[arg(long, default_value_t = crate::metrics::health::DEFAULT_ATTEMPTS, value_parser = bounded::<usize>(1, 100))]
+    pub fit_attempts: usize,
+    /// Keep the last attempt of a fit that never passed its health check, marked as such in
+    /// its sidecar and tables, instead of failing the command.
+    #[arg(long)]
+    pub keep_unhealthy: bool,
+}
+
+impl FitHealthArgs {
+    pub fn policy(self) -> crate::metrics::health::HealthPolicy {
+        crate::metrics::health::HealthPolicy {
+            attempts: self.fit_attempts,
+            keep_unhealthy: self.keep_unhealthy,
+        }
+    }
+}

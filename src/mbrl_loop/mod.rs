@@ -15,6 +15,7 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
+use crate::metrics::health;
 use crate::model::{self, ModelSpec, Transitions};
 use crate::model::{ClipObservations, Constrained, WrapAngles};
 use crate::planning::{latency_percentiles, Planner, PlannerSpec};
@@ -56,6 +57,21 @@ pub struct LoopConfig {
     /// preset's budget (None: 3, right after the first fit).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub warm_start_from: Option<usize>,
+    /// Fits an epoch's model may take when its health check fails (`metrics::health`);
+    /// absent: the default, which runs from before the check also get.
+    #[serde(
+        default = "health::default_attempts",
+        skip_serializing_if = "is_default_fit_attempts"
+    )]
+    pub fit_attempts: usize,
+    /// Plan with the last attempt of a fit that never passed its check (marked in
+    /// `epochs.parquet`) instead of stopping the seed.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub keep_unhealthy: bool,
+}
+
+fn is_default_fit_attempts(n: &usize) -> bool {
+    *n == health::DEFAULT_ATTEMPTS
 }
 
 /// How the fits from epoch `from` on start: from the previous epoch's model, for `epochs`
@@ -71,6 +87,14 @@ pub struct WarmStart {
 pub const FIRST_WARM_EPOCH: usize = 3;
 
 impl LoopConfig {
+    /// How the run's fits are health-checked.
+    pub fn health(&self) -> health::HealthPolicy {
+        health::HealthPolicy {
+            attempts: self.fit_attempts,
+            keep_unhealthy: self.keep_unhealthy,
+        }
+    }
+
     /// The run's warm start, if it has one.
     pub fn warm(&self) -> Option<WarmStart> {
         self.warm_start.map(|epochs| WarmStart {
@@ -150,6 +174,12 @@ pub struct EpochRow {
     /// process inflate, unlike the wall-clock `train_s`. None for the random epoch, for
     /// rows rebuilt after a kill, and in files written before the column existed.
     pub cpu_s: Option<f64>,
+    /// How many times the epoch's fit was retried after failing its health check; None for
+    /// the random epoch and in files written before the column existed.
+    pub fit_retries: Option<i64>,
+    /// True when the epoch planned with a fit that never passed its check
+    /// (`--keep-unhealthy`); None where `fit_retries` is.
+    pub fit_unhealthy: Option<bool>,
 }
 
 /// CPU seconds (user + system) this process has used so far, all threads together.
@@ -244,6 +274,11 @@ fn existing_episodes(dir: &Path, system: &str) -> Result<Vec<Episode>> {
     Ok(trace.episodes)
 }
 
+/// The health record in a saved model's sidecar, if it has one.
+fn health_of(sidecar: Option<&model::store::Sidecar>) -> Option<&model::FitHealth> {
+    sidecar?.training.as_ref()?.health.as_ref()
+}
+
 /// The file stem of the model an epoch planned with, in the seed's `models` folder.
 pub fn epoch_model_name(epoch: usize) -> String {
     format!("epoch_{epoch:03}")
@@ -260,10 +295,21 @@ pub fn fit_epoch_model(
     epoch: usize,
     models: &Path,
     warm_start: Option<WarmStart>,
+    policy: health::HealthPolicy,
 ) -> Result<Box<dyn model::SystemModel>> {
     let fit_seed = derive_seed(seed, epoch as u64);
+    let label = format!("epoch {epoch}");
     let Some(warm) = warm_start else {
-        return model::fit(spec, data, fit_seed);
+        let options = model::TrainOptions::default();
+        return health::fit_one_checked(
+            spec,
+            data,
+            fit_seed,
+            &options,
+            policy,
+            &label,
+            &mut |_| {},
+        );
     };
     let mut options = model::TrainOptions {
         split: model::SplitRule::Stable { key: seed },
@@ -279,14 +325,7 @@ pub fn fit_epoch_model(
             spec.config.set_engine_lr(lr);
         }
     }
-    let mut models = model::fit_many(
-        &spec,
-        std::slice::from_ref(data),
-        &[fit_seed],
-        &options,
-        &mut |_| {},
-    )?;
-    Ok(models.remove(0))
+    health::fit_one_checked(&spec, data, fit_seed, &options, policy, &label, &mut |_| {})
 }
 
 /// Runs (or resumes) one seed to the end. `on_epoch` sees every finished epoch's row.
@@ -338,6 +377,8 @@ pub fn run_seed(
             plan_p50_s: None,
             plan_p95_s: None,
             cpu_s: None,
+            fit_retries: health_of(sidecar.as_ref()).map(|h| h.retries() as i64),
+            fit_unhealthy: health_of(sidecar.as_ref()).map(|h| h.kept_unhealthy),
         });
     }
     rows.sort_by_key(|r| r.epoch);
@@ -367,6 +408,8 @@ pub fn run_seed(
                 plan_p50_s: None,
                 plan_p95_s: None,
                 cpu_s: None,
+                fit_retries: None,
+                fit_unhealthy: None,
             };
             (e, row)
         } else {
@@ -384,11 +427,13 @@ pub fn run_seed(
                 epoch,
                 &dir.join("models"),
                 config.warm(),
+                config.health(),
             )
             .with_context(|| format!("{}: epoch {epoch}: training {}", dir.display(), spec.name))?;
             let train_s = started.elapsed().as_secs_f64();
             m.save(&dir.join("models").join(epoch_model_name(epoch)))?;
             let val_loss = m.training().map(model::TrainingInfo::total_best_val_loss);
+            let fit_health = m.training().and_then(|t| t.health.clone());
             let wrapped = Constrained::new(m.as_ref(), system, config.wrap_angles)
                 .clipped(system, config.clip_observations);
             let mut planner = Planner::new(planner_spec.clone(), &wrapped, system);
@@ -430,6 +475,8 @@ pub fn run_seed(
                 plan_p50_s: Some(p50),
                 plan_p95_s: Some(p95),
                 cpu_s: Some(process_cpu_seconds() - cpu_started).filter(|s| s.is_finite()),
+                fit_retries: fit_health.as_ref().map(|h| h.retries() as i64),
+                fit_unhealthy: fit_health.as_ref().map(|h| h.kept_unhealthy),
             };
             (e, row)
         };
@@ -589,11 +636,13 @@ fn epoch_schema() -> arrow::datatypes::SchemaRef {
         Field::new("plan_p50_s", DataType::Float64, true),
         Field::new("plan_p95_s", DataType::Float64, true),
         Field::new("cpu_s", DataType::Float64, true),
+        Field::new("fit_retries", DataType::Int64, true),
+        Field::new("fit_unhealthy", DataType::Boolean, true),
     ]))
 }
 
 pub fn write_epoch_rows(rows: &[EpochRow], path: &Path) -> Result<()> {
-    use arrow::array::{ArrayRef, Float64Array, Int64Array, RecordBatch};
+    use arrow::array::{ArrayRef, BooleanArray, Float64Array, Int64Array, RecordBatch};
     use std::sync::Arc;
     let ints = |f: fn(&EpochRow) -> i64| -> ArrayRef {
         Arc::new(Int64Array::from_iter_values(rows.iter().map(f)))
@@ -615,6 +664,10 @@ pub fn write_epoch_rows(rows: &[EpochRow], path: &Path) -> Result<()> {
             opt(|r| r.plan_p50_s),
             opt(|r| r.plan_p95_s),
             opt(|r| r.cpu_s),
+            Arc::new(Int64Array::from_iter(rows.iter().map(|r| r.fit_retries))),
+            Arc::new(BooleanArray::from_iter(
+                rows.iter().map(|r| r.fit_unhealthy),
+            )),
         ],
     )?;
     crate::output::write_verified(
@@ -634,7 +687,7 @@ pub fn read_epoch_rows(path: &Path) -> Result<Vec<EpochRow>> {
 }
 
 fn read_epoch_rows_unguarded(path: &Path) -> Result<Vec<EpochRow>> {
-    use arrow::array::{Array, Float64Array, Int64Array};
+    use arrow::array::{Array, BooleanArray, Float64Array, Int64Array};
     if !path.exists() {
         return Ok(vec![]);
     }
@@ -668,6 +721,12 @@ fn read_epoch_rows_unguarded(path: &Path) -> Result<Vec<EpochRow>> {
         let cpu = b
             .column_by_name("cpu_s")
             .and_then(|c| c.as_any().downcast_ref::<Float64Array>().cloned());
+        let retries = b
+            .column_by_name("fit_retries")
+            .and_then(|c| c.as_any().downcast_ref::<Int64Array>().cloned());
+        let unhealthy = b
+            .column_by_name("fit_unhealthy")
+            .and_then(|c| c.as_any().downcast_ref::<BooleanArray>().cloned());
         let get = |a: &Float64Array, i: usize| (!a.is_null(i)).then(|| a.value(i));
         for i in 0..b.num_rows() {
             rows.push(EpochRow {
@@ -680,6 +739,12 @@ fn read_epoch_rows_unguarded(path: &Path) -> Result<Vec<EpochRow>> {
                 plan_p50_s: get(&p50, i),
                 plan_p95_s: get(&p95, i),
                 cpu_s: cpu.as_ref().and_then(|c| get(c, i)),
+                fit_retries: retries
+                    .as_ref()
+                    .and_then(|c| (!c.is_null(i)).then(|| c.value(i))),
+                fit_unhealthy: unhealthy
+                    .as_ref()
+                    .and_then(|c| (!c.is_null(i)).then(|| c.value(i))),
             });
         }
     }

@@ -41,6 +41,8 @@ pub struct EvalRequest {
     pub clip_observations: ClipObservations,
     /// Which splits' simulated futures go into futures.mcap (all are scored).
     pub log_futures: LogFutures,
+    /// How a fold's fit that fails its health check is retried or kept.
+    pub health: super::health::HealthPolicy,
 }
 
 /// Which scored splits keep their simulated futures in `futures.mcap`. Every split's futures
@@ -173,6 +175,39 @@ impl Scorer<'_> {
             density: density.to_string(),
             note: None,
         });
+    }
+
+    /// The fold's `fit_retries` and `fit_unhealthy` rows (split `train`, dimension `all`):
+    /// how many times its fit was retried, and whether it was kept though unhealthy, with
+    /// what failed in the `note`. A family without a training record (ARLin) has none.
+    fn push_health(&mut self, model: &str, fold: usize, health: Option<&model::FitHealth>) {
+        let Some(h) = health else {
+            return;
+        };
+        let note = h.failures();
+        self.push(
+            model,
+            fold,
+            "train",
+            "all",
+            "fit_retries",
+            None,
+            Some(h.retries() as f64),
+            "none",
+        );
+        self.rows.last_mut().expect("a row was just pushed").note = note.clone();
+        let unhealthy = if h.kept_unhealthy { 1.0 } else { 0.0 };
+        self.push(
+            model,
+            fold,
+            "train",
+            "all",
+            "fit_unhealthy",
+            None,
+            Some(unhealthy),
+            "none",
+        );
+        self.rows.last_mut().expect("a row was just pushed").note = note;
     }
 
     /// Says, on the row just pushed (a KS whose value is already null for a discrete
@@ -524,11 +559,13 @@ pub fn run(req: &EvalRequest, progress: &mut dyn FnMut(EvalEvent<'_>)) -> Result
                 epochs: p.epochs,
             })
         };
-        let models = model::fit_many(
+        let models = super::health::fit_checked(
             spec,
             &fold_train,
             &seeds,
             &model::TrainOptions::default(),
+            req.health,
+            &|f| format!("fold {f}"),
             &mut epoch_report,
         )
         .with_context(|| format!("{}: training {name}", req.train.display()))?;
@@ -577,6 +614,7 @@ pub fn run(req: &EvalRequest, progress: &mut dyn FnMut(EvalEvent<'_>)) -> Result
                 Some(test_s),
                 "none",
             );
+            scorer.push_health(&name, f, m.training().and_then(|t| t.health.as_ref()));
             progress(EvalEvent::FoldScored {
                 model: &name,
                 fold: f,

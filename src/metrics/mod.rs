@@ -2,10 +2,11 @@
 //! LR, OR, R2, KS (one step, teacher forced) and R2(L), KS(L) (from simulated futures).
 //!
 //! The definitions are exactly those of the issue; each function here is a formula, the
-//! cross-validation protocol lives in [`eval`].
+//! cross-validation protocol lives in [`eval`], the check every fit passes in [`health`].
 
 pub mod eval;
 pub mod futures;
+pub mod health;
 pub mod table;
 
 use crate::model::MixtureColumn;

@@ -133,4 +133,6 @@ pub trait SystemModel: Dynamics + DensityModel + Persist {
     fn system(&self) -> &str;
     /// What training left behind (None for the closed-form ARLin).
     fn training(&self) -> Option<&TrainingInfo>;
+    /// The same record, for what is learnt of the fit after it (its health checks).
+    fn training_mut(&mut self) -> Option<&mut TrainingInfo>;
 }

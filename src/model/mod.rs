@@ -38,7 +38,7 @@ pub use data::Transitions;
 pub use engine::{InitialWeights, SplitRule, TrainOptions};
 pub use interface::{Density, DensityModel, Dynamics, Persist, Predictive, SystemModel};
 pub use mixture::MixtureColumn;
-pub use training::TrainingInfo;
+pub use training::{FitHealth, HealthCheck, TrainingInfo};
 pub use wrapped::{ClipObservations, Constrained, WrapAngles};
 
 /// About how many bytes fitting `sets` models of `config` at once takes, each on `rows`

@@ -26,6 +26,81 @@ pub struct TrainingInfo {
     /// Where it trained (`cuda:0`); absent for the CPU, so CPU sidecars read as before.
     #[serde(default = "cpu_name", skip_serializing_if = "is_cpu_name")]
     pub trained_on: String,
+    /// The health checks of this fit and of the attempts before it (`metrics::health`);
+    /// absent in sidecars written before the checks existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub health: Option<FitHealth>,
+}
+
+/// The health checks a fit went through: one per attempt, the kept fit's last.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
+pub struct FitHealth {
+    pub attempts: Vec<HealthCheck>,
+    /// True when the last attempt failed too and was kept on request (`--keep-unhealthy`).
+    pub kept_unhealthy: bool,
+}
+
+impl FitHealth {
+    /// How many times the fit was retried (attempts after the first).
+    pub fn retries(&self) -> usize {
+        self.attempts.len().saturating_sub(1)
+    }
+    /// What the failed attempts failed, one clause each (`attempt 1 (seed …): …`), or None
+    /// for a fit that was healthy at once.
+    pub fn failures(&self) -> Option<String> {
+        let failed: Vec<String> = self
+            .attempts
+            .iter()
+            .enumerate()
+            .filter_map(|(i, a)| {
+                a.failed
+                    .as_ref()
+                    .map(|why| format!("attempt {} (seed {}): {why}", i + 1, a.seed))
+            })
+            .collect();
+        (!failed.is_empty()).then(|| failed.join("; "))
+    }
+}
+
+/// A number that JSON cannot hold (NaN, ±∞) written as null and read back as NaN, so that
+/// the sidecar of a fit kept with non-finite predictions stays readable.
+mod nan_as_null {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if v.is_finite() {
+            s.serialize_f64(*v)
+        } else {
+            s.serialize_none()
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+    }
+}
+
+/// One attempt's check, computed on the fit's own rows.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
+pub struct HealthCheck {
+    pub seed: u64,
+    /// The rows the check scored (all of the fit's, up to a cap).
+    pub rows: usize,
+    /// R2 of the teacher-forced mean, averaged over dimensions (NaN for non-finite
+    /// predictions, which JSON writes as null).
+    #[serde(with = "nan_as_null")]
+    pub r2: f64,
+    /// ARLin's R2 on the same rows (None where ARLin cannot model the system).
+    pub baseline_r2: Option<f64>,
+    /// LR on the same rows (None for a model without a density).
+    pub lr: Option<f64>,
+    pub baseline_lr: Option<f64>,
+    /// Over continuous dimensions, the smallest median predictive standard deviation
+    /// relative to the mean's median absolute error (1e12 where the error is round-off) and the
+    /// largest relative to the dimension's own standard deviation (None without a density).
+    pub sigma_ratio: Option<(f64, f64)>,
+    /// Which check failed and by how much; None for a healthy fit.
+    pub failed: Option<String>,
 }
 
 fn cpu_name() -> String {
@@ -64,6 +139,7 @@ impl TrainingInfo {
                     lr: pick(&r.lr),
                 })
                 .collect(),
+            health: None,
         }
     }
 

@@ -27,6 +27,10 @@ pub struct SeedSummary {
     pub plan_p50_s: Option<f64>,
     /// The seed's CPU hours over its epochs, when every trained epoch logged its CPU time.
     pub cpu_hours: Option<f64>,
+    /// Retried fits of the seed's trained epochs (epochs whose fit failed its health check
+    /// and was fitted again), and of those the ones planned with though unhealthy; None
+    /// when no epoch recorded its health (runs from before the check).
+    pub retried_fits: Option<(usize, usize)>,
     /// A live process holds the seed's lock (set by `summarize`; rows alone cannot tell).
     pub running: bool,
 }
@@ -69,6 +73,21 @@ pub fn summarize_rows(
                     .map(|r| r.cpu_s)
                     .sum::<Option<f64>>()
                     .map(|s| s / 3600.0),
+                retried_fits: {
+                    let recorded: Vec<&&EpochRow> =
+                        mine.iter().filter(|r| r.fit_retries.is_some()).collect();
+                    (!recorded.is_empty()).then(|| {
+                        let retried = recorded
+                            .iter()
+                            .filter(|r| r.fit_retries.unwrap_or(0) > 0)
+                            .count();
+                        let unhealthy = recorded
+                            .iter()
+                            .filter(|r| r.fit_unhealthy == Some(true))
+                            .count();
+                        (retried, unhealthy)
+                    })
+                },
                 running: false,
                 mr,
             })
@@ -330,7 +349,7 @@ pub fn render(runs: &[RunSummary]) -> String {
             c.mrcp_authors
         );
     }
-    let _ = writeln!(s, "\nRMAR = (MAR − MAR_ran) / (MAR_opt − MAR_ran), MAR over epochs ≥ N/2; MRCP(70) in system steps, over the seeds that reached it. The authors' code (`ramp-kits/rl_simulator`) computes them differently, shown in the last two columns: MAR over the epochs after N/2 (50 of 100, ours 51), RMAR's CI over the per-epoch MRs of all seeds pooled with numpy's ddof-0 standard deviation (ours: over the seeds' RMARs), and MRCP(70) = (τ − 1)·T with a zero-padded centred 5-epoch mean, averaged over all seeds (∞ if one never gets there; ours τ·T, the window shrinking at the ends, over the seeds that reached it). Unfinished seeds (fewer epochs than planned) are not scored once a seed of the same run has finished; a run with no finished seed is scored on the epochs it has (N = epochs done). In the per-seed table, \"running\" means a live process holds the seed's lock and \"stopped\" that it waits for `mbrl loop --resume`; CPU h is the seed's process CPU time over its trained epochs (`cpu_s` in `epochs.parquet`), – when an epoch predates that column or was rebuilt after a kill.");
+    let _ = writeln!(s, "\nRMAR = (MAR − MAR_ran) / (MAR_opt − MAR_ran), MAR over epochs ≥ N/2; MRCP(70) in system steps, over the seeds that reached it. The authors' code (`ramp-kits/rl_simulator`) computes them differently, shown in the last two columns: MAR over the epochs after N/2 (50 of 100, ours 51), RMAR's CI over the per-epoch MRs of all seeds pooled with numpy's ddof-0 standard deviation (ours: over the seeds' RMARs), and MRCP(70) = (τ − 1)·T with a zero-padded centred 5-epoch mean, averaged over all seeds (∞ if one never gets there; ours τ·T, the window shrinking at the ends, over the seeds that reached it). Unfinished seeds (fewer epochs than planned) are not scored once a seed of the same run has finished; a run with no finished seed is scored on the epochs it has (N = epochs done). In the per-seed table, \"running\" means a live process holds the seed's lock and \"stopped\" that it waits for `mbrl loop --resume`; CPU h is the seed's process CPU time over its trained epochs (`cpu_s` in `epochs.parquet`), – when an epoch predates that column or was rebuilt after a kill. Fits retried: the trained epochs whose model failed its health check and was fitted again (`fit_retries` in `epochs.parquet`; \"unhealthy\": planned with though it never passed, `--keep-unhealthy`), – for runs from before the check.");
     render_seeds(&mut s, runs);
     s
 }
@@ -341,9 +360,9 @@ fn render_seeds(s: &mut String, runs: &[RunSummary]) {
     let _ = writeln!(s, "\n## Per seed\n");
     let _ = writeln!(
         s,
-        "| system | model | planner | seed | epochs | MAR | RMAR/1e-3 | MRCP(70) | last epoch: steps, train s | plan p50 ms | CPU h |"
+        "| system | model | planner | seed | epochs | MAR | RMAR/1e-3 | MRCP(70) | last epoch: steps, train s | plan p50 ms | CPU h | fits retried |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|");
     let or_dash = |v: Option<String>| v.unwrap_or_else(|| "–".to_string());
     for r in runs {
         for x in &r.seeds {
@@ -354,7 +373,7 @@ fn render_seeds(s: &mut String, runs: &[RunSummary]) {
             };
             let _ = writeln!(
                 s,
-                "| {} | {} | {} | {} | {}{running} | {:.4} | {} | {} | {}, {} | {} | {} |",
+                "| {} | {} | {} | {} | {}{running} | {:.4} | {} | {} | {}, {} | {} | {} | {} |",
                 r.system,
                 r.model,
                 r.planner,
@@ -375,6 +394,13 @@ fn render_seeds(s: &mut String, runs: &[RunSummary]) {
                 or_dash(x.last_train_s.map(|t| format!("{t:.1}"))),
                 or_dash(x.plan_p50_s.map(|t| format!("{:.1}", t * 1e3))),
                 or_dash(x.cpu_hours.map(|h| format!("{h:.2}"))),
+                or_dash(x.retried_fits.map(|(retried, unhealthy)| {
+                    if unhealthy > 0 {
+                        format!("{retried} ({unhealthy} unhealthy)")
+                    } else {
+                        retried.to_string()
+                    }
+                })),
             );
         }
     }
@@ -503,6 +529,7 @@ mod tests {
             last_train_s: Some(epochs as f64),
             plan_p50_s: Some(0.025),
             cpu_hours: None,
+            retried_fits: None,
             running: false,
         }
     }
@@ -522,6 +549,8 @@ mod tests {
                     plan_p50_s: None,
                     plan_p95_s: None,
                     cpu_s: None,
+                    fit_retries: None,
+                    fit_unhealthy: None,
                 })
             })
             .collect();

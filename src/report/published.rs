@@ -243,6 +243,7 @@ mod tests {
                     mean: Some(mean),
                     ci,
                     folds: 10,
+                    positive: 10,
                 },
             );
         }

@@ -20,6 +20,8 @@ pub struct Aggregate {
     pub mean: Option<f64>,
     pub ci: f64,
     pub folds: usize,
+    /// Folds whose value is above zero (for `fit_retries`: the folds that were retried).
+    pub positive: usize,
 }
 
 pub struct StaticTables {
@@ -105,9 +107,12 @@ fn aggregate_unguarded(dirs: &[PathBuf], split: &str) -> Result<StaticTables> {
         frames.push(lf);
     }
     let all = concat(frames, UnionArgs::default())?;
+    // Times and the fits' health are recorded once per fold, whatever split is reported.
     let is_time = col("metric")
         .eq(lit("train_s"))
-        .or(col("metric").eq(lit("test_s")));
+        .or(col("metric").eq(lit("test_s")))
+        .or(col("metric").eq(lit("fit_retries")))
+        .or(col("metric").eq(lit("fit_unhealthy")));
     let chosen = all
         .filter(col("split").eq(lit(split)).or(is_time))
         .group_by([col("model"), col("dimension"), col("metric")])
@@ -115,6 +120,11 @@ fn aggregate_unguarded(dirs: &[PathBuf], split: &str) -> Result<StaticTables> {
             col("value").mean().alias("mean"),
             col("value").std(1).alias("std"),
             col("value").count().alias("n"),
+            col("value")
+                .gt(lit(0.0))
+                .cast(DataType::UInt32)
+                .sum()
+                .alias("positive"),
             col("horizon").max().alias("horizon"),
             col("density").first().alias("density"),
             col("dataset").first().alias("dataset"),
@@ -134,6 +144,11 @@ fn aggregate_unguarded(dirs: &[PathBuf], split: &str) -> Result<StaticTables> {
     let mean = chosen.column("mean")?.f64()?.clone();
     let std = chosen.column("std")?.f64()?.clone();
     let n = chosen.column("n")?.cast(&DataType::UInt64)?.u64()?.clone();
+    let positive = chosen
+        .column("positive")?
+        .cast(&DataType::UInt64)?
+        .u64()?
+        .clone();
     let horizon = chosen.column("horizon")?.i64()?.clone();
     let density = chosen.column("density")?.str()?.clone();
     let dataset = chosen.column("dataset")?.str()?.clone();
@@ -175,6 +190,7 @@ fn aggregate_unguarded(dirs: &[PathBuf], split: &str) -> Result<StaticTables> {
                 mean: mean.get(i),
                 ci: ci90(std.get(i).unwrap_or(0.0), folds),
                 folds,
+                positive: positive.get(i).unwrap_or(0) as usize,
             },
         );
     }
@@ -203,6 +219,23 @@ pub(super) fn cell(
     }
 }
 
+/// `retried/folds` of a model's fits, with the folds kept unhealthy, or — where the tables
+/// have no health rows (tables from before the check; ARLin).
+pub(super) fn retried_cell(t: &StaticTables, model: &str) -> String {
+    let get = |metric: &str| {
+        t.cells
+            .get(&(model.to_string(), "all".to_string(), metric.to_string()))
+    };
+    let Some(retried) = get("fit_retries") else {
+        return "—".to_string();
+    };
+    let mut text = format!("{}/{}", retried.positive, retried.folds);
+    if let Some(u) = get("fit_unhealthy").filter(|u| u.positive > 0) {
+        text.push_str(&format!(" ({} unhealthy)", u.positive));
+    }
+    text
+}
+
 /// The Markdown report: the Table-4 summary and one per-dimension table per model.
 pub fn render(t: &StaticTables, split: &str) -> String {
     let h = t.horizon.unwrap_or(10);
@@ -223,13 +256,13 @@ pub fn render(t: &StaticTables, split: &str) -> String {
     );
     let _ = writeln!(
         s,
-        "| model | LR | OR/1e-4 | R2/1e-4 | KS/1e-3 | R2({h})/1e-4 | KS({h})/1e-3 | trt/min | tst/s |"
+        "| model | LR | OR/1e-4 | R2/1e-4 | KS/1e-3 | R2({h})/1e-4 | KS({h})/1e-3 | trt/min | tst/s | retried |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
     for m in &t.models {
         let _ = writeln!(
             s,
-            "| {m} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {m} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             cell(t, m, "all", "lr", 1.0, 1),
             cell(t, m, "all", "or", 1e-4, 1),
             cell(t, m, "all", "r2", 1e-4, 0),
@@ -238,8 +271,12 @@ pub fn render(t: &StaticTables, split: &str) -> String {
             cell(t, m, "all", "ks_L", 1e-3, 1),
             cell(t, m, "all", "train_s", 60.0, 2),
             cell(t, m, "all", "test_s", 1.0, 2),
+            retried_cell(t, m),
         );
     }
+    let _ = writeln!(
+        s,
+        "\nretried: the folds whose fit failed its health check (on its own rows: finite, R2 near ARLin's, LR above the targets' Gaussian, σ neither collapsed nor exploded) and was fitted again from a derived seed, of all folds; \"unhealthy\" counts folds kept though their last attempt failed (`--keep-unhealthy`), the metric table's `note` says what failed. — : a table from before the check, or a closed-form model.");
     let _ = writeln!(
         s,
         "\n— : does not apply: the model has no density (deterministic), so LR, OR, KS and KS(L) do not; or, for KS and KS(L) of a binary or categorical observable, its CDF has jumps (the metric table's `note` says so)."

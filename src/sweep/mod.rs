@@ -41,6 +41,12 @@ pub struct SweepFile {
     /// `mbrl loop --clip-observations on|off` for every cell.
     #[serde(default)]
     pub clip_observations: ClipObservations,
+    /// `mbrl loop --fit-attempts N` for every cell.
+    #[serde(default = "crate::metrics::health::default_attempts")]
+    pub fit_attempts: usize,
+    /// `mbrl loop --keep-unhealthy` for every cell.
+    #[serde(default)]
+    pub keep_unhealthy: bool,
     /// `--set` overrides per model, keyed by the model's name as listed in `models`.
     #[serde(default)]
     pub set: BTreeMap<String, toml::Table>,
@@ -214,6 +220,8 @@ impl Sweep {
                         warm_start: file.warm_start,
                         warm_start_lr: file.warm_start_lr,
                         warm_start_from: file.warm_start_from,
+                        fit_attempts: file.fit_attempts,
+                        keep_unhealthy: file.keep_unhealthy,
                     };
                     config
                         .validate()

@@ -8,6 +8,11 @@ pub fn mbrl() -> Command {
     Command::new(env!("CARGO_BIN_EXE_mbrl"))
 }
 
+/// The flags of a smoke test's deliberately short fit (a few epochs on a few dozen steps),
+/// which is not meant to pass the health check (`metrics::health`): checked once and kept,
+/// so that its numbers are the first attempt's, as before the check.
+pub const SHORT_FIT: [&str; 3] = ["--fit-attempts", "1", "--keep-unhealthy"];
+
 /// Runs `mbrl` with `args`; returns (success, stdout, stderr).
 pub fn run(args: &[&str]) -> (bool, String, String) {
     let out = mbrl().args(args).output().expect("spawn mbrl");

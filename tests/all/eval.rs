@@ -115,10 +115,11 @@ fn eval_writes_a_polars_readable_table_and_the_futures_it_scored() {
     );
     assert_eq!(summary["dimensions"].as_array().unwrap().len(), 5);
     // rows: per model, fold: train (5 dims × 4, and r2_circ of the two angles) + valid and
-    // test (5 × 6 each, and r2_circ, r2_circ_L of the two angles) + 2 times.
+    // test (5 × 6 each, and r2_circ, r2_circ_L of the two angles) + 2 times; and, for the
+    // two trained models, the fit's health (fit_retries, fit_unhealthy).
     assert_eq!(
         summary["rows"],
-        3 * 2 * ((20 + 2) + (30 + 4) + (30 + 4) + 2)
+        3 * 2 * ((20 + 2) + (30 + 4) + (30 + 4) + 2) + 2 * 2 * 2
     );
     let cells = &summary["cells"];
     assert_eq!(

@@ -187,6 +187,9 @@ fn damaged_files_give_errors_never_panics_or_hangs() {
         "darmdn_det:1",
         "--set",
         "epochs=3",
+        "--fit-attempts",
+        "1",
+        "--keep-unhealthy",
         "--out",
         s(&d.join("model/m")),
     ]);

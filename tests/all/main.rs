@@ -13,6 +13,7 @@
 //! | `logs`        | users' own MCAP logs: `inspect-mcap`, `import-mcap`, logged systems     |
 //! | `models`      | every family: fit, sample, save/load, batching, warm starts            |
 //! | `eval`        | cross-validation, the metric table, logged futures, `report static`     |
+//! | `health`      | fits' health checks and retries in `train`, `eval`, `loop`              |
 //! | `planning`    | planners, the optimum, data-set recipes, the MBRL loop                  |
 //! | `bench`       | `bench train`, `bench plan`, `bench loop`: figures beside their peers    |
 //! | `sweep`       | sweep files, the local and Slurm backends, `report sweep`               |
@@ -49,6 +50,7 @@ mod dynamics;
 mod eval;
 mod fuzz_readers;
 mod gym;
+mod health;
 mod logs;
 mod models;
 mod planning;

@@ -384,6 +384,10 @@ fn loop_args<'a>(out: &'a str, epochs: &'a str, seeds: &'a str) -> Vec<&'a str> 
         seeds,
         "--out",
         out,
+        // Two-epoch fits on a few dozen steps: smoke fits, kept as they are.
+        "--fit-attempts",
+        "1",
+        "--keep-unhealthy",
     ]
 }
 
@@ -629,6 +633,9 @@ fn gp_vae_and_realnvp_run_the_loop_on_both_systems() {
             model,
             "--set",
             "epochs=2",
+            "--fit-attempts",
+            "1",
+            "--keep-unhealthy",
             "--planner",
             "rs:20",
             "--epochs",
@@ -657,6 +664,9 @@ fn gp_vae_and_realnvp_run_the_loop_on_both_systems() {
             model,
             "--set",
             "epochs=2",
+            "--fit-attempts",
+            "1",
+            "--keep-unhealthy",
             "--planner",
             "rs:20",
             "--epochs",

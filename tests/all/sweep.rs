@@ -14,6 +14,8 @@ planners = ["rs:20"]
 seeds = [3, 4]
 epochs = 4
 steps = 30
+fit_attempts = 1
+keep_unhealthy = true
 [set."darmdn:10"]
 epochs = 2
 width = 20
@@ -92,6 +94,8 @@ fn a_local_sweep_gives_the_loop_runs_numbers_and_resumes_task_by_task() {
             "--out",
             s(&direct),
         ];
+        // The sweep file's short fits, kept as they are (`common::SHORT_FIT`).
+        args.extend(common::SHORT_FIT);
         for o in &set {
             args.extend(["--set", o]);
         }

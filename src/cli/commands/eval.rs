@@ -58,6 +58,8 @@ pub struct EvalArgs {
     #[command(flatten)]
     pub memory: MemoryBudget,
     #[command(flatten)]
+    pub health: crate::cli::values::FitHealthArgs,
+    #[command(flatten)]
     pub preset: crate::cli::values::PresetSet,
 }
 
@@ -78,6 +80,7 @@ pub fn run(a: EvalArgs) -> Result<ExitCode> {
         wrap_angles: a.wrap_angles,
         clip_observations: a.clip_observations,
         log_futures: a.log_futures,
+        health: a.health.policy(),
     };
     let bar = rollout::progress_bar(0, "epochs");
     let outcome = eval::run(&req, &mut |event| match event {

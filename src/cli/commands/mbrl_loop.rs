@@ -74,6 +74,8 @@ pub struct LoopArgs {
     #[command(flatten)]
     pub memory: crate::cli::values::MemoryBudget,
     #[command(flatten)]
+    pub health: crate::cli::values::FitHealthArgs,
+    #[command(flatten)]
     pub preset: crate::cli::values::PresetSet,
 }
 
@@ -92,6 +94,17 @@ fn refuse_redefinition(a: &LoopArgs, config: &LoopConfig) -> Result<()> {
         }
     };
     check("--system", a.system.clone(), config.system.clone());
+    check(
+        "--keep-unhealthy",
+        a.health.keep_unhealthy.then(|| "true".to_string()),
+        config.keep_unhealthy.to_string(),
+    );
+    check(
+        "--fit-attempts",
+        (a.health.fit_attempts != crate::metrics::health::DEFAULT_ATTEMPTS)
+            .then(|| a.health.fit_attempts.to_string()),
+        config.fit_attempts.to_string(),
+    );
     check(
         "--model",
         a.model.as_ref().map(ToString::to_string),
@@ -181,6 +194,8 @@ pub fn run(a: LoopArgs) -> Result<ExitCode> {
                 warm_start: a.warm_start,
                 warm_start_lr: a.warm_start_lr,
                 warm_start_from: a.warm_start_from,
+                fit_attempts: a.health.fit_attempts,
+                keep_unhealthy: a.health.keep_unhealthy,
             };
             (out, config, true)
         }

@@ -5,6 +5,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 
+use crate::metrics::health::{self, HealthPolicy};
 use crate::model::{self, Family, ModelName, ModelSpec, SystemModel, TrainOptions, Transitions};
 use crate::rollout;
 use crate::trace::{self, ReadMode};
@@ -29,6 +30,8 @@ pub struct TrainArgs {
     #[command(flatten)]
     pub memory: crate::cli::values::MemoryBudget,
     #[command(flatten)]
+    pub health: crate::cli::values::FitHealthArgs,
+    #[command(flatten)]
     pub preset: crate::cli::values::PresetSet,
 }
 
@@ -45,8 +48,23 @@ pub fn run(a: TrainArgs) -> Result<ExitCode> {
         1,
         a.memory.bytes(),
     )?;
-    let model = train_with_progress(&spec, &data, a.seed)
+    let model = train_with_progress(&spec, &data, a.seed, a.health.policy())
         .with_context(|| format!("{}: training {}", path.display(), spec.name))?;
+    if let Some(h) = model.training().and_then(|t| t.health.as_ref()) {
+        if let Some(failures) = h.failures() {
+            let kept = if h.kept_unhealthy {
+                "kept unhealthy (--keep-unhealthy)"
+            } else {
+                "healthy"
+            };
+            eprintln!(
+                "{}: {} retried {} time(s), {kept}: {failures}",
+                path.display(),
+                spec.name,
+                h.retries()
+            );
+        }
+    }
     model.save(&a.out)?;
     let (weights, json) = model::store::model_paths(&a.out);
     println!(
@@ -60,14 +78,17 @@ pub fn run(a: TrainArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Fits a model with a progress bar over epochs (epoch, train/val loss summed over nets, lr).
+/// Fits a model, health-checked, with a progress bar over epochs (epoch, train/val loss
+/// summed over nets, lr).
 fn train_with_progress(
     spec: &ModelSpec,
     data: &Transitions,
     seed: u64,
+    policy: HealthPolicy,
 ) -> Result<Box<dyn SystemModel>> {
+    let options = TrainOptions::default();
     let Some(epochs) = spec.config.epochs() else {
-        return model::fit(spec, data, seed);
+        return health::fit_one_checked(spec, data, seed, &options, policy, "", &mut |_| {});
     };
     let unit = if spec.config.family == Family::Gp {
         "iterations"
@@ -85,13 +106,7 @@ fn train_with_progress(
         ));
         bar.inc(1);
     };
-    let mut models = model::fit_many(
-        spec,
-        std::slice::from_ref(data),
-        &[seed],
-        &TrainOptions::default(),
-        &mut report,
-    )?;
+    let model = health::fit_one_checked(spec, data, seed, &options, policy, "", &mut report);
     bar.finish_and_clear();
-    Ok(models.remove(0))
+    model
 }

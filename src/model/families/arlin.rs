@@ -313,6 +313,9 @@ impl SystemModel for ArLin {
     fn training(&self) -> Option<&TrainingInfo> {
         None
     }
+    fn training_mut(&mut self) -> Option<&mut TrainingInfo> {
+        None
+    }
 }
 
 #[cfg(test)]

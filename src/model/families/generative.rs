@@ -838,6 +838,9 @@ impl SystemModel for GenerativeModel {
     fn training(&self) -> Option<&TrainingInfo> {
         Some(&self.info)
     }
+    fn training_mut(&mut self) -> Option<&mut TrainingInfo> {
+        Some(&mut self.info)
+    }
 }
 
 // SAFETY: after `assemble`, a GenerativeModel only reads its tensors (draws and densities run

@@ -565,6 +565,7 @@ pub fn fit_many(
             history,
             // Exact GPs fit in f64 on the CPU whatever --device says.
             trained_on: "cpu".to_string(),
+            health: None,
         };
         models.push(GpModel::assemble(
             spec.clone(),
@@ -781,6 +782,9 @@ impl SystemModel for GpModel {
     }
     fn training(&self) -> Option<&TrainingInfo> {
         Some(&self.info)
+    }
+    fn training_mut(&mut self) -> Option<&mut TrainingInfo> {
+        Some(&mut self.info)
     }
 }
 

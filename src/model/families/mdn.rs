@@ -739,6 +739,9 @@ impl SystemModel for NeuralModel {
     fn training(&self) -> Option<&TrainingInfo> {
         Some(&self.info)
     }
+    fn training_mut(&mut self) -> Option<&mut TrainingInfo> {
+        Some(&mut self.info)
+    }
 }
 
 // SAFETY: after `assemble`, a NeuralModel only reads its tensors (forward passes under
