@@ -110,6 +110,36 @@ class PeerEnv:
         return nxt.numpy(), reward.numpy()
 
 
+def best_us(call, calls=20000, repeats=7):
+    """Fastest of `repeats` timings, in µs per call: the least disturbed by other work."""
+    out = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        for _ in range(calls):
+            call()
+        out.append((time.perf_counter() - started) / calls * 1e6)
+    return min(out)
+
+
+def env_overhead(trace):
+    """The env's own Python per step call, measured where it is not swamped by the model: on
+    ARLin (a ~3 µs native step), as the difference of the fastest of 7 × 20,000 calls of the
+    env's step and of the native transition it wraps."""
+    model = microbrl.fit("arlin", trace)
+    action = np.array([[0.5]])
+    single = microbrl.ModelEnv(model, max_episode_steps=10**9)
+    single.reset(seed=0)
+    vector = microbrl.ModelVectorEnv(model, num_envs=1, max_episode_steps=10**9)
+    vector.reset(seed=0)
+    rng, rows = microbrl.models.Rng(0), np.ascontiguousarray(vector._obs)
+    native = best_us(lambda: model._native.transition(rows, action, rng))
+    print("\n| env (ARLin, num_envs 1) | µs per step call | native transition | the env's Python |")
+    print("|---|---:|---:|---:|")
+    for name, env, act in [("ModelEnv", single, action[0]), ("ModelVectorEnv", vector, action)]:
+        step = best_us(lambda: env.step(act))
+        print(f"| {name} | {step:.1f} | {native:.1f} | {step - native:.1f} |")
+
+
 def rate(step, actions, steps, repeats):
     """Median over repeats of transitions per second."""
     n = actions.shape[1]
@@ -153,6 +183,7 @@ def main():
             peer_text, ratio = f"{peer:,.0f}", f"{ours / peer:.2f}×"
             per_call, native_call = 1e6 * n / ours, 1e6 * n / native
             print(f"| {name} | {n} | {ours:,.0f} | {peer_text} | {ratio} | {per_call:,.1f} | {per_call - native_call:,.1f} |")
+    env_overhead(a.trace)
 
 
 if __name__ == "__main__":

@@ -170,8 +170,9 @@ class ModelVectorEnv(VectorEnv):
             self._steps >= self.max_episode_steps if self.max_episode_steps is not None else np.zeros(self.num_envs, dtype=bool)
         )
         # Next-step autoreset: the episodes that ended at the previous step start again now.
+        # (np.count_nonzero, not .any(): a few µs less on every call.)
         again = self._ended
-        if again.any():
+        if np.count_nonzero(again):
             nxt[again] = _initial(self.model, self._starts, self.np_random, int(again.sum()))
             rewards[again] = 0.0
             terminated[again] = False

@@ -53,6 +53,18 @@ def action_space(spec: dict) -> spaces.Space:
 def action_rows(space: spaces.Space, actions, n: int | None = None) -> np.ndarray:
     """Actions as mbrl takes them: an N × 1 column of indices for a discrete space, N × k
     values for a box."""
+    if (
+        type(actions) is np.ndarray
+        and actions.dtype == np.float64
+        and actions.ndim == 2
+        and actions.flags.c_contiguous
+        and not isinstance(space, spaces.Discrete)
+        and actions.shape[1] == space.shape[0]
+        and (n is None or actions.shape[0] == n)
+    ):
+        # The common case, already in mbrl's layout: no conversion, no copy (a model
+        # environment's per-step Python is what an agent pays on every call).
+        return actions
     if isinstance(space, spaces.Discrete):
         a = np.asarray(actions)
         if a.dtype.kind not in "iuf" and a.dtype != np.bool_:
