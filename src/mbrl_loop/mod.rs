@@ -8,6 +8,7 @@
 //! resumed run continues exactly as an uninterrupted one would.
 
 pub mod metrics;
+pub mod pool;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -510,63 +511,29 @@ pub fn run_all(
     child_args: &[String],
 ) -> Result<Vec<EpochRow>> {
     if jobs > 1 && config.seeds.len() > 1 {
-        let exe = std::env::current_exe().context("cannot find the mbrl binary to spawn seeds")?;
-        let mut pending: Vec<u64> = config.seeds.clone();
-        let mut running: Vec<SeedProcess> = vec![];
-        while !pending.is_empty() || !running.is_empty() {
-            while running.len() < jobs && !pending.is_empty() {
-                let seed = pending.remove(0);
-                use std::os::unix::process::CommandExt;
-                let mut child = std::process::Command::new(&exe)
-                    // A group of its own: a terminal's Ctrl-C reaches this process only,
-                    // which forwards one SIGTERM (a second signal would end a seed at once).
-                    .process_group(0)
-                    .args(["loop", "--resume"])
-                    .arg(run)
-                    .args(["--only-seed", &seed.to_string()])
-                    .args(child_args)
-                    .stdout(std::process::Stdio::null())
-                    .stderr(std::process::Stdio::piped())
-                    .spawn()
-                    .context("cannot spawn a seed process")?;
-                // Kept to say why a seed failed, in this process's one error line.
-                let mut stderr = child.stderr.take().expect("piped");
-                let errors = std::thread::spawn(move || {
-                    let mut text = String::new();
-                    let _ = std::io::Read::read_to_string(&mut stderr, &mut text);
-                    text
-                });
-                running.push(SeedProcess {
-                    seed,
-                    child,
-                    errors,
-                });
-            }
-            std::thread::sleep(std::time::Duration::from_millis(200));
-            let mut still = vec![];
-            let mut failed = None;
-            for mut p in running {
-                match p.child.try_wait()? {
-                    Some(status) if !status.success() => failed = Some(p),
-                    Some(_) => {}
-                    None => still.push(p),
+        let tasks: Vec<pool::SeedTask> = config
+            .seeds
+            .iter()
+            .map(|&seed| pool::SeedTask {
+                dir: run.to_path_buf(),
+                seed,
+                log: None,
+            })
+            .collect();
+        let mut failed = None;
+        pool::run(
+            &tasks,
+            jobs,
+            child_args,
+            pool::OnFailure::StopAll,
+            &mut |i, outcome| {
+                if let Err(why) = outcome {
+                    failed.get_or_insert((tasks[i].seed, why));
                 }
-            }
-            running = still;
-            let stop = crate::interrupt::check().err();
-            if stop.is_some() || failed.is_some() {
-                // Each child stops at its own safe point and keeps its complete epochs.
-                stop_children(&mut running);
-                if let Some(stop) = stop {
-                    return Err(stop.into());
-                }
-                if let Some(p) = failed {
-                    let text = p.errors.join().unwrap_or_default();
-                    let why = text.lines().last().unwrap_or("no message");
-                    let why = why.strip_prefix("error: ").unwrap_or(why);
-                    bail!("{}: seed {} failed: {why}", run.display(), p.seed);
-                }
-            }
+            },
+        )?;
+        if let Some((seed, why)) = failed {
+            bail!("{}: seed {seed} failed: {why}", run.display());
         }
     } else {
         for &seed in &config.seeds {
@@ -587,41 +554,6 @@ pub fn run_all(
     }
     write_epoch_rows(&all, &run.join("epochs.parquet"))?;
     Ok(all)
-}
-
-/// A seed run by a child process of `run_all`.
-struct SeedProcess {
-    seed: u64,
-    child: std::process::Child,
-    /// What the child wrote to stderr, read to the end by a thread of its own.
-    errors: std::thread::JoinHandle<String>,
-}
-
-/// Sends SIGTERM to every running seed process and waits for all of them.
-fn stop_children(children: &mut Vec<SeedProcess>) {
-    stop_processes(
-        &mut children
-            .iter_mut()
-            .map(|p| &mut p.child)
-            .collect::<Vec<_>>(),
-    );
-    children.clear();
-}
-
-/// Sends SIGTERM to each child (a loop process stops at its next safe point, keeping every
-/// complete epoch) and waits for all of them.
-pub fn stop_processes(children: &mut [&mut std::process::Child]) {
-    for child in children.iter() {
-        if let Ok(pid) = i32::try_from(child.id()) {
-            // SAFETY: kill(2) with a pid of our own child; no memory is involved.
-            unsafe {
-                libc::kill(pid, libc::SIGTERM);
-            }
-        }
-    }
-    for child in children.iter_mut() {
-        let _ = child.wait();
-    }
 }
 
 fn epoch_schema() -> arrow::datatypes::SchemaRef {

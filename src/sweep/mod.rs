@@ -457,13 +457,18 @@ pub struct LocalOutcome {
     pub failed: Vec<(String, u64, String)>,
 }
 
-/// Runs every unfinished task in a pool of `jobs` child processes (`mbrl loop --resume CELL
-/// --only-seed S`), each task's stderr kept in `CELL/seed_S.log`. A failed task does not stop
-/// the others; a signal stops every child at its next safe point.
-pub fn run_local(sweep: &Sweep, out: &Path, jobs: usize) -> Result<LocalOutcome> {
-    use std::os::unix::process::CommandExt;
+/// Runs every unfinished task in the seed pool (`mbrl_loop::pool`), `jobs` child processes
+/// (`mbrl loop --resume CELL --only-seed S`) at a time, each given `child_args` (the sweep's
+/// own memory budget, device and workers: `pool::global_args`) and its stderr kept in
+/// `CELL/seed_S.log`. A failed task does not stop the others; a signal stops every child at
+/// its next safe point.
+pub fn run_local(
+    sweep: &Sweep,
+    out: &Path,
+    jobs: usize,
+    child_args: &[String],
+) -> Result<LocalOutcome> {
     sweep.prepare(out)?;
-    let exe = std::env::current_exe().context("cannot find the mbrl binary to spawn tasks")?;
     let mut outcome = LocalOutcome::default();
     let mut pending = vec![];
     for task in sweep.tasks() {
@@ -473,55 +478,31 @@ pub fn run_local(sweep: &Sweep, out: &Path, jobs: usize) -> Result<LocalOutcome>
             pending.push(task);
         }
     }
-    pending.reverse();
-    let mut running: Vec<(Task, std::process::Child)> = vec![];
-    while !pending.is_empty() || !running.is_empty() {
-        while running.len() < jobs.max(1) {
-            let Some(task) = pending.pop() else { break };
-            let dir = sweep.cell_dir(out, &task);
-            let log_path = dir.join(format!("seed_{}.log", task.seed));
-            let log = std::fs::File::create(&log_path)
-                .with_context(|| format!("{}: cannot write the task's log", log_path.display()))?;
-            let child = std::process::Command::new(&exe)
-                // A group of its own: a terminal's Ctrl-C reaches this process only, which
-                // forwards one SIGTERM per child.
-                .process_group(0)
-                .args(["loop", "--resume"])
-                .arg(&dir)
-                .args(["--only-seed", &task.seed.to_string()])
-                .arg(format!("--device={}", crate::model::device::requested()))
-                .arg(format!("--workers={}", crate::model::workers::workers()))
-                .stdout(std::process::Stdio::null())
-                .stderr(log)
-                .spawn()
-                .context("cannot spawn a task process")?;
-            running.push((task, child));
-        }
-        std::thread::sleep(std::time::Duration::from_millis(100));
-        let mut still = vec![];
-        for (task, mut child) in running {
-            match child.try_wait()? {
-                None => still.push((task, child)),
-                Some(status) if status.success() => outcome.completed += 1,
-                Some(_) => {
-                    let dir = sweep.cell_dir(out, &task);
-                    let log = std::fs::read_to_string(dir.join(format!("seed_{}.log", task.seed)))
-                        .unwrap_or_default();
-                    let why = log.lines().last().unwrap_or("no message").to_string();
-                    outcome
-                        .failed
-                        .push((sweep.cells[task.cell].name.clone(), task.seed, why));
-                }
+    let seeds: Vec<mbrl_loop::pool::SeedTask> = pending
+        .iter()
+        .map(|task| {
+            let dir = sweep.cell_dir(out, task);
+            mbrl_loop::pool::SeedTask {
+                log: Some(dir.join(format!("seed_{}.log", task.seed))),
+                dir,
+                seed: task.seed,
             }
-        }
-        running = still;
-        if let Err(stop) = crate::interrupt::check() {
-            let mut children: Vec<&mut std::process::Child> =
-                running.iter_mut().map(|(_, c)| c).collect();
-            mbrl_loop::stop_processes(&mut children);
-            return Err(stop.into());
-        }
-    }
+        })
+        .collect();
+    mbrl_loop::pool::run(
+        &seeds,
+        jobs,
+        child_args,
+        mbrl_loop::pool::OnFailure::Continue,
+        &mut |i, result| match result {
+            Ok(()) => outcome.completed += 1,
+            Err(why) => outcome.failed.push((
+                sweep.cells[pending[i].cell].name.clone(),
+                pending[i].seed,
+                why,
+            )),
+        },
+    )?;
     Ok(outcome)
 }
 
@@ -622,6 +603,29 @@ lr = 1e-3
             .collect();
         assert_eq!(listed.len(), 12);
         assert_eq!(listed[4].trim(), "\"acrobot_sincos__pets_det__rs-100 1\"");
+        // The sweep's memory budget reaches every task, as the local pool forwards it.
+        let budgeted = slurm::batch_script(
+            &sweep,
+            Path::new("/runs/s"),
+            Path::new("/bin/mbrl"),
+            &slurm::SlurmOptions {
+                cpus_per_task: 1,
+                max_memory_gib: Some(12.5),
+                ..Default::default()
+            },
+        );
+        let srun = |script: &str| {
+            script
+                .lines()
+                .find(|l| l.starts_with("srun "))
+                .unwrap()
+                .to_string()
+        };
+        assert!(srun(&budgeted).ends_with("--only-seed \"$SEED\" --max-memory 12.5"));
+        assert!(srun(&script).ends_with("--only-seed \"$SEED\""));
+        assert!(
+            crate::mbrl_loop::pool::global_args(12.5).contains(&"--max-memory=12.5".to_string())
+        );
     }
 
     #[test]

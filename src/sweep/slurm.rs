@@ -31,6 +31,8 @@ pub struct SlurmOptions {
     pub extra: Vec<String>,
     /// The tasks' `--device` (a GPU partition also needs `--sbatch-arg=--gres=gpu:1`).
     pub device: crate::model::device::DeviceChoice,
+    /// The tasks' `--max-memory` in GiB, the sweep's own (None: the loop's default).
+    pub max_memory_gib: Option<f64>,
 }
 
 /// One `sbatch` of the sweep's script.
@@ -102,6 +104,10 @@ pub fn batch_script(sweep: &Sweep, out: &Path, exe: &Path, o: &SlurmOptions) -> 
     s += &format!("OUT={}\n", shell_quote(&out.display().to_string()));
     s += &format!("MBRL={}\n", shell_quote(&exe.display().to_string()));
     s += &format!("DEVICE={}\n", o.device);
+    // The sweep's memory budget, as the local backend's seed pool forwards it.
+    let memory = o
+        .max_memory_gib
+        .map_or(String::new(), |gib| format!(" --max-memory {gib}"));
     s += "TASKS=(\n";
     for t in sweep.tasks() {
         s += &format!("  \"{} {}\"\n", sweep.cells[t.cell].name, t.seed);
@@ -118,7 +124,9 @@ CANCELLED=0
 trap 'CANCELLED=1' TERM
 # A job step of its own, so that Slurm's signals reach the task once: it stops at its next
 # safe point with every complete epoch on disk and exits 143. One training worker per CPU.
-srun --kill-on-bad-exit=0 "$MBRL" --workers "${SLURM_CPUS_PER_TASK:-1}" --device "$DEVICE" loop --resume "$OUT/$CELL" --only-seed "$SEED"
+srun --kill-on-bad-exit=0 "$MBRL" --workers "${SLURM_CPUS_PER_TASK:-1}" --device "$DEVICE" loop --resume "$OUT/$CELL" --only-seed "$SEED""#;
+    s += &memory;
+    s += r#"
 STATUS=$?
 "#;
     if o.requeue {

@@ -232,11 +232,7 @@ pub fn run(a: LoopArgs) -> Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     }
     // Seed processes get the same budget and device.
-    let child_args = [
-        format!("--max-memory={}", a.memory.max_memory_gib),
-        format!("--device={}", crate::model::device::requested()),
-        format!("--workers={}", crate::model::workers::workers()),
-    ];
+    let child_args = mbrl_loop::pool::global_args(a.memory.max_memory_gib);
     let rows = mbrl_loop::run_all(&run, &config, a.jobs, &child_args).map_err(resume_hint)?;
     let reference = loop_report::reference_of(&config.system, None, None)?;
     let summary = loop_report::summarize_rows(&rows, config.steps, reference)?;

@@ -75,7 +75,7 @@ pub struct SlurmArgs {
 }
 
 impl SlurmArgs {
-    fn options(&self) -> sweep::slurm::SlurmOptions {
+    fn options(&self, max_memory_gib: f64) -> sweep::slurm::SlurmOptions {
         sweep::slurm::SlurmOptions {
             time: self.time.clone(),
             mem: self.mem.clone(),
@@ -87,6 +87,7 @@ impl SlurmArgs {
             signal_grace_s: self.signal_grace,
             extra: self.sbatch_args.clone(),
             device: crate::model::device::requested(),
+            max_memory_gib: Some(max_memory_gib),
         }
     }
 }
@@ -125,8 +126,13 @@ pub fn run(a: SweepArgs) -> Result<ExitCode> {
                 return Ok(ExitCode::SUCCESS);
             }
             let n = again.len();
-            let s = sweep::slurm::submit(&sweep, &out, &slurm.options(), Some(again))?
-                .context("tasks to resubmit")?;
+            let s = sweep::slurm::submit(
+                &sweep,
+                &out,
+                &slurm.options(a.memory.max_memory_gib),
+                Some(again),
+            )?
+            .context("tasks to resubmit")?;
             println!(
                 "resubmitted {n} tasks as job {} (array {:?})",
                 s.job_id, s.indices
@@ -143,7 +149,12 @@ pub fn run(a: SweepArgs) -> Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     }
     match a.backend {
-        Backend::Slurm => match sweep::slurm::submit(&sweep, &out, &a.slurm.options(), None)? {
+        Backend::Slurm => match sweep::slurm::submit(
+            &sweep,
+            &out,
+            &a.slurm.options(a.memory.max_memory_gib),
+            None,
+        )? {
             Some(s) => println!(
                 "submitted {} tasks as job array {} ({}); `mbrl sweep status {}` follows them",
                 s.indices.len(),
@@ -154,7 +165,12 @@ pub fn run(a: SweepArgs) -> Result<ExitCode> {
             None => println!("every task is done"),
         },
         Backend::Local => {
-            let outcome = sweep::run_local(&sweep, &out, a.jobs)?;
+            let outcome = sweep::run_local(
+                &sweep,
+                &out,
+                a.jobs,
+                &crate::mbrl_loop::pool::global_args(a.memory.max_memory_gib),
+            )?;
             println!(
                 "{} tasks completed, {} already done, {} failed",
                 outcome.completed,
