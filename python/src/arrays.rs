@@ -61,6 +61,19 @@ pub fn finite_predictions(values: &[f64], d: usize, model: &str) -> PyResult<()>
     Ok(())
 }
 
+/// A model's predictions as the N × d array Python gets, refused where they are not finite
+/// ([`finite_predictions`]).
+pub fn predictions<'py>(
+    py: Python<'py>,
+    values: Vec<f64>,
+    n: usize,
+    d: usize,
+    model: &str,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    finite_predictions(&values, d, model)?;
+    matrix(py, values, n, d)
+}
+
 /// Values that must be finite before they reach a model (NaN would travel silently).
 pub fn finite(values: &[f64], what: &str) -> PyResult<()> {
     if let Some(i) = values.iter().position(|v| !v.is_finite()) {

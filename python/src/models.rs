@@ -224,9 +224,8 @@ impl NativeModel {
         let (o, a, n) = self.inputs(&observations, &actions)?;
         let model = self.model()?;
         let out = py.detach(|| model.predict_mean(o, a)).py()?;
-        let d = self.system.observation_dim();
-        arrays::finite_predictions(&out, d, &model.spec().name.to_string())?;
-        arrays::matrix(py, out, n, d)
+        let name = model.spec().name.to_string();
+        arrays::predictions(py, out, n, self.system.observation_dim(), &name)
     }
 
     /// One draw of the next observation of each row (N × d) from `rng`.
@@ -241,9 +240,8 @@ impl NativeModel {
         let model = self.model()?;
         let g = &mut rng.inner;
         let out = py.detach(|| model.sample(o, a, g)).py()?;
-        let d = self.system.observation_dim();
-        arrays::finite_predictions(&out, d, &model.spec().name.to_string())?;
-        arrays::matrix(py, out, n, d)
+        let name = model.spec().name.to_string();
+        arrays::predictions(py, out, n, self.system.observation_dim(), &name)
     }
 
     /// log p(next | observation, action) of each row (N): the product of the model's
@@ -395,9 +393,8 @@ impl NativeModel {
                 Ok((next, rewards, ended))
             })
             .py()?;
-        arrays::finite_predictions(&next, d, &model.spec().name.to_string())?;
         Ok((
-            arrays::matrix(py, next, n, d)?,
+            arrays::predictions(py, next, n, d, &model.spec().name.to_string())?,
             PyArray1::from_vec(py, rewards),
             PyArray1::from_vec(py, ended),
         ))

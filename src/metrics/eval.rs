@@ -11,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::futures::{self, Start};
 use super::table::{self, MetricRow};
-use super::{circular_mean, circular_r2, density_scores, mixture_circular_mean, r2};
+use super::{circular_mean, circular_r2, density_scores, mixture_circular_mean};
 use crate::model::{
     self, ClipObservations, Constrained, ModelSpec, SystemModel, Transitions, WrapAngles,
 };
@@ -238,17 +238,10 @@ impl Scorer<'_> {
         crate::interrupt::check()?;
         let name = m.spec().name.to_string();
         let d = data.observation_dim;
-        let truth: Vec<Vec<f64>> = (0..d)
-            .map(|j| (0..data.len()).map(|i| data.next[i * d + j]).collect())
-            .collect();
+        let truth = super::targets_by_dimension(data);
         let density = m.density().as_str();
         let mean = m.teacher_forced_mean(data)?;
-        let r2_dims: Vec<f64> = (0..d)
-            .map(|j| {
-                let pred: Vec<f64> = (0..data.len()).map(|i| mean[i * d + j]).collect();
-                r2(&pred, &truth[j])
-            })
-            .collect();
+        let r2_dims = super::r2_by_dimension(&mean, &truth);
         let predictive = m.predictive(data)?;
         let scores = predictive
             .columns()

@@ -8,9 +8,11 @@
 //! 0.77–0.98 and ARLin 0.70) is caught here instead of being averaged into a table or handed
 //! to a planner. `docs/health.md` says where each threshold comes from.
 
+use std::borrow::Cow;
+
 use anyhow::Result;
 
-use super::{density_scores, mean_std, r2};
+use super::{density_scores, mean_std};
 use crate::model::{
     self, engine::EpochProgress, FitHealth, HealthCheck, ModelSpec, SystemModel, TrainOptions,
     Transitions,
@@ -117,15 +119,15 @@ pub struct Baseline {
 }
 
 /// The evenly spaced rows (at most [`MAX_CHECK_ROWS`]) of `data` that a check scores.
-fn check_rows(data: &Transitions) -> Transitions {
+fn check_rows(data: &Transitions) -> Cow<'_, Transitions> {
     let n = data.len();
     if n <= MAX_CHECK_ROWS {
-        return data.clone();
+        return Cow::Borrowed(data);
     }
     let rows: Vec<usize> = (0..MAX_CHECK_ROWS)
         .map(|i| i * n / MAX_CHECK_ROWS)
         .collect();
-    data.select(&rows)
+    Cow::Owned(data.select(&rows))
 }
 
 /// R2 (averaged over dimensions), LR and the σ ratios of `m` on `rows`.
@@ -135,17 +137,9 @@ fn scores(
 ) -> Result<(f64, Option<f64>, Option<(f64, f64)>)> {
     let d = rows.observation_dim;
     let n = rows.len();
-    let truth: Vec<Vec<f64>> = (0..d)
-        .map(|j| (0..n).map(|i| rows.next[i * d + j]).collect())
-        .collect();
+    let truth = super::targets_by_dimension(rows);
     let mean = m.teacher_forced_mean(rows)?;
-    let r2_all = (0..d)
-        .map(|j| {
-            let pred: Vec<f64> = (0..n).map(|i| mean[i * d + j]).collect();
-            r2(&pred, &truth[j])
-        })
-        .sum::<f64>()
-        / d as f64;
+    let r2_all = super::r2_by_dimension(&mean, &truth).iter().sum::<f64>() / d as f64;
     let finite_mean = mean.iter().all(|v| v.is_finite());
     let r2_all = if finite_mean { r2_all } else { f64::NAN };
     let predictive = m.predictive(rows)?;
@@ -168,22 +162,7 @@ fn scores(
         let mut errors: Vec<f64> = (0..n).map(|i| (mean[i * d + j] - y[i]).abs()).collect();
         errors.sort_by(f64::total_cmp);
         let error = errors[n / 2];
-        let k = column.k;
-        let mut sd: Vec<f64> = (0..n)
-            .map(|i| {
-                let parts = i * k..(i + 1) * k;
-                let m: f64 = parts
-                    .clone()
-                    .map(|c| column.weights[c] * column.means[c])
-                    .sum();
-                let second: f64 = parts
-                    .map(|c| {
-                        column.weights[c] * (column.sigmas[c].powi(2) + column.means[c].powi(2))
-                    })
-                    .sum();
-                (second - m * m).max(0.0).sqrt()
-            })
-            .collect();
+        let mut sd: Vec<f64> = (0..n).map(|i| column.std(i)).collect();
         sd.sort_by(f64::total_cmp);
         let median = sd[n / 2];
         // Errors below 1e-9 of the dimension's spread are round-off: nothing to cover (the

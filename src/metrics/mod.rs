@@ -121,6 +121,27 @@ pub fn ks_statistic(mut cdf_values: Vec<f64>) -> f64 {
         .fold(0.0, f64::max)
 }
 
+/// The next observations of `data` by dimension: `truth[j]` holds dimension j's n targets.
+pub fn targets_by_dimension(data: &crate::model::Transitions) -> Vec<Vec<f64>> {
+    let d = data.observation_dim;
+    (0..d)
+        .map(|j| (0..data.len()).map(|i| data.next[i * d + j]).collect())
+        .collect()
+}
+
+/// [`r2`] of each dimension of a row-major n × d `mean` against `truth` (by dimension).
+pub fn r2_by_dimension(mean: &[f64], truth: &[Vec<f64>]) -> Vec<f64> {
+    let d = truth.len();
+    truth
+        .iter()
+        .enumerate()
+        .map(|(j, y)| {
+            let pred: Vec<f64> = (0..y.len()).map(|i| mean[i * d + j]).collect();
+            r2(&pred, y)
+        })
+        .collect()
+}
+
 /// 1 − MSE / s², s² the variance (ddof 0) of the truth.
 pub fn r2(prediction: &[f64], truth: &[f64]) -> f64 {
     let (_, s) = mean_std(truth);

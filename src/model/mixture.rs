@@ -144,6 +144,13 @@ impl MixtureColumn {
         self.row(i).map(|(w, m, _)| w * m).sum()
     }
 
+    /// The standard deviation of row i's mixture: √(Σ w (σ² + μ²) − mean²).
+    pub fn std(&self, i: usize) -> f64 {
+        let second: f64 = self.row(i).map(|(w, m, s)| w * (s * s + m * m)).sum();
+        let mean = self.mean(i);
+        (second - mean * mean).max(0.0).sqrt()
+    }
+
     /// A draw from row i given a uniform `u` (component choice) and a standard normal `z`.
     pub fn sample_with(&self, i: usize, u: f64, z: f64) -> f64 {
         let mut acc = 0.0;
