@@ -173,7 +173,7 @@ impl NativeModel {
 
     #[getter]
     fn family(&self) -> PyResult<String> {
-        Ok(self.model()?.spec().config.family.to_string())
+        Ok(self.model()?.spec().config.family().to_string())
     }
 
     #[getter]

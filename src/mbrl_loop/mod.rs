@@ -136,7 +136,7 @@ impl LoopConfig {
             );
         }
         if let Some(budget) = self.warm_start {
-            if !spec.config.family.trains_by_gradient() {
+            if !spec.config.family().trains_by_gradient() {
                 bail!(
                     "--warm-start needs a model trained by gradient steps (darmdn, darnn, dmdn, pets, vae, realnvp), not {}",
                     self.model

@@ -278,7 +278,7 @@ pub fn fit_checked(
             baselines[k],
         )?]);
     }
-    let seeded = spec.config.family != model::Family::Arlin;
+    let seeded = spec.config.family() != model::Family::Arlin;
     for attempt in 1..policy.attempts.max(1) {
         let failed: Vec<usize> = (0..models.len())
             .filter(|&k| checks[k].last().is_some_and(|c| c.failed.is_some()))

@@ -15,7 +15,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
-use super::config::{KeepWeights, PlateauRule, TrainerConfig};
+use super::settings::{KeepWeights, PlateauRule, TrainerConfig};
 
 /// Named slices of a per-unit flat vector.
 #[derive(Debug, Clone, Default)]
@@ -73,6 +73,11 @@ impl Layout {
 /// A stackable architecture: `units_per_group` nets per data set (group).
 pub trait Arch {
     fn units_per_group(&self) -> usize;
+    /// L2 weight decay added to each gradient, as torch.optim.Adam's `weight_decay` (a key of
+    /// RealNVP only).
+    fn weight_decay(&self) -> f64 {
+        0.0
+    }
     fn params(&self) -> &Layout;
     fn buffers(&self) -> &Layout;
     fn input_dim(&self) -> usize;
@@ -710,7 +715,7 @@ impl<'a> Run<'a> {
                     Tensor::run_backward(&[losses.sum(Kind::Float)], &self.leaves, false, false);
                 (losses, grads)
             });
-            let weight_decay = self.cfg.weight_decay as f32;
+            let weight_decay = self.arch.weight_decay() as f32;
             match &mut self.optimiser {
                 Optimiser::Fused(adam) => adam.step(
                     &mut self.params,

@@ -1,8 +1,10 @@
 //! System models: generative models of p(y_{t+1} | s_t) learned from traces.
 //!
 //! The layout follows what a model is made of:
-//! - [`config`]: the typed name (`darmdn:10`, `pets_det`), the family's preset and `--set`
-//!   overrides, resolved into a [`ModelSpec`];
+//! - [`name`]: the typed name (`darmdn:10`, `pets_det`); [`config`]: the family's preset
+//!   and `--set` overrides, resolved into a [`ModelSpec`] whose settings are the family's
+//!   own struct (in its module under [`families`]); [`settings`]: the typed values those
+//!   structs are made of, and the trainer's shared keys;
 //! - [`interface`]: what later stages need, one trait per need ([`Dynamics`] for planning,
 //!   [`DensityModel`] for the metrics, [`Persist`] for files);
 //! - [`families`]: one module per family and the registry that names them all;
@@ -20,7 +22,10 @@ pub mod engine;
 pub mod families;
 pub mod interface;
 pub mod mixture;
+pub mod name;
 pub mod nets;
+pub mod presets;
+pub mod settings;
 pub mod store;
 pub mod training;
 pub mod workers;
@@ -30,14 +35,13 @@ use std::path::Path;
 
 use anyhow::{bail, Result};
 
-pub use config::{
-    file_stem, model_names, Family, GenerativeConfig, GpConfig, MdnConfig, ModelConfig, ModelName,
-    ModelSpec, PlateauRule, Settings, TrainerConfig,
-};
+pub use config::{FamilyConfig, ModelConfig, ModelSpec, Settings};
 pub use data::Transitions;
 pub use engine::{InitialWeights, SplitRule, TrainOptions};
 pub use interface::{Density, DensityModel, Dynamics, Persist, Predictive, SystemModel};
 pub use mixture::MixtureColumn;
+pub use name::{file_stem, model_names, Family, ModelName};
+pub use settings::{PlateauRule, TrainerConfig};
 pub use training::{FitHealth, HealthCheck, TrainingInfo};
 pub use wrapped::{ClipObservations, Constrained, WrapAngles};
 
@@ -62,39 +66,40 @@ pub fn fit_memory(
         let activations = batch * width * layers * 3;
         units * (params * 4 * 4 + activations * 4)
     };
-    match &config.settings {
-        Settings::ClosedForm => data + k * (i + 1) * (i + 1) * 8 * 4,
-        Settings::Mdn(c) => {
-            // Means, standard deviations and weights per component and output.
-            let heads = o * c.components as u64 * 3;
-            data + net(
+    if let Ok(c) = config.mdn() {
+        // Means, standard deviations and weights per component and output.
+        let heads = o * c.components as u64 * 3;
+        return data
+            + net(
                 c.layers as u64,
                 c.width as u64,
                 heads,
                 k * c.members as u64,
                 c.trainer.batch as u64,
-            )
-        }
-        Settings::Generative(c) => {
-            let blocks = (c.couplings.max(1) + 1) as u64;
-            data + net(
+            );
+    }
+    if let Ok(c) = config.generative() {
+        let blocks = (c.couplings.max(1) + 1) as u64;
+        return data
+            + net(
                 c.layers as u64,
                 c.width as u64,
                 2 * (o + c.latent as u64),
                 k * blocks,
                 c.trainer.batch as u64,
-            )
-        }
-        Settings::Gp(c) => {
-            let per_dim = if rows <= c.sparse_above {
-                n * n * 8 * 4
-            } else {
-                let m = c.inducing.min(rows) as u64;
-                (n * m + m * m) * 8 * 4
-            };
-            data + k * o * per_dim
-        }
+            );
     }
+    if let Ok(c) = config.gp() {
+        let per_dim = if rows <= c.sparse_above {
+            n * n * 8 * 4
+        } else {
+            let m = c.inducing.min(rows) as u64;
+            (n * m + m * m) * 8 * 4
+        };
+        return data + k * o * per_dim;
+    }
+    // ARLin: the normal equations per data set.
+    data + k * (i + 1) * (i + 1) * 8 * 4
 }
 
 /// Refuses a fit whose [`fit_memory`] estimate exceeds `max_bytes`, naming the estimate.
@@ -145,14 +150,14 @@ pub fn fit_many(
     if datasets.is_empty() || datasets.len() != seeds.len() {
         bail!("fit_many needs one seed per data set");
     }
-    check_system_support(spec.config.family, &datasets[0].system)?;
-    if options.initial.is_some() && !spec.config.family.trains_by_gradient() {
+    check_system_support(spec.config.family(), &datasets[0].system)?;
+    if options.initial.is_some() && !spec.config.family().trains_by_gradient() {
         bail!(
             "{} is not trained by gradient steps and cannot start from earlier weights (warm start is for darmdn, darnn, dmdn, pets, vae and realnvp)",
-            spec.config.family
+            spec.config.family()
         );
     }
-    families::of(spec.config.family).fit_many(spec, datasets, seeds, options, progress)
+    families::of(spec.config.family()).fit_many(spec, datasets, seeds, options, progress)
 }
 
 /// The weights a warm-started fit of `spec` on `system` starts from: those of the model saved
@@ -199,7 +204,7 @@ pub fn check_system_support(family: Family, system: &str) -> Result<()> {
 pub fn load(path: &Path) -> Result<Box<dyn SystemModel>> {
     let (_, json) = store::model_paths(path);
     let stored = store::read(path)?;
-    let family = stored.sidecar.model.config.family;
+    let family = stored.sidecar.model.config.family();
     families::of(family)
         .load(stored)
         .map_err(|e| e.context(json.display().to_string()))

@@ -17,8 +17,8 @@ use std::f64::consts::PI;
 use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
-use super::config::{Activation, MdnConfig};
 use super::engine::{uniform_fan_in, Arch, Layout};
+use super::settings::{Activation, TrainerConfig};
 
 mod fused;
 
@@ -41,6 +41,25 @@ impl NetKind {
     pub fn residual(self) -> bool {
         matches!(self, NetKind::DimMixture | NetKind::JointResidual)
     }
+}
+
+/// The shape every mixture-density net is built from, whichever family's keys it came from
+/// (a family's config fills what it does not set with the plain net's value).
+#[derive(Debug, Clone, PartialEq)]
+pub struct MdnArchitecture {
+    /// Mixture components D (DMDN, DARMDN; 1 for the Gaussian families).
+    pub components: usize,
+    pub layers: usize,
+    pub width: usize,
+    pub dropout: f64,
+    /// Ensemble members (PETS; 1 elsewhere).
+    pub members: usize,
+    /// DMDN's residual trunk.
+    pub residual: bool,
+    pub activation: Activation,
+    /// DARNN's extra last hidden layer (0: none).
+    pub last_hidden_width: usize,
+    pub trainer: TrainerConfig,
 }
 
 /// Outputs of a forward pass, in standardised target units.
@@ -119,7 +138,7 @@ impl Net {
         kind: NetKind,
         feature_dim: usize,
         target_dim: usize,
-        cfg: &MdnConfig,
+        cfg: &MdnArchitecture,
         classes: &[u32],
     ) -> Self {
         let classes: Vec<u32> = if classes.is_empty() {
@@ -760,7 +779,7 @@ mod tests {
         let spec = crate::model::ModelSpec::parse("darmdn:2", &[]).unwrap();
         let cfg = spec.config.mdn().unwrap();
         // Dimensions: real, binary, categorical(3); the class head is 3 wide.
-        let net = Net::new(NetKind::DimMixture, 4, 3, cfg, &[0, 2, 3]);
+        let net = Net::new(NetKind::DimMixture, 4, 3, &cfg, &[0, 2, 3]);
         assert!(net.has_class_heads());
         let raw =
             Tensor::from_slice(&[9.0f32, 9.0, 9.0, 0.7, 5.0, 5.0, 1.0, 2.0, 3.0]).view([3, 1, 3]);
@@ -786,7 +805,7 @@ mod tests {
         .unwrap();
         assert_eq!(one, all[3..6].to_vec());
         // A system with no discrete observable has no class head: its layout is unchanged.
-        let plain = Net::new(NetKind::DimMixture, 4, 3, cfg, &[]);
+        let plain = Net::new(NetKind::DimMixture, 4, 3, &cfg, &[]);
         assert!(!plain.has_class_heads());
         assert_eq!(plain.params().total() + 100 * 3 + 3, net.params().total());
     }
@@ -804,7 +823,7 @@ mod tests {
         let cfg = spec.config.mdn().unwrap();
         assert!(cfg.residual);
         let (fin, dy, w, d) = (5usize, 2usize, 6usize, 3usize);
-        let net = Net::new(NetKind::JointResidual, fin, dy, cfg, &[]);
+        let net = Net::new(NetKind::JointResidual, fin, dy, &cfg, &[]);
         assert!(!net.autoregressive());
         // The torch module's parameter count: first layer, a block of two Linear + BatchNorm1d,
         // per dimension two heads of Linear(W, W) + Linear(W, D), one Linear(W, D) for weights.
@@ -966,7 +985,7 @@ mod tests {
         .unwrap();
         let cfg = spec.config.mdn().unwrap();
         let (fin, dy, w, top) = (3usize, 2usize, 6usize, 4usize);
-        let net = Net::new(NetKind::Regression, fin, dy, cfg, &[]);
+        let net = Net::new(NetKind::Regression, fin, dy, &cfg, &[]);
         // One torch module per dimension over fin + dy (masked) inputs.
         let torch_count = ((fin + dy) * w + w) + 2 * (w * w + w) + (w * top + top) + (top + 1);
         assert_eq!(net.params().total() as usize, torch_count);

@@ -196,7 +196,7 @@ impl Sweep {
                 };
                 let spec = ModelSpec::parse(model, &overrides)
                     .with_context(|| format!("model '{model}'"))?;
-                crate::model::check_system_support(spec.config.family, system)?;
+                crate::model::check_system_support(spec.config.family(), system)?;
                 crate::model::check_fit_memory(
                     &spec,
                     (file.epochs.max(2) - 1) * file.steps,

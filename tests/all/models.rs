@@ -247,6 +247,37 @@ fn save_then_load_gives_identical_predictions_and_bad_files_are_clear_errors() {
     assert!(err.contains("nothing.json"), "{err}");
 }
 
+/// Model files the binary wrote before each family had its own configuration struct
+/// (`tests/data/before_typed_configs/`: ARLin, and RealNVP@reference with its four
+/// non-default keys) load, and predict the means recorded then, bit for bit.
+#[test]
+fn models_saved_before_the_typed_configurations_load_and_predict_as_then() {
+    pin();
+    let dir =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/before_typed_configs");
+    let recorded: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("predictions.json")).unwrap())
+            .unwrap();
+    let rows = |key: &str| -> Vec<f64> {
+        recorded[key]
+            .as_array()
+            .unwrap()
+            .iter()
+            .flat_map(|row| row.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()))
+            .collect()
+    };
+    let (obs, act) = (rows("obs"), rows("act"));
+    for (file, key) in [("arlin", "m1"), ("realnvp_reference", "m11")] {
+        let m = model::load(&dir.join(file)).unwrap();
+        let mean = m.predict_mean(&obs, &act).unwrap();
+        let then = rows(key);
+        assert_eq!(mean.len(), then.len(), "{file}");
+        for (now, then) in mean.iter().zip(&then) {
+            assert_eq!(now.to_bits(), then.to_bits(), "{file}: {now} vs {then}");
+        }
+    }
+}
+
 #[test]
 fn batched_training_equals_training_each_model_alone() {
     pin();
@@ -592,10 +623,11 @@ fn the_plateau_rule_is_a_setting_kept_with_the_model() {
             has_key,
             "{json}"
         );
-        assert_eq!(json.contains("plateau_rule"), has_key, "{json}");
+        // Every key of the family is stored, the default's value too.
+        assert!(json.contains("\"plateau_rule\": \""), "{json}");
         let loaded = model::load(&path).unwrap();
         assert_eq!(loaded.spec(), m.spec());
-        let trainer = &loaded.spec().config.mdn().unwrap().trainer;
+        let trainer = loaded.spec().config.trainer().unwrap();
         let want = if has_key {
             model::PlateauRule::Torch
         } else {
@@ -651,11 +683,11 @@ fn stop_at_floor_ends_the_fit_at_the_first_epoch_with_every_rate_at_the_floor() 
         assert_eq!(a.val_loss, b.val_loss);
         assert_eq!(a.lr, b.lr);
     }
-    // The key is kept with the model only when it is on.
+    // The key is kept with the model, on or off.
     let on = serde_json::to_value(spec(true)).unwrap();
     let off = serde_json::to_value(spec(false)).unwrap();
     assert_eq!(on["config"]["stop_at_floor"], true);
-    assert!(off["config"].get("stop_at_floor").is_none(), "{off}");
+    assert_eq!(off["config"]["stop_at_floor"], false, "{off}");
 }
 
 #[test]
@@ -844,7 +876,7 @@ fn a_model_can_train_on_raw_values() {
     let path = dir.path().join("raw");
     m.save(&path).unwrap();
     let back = model::load(&path).unwrap();
-    assert!(!back.spec().config.mdn().unwrap().trainer.standardize);
+    assert!(!back.spec().config.trainer().unwrap().standardize);
     assert_eq!(
         back.predict_mean(&test.observations[..40], &test.actions[..10])
             .unwrap(),
@@ -860,11 +892,11 @@ fn a_model_can_train_on_raw_values() {
     r.save(&rpath).unwrap();
     let back = model::load(&rpath).unwrap();
     assert_eq!(back.spec().name.to_string(), "darmdn:1@reference");
-    let t = &back.spec().config.mdn().unwrap().trainer;
+    let t = back.spec().config.trainer().unwrap();
     assert!(!t.standardize && t.plateau_rule == model::PlateauRule::Torch);
     // The default standardises, and a sidecar without the key reads as the default.
     let standard = ModelSpec::parse("darmdn:1", &[]).unwrap();
-    assert!(standard.config.mdn().unwrap().trainer.standardize);
+    assert!(standard.config.trainer().unwrap().standardize);
     common::fails_with(
         &[
             "train",

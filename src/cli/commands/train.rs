@@ -90,7 +90,7 @@ fn train_with_progress(
     let Some(epochs) = spec.config.epochs() else {
         return health::fit_one_checked(spec, data, seed, &options, policy, "", &mut |_| {});
     };
-    let unit = if spec.config.family == Family::Gp {
+    let unit = if spec.config.family() == Family::Gp {
         "iterations"
     } else {
         "epochs"

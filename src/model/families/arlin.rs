@@ -6,12 +6,17 @@ use std::path::Path;
 use anyhow::{bail, Context, Result};
 use rand_chacha::ChaCha8Rng;
 
+pub mod config;
+
+pub use config::ArlinConfig;
+
 use super::ModelFamily;
-use crate::model::config::{Family, ModelSpec};
+use crate::model::config::ModelSpec;
 use crate::model::data::{self, Transitions};
 use crate::model::engine::{EpochProgress, TrainOptions};
 use crate::model::interface::{Density, DensityModel, Dynamics, Persist, Predictive, SystemModel};
 use crate::model::mixture::{interleave_means, normal, MixtureColumn};
+use crate::model::name::Family;
 use crate::model::store::{self, f64_tensor, Sidecar, Stored};
 use crate::model::training::TrainingInfo;
 use crate::system::System;

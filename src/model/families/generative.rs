@@ -14,17 +14,22 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tch::{Device, Kind, Tensor};
 
-use super::{boxed, ModelFamily};
-use crate::model::config::{
-    Family, FirstKept, FlowNormStats, GenerativeConfig, ModelSpec, Reconstruction, ScaleOutput,
-    VaeValidation,
+pub mod config;
+
+pub use config::{
+    FirstKept, FlowNormStats, GenerativeArchitecture, RealnvpConfig, Reconstruction, ScaleOutput,
+    VaeConfig, VaeValidation,
 };
+
+use super::{boxed, ModelFamily};
+use crate::model::config::ModelSpec;
 use crate::model::data::{self, Standardizer, Transitions};
 use crate::model::engine::{
     self, uniform_fan_in, Arch, EpochProgress, GroupData, Layout, TrainOptions,
 };
 use crate::model::interface::{Density, DensityModel, Dynamics, Persist, Predictive, SystemModel};
 use crate::model::mixture::{normal, MixtureColumn};
+use crate::model::name::Family;
 use crate::model::store::{self, Sidecar, Stored};
 use crate::model::training::{Split, TrainingInfo};
 use crate::system::System;
@@ -100,6 +105,8 @@ pub struct GenNet {
     flow_norm_stats: FlowNormStats,
     scale_output: ScaleOutput,
     first_kept: FirstKept,
+    /// RealNVP's L2 weight decay (0 for the VAE).
+    weight_decay: f64,
     params: Layout,
     buffers: Layout,
     /// Reparameterisation noise of the VAE in training, one generator per group so that a
@@ -119,7 +126,12 @@ fn add_mlp(l: &mut Layout, prefix: &str, input: usize, hidden: usize, width: usi
 }
 
 impl GenNet {
-    pub fn new(kind: GenKind, cond_dim: usize, target_dim: usize, cfg: &GenerativeConfig) -> Self {
+    pub fn new(
+        kind: GenKind,
+        cond_dim: usize,
+        target_dim: usize,
+        cfg: &GenerativeArchitecture,
+    ) -> Self {
         let (hidden, width) = (cfg.layers, cfg.width);
         let mut params = Layout::default();
         let mut buffers = Layout::default();
@@ -167,6 +179,7 @@ impl GenNet {
             flow_norm_stats: cfg.flow_norm_stats,
             scale_output: cfg.scale_output,
             first_kept: cfg.first_kept,
+            weight_decay: cfg.weight_decay,
             params,
             buffers,
             noise: std::sync::Mutex::new(vec![]),
@@ -406,6 +419,9 @@ impl GenNet {
 }
 
 impl Arch for GenNet {
+    fn weight_decay(&self) -> f64 {
+        self.weight_decay
+    }
     fn units_per_group(&self) -> usize {
         1
     }
@@ -552,12 +568,12 @@ pub fn fit_many(
     options: &TrainOptions,
     progress: &mut dyn FnMut(EpochProgress<'_>),
 ) -> Result<Vec<GenerativeModel>> {
-    let kind = kind_of(spec.config.family)?;
+    let kind = kind_of(spec.config.family())?;
     let cfg = spec.config.generative()?;
     let system = crate::system::by_name(&datasets.first().context("no data set to fit")?.system)?;
     let d = datasets[0].observation_dim;
     let fdim = data::feature_dim(system.spec());
-    let net = GenNet::new(kind, fdim, d, cfg);
+    let net = GenNet::new(kind, fdim, d, &cfg);
     let started = Instant::now();
     let mut groups = vec![];
     let mut prepared = vec![];
@@ -616,9 +632,9 @@ impl GenerativeModel {
         targets: Standardizer,
         info: TrainingInfo,
     ) -> Result<Self> {
-        let kind = kind_of(spec.config.family)?;
+        let kind = kind_of(spec.config.family())?;
         let fdim = data::feature_dim(system.spec());
-        let net = GenNet::new(kind, fdim, observation_dim, spec.config.generative()?);
+        let net = GenNet::new(kind, fdim, observation_dim, &spec.config.generative()?);
         if params.size() != [1, net.params.total()] {
             bail!(
                 "params have shape {:?}, the configuration needs [1, {}]",
@@ -851,11 +867,11 @@ unsafe impl Sync for GenerativeModel {}
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::config::KeepWeights;
+    use crate::model::settings::KeepWeights;
 
-    fn small(kind: &str, d: usize, cond: usize) -> (GenNet, GenerativeConfig) {
+    fn small(kind: &str, d: usize, cond: usize) -> (GenNet, GenerativeArchitecture) {
         let config = ModelSpec::parse(kind, &[]).unwrap().config;
-        let k = kind_of(config.family).unwrap();
+        let k = kind_of(config.family()).unwrap();
         let cfg = config.generative().unwrap().clone();
         (GenNet::new(k, cond, d, &cfg), cfg)
     }

@@ -19,12 +19,17 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tch::{Device, Kind, Tensor};
 
+pub mod config;
+
+pub use config::{GpConfig, InducingInputs};
+
 use super::{boxed, ModelFamily};
-use crate::model::config::{Family, InducingInputs, ModelSpec};
+use crate::model::config::ModelSpec;
 use crate::model::data::{self, Standardizer, Transitions};
 use crate::model::engine::{EpochProgress, EpochRecord, SplitRule, TrainOptions};
 use crate::model::interface::{Density, DensityModel, Dynamics, Persist, Predictive, SystemModel};
 use crate::model::mixture::{interleave_means, normal, MixtureColumn};
+use crate::model::name::Family;
 use crate::model::store::{self, f64_tensor, Sidecar, Stored};
 use crate::model::training::{Split, TrainingInfo};
 use crate::system::System;

@@ -9,13 +9,18 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
+pub mod config;
+
+pub use config::{DarmdnConfig, DarnnConfig, DmdnConfig, PetsConfig};
+
 use super::{boxed, ModelFamily};
-use crate::model::config::{Family, MdnConfig, ModelSpec};
+use crate::model::config::ModelSpec;
 use crate::model::data::{self, Standardizer, Transitions};
 use crate::model::engine::{self, Arch, EpochProgress, GroupData, TrainOptions};
 use crate::model::interface::{Density, DensityModel, Dynamics, Persist, Predictive, SystemModel};
 use crate::model::mixture::{interleave_means, normal, MixtureColumn};
-use crate::model::nets::{Heads, Net, NetKind, Pass};
+use crate::model::name::Family;
+use crate::model::nets::{Heads, MdnArchitecture, Net, NetKind, Pass};
 use crate::model::store::{self, Sidecar, Stored};
 use crate::model::training::{Split, TrainingInfo};
 use crate::system::System;
@@ -23,7 +28,7 @@ use crate::system::System;
 /// The net each family trains: a regression net per dimension (DARNN), one joint mixture
 /// (DMDN, and each PETS member; DMDN's on the residual trunk with `residual = true`), or a
 /// 1-D mixture per dimension (DARMDN).
-fn net_kind(family: Family, cfg: &MdnConfig) -> Result<NetKind> {
+fn net_kind(family: Family, cfg: &MdnArchitecture) -> Result<NetKind> {
     Ok(match family {
         Family::Darnn => NetKind::Regression,
         Family::Dmdn if cfg.residual => NetKind::JointResidual,
@@ -39,7 +44,7 @@ fn net_for(
     family: Family,
     system: &dyn System,
     observation_dim: usize,
-    cfg: &MdnConfig,
+    cfg: &MdnArchitecture,
 ) -> Result<Net> {
     let kind = net_kind(family, cfg)?;
     let spec = system.spec();
@@ -88,7 +93,7 @@ impl ModelFamily for MdnFamily {
         let features = stored.take_standardizer("feature", fdim)?;
         let targets = stored.take_standardizer("target", d)?;
         let spec = stored.sidecar.model.clone();
-        let net = net_for(spec.config.family, system, d, spec.config.mdn()?)?;
+        let net = net_for(spec.config.family(), system, d, &spec.config.mdn()?)?;
         let params = stored.take("params")?;
         let buffers = stored.take("buffers")?;
         if params.size().len() != 2 || params.size()[1] != net.params().total() {
@@ -230,14 +235,14 @@ pub fn fit_many(
     options: &TrainOptions,
     progress: &mut dyn FnMut(EpochProgress<'_>),
 ) -> Result<Vec<NeuralModel>> {
-    let family = spec.config.family;
+    let family = spec.config.family();
     let cfg = spec.config.mdn()?;
     if datasets.is_empty() || datasets.len() != seeds.len() {
         bail!("fit_many needs one seed per data set");
     }
     let system = crate::system::by_name(&datasets[0].system)?;
     let d = datasets[0].observation_dim;
-    let net = net_for(family, system, d, cfg)?;
+    let net = net_for(family, system, d, &cfg)?;
     let members = cfg.members;
     let started = Instant::now();
 
@@ -346,10 +351,10 @@ impl NeuralModel {
         info: TrainingInfo,
     ) -> Result<Self> {
         let net = net_for(
-            spec.config.family,
+            spec.config.family(),
             system,
             observation_dim,
-            spec.config.mdn()?,
+            &spec.config.mdn()?,
         )?;
         let views = Views::new(&net, &params, &buffers);
         Ok(NeuralModel {

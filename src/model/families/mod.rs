@@ -9,10 +9,11 @@ pub mod mdn;
 
 use anyhow::Result;
 
-use super::config::{Family, ModelSpec};
+use super::config::ModelSpec;
 use super::data::Transitions;
 use super::engine::{EpochProgress, TrainOptions};
 use super::interface::SystemModel;
+use super::name::Family;
 use super::store::Stored;
 
 /// One family of system models: how to train it and how to load it back.
@@ -32,8 +33,11 @@ pub trait ModelFamily: Sync {
     fn load(&self, stored: Stored) -> Result<Box<dyn SystemModel>>;
 }
 
-/// Every family. A new family is one module above plus one line here (and its name, keys
-/// and preset in `model::config`).
+/// Every family. A new key is one field of its family's struct (`<family>/config.rs`,
+/// with its range or choices on the field); the struct is the key list, the sidecar format
+/// and the `--set` check at once. A new family is one module above with its `config.rs`,
+/// one line here, one line in `model::config`'s `settings!` list, its name in
+/// `model::name::Family` and its preset in `src/model/presets/`.
 pub static FAMILIES: [&dyn ModelFamily; 4] = [
     &arlin::ArLinFamily,
     &mdn::MdnFamily,
