@@ -364,14 +364,17 @@ pub fn bench_warm_start_static(
 ) -> Result<()> {
     use crate::mbrl_loop::{epoch_model_name, read_config, seed_dir};
     use crate::trace::{ReadMode, Trace};
-    let config = read_config(run)?;
+    let resolved = read_config(run)?
+        .resolve()
+        .with_context(|| run.display().to_string())?;
+    let config = &resolved.config;
     let Some(run_warm) = config.warm() else {
         bail!(
             "{}: not a warm-started run (its run.json has no warm_start)",
             run.display()
         );
     };
-    let spec = ModelSpec::parse(&config.model, &config.overrides)?;
+    let spec = &resolved.model;
     // The from-scratch side may differ from the run's model only by the extra overrides.
     let scratch_spec = ModelSpec::parse(
         &config.model,
@@ -450,7 +453,7 @@ pub fn bench_warm_start_static(
                 Some(lr) => {
                     let started = Instant::now();
                     let m = crate::mbrl_loop::fit_epoch_model(
-                        &spec,
+                        spec,
                         &seen,
                         seed,
                         epoch,

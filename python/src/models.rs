@@ -267,7 +267,7 @@ impl NativeModel {
             )));
         }
         let data = Transitions {
-            system: self.system.name().to_string(),
+            system: self.system,
             observation_dim: d,
             observations: o.to_vec(),
             actions: a.to_vec(),

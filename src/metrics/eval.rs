@@ -137,7 +137,7 @@ fn dataset_name(path: &Path) -> String {
 }
 
 struct Scorer<'a> {
-    system: &'a str,
+    system: &'static dyn crate::system::System,
     dataset: &'a str,
     names: Vec<&'a str>,
     /// Per observable: binary or categorical.
@@ -163,7 +163,7 @@ impl Scorer<'_> {
         density: &str,
     ) {
         self.rows.push(MetricRow {
-            system: self.system.to_string(),
+            system: self.system.name().to_string(),
             dataset: self.dataset.to_string(),
             model: model.to_string(),
             fold: fold as i64,
@@ -351,7 +351,7 @@ impl Scorer<'_> {
             self.req.futures_per_start
         };
         let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(self.req.seed, 1000 + fold as u64));
-        let system = crate::system::by_name(self.system)?;
+        let system = self.system;
         let wrapped = Constrained::new(m, system, self.req.wrap_angles)
             .clipped(system, self.req.clip_observations);
         let sims = futures::simulate(&wrapped, episodes, &starts, per_start, horizon, &mut rng)?;
@@ -518,7 +518,7 @@ pub fn run(req: &EvalRequest, progress: &mut dyn FnMut(EvalEvent<'_>)) -> Result
     let mut futures_log = FuturesWriter::create(&futures_path, system, &meta)?;
     let dataset = dataset_name(&req.train);
     let mut scorer = Scorer {
-        system: system.name(),
+        system,
         dataset: &dataset,
         names: system.spec().observation_names(),
         discrete: system

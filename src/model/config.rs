@@ -233,7 +233,7 @@ fn preset_table(name: ModelName) -> Result<toml::Table> {
         .unwrap_or(1);
     if let Some(extra) = by_components
         .as_ref()
-        .and_then(|t| t.get(&d.to_string()))
+        .and_then(|t| t.get(d.to_string()))
         .and_then(toml::Value::as_table)
     {
         table.extend(extra.clone());

@@ -3,13 +3,14 @@
 
 use anyhow::{bail, Result};
 
-use crate::system::{ObservableKind, SystemSpec};
+use crate::system::{ObservableKind, System, SystemSpec};
 use crate::trace::Trace;
 
 /// (observation, action) → next observation, never across an episode boundary.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Transitions {
-    pub system: String,
+    /// The system the transitions are of, resolved once where they are made.
+    pub system: &'static dyn System,
     pub observation_dim: usize,
     /// n × d, row-major.
     pub observations: Vec<f64>,
@@ -31,7 +32,7 @@ impl Transitions {
         let system = trace.system()?;
         let d = system.observation_dim();
         let mut t = Transitions {
-            system: system.name().to_string(),
+            system,
             observation_dim: d,
             observations: vec![],
             actions: vec![],
@@ -76,7 +77,7 @@ impl Transitions {
     pub fn select(&self, rows: &[usize]) -> Transitions {
         let d = self.observation_dim;
         let mut t = Transitions {
-            system: self.system.clone(),
+            system: self.system,
             observation_dim: d,
             observations: Vec::with_capacity(rows.len() * d),
             actions: Vec::with_capacity(rows.len() * self.action_dim),

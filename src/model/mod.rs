@@ -35,6 +35,8 @@ use std::path::Path;
 
 use anyhow::{bail, Result};
 
+use crate::system::System;
+
 pub use config::{FamilyConfig, ModelConfig, ModelSpec, Settings};
 pub use data::Transitions;
 pub use engine::{InitialWeights, SplitRule, TrainOptions};
@@ -150,7 +152,11 @@ pub fn fit_many(
     if datasets.is_empty() || datasets.len() != seeds.len() {
         bail!("fit_many needs one seed per data set");
     }
-    check_system_support(spec.config.family(), &datasets[0].system)?;
+    let system = datasets[0].system;
+    if datasets.iter().any(|d| *d.system != *system) {
+        bail!("all data sets of one fit must be of one system");
+    }
+    check_system_support(spec.config.family(), system)?;
     if options.initial.is_some() && !spec.config.family().trains_by_gradient() {
         bail!(
             "{} is not trained by gradient steps and cannot start from earlier weights (warm start is for darmdn, darnn, dmdn, pets, vae and realnvp)",
@@ -184,16 +190,17 @@ pub fn starting_weights(path: &Path, spec: &ModelSpec, system: &str) -> Result<I
 /// Only DARNN and DARMDN predict binary and categorical observables (with Bernoulli and
 /// softmax heads on their per-dimension units); every other family models real values and
 /// refuses such a system, naming the observable.
-pub fn check_system_support(family: Family, system: &str) -> Result<()> {
+pub fn check_system_support(family: Family, system: &dyn System) -> Result<()> {
     if matches!(family, Family::Darnn | Family::Darmdn) {
         return Ok(());
     }
-    let spec = crate::system::by_name(system)?.spec();
+    let spec = system.spec();
     if let Some(o) = spec.observables.iter().find(|o| o.kind.is_discrete()) {
         bail!(
-            "{family} predicts real values only and cannot model the {} observable '{}' of {system}: use darmdn or darnn, which give it a Bernoulli or softmax head",
+            "{family} predicts real values only and cannot model the {} observable '{}' of {}: use darmdn or darnn, which give it a Bernoulli or softmax head",
             o.kind.label(),
-            o.name
+            o.name,
+            system.name()
         );
     }
     Ok(())

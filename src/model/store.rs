@@ -133,6 +133,8 @@ pub fn net_tensors(
 /// A model file read back and checked against its sidecar, its tensors not yet claimed.
 pub struct Stored {
     pub sidecar: Sidecar,
+    /// The sidecar's system, resolved once as the model is read.
+    pub system: &'static dyn crate::system::System,
     tensors: Vec<(String, Tensor)>,
 }
 
@@ -205,5 +207,10 @@ fn read_files(weights: &Path, json: &Path) -> Result<Stored> {
     }
     let tensors = Tensor::read_safetensors(weights)
         .with_context(|| format!("{}: not readable safetensors", weights.display()))?;
-    Ok(Stored { sidecar, tensors })
+    let system = crate::system::by_name(&sidecar.system)?;
+    Ok(Stored {
+        sidecar,
+        system,
+        tensors,
+    })
 }

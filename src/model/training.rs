@@ -220,15 +220,12 @@ pub struct Split {
 impl Split {
     pub fn new(
         data: &Transitions,
-        system: &'static dyn crate::system::System,
         val_fraction: f64,
         rule: SplitRule,
         seed: u64,
         standardize: bool,
     ) -> Result<Self> {
-        if data.system != system.name() {
-            bail!("all data sets of one fit must be of one system");
-        }
+        let system = data.system;
         if data.len() < 2 {
             bail!("need at least 2 transitions to train, got {}", data.len());
         }

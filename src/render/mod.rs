@@ -94,38 +94,103 @@ fn episodes_of(path: &Path) -> Result<(&'static dyn System, Vec<Episode>)> {
     Ok((t.system()?, t.episodes))
 }
 
+/// Sends one whole scalar series to `entity`: its values at sequence `times` on `timeline`,
+/// as one chunk (rerun's columnar path: no per-row call, and no wall-clock timeline beside
+/// the data's own, so the same data give the same recording).
+fn send_scalars(
+    rec: &rerun::RecordingStream,
+    entity: &str,
+    timeline: &'static str,
+    times: Vec<i64>,
+    values: Vec<f64>,
+) -> Result<()> {
+    // An entity with no rows is left out, as the row-by-row log left it out.
+    if times.is_empty() {
+        return Ok(());
+    }
+    rec.send_columns(
+        entity,
+        [rerun::TimeColumn::new_sequence(timeline, times)],
+        rerun::Scalars::new(values).columns_of_unit_batches()?,
+    )?;
+    Ok(())
+}
+
+/// One scalar series being gathered: (time, value) pairs, sent whole by [`send_scalars`].
+#[derive(Default)]
+struct Series {
+    times: Vec<i64>,
+    values: Vec<f64>,
+}
+
+impl Series {
+    fn push(&mut self, time: i64, value: f64) {
+        self.times.push(time);
+        self.values.push(value);
+    }
+    fn send(
+        self,
+        rec: &rerun::RecordingStream,
+        entity: &str,
+        timeline: &'static str,
+    ) -> Result<()> {
+        send_scalars(rec, entity, timeline, self.times, self.values)
+    }
+}
+
 /// Renders a trace (or the futures of a futures file) into `out`; returns the rows drawn.
+/// Each episode's signals are sent as one column per entity on the `step` timeline (a
+/// row's position in the drawn episodes); a stop comes between two episodes.
 pub fn render_trace(path: &Path, out: &Path, max_episodes: Option<usize>) -> Result<usize> {
     let (system, episodes) = episodes_of(path)?;
     let spec = system.spec();
     let names = spec.observation_names();
     let inputs = spec.action.names();
-    let sketch_path = format!("{}/links", system.name());
     if episodes.is_empty() {
         bail!("{}: no episodes to draw", path.display());
     }
+    let sketch_path = format!("{}/links", system.name());
     let rec = recording(out)?;
     let mut row = 0i64;
     for e in episodes.iter().take(max_episodes.unwrap_or(usize::MAX)) {
         crate::interrupt::check()?;
+        let mut observations: Vec<Series> = names.iter().map(|_| Series::default()).collect();
+        let mut actions: Vec<Series> = inputs.iter().map(|_| Series::default()).collect();
+        let (mut episode, mut reward) = (Series::default(), Series::default());
+        let (mut sketch_times, mut sketches) = (vec![], vec![]);
         for (t, obs) in e.observations.iter().enumerate() {
-            rec.set_time_sequence("step", row);
             let sketch = system.sketch(&e.states[t]);
             if !sketch.is_empty() {
-                rec.log(sketch_path.as_str(), &rerun::LineStrips2D::new([sketch]))?;
+                sketch_times.push(row);
+                sketches.push(sketch);
             }
-            for (name, v) in names.iter().zip(obs) {
-                rec.log(format!("observation/{name}"), &rerun::Scalars::new([*v]))?;
+            for (series, v) in observations.iter_mut().zip(obs) {
+                series.push(row, *v);
             }
-            rec.log("episode", &rerun::Scalars::new([f64::from(e.index)]))?;
+            episode.push(row, f64::from(e.index));
             if let (Some(a), Some(r)) = (e.actions.get(t), e.rewards.get(t)) {
-                for (input, v) in inputs.iter().zip(spec.action.applied(a)) {
-                    rec.log(format!("action/{input}"), &rerun::Scalars::new([v]))?;
+                for (series, v) in actions.iter_mut().zip(spec.action.applied(a)) {
+                    series.push(row, v);
                 }
-                rec.log("reward", &rerun::Scalars::new([*r]))?;
+                reward.push(row, *r);
             }
             row += 1;
         }
+        if !sketches.is_empty() {
+            rec.send_columns(
+                sketch_path.as_str(),
+                [rerun::TimeColumn::new_sequence("step", sketch_times)],
+                rerun::LineStrips2D::new(sketches).columns_of_unit_batches()?,
+            )?;
+        }
+        for (name, series) in names.iter().zip(observations) {
+            series.send(&rec, &format!("observation/{name}"), "step")?;
+        }
+        episode.send(&rec, "episode", "step")?;
+        for (input, series) in inputs.iter().zip(actions) {
+            series.send(&rec, &format!("action/{input}"), "step")?;
+        }
+        reward.send(&rec, "reward", "step")?;
     }
     finish(rec, out)?;
     Ok(row as usize)
@@ -159,13 +224,11 @@ pub fn render_loop(runs: &[PathBuf], out: &Path) -> Result<usize> {
             config.system
         );
         for &seed in &config.seeds {
+            let mut curve = Series::default();
             for r in rows.iter().filter(|r| r.seed == seed) {
-                rec.set_time_sequence("epoch", r.epoch as i64);
-                rec.log(
-                    format!("curves/{label}/seed_{seed}"),
-                    &rerun::Scalars::new([r.mean_reward]),
-                )?;
+                curve.push(r.epoch as i64, r.mean_reward);
             }
+            curve.send(&rec, &format!("curves/{label}/seed_{seed}"), "epoch")?;
         }
         let epochs = rows.iter().map(|r| r.epoch).max().unwrap_or(0);
         max_epoch = max_epoch.max(epochs);
@@ -179,25 +242,29 @@ pub fn render_loop(runs: &[PathBuf], out: &Path) -> Result<usize> {
                 v.iter().sum::<f64>() / v.len().max(1) as f64
             })
             .collect();
-        for (i, smooth) in crate::stats::five_epoch_mean(&mean).into_iter().enumerate() {
-            rec.set_time_sequence("epoch", (i + 1) as i64);
-            rec.log(
-                format!("curves/{label}/mean"),
-                &rerun::Scalars::new([smooth]),
-            )?;
-        }
+        let smooth = crate::stats::five_epoch_mean(&mean);
+        let times = (1..=smooth.len() as i64).collect();
+        send_scalars(
+            &rec,
+            &format!("curves/{label}/mean"),
+            "epoch",
+            times,
+            smooth,
+        )?;
     }
-    for e in (1..=max_epoch).filter(|_| reference.is_some()) {
-        let r = reference.expect("filtered");
-        rec.set_time_sequence("epoch", e as i64);
-        rec.log(
+    if let Some(r) = reference {
+        let epochs: Vec<i64> = (1..=max_epoch as i64).collect();
+        let flat = |v: f64| vec![v; epochs.len()];
+        let opt = flat(r.mar_optimum);
+        send_scalars(
+            &rec,
             "curves/reference/mar_opt",
-            &rerun::Scalars::new([r.mar_optimum]),
+            "epoch",
+            epochs.clone(),
+            opt,
         )?;
-        rec.log(
-            "curves/reference/mar_ran",
-            &rerun::Scalars::new([r.mar_random]),
-        )?;
+        let ran = flat(r.mar_random);
+        send_scalars(&rec, "curves/reference/mar_ran", "epoch", epochs, ran)?;
     }
     finish(rec, out)?;
     Ok(runs.len())
@@ -330,25 +397,27 @@ pub fn render_futures(req: &FuturesRequest<'_>) -> Result<usize> {
                 format!("{base}/truth"),
                 &rerun::SeriesLines::new().with_colors([FUTURE_TRUTH]),
             )?;
+            let (mut past, mut truth) = (Series::default(), Series::default());
             for (s, obs) in episode.observations.iter().enumerate() {
-                rec.set_time_sequence("step", s as i64);
-                let part = if s <= start { "past" } else { "truth" };
-                rec.log(format!("{base}/{part}"), &rerun::Scalars::new([obs[j]]))?;
-                if s == start {
-                    // The truth line starts where the past ends.
-                    rec.log(format!("{base}/truth"), &rerun::Scalars::new([obs[j]]))?;
+                if s <= start {
+                    past.push(s as i64, obs[j]);
+                }
+                // The truth line starts where the past ends.
+                if s >= start {
+                    truth.push(s as i64, obs[j]);
                 }
             }
+            past.send(&rec, &format!("{base}/past"), "step")?;
+            truth.send(&rec, &format!("{base}/truth"), "step")?;
             for (k, f) in mine.iter().enumerate() {
                 let entity = format!("{base}/future_{k}");
                 rec.log_static(
                     entity.as_str(),
                     &rerun::SeriesLines::new().with_colors([SIMULATED]),
                 )?;
-                for (h, obs) in f.observations.iter().enumerate() {
-                    rec.set_time_sequence("step", (start + h) as i64);
-                    rec.log(entity.as_str(), &rerun::Scalars::new([obs[j]]))?;
-                }
+                let times = (start as i64..).take(f.observations.len()).collect();
+                let values = f.observations.iter().map(|o| o[j]).collect();
+                send_scalars(&rec, &entity, "step", times, values)?;
             }
             let values: Vec<f64> = mine.iter().map(|f| f.observations[horizon][j]).collect();
             let counts = histogram(&values, 20);

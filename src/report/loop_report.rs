@@ -539,19 +539,9 @@ mod tests {
         let rows: Vec<EpochRow> = [(0, [0.0, 0.0, 3.0, 4.0]), (1, [0.0, 0.0, 5.0, 8.0])]
             .iter()
             .flat_map(|(seed, mr)| {
-                mr.iter().enumerate().map(move |(i, &m)| EpochRow {
-                    seed: *seed,
-                    epoch: i + 1,
-                    mean_reward: m,
-                    steps_so_far: (i + 1) * 200,
-                    train_s: None,
-                    val_loss: None,
-                    plan_p50_s: None,
-                    plan_p95_s: None,
-                    cpu_s: None,
-                    fit_retries: None,
-                    fit_unhealthy: None,
-                })
+                mr.iter()
+                    .enumerate()
+                    .map(move |(i, &m)| EpochRow::of_episode(*seed, i + 1, m, (i + 1) * 200))
             })
             .collect();
         let seeds = summarize_rows(&rows, 200, Some((1.0, 3.0))).unwrap();

@@ -24,7 +24,7 @@ pub fn write(folder: &Path, out: &Path) -> Result<SweepReport> {
     for cell in &sweep.cells {
         let dir = folder.join(&cell.name);
         let mut epochs = 0;
-        for &seed in &cell.config.seeds {
+        for &seed in &cell.run.config.seeds {
             let seed_dir = crate::mbrl_loop::seed_dir(&dir, seed);
             epochs += crate::mbrl_loop::read_epoch_rows(&seed_dir.join("epochs.parquet"))?.len();
         }
@@ -49,7 +49,7 @@ pub fn write(folder: &Path, out: &Path) -> Result<SweepReport> {
             .filter_map(|((cell, _), run)| {
                 sweep
                     .file
-                    .paper_values(&cell.config.system, &cell.config.model)
+                    .paper_values(&cell.run.config.system, &cell.run.config.model)
                     .map(|v| (run, v))
             })
             .collect();

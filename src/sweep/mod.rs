@@ -16,8 +16,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use serde::Deserialize;
 
-use crate::mbrl_loop::{self, LoopConfig};
-use crate::model::{ClipObservations, ModelSpec, WrapAngles};
+use crate::mbrl_loop::{self, LoopConfig, LoopRun};
+use crate::model::{ClipObservations, WrapAngles};
 
 /// The sweep file as written (`sweeps/NAME.toml`).
 #[derive(Debug, Clone, Deserialize, PartialEq)]
@@ -82,7 +82,8 @@ impl SweepFile {
 pub struct Cell {
     /// The folder name under the sweep's output folder.
     pub name: String,
-    pub config: LoopConfig,
+    /// The cell's loop run, its names resolved.
+    pub run: LoopRun,
 }
 
 /// One (cell, seed): one `mbrl loop --only-seed`.
@@ -185,7 +186,6 @@ impl Sweep {
         }
         let mut cells = Vec::new();
         for system in &file.systems {
-            let system_spec = crate::system::by_name(system)?.spec();
             for model in &file.models {
                 let overrides = match file.set.get(model) {
                     Some(table) => table
@@ -194,23 +194,12 @@ impl Sweep {
                         .collect::<Result<Vec<_>>>()?,
                     None => vec![],
                 };
-                let spec = ModelSpec::parse(model, &overrides)
-                    .with_context(|| format!("model '{model}'"))?;
-                crate::model::check_system_support(spec.config.family(), system)?;
-                crate::model::check_fit_memory(
-                    &spec,
-                    (file.epochs.max(2) - 1) * file.steps,
-                    system_spec.observation_dim() + system_spec.action_dim(),
-                    system_spec.observation_dim(),
-                    1,
-                    max_memory_bytes,
-                )?;
                 for planner in &file.planners {
                     let config = LoopConfig {
                         system: system.clone(),
                         model: model.clone(),
                         overrides: overrides.clone(),
-                        planner: crate::planning::PlannerSpec::parse(planner)?.to_string(),
+                        planner: planner.clone(),
                         epochs: file.epochs,
                         steps: file.steps,
                         seeds: file.seeds.clone(),
@@ -223,12 +212,25 @@ impl Sweep {
                         fit_attempts: file.fit_attempts,
                         keep_unhealthy: file.keep_unhealthy,
                     };
-                    config
-                        .validate()
+                    // Each cell's names are resolved here, once; the tasks run the result.
+                    let mut run = config
+                        .resolve()
                         .with_context(|| format!("{system} / {model} / {planner}"))?;
+                    // run.json holds the planner's canonical text (`rs:100,horizon=10`).
+                    run.config.planner = run.planner.to_string();
+                    let system_spec = run.system.spec();
+                    crate::model::check_system_support(run.model.config.family(), run.system)?;
+                    crate::model::check_fit_memory(
+                        &run.model,
+                        (file.epochs.max(2) - 1) * file.steps,
+                        system_spec.observation_dim() + system_spec.action_dim(),
+                        system_spec.observation_dim(),
+                        1,
+                        max_memory_bytes,
+                    )?;
                     cells.push(Cell {
                         name: cell_name(system, model, planner),
-                        config,
+                        run,
                     });
                 }
             }
@@ -278,7 +280,7 @@ impl Sweep {
             crate::output::write_bytes(&kept, self.text.as_bytes())?;
         }
         for cell in &self.cells {
-            mbrl_loop::prepare(&out.join(&cell.name), &cell.config)?;
+            mbrl_loop::prepare(&out.join(&cell.name), &cell.run)?;
         }
         Ok(())
     }
@@ -338,17 +340,17 @@ pub fn progress(sweep: &Sweep, out: &Path, task: &Task) -> Result<TaskProgress> 
     let epochs_done = rows.len();
     let state = match mbrl_loop::running_pid(&dir) {
         Some(pid) => TaskState::Running { pid },
-        None if epochs_done >= cell.config.epochs => TaskState::Done,
+        None if epochs_done >= cell.run.config.epochs => TaskState::Done,
         None if epochs_done == 0 => TaskState::NotStarted,
         None => TaskState::Stopped,
     };
-    let steps = cell.config.steps as f64;
+    let steps = cell.run.config.steps as f64;
     let mut cpu_timed = true;
     let timings: Vec<(usize, f64, f64)> = rows
         .iter()
         .filter_map(|r| {
             let (train, plan) = (r.train_s?, r.plan_p50_s? * steps);
-            let trained_on = r.steps_so_far.saturating_sub(cell.config.steps);
+            let trained_on = r.steps_so_far.saturating_sub(cell.run.config.steps);
             match r.cpu_s {
                 Some(cpu) if train + plan > 0.0 => {
                     let share = train / (train + plan);
@@ -382,7 +384,7 @@ pub struct Estimate {
 pub fn estimate(sweep: &Sweep, out: &Path, task: &Task) -> Result<Estimate> {
     let cell = &sweep.cells[task.cell];
     let own = progress(sweep, out, task)?;
-    let remaining: Vec<usize> = (own.epochs_done + 1..=cell.config.epochs).collect();
+    let remaining: Vec<usize> = (own.epochs_done + 1..=cell.run.config.epochs).collect();
     if remaining.is_empty() {
         return Ok(Estimate {
             seconds: Some(0.0),
@@ -430,7 +432,7 @@ pub fn estimate(sweep: &Sweep, out: &Path, task: &Task) -> Result<Estimate> {
     });
     let per_transition = if sxx > 0.0 { sxy / sxx } else { 0.0 };
     let plan = timings.iter().map(|t| t.2).sum::<f64>() / timings.len() as f64;
-    let steps = cell.config.steps;
+    let steps = cell.run.config.steps;
     let seconds = remaining
         .iter()
         .map(|&e| {
@@ -531,7 +533,7 @@ pub fn status_table(sweep: &Sweep, out: &Path) -> Result<String> {
             cell.name,
             task.seed,
             p.epochs_done,
-            cell.config.epochs,
+            cell.run.config.epochs,
             p.state.label()
         );
         if !slurm.is_empty() {
@@ -580,8 +582,11 @@ lr = 1e-3
                 "acrobot__pets_det__rs-100"
             ]
         );
-        assert_eq!(sweep.cells[0].config.overrides, ["epochs=300", "lr=0.001"]);
-        assert!(sweep.cells[1].config.overrides.is_empty());
+        assert_eq!(
+            sweep.cells[0].run.config.overrides,
+            ["epochs=300", "lr=0.001"]
+        );
+        assert!(sweep.cells[1].run.config.overrides.is_empty());
         let tasks = sweep.tasks();
         assert_eq!(tasks.len(), 12);
         assert_eq!(tasks[4], Task { cell: 1, seed: 1 });
@@ -672,12 +677,12 @@ lr = 1e-3
         assert!(clipped
             .cells
             .iter()
-            .all(|c| c.config.clip_observations == ClipObservations::On));
+            .all(|c| c.run.config.clip_observations == ClipObservations::On));
         let plain = Sweep::parse(FILE, GIB).unwrap();
         assert!(plain
             .cells
             .iter()
-            .all(|c| c.config.clip_observations.is_off()));
+            .all(|c| c.run.config.clip_observations.is_off()));
         let paper = |table: &str| format!("{FILE}{table}");
         let refused = |text: String, why: &str| {
             let e = format!("{:#}", Sweep::parse(&text, GIB).unwrap_err());

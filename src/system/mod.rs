@@ -83,6 +83,22 @@ pub trait System: Send + Sync {
     }
 }
 
+/// A system prints as its name: data that hold their system (transitions, models) stay
+/// readable in test failures and debug output.
+impl std::fmt::Debug for dyn System {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Two systems are one when their specs are: a name is unique within a process (the
+/// registries of bridged and logged systems hold one spec per name).
+impl PartialEq for dyn System {
+    fn eq(&self, other: &Self) -> bool {
+        std::ptr::addr_eq(self, other) || self.spec() == other.spec()
+    }
+}
+
 /// The dynamics of a built-in system, stepped statelessly: planners on the true dynamics and
 /// `replay` use them on any state.
 pub trait Simulator: System {

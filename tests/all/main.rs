@@ -8,6 +8,7 @@
 //! |---------------|-------------------------------------------------------------------------|
 //! | `dynamics`    | the Acrobot simulator against the authors' data and gymnasium           |
 //! | `systems`     | Pendulum, CartPole, MountainCar against gymnasium; schemas; `systems`   |
+//! | `contract`    | every system's environment contract, bridged ones too (env_checker)     |
 //! | `gym`         | any gymnasium environment through the bridge (`gym:ENV_ID`), MuJoCo too |
 //! | `traces`      | record, import/export CSV, replay, info: MCAP and Parquet for Python    |
 //! | `logs`        | users' own MCAP logs: `inspect-mcap`, `import-mcap`, logged systems     |
@@ -46,6 +47,7 @@ static PIN_CPU_KERNELS: extern "C" fn() = {
 
 mod bad_input;
 mod bench;
+mod contract;
 mod dynamics;
 mod eval;
 mod fuzz_readers;

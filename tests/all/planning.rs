@@ -1084,3 +1084,57 @@ fn a_warm_started_loop_trains_from_the_previous_epoch_and_resumes_exactly() {
         "--warm-start needs a model trained by gradient steps",
     );
 }
+
+/// Copies the folder `from` into `to`, recursively.
+fn copy_folder(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_folder(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), target).unwrap();
+        }
+    }
+}
+
+/// `tests/data/before_resolved_names/run` was written by mbrl 8fd5500, before the loop
+/// resolved its run.json into typed names once (`LoopRun`): a warm-started DARMDN(1) run on
+/// Pendulum stopped after 2 of its 3 epochs. Resumed today it must continue as that binary
+/// continued it (`resumed.json`, recorded from its own `loop --resume`): the third epoch
+/// warm-starts from the old epoch-2 model file, plans and scores bit for bit the same.
+#[test]
+fn a_run_folder_written_before_the_typed_names_resumes_as_then() {
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/before_resolved_names");
+    let dir = tmp();
+    let run = dir.path().join("run");
+    copy_folder(&data.join("run"), &run);
+    ok(&["loop", "--resume", s(&run)]);
+    let expected: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(data.join("resumed.json")).unwrap()).unwrap();
+    let rows = mbrl::mbrl_loop::read_epoch_rows(&run.join("seed_0/epochs.parquet")).unwrap();
+    assert_eq!(rows.len(), 3);
+    for (i, row) in rows.iter().enumerate() {
+        assert_eq!(row.epoch, i + 1);
+        assert_eq!(
+            row.mean_reward.to_bits(),
+            expected["mean_reward"][i].as_f64().unwrap().to_bits(),
+            "epoch {}: mean reward {} (then {})",
+            row.epoch,
+            row.mean_reward,
+            expected["mean_reward"][i]
+        );
+        assert_eq!(
+            row.steps_so_far as u64,
+            expected["steps_so_far"][i].as_u64().unwrap()
+        );
+        assert_eq!(row.fit_retries, expected["fit_retries"][i].as_i64());
+    }
+    assert_eq!(
+        trace::parquet_io::recorded_hash(&run.join("seed_0/trace.parquet")).as_deref(),
+        expected["trace_hash"]["mbrl.content_hash"].as_str()
+    );
+    // The old model file was the warm start's source: epoch 3 exists beside it.
+    assert!(run.join("seed_0/models/epoch_003.safetensors").exists());
+}

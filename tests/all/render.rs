@@ -47,6 +47,109 @@ fn a_trace_recording_holds_the_links_and_the_signals() {
     }
 }
 
+/// What rerun's own reader finds in a recording (`tests/python/read_rrd.py`): per entity its
+/// timelines, rows, components, and each scalar series sorted by time.
+fn read_rrd(rrd: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&common::python("read_rrd.py", &[s(rrd)])).unwrap()
+}
+
+/// The series `entity` holds on `timeline`, as (time, value) pairs.
+fn series(read: &serde_json::Value, entity: &str, timeline: &str) -> Vec<(i64, f64)> {
+    read[entity]["series"][timeline]
+        .as_array()
+        .unwrap_or_else(|| panic!("{entity} has no {timeline} series: {}", read[entity]))
+        .iter()
+        .map(|tv| (tv[0].as_i64().unwrap(), tv[1].as_f64().unwrap()))
+        .collect()
+}
+
+/// Every value a trace recording shows is the trace's, at its row, as rerun reads it back:
+/// observations, applied actions (a discrete action's input value, a box's values), rewards
+/// and episode indices, on the `step` timeline only (no wall-clock timeline, so the same
+/// trace gives the same recording content), and one sketch per row.
+#[test]
+fn a_trace_recording_holds_the_trace_values_row_by_row() {
+    let dir = tmp();
+    for (system, steps) in [("pendulum", "20"), ("acrobot", "15")] {
+        let trace = dir.path().join(system);
+        ok(&[
+            "record",
+            "--system",
+            system,
+            "--episodes",
+            "2",
+            "--steps",
+            steps,
+            "--out",
+            s(&trace),
+        ]);
+        let rrd = dir.path().join(format!("{system}.rrd"));
+        ok(&[
+            "render",
+            "trace",
+            s(&trace.with_extension("parquet")),
+            "--out",
+            s(&rrd),
+        ]);
+        let read = read_rrd(&rrd);
+        let t = mbrl::read_trace(&trace.with_extension("parquet"), mbrl::ReadMode::Strict).unwrap();
+        let spec = t.system().unwrap().spec().clone();
+        let (mut observations, mut episodes, mut actions, mut rewards) = (
+            vec![vec![]; spec.observation_dim()],
+            vec![],
+            vec![vec![]; spec.action.dim()],
+            vec![],
+        );
+        let mut row = 0i64;
+        for e in &t.episodes {
+            for (i, obs) in e.observations.iter().enumerate() {
+                for (j, v) in obs.iter().enumerate() {
+                    observations[j].push((row, *v));
+                }
+                episodes.push((row, f64::from(e.index)));
+                if let (Some(a), Some(r)) = (e.actions.get(i), e.rewards.get(i)) {
+                    for (j, v) in spec.action.applied(a).into_iter().enumerate() {
+                        actions[j].push((row, v));
+                    }
+                    rewards.push((row, *r));
+                }
+                row += 1;
+            }
+        }
+        for (name, expected) in spec.observation_names().iter().zip(&observations) {
+            let entity = format!("/observation/{name}");
+            assert_eq!(
+                &series(&read, &entity, "step"),
+                expected,
+                "{system} {entity}"
+            );
+        }
+        for (name, expected) in spec.action.names().iter().zip(&actions) {
+            let entity = format!("/action/{name}");
+            assert_eq!(
+                &series(&read, &entity, "step"),
+                expected,
+                "{system} {entity}"
+            );
+        }
+        assert_eq!(series(&read, "/reward", "step"), rewards, "{system}");
+        assert_eq!(series(&read, "/episode", "step"), episodes, "{system}");
+        let links = &read[format!("/{system}/links").as_str()];
+        assert_eq!(
+            links["rows"].as_i64(),
+            Some(row),
+            "{system}: one sketch per row"
+        );
+        for (entity, e) in read.as_object().unwrap() {
+            assert_eq!(
+                e["timelines"],
+                serde_json::json!(["step"]),
+                "{system} {entity}"
+            );
+        }
+    }
+}
+
 #[test]
 fn futures_and_loop_curves_render_too() {
     let dir = tmp();
@@ -116,6 +219,48 @@ fn futures_and_loop_curves_render_too() {
         "/futures/arlin/theta_2/histogram",
     ] {
         assert!(printed.contains(path), "{path} missing");
+    }
+    // The figure's lines are the trace's episode (past up to the start, truth from it) and
+    // the logged futures, each at its own steps.
+    let read = read_rrd(&fig);
+    let trace = mbrl::read_trace(&t, mbrl::ReadMode::Strict).unwrap();
+    let episode = trace
+        .episodes
+        .iter()
+        .find(|e| e.index == f.start_episode)
+        .unwrap();
+    let start = f.start_step as usize;
+    let column = |rows: &[Vec<f64>], from: usize, j: usize| -> Vec<(i64, f64)> {
+        rows.iter()
+            .enumerate()
+            .map(|(i, o)| ((from + i) as i64, o[j]))
+            .collect()
+    };
+    let base = "/futures/arlin/theta_dot_2";
+    assert_eq!(
+        series(&read, &format!("{base}/past"), "step"),
+        column(&episode.observations[..=start], 0, 3)
+    );
+    assert_eq!(
+        series(&read, &format!("{base}/truth"), "step"),
+        column(&episode.observations[start..], start, 3)
+    );
+    let drawn: Vec<_> = logged
+        .iter()
+        .filter(|g| {
+            g.model == "arlin"
+                && g.split == "valid"
+                && g.start_episode == f.start_episode
+                && g.start_step == f.start_step
+        })
+        .collect();
+    assert_eq!(drawn.len(), 4);
+    for (k, g) in drawn.iter().enumerate() {
+        assert_eq!(
+            series(&read, &format!("{base}/future_{k}"), "step"),
+            column(&g.observations, start, 3),
+            "future {k}"
+        );
     }
     let logged_steps: Vec<u32> = logged
         .iter()
@@ -268,6 +413,32 @@ fn futures_and_loop_curves_render_too() {
     ] {
         assert!(printed.contains(path), "{path} missing");
     }
+    // Each seed's curve is its epochs' mean rewards, on the `epoch` timeline.
+    let read = read_rrd(&curves);
+    for seed in 0..2u64 {
+        let rows =
+            mbrl::mbrl_loop::read_epoch_rows(&run.join(format!("seed_{seed}/epochs.parquet")))
+                .unwrap();
+        let expected: Vec<(i64, f64)> = rows
+            .iter()
+            .map(|r| (r.epoch as i64, r.mean_reward))
+            .collect();
+        assert_eq!(
+            series(
+                &read,
+                &format!("/curves/run_arlin_acrobot/seed_{seed}"),
+                "epoch"
+            ),
+            expected
+        );
+    }
+    let mar_opt = series(&read, "/curves/reference/mar_opt", "epoch");
+    assert_eq!(mar_opt.len(), 3);
+    // The authors' MAR_opt of Acrobot, 2.08404 as the paper rounds it.
+    assert!(
+        mar_opt.iter().all(|&(_, v)| (v - 2.08404).abs() < 5e-6),
+        "{mar_opt:?}"
+    );
     fails_with(
         &[
             "render",

@@ -3,7 +3,7 @@
 
 use crate::common;
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use common::{fails_with, ok, python, s, tmp};
 
@@ -252,6 +252,33 @@ fn submissions(out: &Path) -> Vec<serde_json::Value> {
         .unwrap()
 }
 
+/// The last lines of every log the sweep's tasks wrote (Slurm's `%A_%a.out`, the local
+/// pool's `seed_S.log`), for a failure message: what a task said when it failed.
+fn task_logs(out: &Path) -> String {
+    let mut logs: Vec<PathBuf> = vec![];
+    let mut folders = vec![out.to_path_buf()];
+    while let Some(folder) = folders.pop() {
+        for entry in std::fs::read_dir(&folder).into_iter().flatten().flatten() {
+            let path = entry.path();
+            if path.is_dir() {
+                folders.push(path);
+            } else if path.extension().is_some_and(|e| e == "out" || e == "log") {
+                logs.push(path);
+            }
+        }
+    }
+    logs.sort();
+    logs.iter()
+        .map(|p| {
+            let text = std::fs::read_to_string(p).unwrap_or_default();
+            let lines: Vec<&str> = text.lines().collect();
+            let tail = lines[lines.len().saturating_sub(15)..].join("\n");
+            format!("--- {}:\n{tail}", p.display())
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
 /// Polls `sweep status` until `done` holds for its text (or fails after `limit_s`).
 fn wait_status(out: &Path, limit_s: u64, done: impl Fn(&str) -> bool) -> String {
     let started = std::time::Instant::now();
@@ -263,7 +290,8 @@ fn wait_status(out: &Path, limit_s: u64, done: impl Fn(&str) -> bool) -> String 
         }
         assert!(
             started.elapsed().as_secs() < limit_s,
-            "gave up waiting after {limit_s} s:\n{status}"
+            "gave up waiting after {limit_s} s:\n{status}\n{}",
+            task_logs(out)
         );
         std::thread::sleep(std::time::Duration::from_millis(500));
     }
@@ -335,6 +363,15 @@ fn a_slurm_array_gives_the_local_numbers_and_survives_cancel_and_requeue() {
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
+    // Once task 0 has stopped, the warning is delivered: end scancel's retries, or a late
+    // retry signals the task again when it restarts (seen under load: the restarted task
+    // failed half-way).
+    wait_status(&out, 300, |st| {
+        st.lines()
+            .any(|l| l.starts_with("| 0 |") && l.contains("| stopped |"))
+    });
+    let _ = warn.kill();
+    let _ = warn.wait();
     wait_status(&out, 300, |st| running_with_epochs(1, st));
     assert!(std::process::Command::new("scancel")
         .arg(format!("{job}_1"))
@@ -375,8 +412,6 @@ fn a_slurm_array_gives_the_local_numbers_and_survives_cancel_and_requeue() {
     let status = wait_status(&out, 600, |st| st.matches("| done |").count() == 4);
     assert!(status.contains("| COMPLETED |"), "{status}");
     assert!(ok(&["sweep", "resubmit", o]).contains("nothing to resubmit"));
-    let _ = warn.kill();
-    let _ = warn.wait();
     // Nothing lost or duplicated: the same epochs as the local backend, bit for bit.
     assert_eq!(rewards(&out), rewards(&local));
     let log = std::fs::read_to_string(out.join(format!("slurm/{job}_0.out"))).unwrap();

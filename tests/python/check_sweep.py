@@ -1,6 +1,6 @@
 """Reads a sweep folder as an outside client would: the sweep file with tomllib, each cell's
 run.json, and every seed's epochs.parquet with polars. Checks that the cells are the product
-named in the README (system__model__planner, other characters as '-') with the file's loop
+named in docs/sweeps.md (system__model__planner, other characters as '-') with the file's loop
 settings, and that every seed holds each epoch at most once, in order. Prints JSON:
 {cell: {seed: [mean_reward per epoch]}}."""
 

@@ -27,7 +27,7 @@ encoder reports it: the angle from the hanging position accumulates turns past Â
 being wrapped. The same seed gives the same motion with or without --unwrapped.
 
 TRUTH.json holds what an importer must produce, computed here: per episode the observations
-[theta, theta_dot] (and the contact flag as 0/1 and the zone) on the ticks and the torques of the steps, cut as the README's rules say.
+[theta, theta_dot] (and the contact flag as 0/1 and the zone) on the ticks and the torques of the steps, cut as docs/logs.md's alignment rules say.
 """
 import json
 import math

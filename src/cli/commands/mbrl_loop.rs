@@ -200,14 +200,14 @@ pub fn run(a: LoopArgs) -> Result<ExitCode> {
             (out, config, true)
         }
     };
-    config
-        .validate()
+    // The run's names are resolved here, once; everything below runs the resolved run.
+    let resolved = config
+        .resolve()
         .with_context(|| run.display().to_string())?;
     // The last epoch trains on every transition but its own episode's.
-    let spec = crate::model::ModelSpec::parse(&config.model, &config.overrides)?;
-    let system = crate::system::by_name(&config.system)?.spec();
+    let system = resolved.system.spec();
     crate::model::check_fit_memory(
-        &spec,
+        &resolved.model,
         (config.epochs - 1) * config.steps,
         system.observation_dim() + system.action_dim(),
         system.observation_dim(),
@@ -217,7 +217,7 @@ pub fn run(a: LoopArgs) -> Result<ExitCode> {
     .with_context(|| run.display().to_string())?;
     // Only a request that passed every check creates its run folder.
     if new {
-        mbrl_loop::prepare(&run, &config)?;
+        mbrl_loop::prepare(&run, &resolved)?;
     }
     // A signal abandons the epoch under way; every complete epoch is on disk.
     let resume_hint = |e: anyhow::Error| match crate::interrupt::of(&e) {
@@ -228,12 +228,12 @@ pub fn run(a: LoopArgs) -> Result<ExitCode> {
         None => e,
     };
     if let Some(seed) = a.only_seed {
-        mbrl_loop::run_seed(&run, &config, seed, &mut |_| {}).map_err(resume_hint)?;
+        mbrl_loop::run_seed(&run, &resolved, seed, &mut |_| {}).map_err(resume_hint)?;
         return Ok(ExitCode::SUCCESS);
     }
     // Seed processes get the same budget and device.
     let child_args = mbrl_loop::pool::global_args(a.memory.max_memory_gib);
-    let rows = mbrl_loop::run_all(&run, &config, a.jobs, &child_args).map_err(resume_hint)?;
+    let rows = mbrl_loop::run_all(&run, &resolved, a.jobs, &child_args).map_err(resume_hint)?;
     let reference = loop_report::reference_of(&config.system, None, None)?;
     let summary = loop_report::summarize_rows(&rows, config.steps, reference)?;
     for s in summary {

@@ -214,7 +214,7 @@ fn dry_run(sweep: &Sweep, out: &std::path::Path) -> Result<String> {
             sweep.cells[task.cell].name,
             task.seed,
             p.epochs_done,
-            sweep.cells[task.cell].config.epochs,
+            sweep.cells[task.cell].run.config.epochs,
             e.seconds.map_or("?".into(), |x| format!("{x:.0}")),
             e.source
         );

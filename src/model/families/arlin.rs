@@ -45,7 +45,7 @@ impl ModelFamily for ArLinFamily {
 
     fn load(&self, mut stored: Stored) -> Result<Box<dyn SystemModel>> {
         let d = stored.sidecar.observation_dim;
-        let system = crate::system::by_name(&stored.sidecar.system)?;
+        let system = stored.system;
         let fdim = data::feature_dim(system.spec());
         let coefficients = (0..d)
             .map(|j| stored.take_f64(&format!("coefficients_{j}")))
@@ -152,7 +152,7 @@ impl ArLin {
     pub fn fit(spec: &ModelSpec, data: &Transitions) -> Result<Self> {
         let started = std::time::Instant::now();
         let d = data.observation_dim;
-        let system = crate::system::by_name(&data.system)?;
+        let system = data.system;
         let fdim = data::feature_dim(system.spec());
         let feats = data::features(system.spec(), &data.observations, &data.actions, d);
         let n = data.len();

@@ -55,7 +55,7 @@ impl ModelFamily for GenerativeFamily {
 
     fn load(&self, mut stored: Stored) -> Result<Box<dyn SystemModel>> {
         let d = stored.sidecar.observation_dim;
-        let system = crate::system::by_name(&stored.sidecar.system)?;
+        let system = stored.system;
         let fdim = data::feature_dim(system.spec());
         let features = stored.take_standardizer("feature", fdim)?;
         let targets = stored.take_standardizer("target", d)?;
@@ -570,7 +570,7 @@ pub fn fit_many(
 ) -> Result<Vec<GenerativeModel>> {
     let kind = kind_of(spec.config.family())?;
     let cfg = spec.config.generative()?;
-    let system = crate::system::by_name(&datasets.first().context("no data set to fit")?.system)?;
+    let system = datasets.first().context("no data set to fit")?.system;
     let d = datasets[0].observation_dim;
     let fdim = data::feature_dim(system.spec());
     let net = GenNet::new(kind, fdim, d, &cfg);
@@ -580,7 +580,6 @@ pub fn fit_many(
     for (data, &seed) in datasets.iter().zip(seeds) {
         let sp = Split::new(
             data,
-            system,
             cfg.trainer.val_fraction,
             options.split,
             seed,

@@ -55,7 +55,7 @@ impl ModelFamily for GpFamily {
 
     fn load(&self, mut stored: Stored) -> Result<Box<dyn SystemModel>> {
         let d = stored.sidecar.observation_dim;
-        let system = crate::system::by_name(&stored.sidecar.system)?;
+        let system = stored.system;
         let fdim = data::feature_dim(system.spec());
         let features = stored.take_standardizer("feature", fdim)?;
         let targets = stored.take_standardizer("target", d)?;
@@ -503,11 +503,11 @@ pub fn fit_many(
     for (data, &seed) in datasets.iter().zip(seeds) {
         let started = Instant::now();
         let d = data.observation_dim;
-        let system = crate::system::by_name(&data.system)?;
+        let system = data.system;
         let fdim = data::feature_dim(system.spec());
         // The shared preprocessing with no validation rows: every transition trains, in
         // order, and the standardisers are fitted on all of them.
-        let split = Split::new(data, system, 0.0, SplitRule::Random, seed, true)?;
+        let split = Split::new(data, 0.0, SplitRule::Random, seed, true)?;
         let n = split.train.len();
         let xf: Vec<f64> = split
             .inputs(&split.train)

@@ -88,7 +88,7 @@ impl ModelFamily for MdnFamily {
 
     fn load(&self, mut stored: Stored) -> Result<Box<dyn SystemModel>> {
         let d = stored.sidecar.observation_dim;
-        let system = crate::system::by_name(&stored.sidecar.system)?;
+        let system = stored.system;
         let fdim = data::feature_dim(system.spec());
         let features = stored.take_standardizer("feature", fdim)?;
         let targets = stored.take_standardizer("target", d)?;
@@ -240,7 +240,7 @@ pub fn fit_many(
     if datasets.is_empty() || datasets.len() != seeds.len() {
         bail!("fit_many needs one seed per data set");
     }
-    let system = crate::system::by_name(&datasets[0].system)?;
+    let system = datasets[0].system;
     let d = datasets[0].observation_dim;
     let net = net_for(family, system, d, &cfg)?;
     let members = cfg.members;
@@ -251,7 +251,6 @@ pub fn fit_many(
     for (data, &seed) in datasets.iter().zip(seeds) {
         let sp = Split::new(
             data,
-            system,
             cfg.trainer.val_fraction,
             options.split,
             seed,

@@ -1,5 +1,5 @@
 //! The log spec: a TOML file that maps a log's topics and fields to a system's observables,
-//! actions, reward and episodes (the README documents every key). Parsing checks everything
+//! actions, reward and episodes (docs/logs.md documents every key). Parsing checks everything
 //! that can be checked without the log: kinds, bounds, field paths, the reward expression's
 //! variables.
 

@@ -85,7 +85,7 @@ impl FamilyConfig for DarmdnConfig {
         Some(&mut self.trainer)
     }
     fn validate(&self) -> Result<()> {
-        if self.hidden.layers % 2 == 0 {
+        if self.hidden.layers.is_multiple_of(2) {
             bail!("darmdn needs an odd number of layers (input layer + 2 per residual block)");
         }
         Ok(())
