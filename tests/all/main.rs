@@ -23,6 +23,7 @@
 //! | `signals`     | SIGINT/SIGTERM stops, `--resume`, a closed stdout                       |
 //! | `reliability` | SIGKILL at random points, a full disk                                   |
 //! | `fuzz_readers`| seeded damage to every reader's files                                   |
+//! | `docs`        | the guide's `sh tested` blocks (README, docs/), run as written          |
 //! | `regression`  | the numbers recorded before each refactor, bit for bit                  |
 //!
 //! `common` holds the shared helpers: the binary, the reference data, the Python clients
@@ -48,6 +49,7 @@ static PIN_CPU_KERNELS: extern "C" fn() = {
 mod bad_input;
 mod bench;
 mod contract;
+mod docs;
 mod dynamics;
 mod eval;
 mod fuzz_readers;
