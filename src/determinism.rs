@@ -10,6 +10,47 @@
 //! AVX2 keeps the libraries' own choice (asking for AVX2 there would be an illegal
 //! instruction).
 
+/// The instruction sets each value of `ATEN_CPU_CAPABILITY` needs (ATen's own test for its
+/// AVX-512 kernels asks for F, VL, BW and DQ with FMA). libtorch trusts the variable: naming
+/// a set the CPU lacks stops the process with an illegal instruction at the first tensor
+/// operation, with no message.
+#[cfg(target_arch = "x86_64")]
+fn cpu_has(capability: &str) -> Option<bool> {
+    use std::arch::is_x86_feature_detected as has;
+    match capability {
+        "avx512" => Some(
+            has!("avx512f")
+                && has!("avx512vl")
+                && has!("avx512bw")
+                && has!("avx512dq")
+                && has!("fma"),
+        ),
+        "avx2" => Some(has!("avx2") && has!("fma")),
+        "default" => Some(true),
+        _ => None,
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn cpu_has(capability: &str) -> Option<bool> {
+    (capability == "default").then_some(true)
+}
+
+/// Refuses a user's `ATEN_CPU_CAPABILITY` that names kernels this CPU cannot run (a faster
+/// setting copied from another machine, say), in one line, before libtorch would crash on it.
+pub fn check_user_kernels() -> Result<(), String> {
+    let Some(value) = std::env::var_os("ATEN_CPU_CAPABILITY") else {
+        return Ok(());
+    };
+    let value = value.to_string_lossy().to_lowercase();
+    if cpu_has(&value) == Some(false) {
+        return Err(format!(
+            "ATEN_CPU_CAPABILITY={value} asks libtorch for {value} kernels, which this CPU does not have (libtorch would stop on an illegal instruction); unset it (mbrl pins avx2 where the CPU has it) or name a set the CPU has"
+        ));
+    }
+    Ok(())
+}
+
 /// Sets the pins unless the user set them. Call before the first tensor operation: both
 /// libraries read them once.
 pub fn pin_cpu_kernels() {

@@ -5,6 +5,10 @@ use std::process::ExitCode;
 fn main() -> ExitCode {
     // The same seed must give the same numbers from run to run and from machine to machine:
     // libtorch's and MKL's CPU code paths are pinned before the first tensor operation.
+    if let Err(why) = mbrl::determinism::check_user_kernels() {
+        eprintln!("error: {why}");
+        return ExitCode::FAILURE;
+    }
     mbrl::determinism::pin_cpu_kernels();
     keep_freed_memory();
     if let Err(e) = mbrl::interrupt::install() {

@@ -604,3 +604,70 @@ fn a_bad_choice_names_the_choices() {
         "--set 'plateau_rule=pytorch': plateau_rule must be one of sign_aware, torch, got pytorch",
     );
 }
+
+/// A user's `ATEN_CPU_CAPABILITY` naming kernels the CPU lacks (a faster setting copied from an
+/// AVX-512 machine) is one clear line and exit status 1, not libtorch's illegal instruction
+/// (signal 4, no message); where the CPU has the set, the same command trains. What the CPU
+/// has is read from /proc/cpuinfo, not from mbrl.
+#[test]
+fn kernels_the_cpu_lacks_are_refused_in_one_line() {
+    let flags = std::fs::read_to_string("/proc/cpuinfo").unwrap();
+    let flags: std::collections::BTreeSet<&str> = flags
+        .lines()
+        .find(|l| l.starts_with("flags"))
+        .map(|l| l.split_whitespace().collect())
+        .unwrap_or_default();
+    let has = |set: &[&str]| set.iter().all(|f| flags.contains(f));
+    let dir = tmp();
+    let trace = dir.path().join("t");
+    ok(&[
+        "record",
+        "--system",
+        "pendulum",
+        "--episodes",
+        "2",
+        "--steps",
+        "30",
+        "--out",
+        s(&trace),
+    ]);
+    for (capability, needs) in [
+        (
+            "avx512",
+            &["avx512f", "avx512vl", "avx512bw", "avx512dq", "fma"][..],
+        ),
+        ("avx2", &["avx2", "fma"][..]),
+    ] {
+        let model = dir.path().join(format!("m_{capability}"));
+        let out = common::mbrl()
+            .args([
+                "train",
+                "--model",
+                "dmdn:1",
+                "--set",
+                "epochs=1",
+                "--trace",
+                s(&trace.with_extension("parquet")),
+                "--out",
+                s(&model),
+            ])
+            .args(common::SHORT_FIT)
+            .env("ATEN_CPU_CAPABILITY", capability)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        if has(needs) {
+            assert!(out.status.success(), "{capability}: {stderr}");
+            assert!(model.with_extension("safetensors").exists());
+        } else {
+            assert_eq!(out.status.code(), Some(1), "{capability}: {stderr}");
+            assert_eq!(stderr.trim_end().lines().count(), 1, "{stderr}");
+            assert!(
+                stderr.contains(&format!("ATEN_CPU_CAPABILITY={capability}"))
+                    && stderr.contains("this CPU does not have"),
+                "{stderr}"
+            );
+            assert!(!model.with_extension("safetensors").exists());
+        }
+    }
+}
