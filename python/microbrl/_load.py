@@ -24,8 +24,25 @@ def _cpu_flags():
     return set()
 
 
+# The instruction sets each ATEN_CPU_CAPABILITY needs (as the CLI's `determinism` checks):
+# libtorch trusts the variable, and one naming a set the CPU lacks kills the interpreter with
+# an illegal instruction at the first tensor operation, with no message.
+_CAPABILITY_NEEDS = {
+    "avx512": {"avx512f", "avx512vl", "avx512bw", "avx512dq", "fma"},
+    "avx2": {"avx2", "fma"},
+}
+
+
 def _pin_cpu_kernels():
     flags = _cpu_flags()
+    asked = os.environ.get("ATEN_CPU_CAPABILITY", "").lower()
+    needs = _CAPABILITY_NEEDS.get(asked)
+    if needs and flags and not needs <= flags:
+        raise ImportError(
+            f"ATEN_CPU_CAPABILITY={asked} asks libtorch for {asked} kernels, which this CPU does not "
+            "have (libtorch would stop the interpreter on an illegal instruction); unset it or name "
+            "a set the CPU has"
+        )
     avx2 = "avx2" in flags and "fma" in flags
     if avx2:
         os.environ.setdefault("ATEN_CPU_CAPABILITY", "avx2")

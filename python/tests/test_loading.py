@@ -32,3 +32,17 @@ def test_import_in_a_fresh_interpreter_pins_the_cli_kernels():
     want = "avx2 AVX2,STRICT" if " avx2" in flags and " fma" in flags else None
     if want:
         assert out.strip() == want
+
+
+def test_kernels_the_cpu_lacks_are_an_import_error_not_a_crash():
+    # What the CPU has is read here from /proc/cpuinfo, beside the package's own reading.
+    line = next((l for l in Path("/proc/cpuinfo").read_text().splitlines() if l.startswith("flags")), "")
+    flags = set(line.split(":", 1)[-1].split())
+    code = "import microbrl, torch; print(float(torch.ones(3).tanh().sum()))"
+    env = {"PATH": "/usr/bin:/bin", "ATEN_CPU_CAPABILITY": "avx512"}
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    if {"avx512f", "avx512vl", "avx512bw", "avx512dq", "fma"} <= flags:
+        assert run.returncode == 0, run.stderr
+    else:
+        assert run.returncode == 1, (run.returncode, run.stderr)
+        assert "ImportError: ATEN_CPU_CAPABILITY=avx512" in run.stderr and "this CPU does not have" in run.stderr

@@ -18,6 +18,14 @@ use crate::metrics::futures::MissingFutures;
 use crate::system::System;
 use crate::trace::{self, futures_io, Episode, ReadMode, Trace};
 
+/// The parts of Rerun's SDK the renders use, from the SDK's own crates (Cargo.toml says why
+/// not the `rerun` crate); the recordings are the same.
+mod rerun {
+    pub use re_sdk::log::TimeColumn;
+    pub use re_sdk::{RecordingStream, RecordingStreamBuilder};
+    pub use re_sdk_types::archetypes::{BarChart, LineStrips2D, Points2D, Scalars, SeriesLines};
+}
+
 /// A recording being saved: rerun writes the temporary file of a locked
 /// `output::Pending`, which replaces `out` only once the recording is flushed.
 struct Recording {
