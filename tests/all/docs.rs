@@ -110,3 +110,45 @@ fn tested_blocks_are_found_with_their_lines() {
         ]
     );
 }
+
+/// Every relative link of the guide (README.md, docs/*.md) outside code blocks names a file
+/// or folder that exists, so that moving a page or a file cannot leave the guide pointing
+/// nowhere.
+#[test]
+fn the_guides_links_resolve() {
+    let mut checked = 0;
+    let mut broken = vec![];
+    for page in pages() {
+        let text = std::fs::read_to_string(&page).unwrap();
+        let mut in_code = false;
+        for line in text.lines() {
+            if line.trim_start().starts_with("```") {
+                in_code = !in_code;
+                continue;
+            }
+            if in_code {
+                continue;
+            }
+            let mut rest = line;
+            while let Some(at) = rest.find("](") {
+                rest = &rest[at + 2..];
+                let Some(end) = rest.find(')') else { break };
+                let target = &rest[..end];
+                rest = &rest[end..];
+                if target.contains("://") || target.starts_with("mailto:") || target.contains(' ') {
+                    continue;
+                }
+                let path = target.split('#').next().unwrap_or_default();
+                if path.is_empty() {
+                    continue;
+                }
+                checked += 1;
+                if !page.parent().unwrap().join(path).exists() {
+                    broken.push(format!("{}: {target}", page.display()));
+                }
+            }
+        }
+    }
+    assert!(broken.is_empty(), "broken links:\n{}", broken.join("\n"));
+    assert!(checked >= 30, "only {checked} links found");
+}
