@@ -43,14 +43,10 @@ pub fn prepare(run: &Path, resolved: &LoopRun) -> Result<()> {
         return Ok(());
     }
     std::fs::create_dir_all(run).with_context(|| format!("{}: cannot create", run.display()))?;
-    write_atomic(
+    crate::output::write_bytes(
         &config_path(run),
         serde_json::to_string_pretty(config)?.as_bytes(),
     )
-}
-
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    crate::output::write_bytes(path, bytes)
 }
 
 /// The name whose advisory lock (`SEED_DIR/.seed.lock`, see `crate::output::Lock`) marks a
