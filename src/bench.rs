@@ -53,7 +53,7 @@ pub fn train_seconds_per_epoch(
     seed: u64,
     options: &TrainOptions,
 ) -> Result<(f64, f64)> {
-    let trace = csv_io::import(csv, "acrobot", "linear")?;
+    let trace = csv_io::import(csv, &crate::system::acrobot::Acrobot, "linear")?;
     let data = Transitions::from_trace(&trace)?;
     let spec = ModelSpec::parse("darmdn:10", &[format!("epochs={epochs}")])?;
     let started = Instant::now();
@@ -149,11 +149,11 @@ pub fn plan_seconds_per_step(
     train_epochs: usize,
     planner: &crate::planning::PlannerSpec,
 ) -> Result<(f64, usize)> {
-    let trace = csv_io::import(csv, "acrobot", "linear")?;
+    let trace = csv_io::import(csv, &crate::system::acrobot::Acrobot, "linear")?;
     let data = Transitions::from_trace(&trace)?;
     let spec = ModelSpec::parse("darmdn:10", &[format!("epochs={train_epochs}")])?;
     let m = model::fit(&spec, &data, 0)?;
-    let system = crate::system::by_name("acrobot")?;
+    let system: &'static dyn crate::system::System = &crate::system::acrobot::Acrobot;
     let mut planner = crate::planning::Planner::new(planner.clone(), m.as_ref(), system);
     use crate::policy::Policy;
     planner.begin_episode(0);
@@ -243,7 +243,7 @@ pub fn bench_loop(
     use crate::policy::RandomPolicy;
     use crate::rollout::run_episode;
     use crate::trace::{RunMeta, Trace};
-    let system = crate::system::by_name("acrobot")?;
+    let system: &'static dyn crate::system::System = &crate::system::acrobot::Acrobot;
     let spec = ModelSpec::parse("darmdn:10", overrides)?;
     let planner = crate::planning::PlannerSpec::parse("rs:100")?;
     let largest = sizes.iter().copied().max().context("no --sizes")?;
@@ -266,7 +266,7 @@ pub fn bench_loop(
         )?);
     }
     let trace = Trace {
-        meta: RunMeta::new(system.name(), "random", Some(seed), steps),
+        meta: RunMeta::new(system, "random", Some(seed), steps),
         episodes: episodes.clone(),
     };
     let all = Transitions::from_trace(&trace)?;

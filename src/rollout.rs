@@ -93,12 +93,7 @@ pub struct RecordRequest<'a> {
 
 /// Records `episodes` episodes into `out` (.mcap + .parquet), each written as soon as it ends.
 pub fn record(req: RecordRequest<'_>) -> Result<(PathBuf, PathBuf)> {
-    let meta = RunMeta::new(
-        req.system.name(),
-        &req.policy.name(),
-        Some(req.seed),
-        req.steps,
-    );
+    let meta = RunMeta::new(req.system, &req.policy.name(), Some(req.seed), req.steps);
     let mut writer = TraceWriter::create(req.out, meta)?;
     let mut env = req.system.environment()?;
     let bar = progress_bar(u64::from(req.episodes), "episodes");
@@ -149,7 +144,7 @@ pub fn same_state(a: &dyn System, b: &dyn System) -> Result<()> {
 /// `to` must share the trace's system's state (same components, same order); the states,
 /// actions and seeds are kept, and the metadata names where the episodes came from.
 pub fn reobserve(trace: &Trace, to: &'static dyn System) -> Result<Trace> {
-    let from = crate::system::by_name(&trace.meta.system)?;
+    let from = trace.meta.system;
     let Some(simulator) = to.simulator() else {
         bail!(
             "{}: only a built-in system can observe logged states again",
@@ -180,9 +175,9 @@ pub fn reobserve(trace: &Trace, to: &'static dyn System) -> Result<Trace> {
         })
         .collect();
     let mut meta = trace.meta.clone();
-    meta.system = to.name().to_string();
+    meta.system = to;
     meta.extra
-        .insert("observed_from".into(), trace.meta.system.clone());
+        .insert("observed_from".into(), from.name().to_string());
     Ok(Trace { meta, episodes })
 }
 

@@ -31,7 +31,7 @@ pub struct NativeModel {
 
 impl NativeModel {
     fn from_model(inner: Box<dyn SystemModel>, sidecar: String) -> PyResult<Self> {
-        let system = mbrl::system_by_name(inner.system()).py()?;
+        let system = inner.system();
         Ok(NativeModel {
             inner: Some(Arc::from(inner)),
             system,
@@ -76,7 +76,7 @@ fn check_actions(system: &dyn System, actions: &[f64]) -> PyResult<()> {
 fn sidecar_of(model: &dyn SystemModel) -> String {
     serde_json::json!({
         "model": model.spec(),
-        "system": model.system(),
+        "system": model.system().name(),
         "observation_dim": model.observation_dim(),
         "training": model.training(),
     })

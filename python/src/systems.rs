@@ -35,7 +35,7 @@ pub fn trace_info(
 )> {
     py.detach(|| -> anyhow::Result<_> {
         let trace = mbrl::read_trace(&path, mbrl::ReadMode::Strict)?;
-        let system = trace.system()?;
+        let system = trace.system();
         let hash = trace.content_hash();
         let meta = trace.meta.to_map(&hash);
         let (_, parquet) = mbrl::trace::output_paths(&path.with_extension(""));

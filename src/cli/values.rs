@@ -11,9 +11,15 @@ pub fn system_name(s: &str) -> Result<String, String> {
     if s.starts_with(system::gym::PREFIX) {
         return Ok(s.to_string());
     }
-    system::by_name(s)
+    resolve_system(s)
         .map(|_| s.to_string())
         .map_err(|e| e.to_string())
+}
+
+/// The system a `--system` (or `--plan-on`) value names: the CLI's one lookup of a system by
+/// name; everything below takes the system itself.
+pub fn resolve_system(name: &str) -> anyhow::Result<&'static dyn system::System> {
+    system::by_name(name)
 }
 
 /// `--seeds`: a range `0..3` or a list `0,1,2`.

@@ -132,7 +132,7 @@ pub fn run_seed(
     rows.sort_by_key(|r| r.epoch);
     write_epoch_rows(&rows, &dir.join("epochs.parquet"))?;
     let mut plans = if config.log_plans {
-        let mut meta = RunMeta::new(system.name(), &config.planner, Some(seed), config.steps);
+        let mut meta = RunMeta::new(system, &config.planner, Some(seed), config.steps);
         meta.extra.insert("model".into(), config.model.clone());
         let name = format!("plans_from_epoch_{}.mcap", episodes.len() + 1);
         Some(FuturesWriter::create(&dir.join(name), system, &meta)?)
@@ -150,7 +150,7 @@ pub fn run_seed(
             (e, row)
         } else {
             let so_far = Trace {
-                meta: RunMeta::new(system.name(), "loop", Some(seed), config.steps),
+                meta: RunMeta::new(system, "loop", Some(seed), config.steps),
                 episodes: episodes.clone(),
             };
             let data = Transitions::from_trace(&so_far)?;
@@ -218,7 +218,7 @@ pub fn run_seed(
         };
         episodes.push(episode);
         // Trace first (the source of truth), then the statistics.
-        let meta = RunMeta::new(system.name(), &config.planner, Some(seed), config.steps);
+        let meta = RunMeta::new(system, &config.planner, Some(seed), config.steps);
         trace::write_trace(
             &Trace {
                 meta,

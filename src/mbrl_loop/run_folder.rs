@@ -73,11 +73,11 @@ pub(super) fn existing_episodes(dir: &Path, system: &str) -> Result<Vec<Episode>
     }
     let trace = trace::mcap_io::read(&mcap, ReadMode::Strict)
         .with_context(|| mcap.display().to_string())?;
-    if trace.meta.system != system {
+    if trace.meta.system.name() != system {
         bail!(
             "{}: trace is of system '{}', expected '{system}'",
             mcap.display(),
-            trace.meta.system
+            trace.meta.system.name()
         );
     }
     let parquet = dir.join("trace.parquet");

@@ -465,7 +465,7 @@ pub fn run(req: &EvalRequest, progress: &mut dyn FnMut(EvalEvent<'_>)) -> Result
         Transitions::from_trace(&train_trace).with_context(|| req.train.display().to_string())?;
     let test = match &req.test {
         Some(p) => {
-            let t = trace::read_trace_of(p, &train_trace.meta.system, ReadMode::Strict)?;
+            let t = trace::read_trace_of(p, train_trace.meta.system.name(), ReadMode::Strict)?;
             let data = Transitions::from_trace(&t)
                 .with_context(|| format!("{}: empty test trace", p.display()))?;
             Some((t, data))
@@ -506,8 +506,8 @@ pub fn run(req: &EvalRequest, progress: &mut dyn FnMut(EvalEvent<'_>)) -> Result
         .with_context(|| format!("{}: cannot create", req.out.display()))?;
     let metrics_path = req.out.join("metrics.parquet");
     let futures_path = req.out.join("futures.mcap");
-    let system = train_trace.system()?;
-    let mut meta = RunMeta::new(system.name(), "futures", Some(req.seed), req.horizon);
+    let system = train_trace.system();
+    let mut meta = RunMeta::new(system, "futures", Some(req.seed), req.horizon);
     meta.extra
         .insert("train".into(), req.train.display().to_string());
     if let Some(test) = &req.test {

@@ -186,7 +186,7 @@ pub fn simulate_missing(req: &MissingFutures<'_>) -> Result<Vec<LoggedFuture>> {
             req.episode.index
         );
     }
-    let mut meta = RunMeta::new(req.system.name(), "futures", None, req.horizon);
+    let mut meta = RunMeta::new(req.system, "futures", None, req.horizon);
     meta.extra
         .insert("train".into(), req.trace.display().to_string());
     let mut log = FuturesWriter::create(req.log, req.system, &meta)?;
@@ -197,11 +197,11 @@ pub fn simulate_missing(req: &MissingFutures<'_>) -> Result<Vec<LoggedFuture>> {
         if !req.models.contains(&name.as_str()) {
             continue;
         }
-        if m.system() != req.system.name() {
+        if m.system().name() != req.system.name() {
             bail!(
                 "{}: a model of {}, the trace is {}",
                 path.display(),
-                m.system(),
+                m.system().name(),
                 req.system.name()
             );
         }

@@ -29,7 +29,7 @@ pub struct Transitions {
 
 impl Transitions {
     pub fn from_trace(trace: &Trace) -> Result<Self> {
-        let system = trace.system()?;
+        let system = trace.system();
         let d = system.observation_dim();
         let mut t = Transitions {
             system,
@@ -287,12 +287,11 @@ mod tests {
     #[test]
     fn raw_features_follow_the_paper() {
         let mut out = vec![];
-        let spec = system::by_name("acrobot").unwrap().spec();
+        let spec = system::acrobot::Acrobot.spec();
         push_features(spec, &[0.5, -1.0, 2.0, 3.0], &[2.0], &mut out);
-        let dim = |name: &str| feature_dim(system::by_name(name).unwrap().spec());
-        assert_eq!(dim("acrobot"), 9);
-        assert_eq!(dim("acrobot_sincos"), 7);
-        assert_eq!(dim("pendulum"), 4);
+        assert_eq!(feature_dim(system::acrobot::Acrobot.spec()), 9);
+        assert_eq!(feature_dim(system::acrobot::AcrobotSincos.spec()), 7);
+        assert_eq!(feature_dim(system::pendulum::Pendulum.spec()), 4);
         assert_eq!(out.len(), 9);
         assert_eq!(out[0], 0.5);
         assert_eq!(out[1], 0.5f64.sin());

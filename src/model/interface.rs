@@ -7,6 +7,8 @@ use std::fmt;
 use std::path::Path;
 
 use anyhow::Result;
+
+use crate::system::System;
 use rand_chacha::ChaCha8Rng;
 
 use super::config::ModelSpec;
@@ -129,8 +131,8 @@ pub trait Persist {
 /// A trained system model: its identity, how it was trained, and the three interfaces.
 pub trait SystemModel: Dynamics + DensityModel + Persist {
     fn spec(&self) -> &ModelSpec;
-    /// The system of the training data (its name, resolvable with `system::by_name`).
-    fn system(&self) -> &str;
+    /// The system of the training data.
+    fn system(&self) -> &'static dyn System;
     /// What training left behind (None for the closed-form ARLin).
     fn training(&self) -> Option<&TrainingInfo>;
     /// The same record, for what is learnt of the fit after it (its health checks).

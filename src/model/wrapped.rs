@@ -198,7 +198,7 @@ mod tests {
 
     #[test]
     fn clipping_bounds_the_velocities_and_leaves_the_angles_to_wrapping() {
-        let acrobot = crate::system::by_name("acrobot").unwrap();
+        let acrobot: &'static dyn System = &crate::system::acrobot::Acrobot;
         let model = Scaled(100.0);
         let obs = [0.5, -0.5, 1.0, -1.0, 0.01, 0.02, 0.03, -0.04];
         let plain = Constrained::new(&model, acrobot, WrapAngles::Off)
@@ -223,7 +223,7 @@ mod tests {
         assert_eq!(both[0], wrap_angle(50.0));
         assert_eq!(both[2], 4.0 * PI);
         // sincos: cos and sin clipped into [−1, 1].
-        let sincos = crate::system::by_name("acrobot_sincos").unwrap();
+        let sincos: &'static dyn System = &crate::system::acrobot::AcrobotSincos;
         struct Six;
         impl Dynamics for Six {
             fn observation_dim(&self) -> usize {

@@ -560,11 +560,11 @@ pub fn with_policy<R>(
         format!("policy {name} plans with a learned model: give --model models/NAME")
     })?;
     let m = crate::model::load(path)?;
-    if m.system() != system.name() {
+    if m.system().name() != system.name() {
         bail!(
             "{}: a model of {}, but the system is {}",
             path.display(),
-            m.system(),
+            m.system().name(),
             system.name()
         );
     }

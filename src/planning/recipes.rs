@@ -65,7 +65,7 @@ pub fn optimum(
     bar.finish_and_clear();
     let mean_steps = eps.iter().map(|e| e.steps() as f64).sum::<f64>() / eps.len().max(1) as f64;
     if let Some(out) = out {
-        let meta = trace::RunMeta::new(system.name(), &p.spec.name(), Some(seed), steps);
+        let meta = trace::RunMeta::new(system, &p.spec.name(), Some(seed), steps);
         trace::write_trace(
             &trace::Trace {
                 meta,

@@ -72,7 +72,7 @@ fn episodes_of(path: &Path) -> Result<(&'static dyn System, Vec<Episode>)> {
         _ => None,
     };
     if let Some((meta, futures)) = futures {
-        let system = crate::system::by_name(&meta.system)?;
+        let system = meta.system;
         let episodes = futures
             .into_iter()
             .enumerate()
@@ -99,7 +99,7 @@ fn episodes_of(path: &Path) -> Result<(&'static dyn System, Vec<Episode>)> {
         return Ok((system, episodes));
     }
     let t: Trace = as_trace?;
-    Ok((t.system()?, t.episodes))
+    Ok((t.system(), t.episodes))
 }
 
 /// Sends one whole scalar series to `entity`: its values at sequence `times` on `timeline`,
@@ -220,7 +220,7 @@ pub fn render_loop(runs: &[PathBuf], out: &Path) -> Result<usize> {
     let mut reference = None;
     for run in runs {
         let config = read_config(run)?;
-        reference = reference.or(crate::system::by_name(&config.system)?.spec().reference);
+        reference = reference.or(crate::system::reference_scores(&config.system)?);
         let rows = read_run_rows(run, &config.seeds)?;
         if rows.is_empty() {
             bail!("{}: no finished epochs", run.display());
@@ -307,11 +307,11 @@ const SIMULATED: [u8; 4] = [255, 140, 0, 90];
 /// `.../truth`, `.../future_<k>`, `.../histogram`; timeline `step`. Returns futures drawn.
 pub fn render_futures(req: &FuturesRequest<'_>) -> Result<usize> {
     let t = trace::read_trace(req.trace, ReadMode::Strict)?;
-    let system = t.system()?;
+    let system = t.system();
     let (mut logged, futures_system) = match req.futures {
         Some(path) => {
             let (meta, logged) = futures_io::read(path)?;
-            (logged, Some((path.to_path_buf(), meta.system)))
+            (logged, Some((path.to_path_buf(), meta.system.name())))
         }
         None => (vec![], None),
     };

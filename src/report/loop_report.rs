@@ -144,7 +144,7 @@ pub fn reference_of(
     mar_random: Option<f64>,
     mar_optimum: Option<f64>,
 ) -> Result<Option<(f64, f64)>> {
-    let own = crate::system::by_name(system)?.spec().reference;
+    let own = crate::system::reference_scores(system)?;
     Ok(
         match (
             mar_random.or(own.map(|r| r.mar_random)),

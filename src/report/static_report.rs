@@ -419,7 +419,7 @@ pub fn figures(dir: &Path, split: &str, beside: &Path) -> Result<Vec<String>> {
         let trace_path = meta.extra.get(source).map(PathBuf::from);
         if let Some(trace) = trace_path.filter(|p| p.exists()) {
             let t = crate::trace::read_trace(&trace, crate::trace::ReadMode::Strict)?;
-            let names = t.system()?.spec().observation_names();
+            let names = t.system().spec().observation_names();
             let mut models: Vec<String> = logged
                 .iter()
                 .filter(|f| f.split == split)

@@ -41,11 +41,12 @@ enum KnownReward {
 }
 
 fn known_reward(env_id: &str) -> Option<KnownReward> {
-    let built_in = |name| super::by_name(name).ok().map(KnownReward::BuiltIn);
     match env_id {
-        "Pendulum-v1" => built_in("pendulum"),
-        "CartPole-v1" => built_in("cartpole"),
-        "MountainCarContinuous-v0" => built_in("mountaincar_continuous"),
+        "Pendulum-v1" => Some(KnownReward::BuiltIn(&super::pendulum::Pendulum)),
+        "CartPole-v1" => Some(KnownReward::BuiltIn(&super::cartpole::CartPole)),
+        "MountainCarContinuous-v0" => Some(KnownReward::BuiltIn(
+            &super::mountaincar::MountainCarContinuous,
+        )),
         "InvertedPendulum-v5" => Some(KnownReward::InvertedPendulum),
         _ => None,
     }

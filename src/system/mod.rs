@@ -195,6 +195,15 @@ pub fn by_name_with_spec(name: &str, spec_json: Option<&str>) -> Result<&'static
     }
 }
 
+/// The reference scores (MAR_ran, MAR_opt) of the system a file names, without starting a
+/// bridge: only built-in systems have them, so a bridged or logged one has none.
+pub fn reference_scores(name: &str) -> Result<Option<ReferenceScores>> {
+    if name.starts_with(gym::PREFIX) || name.starts_with(logged::PREFIX) {
+        return Ok(None);
+    }
+    Ok(simulator_by_name(name)?.spec().reference)
+}
+
 /// Looks a built-in system (one with a simulator) up by name.
 pub fn simulator_by_name(name: &str) -> Result<&'static dyn Simulator> {
     match BUILT_IN.iter().find(|s| s.name() == name) {

@@ -65,19 +65,16 @@ fn layout(header: &[&str], system: &dyn System) -> Result<Layout> {
     }
     let unexpected: Vec<&&str> = header.iter().filter(|h| !known.contains(h)).collect();
     if !missing.is_empty() || !unexpected.is_empty() {
-        let other = system::system_names()
-            .into_iter()
-            .filter(|s| *s != system.name())
-            .find(|s| {
-                system::by_name(s)
-                    .map(|o| {
-                        o.spec()
-                            .observation_names()
-                            .iter()
-                            .all(|n| header.contains(n))
-                    })
-                    .unwrap_or(false)
-            });
+        let other = system::BUILT_IN
+            .iter()
+            .filter(|s| s.name() != system.name())
+            .find(|o| {
+                o.spec()
+                    .observation_names()
+                    .iter()
+                    .all(|n| header.contains(n))
+            })
+            .map(|o| o.name());
         let hint = other
             .map(|s| format!(" (the columns are those of system '{s}')"))
             .unwrap_or_default();
@@ -117,14 +114,13 @@ fn parse_flag(text: &str, column: &str, line: usize) -> Result<bool> {
 }
 
 /// Parses the reference CSV format into a trace of `system`.
-pub fn import(path: &Path, system_name: &str, policy: &str) -> Result<Trace> {
+pub fn import(path: &Path, system: &'static dyn System, policy: &str) -> Result<Trace> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("{}: cannot read", path.display()))?;
-    parse(&text, system_name, policy).with_context(|| path.display().to_string())
+    parse(&text, system, policy).with_context(|| path.display().to_string())
 }
 
-fn parse(text: &str, system_name: &str, policy: &str) -> Result<Trace> {
-    let system = system::by_name(system_name)?;
+fn parse(text: &str, system: &'static dyn System, policy: &str) -> Result<Trace> {
     let mut lines = text.lines().enumerate();
     let header: Vec<&str> = match lines.next() {
         Some((_, h)) => h.trim_end_matches('\r').split(',').map(str::trim).collect(),
@@ -224,7 +220,7 @@ fn parse(text: &str, system_name: &str, policy: &str) -> Result<Trace> {
     }
     let steps = episodes[0].steps();
     let uniform = episodes.iter().all(|e| e.steps() == steps);
-    let mut meta = RunMeta::new(system_name, policy, None, if uniform { steps } else { 0 });
+    let mut meta = RunMeta::new(system, policy, None, if uniform { steps } else { 0 });
     // States were taken from the file's values (what the file held stays recoverable, and a
     // simulator's dynamics are periodic in its angles); observations read angles as wrapped.
     super::wrap_observed_angles(
@@ -237,7 +233,7 @@ fn parse(text: &str, system_name: &str, policy: &str) -> Result<Trace> {
 
 /// Writes a trace in the reference CSV format (raw files' column order: observation first).
 pub fn export(trace: &Trace, path: &Path) -> Result<()> {
-    let system = trace.system()?;
+    let system = trace.system();
     let mut out = String::new();
     out.push_str("fake_ts,");
     let spec = system.spec();
@@ -322,7 +318,7 @@ t,0.01,0.0,0.0,0.0,,,0.0,0.0
 
     #[test]
     fn parses_episodes_and_final_rows() {
-        let t = parse(RAW, "acrobot", "random").unwrap();
+        let t = parse(RAW, &crate::system::acrobot::Acrobot, "random").unwrap();
         assert_eq!(t.episodes.len(), 2);
         assert_eq!(t.episodes[0].actions, vec![vec![1.0], vec![2.0]]);
         assert_eq!(t.episodes[0].observations[2], vec![0.12, 0.22, 0.32, 0.42]);
@@ -337,8 +333,8 @@ t,0.01,0.0,0.0,0.0,,,0.0,0.0
             "t,0.11,0.21",
             &format!("t,{:?},{:?}", 0.11 + 3.0 * TAU, 0.21 - TAU),
         );
-        let t = parse(&turned, "acrobot", "random").unwrap();
-        let plain = parse(RAW, "acrobot", "random").unwrap();
+        let t = parse(&turned, &crate::system::acrobot::Acrobot, "random").unwrap();
+        let plain = parse(RAW, &crate::system::acrobot::Acrobot, "random").unwrap();
         let (o, p) = (
             &t.episodes[0].observations[1],
             &plain.episodes[0].observations[1],
@@ -363,18 +359,26 @@ t,0.01,0.0,0.0,0.0,,,0.0,0.0
     #[test]
     fn rejects_bad_rows() {
         let nan = RAW.replace("0.11,0.21", "NaN,0.21");
-        assert!(format!("{:#}", parse(&nan, "acrobot", "p").unwrap_err()).contains("line 3"));
+        assert!(format!(
+            "{:#}",
+            parse(&nan, &crate::system::acrobot::Acrobot, "p").unwrap_err()
+        )
+        .contains("line 3"));
         let truncated: String = RAW.lines().take(3).map(|l| format!("{l}\n")).collect();
-        assert!(
-            format!("{:#}", parse(&truncated, "acrobot", "p").unwrap_err()).contains("ends inside")
-        );
-        let wrong = parse(RAW, "acrobot_sincos", "p").unwrap_err().to_string();
+        assert!(format!(
+            "{:#}",
+            parse(&truncated, &crate::system::acrobot::Acrobot, "p").unwrap_err()
+        )
+        .contains("ends inside"));
+        let wrong = parse(RAW, &crate::system::acrobot::AcrobotSincos, "p")
+            .unwrap_err()
+            .to_string();
         assert!(
             wrong.contains("the columns are those of system 'acrobot'"),
             "{wrong}"
         );
         let bad_action = RAW.replace("2.0,0.6", "3.0,0.6");
-        assert!(parse(&bad_action, "acrobot", "p")
+        assert!(parse(&bad_action, &crate::system::acrobot::Acrobot, "p")
             .unwrap_err()
             .to_string()
             .contains("action index"));
@@ -384,9 +388,10 @@ t,0.01,0.0,0.0,0.0,,,0.0,0.0
                 "t,0.01,0.0,0.0,0.0,,,0.0,0.0",
                 "t,0.01,0.0,0.0,0.0,,,1.0,0.0",
             );
-        assert!(
-            format!("{:#}", parse(&empty_episode, "acrobot", "p").unwrap_err())
-                .contains("no steps")
-        );
+        assert!(format!(
+            "{:#}",
+            parse(&empty_episode, &crate::system::acrobot::Acrobot, "p").unwrap_err()
+        )
+        .contains("no steps"));
     }
 }

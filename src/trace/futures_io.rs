@@ -253,8 +253,6 @@ fn read_inner(path: &Path) -> Result<(RunMeta, Vec<LoggedFuture>)> {
     }
     let stream = mcap_io::Records::new(&buf);
     let mut meta = None;
-    // The system's spec as the file carries it: a logged or bridged system is known from it.
-    let mut spec: Option<String> = None;
     let mut schemas = BTreeMap::new();
     let mut channel = None;
     let mut futures = vec![];
@@ -262,7 +260,7 @@ fn read_inner(path: &Path) -> Result<(RunMeta, Vec<LoggedFuture>)> {
     for record in stream {
         match record.context("corrupt or truncated MCAP")? {
             Record::Metadata(m) if m.name == RUN_METADATA => {
-                spec = m.metadata.get("spec").cloned();
+                // A logged or bridged system is known from the spec the metadata carries.
                 meta = Some(RunMeta::from_map(&m.metadata)?)
             }
             Record::Schema { header, .. } => {
@@ -279,7 +277,7 @@ fn read_inner(path: &Path) -> Result<(RunMeta, Vec<LoggedFuture>)> {
                         continue;
                     }
                 };
-                if c.topic == future_topic(&m.system) {
+                if c.topic == future_topic(m.system.name()) {
                     channel = Some((c.id, c.schema_id));
                 }
             }
@@ -287,10 +285,10 @@ fn read_inner(path: &Path) -> Result<(RunMeta, Vec<LoggedFuture>)> {
                 let m = meta
                     .as_ref()
                     .context("not an mbrl futures file: no 'mbrl.run' metadata")?;
-                let system = crate::system::by_name_with_spec(&m.system, spec.as_deref())?;
+                let system = m.system;
                 let (id, schema) =
                     channel.context("not an mbrl futures file: no future channel")?;
-                let expected = schema::future_schema_name(&m.system);
+                let expected = schema::future_schema_name(m.system.name());
                 if schemas.get(&schema) != Some(&expected) {
                     bail!(
                         "future channel uses schema {:?}, expected '{expected}'",
@@ -314,7 +312,7 @@ fn read_inner(path: &Path) -> Result<(RunMeta, Vec<LoggedFuture>)> {
     if channel.is_none() {
         bail!(
             "not an mbrl futures file: no '{}' channel",
-            future_topic(&meta.system)
+            future_topic(meta.system.name())
         );
     }
     Ok((meta, futures))

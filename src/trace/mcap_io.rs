@@ -17,7 +17,7 @@ use serde_json::{json, Map, Value};
 
 use super::schema::{self, EPISODE_SCHEMA_NAME};
 use super::{validate_episode, Episode, ReadMode, RunMeta, Trace};
-use crate::system::{self, ActionSpace, System};
+use crate::system::{ActionSpace, System};
 
 pub const PROFILE: &str = "mbrl";
 pub const RUN_METADATA: &str = "mbrl.run";
@@ -548,8 +548,7 @@ impl TraceReader {
         match record {
             Record::Metadata(m) if m.name == RUN_METADATA => {
                 let meta = RunMeta::from_map(&m.metadata)?;
-                let spec = m.metadata.get("spec").map(String::as_str);
-                self.system = Some(system::by_name_with_spec(&meta.system, spec)?);
+                self.system = Some(meta.system);
                 self.meta = Some(meta);
             }
             Record::Metadata(m) if m.name == RUN_END_METADATA => {
@@ -712,8 +711,8 @@ impl TraceReader {
         if self.step_channel.is_none() {
             bail!(
                 "not an mbrl trace: no '{}' channel with schema mbrl.{}.Step",
-                step_topic(&meta.system),
-                meta.system
+                step_topic(meta.system.name()),
+                meta.system.name()
             );
         }
         let trace = Trace {

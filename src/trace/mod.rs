@@ -67,7 +67,8 @@ impl Episode {
 /// Run-level facts, stored as MCAP metadata and Parquet key-value metadata.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunMeta {
-    pub system: String,
+    /// The system the run is of, resolved once where the metadata is made or read.
+    pub system: &'static dyn System,
     pub policy: String,
     /// None for data that mbrl did not generate (imports).
     pub seed: Option<u64>,
@@ -80,9 +81,14 @@ pub struct RunMeta {
 }
 
 impl RunMeta {
-    pub fn new(system: &str, policy: &str, seed: Option<u64>, episode_length: usize) -> Self {
+    pub fn new(
+        system: &'static dyn System,
+        policy: &str,
+        seed: Option<u64>,
+        episode_length: usize,
+    ) -> Self {
         RunMeta {
-            system: system.to_string(),
+            system,
             policy: policy.to_string(),
             seed,
             episode_length,
@@ -95,7 +101,7 @@ impl RunMeta {
     /// Flattens to string pairs (with the content hash) for MCAP / Parquet metadata.
     pub fn to_map(&self, content_hash: &str) -> BTreeMap<String, String> {
         let mut m = BTreeMap::new();
-        m.insert("system".into(), self.system.clone());
+        m.insert("system".into(), self.system.name().to_string());
         m.insert("policy".into(), self.policy.clone());
         m.insert(
             "seed".into(),
@@ -105,9 +111,7 @@ impl RunMeta {
         m.insert("mbrl_version".into(), self.mbrl_version.clone());
         m.insert("created_at".into(), self.created_at.clone());
         m.insert("format_version".into(), FORMAT_VERSION.into());
-        if let Ok(system) = system::by_name(&self.system) {
-            m.insert("spec".into(), system.spec().to_json());
-        }
+        m.insert("spec".into(), self.system.spec().to_json());
         if !content_hash.is_empty() {
             m.insert("content_hash".into(), content_hash.into());
         }
@@ -117,6 +121,8 @@ impl RunMeta {
         m
     }
 
+    /// Reads the metadata back, resolving its system: the one place a file's system name is
+    /// looked up (a bridged or logged system from the embedded spec, without its bridge).
     pub fn from_map(m: &BTreeMap<String, String>) -> Result<Self> {
         let get = |k: &str| {
             m.get(k)
@@ -125,8 +131,9 @@ impl RunMeta {
         };
         let seed = get("seed")?;
         let episode_length = get("episode_length")?;
+        let system = system::by_name_with_spec(&get("system")?, m.get("spec").map(String::as_str))?;
         Ok(RunMeta {
-            system: get("system")?,
+            system,
             policy: get("policy")?,
             seed: if seed.is_empty() {
                 None
@@ -156,8 +163,8 @@ pub struct Trace {
 }
 
 impl Trace {
-    pub fn system(&self) -> Result<&'static dyn System> {
-        system::by_name(&self.meta.system)
+    pub fn system(&self) -> &'static dyn System {
+        self.meta.system
     }
     pub fn total_steps(&self) -> usize {
         self.episodes.iter().map(Episode::steps).sum()
@@ -166,11 +173,7 @@ impl Trace {
         self.episodes.iter().map(Episode::rows).sum()
     }
     pub fn content_hash(&self) -> String {
-        let spec = match self.system() {
-            Ok(s) => s.spec(),
-            Err(_) => return String::new(),
-        };
-        let mut h = ContentHasher::new(spec);
+        let mut h = ContentHasher::new(self.system().spec());
         for e in &self.episodes {
             h.add_episode(e);
         }
@@ -375,11 +378,11 @@ fn short(hash: &str) -> &str {
 /// Reads a trace and checks that it belongs to `system`.
 pub fn read_trace_of(path: &Path, system: &str, mode: ReadMode) -> Result<Trace> {
     let trace = read_trace(path, mode)?;
-    if trace.meta.system != system {
+    if trace.meta.system.name() != system {
         bail!(
             "{}: trace is of system '{}', expected '{system}'",
             path.display(),
-            trace.meta.system
+            trace.meta.system.name()
         );
     }
     Ok(trace)
@@ -462,7 +465,7 @@ impl TraceWriter {
     }
 
     fn open(out: &Path, meta: RunMeta, keep_partial: bool) -> Result<Self> {
-        let system = system::by_name(&meta.system)?;
+        let system = meta.system;
         let paths = output_paths(out);
         let mcap_pending = output::Pending::begin(&paths.0)?;
         // One lock for the pair: the MCAP and the Parquet of a trace are replaced together.
@@ -690,7 +693,7 @@ mod tests {
 
     #[test]
     fn meta_round_trips_through_a_map() {
-        let mut meta = RunMeta::new("acrobot", "random", Some(3), 200);
+        let mut meta = RunMeta::new(&system::acrobot::Acrobot, "random", Some(3), 200);
         meta.extra.insert("imported_from".into(), "x.csv".into());
         let back = RunMeta::from_map(&meta.to_map("abc")).unwrap();
         assert_eq!(back, meta);

@@ -24,7 +24,7 @@ use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
 
 use super::{validate_episode, Episode, RunMeta, Trace};
-use crate::system::{self, ActionSpace, System};
+use crate::system::{ActionSpace, System};
 
 /// Prefix of our key-value metadata keys (Arrow keeps its own `ARROW:schema` beside them).
 pub const META_PREFIX: &str = "mbrl.";
@@ -235,7 +235,7 @@ fn read_unguarded(path: &Path) -> Result<Trace> {
         bail!("not an mbrl trace: no '{META_PREFIX}*' key-value metadata");
     }
     let meta = RunMeta::from_map(&kv)?;
-    let system = system::by_name_with_spec(&meta.system, kv.get("spec").map(String::as_str))?;
+    let system = meta.system;
     check_columns(&builder.schema().fields, &arrow_schema(system))?;
     let reader = builder.build()?;
     let mut episodes: Vec<Episode> = Vec::new();

@@ -41,7 +41,7 @@ pub fn observable_stats(trace: &Trace, names: &[&str]) -> Vec<ObservableStats> {
 pub fn render(trace: &Trace, names: &[&str]) -> String {
     let mut s = String::new();
     let m = &trace.meta;
-    let _ = writeln!(s, "system        {}", m.system);
+    let _ = writeln!(s, "system        {}", m.system.name());
     let _ = writeln!(s, "policy        {}", m.policy);
     let _ = writeln!(
         s,

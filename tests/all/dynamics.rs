@@ -8,7 +8,12 @@ use mbrl::trace::csv_io;
 /// Steps from every row of a reference file with its action; returns the max deviation from
 /// the next row over all observables, and the number of transitions checked.
 fn max_one_step_deviation(system_name: &str, set: &str) -> (f64, usize) {
-    let trace = csv_io::import(&common::reference_csv(system_name, set), system_name, set).unwrap();
+    let trace = csv_io::import(
+        &common::reference_csv(system_name, set),
+        mbrl::system_by_name(system_name).unwrap(),
+        set,
+    )
+    .unwrap();
     let system = system::simulator_by_name(system_name).unwrap();
     let (mut worst, mut n) = (0.0f64, 0);
     for e in &trace.episodes {
@@ -64,7 +69,7 @@ fn matches_gymnasium_acrobot() {
 #[test]
 fn reference_random_policy_mean_reward_is_mar_ran() {
     let path = common::reference_data().join("acrobot/real_traces_random_policy.csv");
-    let trace = csv_io::import(&path, "acrobot", "random").unwrap();
+    let trace = csv_io::import(&path, mbrl::system_by_name("acrobot").unwrap(), "random").unwrap();
     let rewards: Vec<f64> = trace
         .episodes
         .iter()

@@ -47,7 +47,8 @@ fn folds_partition_the_episodes_without_leaks() {
     assert!(fold_episodes(&episodes, 1).is_err());
     // The fold's training rows never include a held-out episode.
     let csv = common::reference_csv("acrobot", "random");
-    let t = trace::csv_io::import(&csv, "acrobot", "random").unwrap();
+    let t =
+        trace::csv_io::import(&csv, mbrl::system_by_name("acrobot").unwrap(), "random").unwrap();
     let data = mbrl::model::Transitions::from_trace(&t).unwrap();
     for held in fold_episodes(&data.episodes(), 5).unwrap() {
         let train = data.select(&data.rows_of_episodes(&held, false));
@@ -466,7 +467,12 @@ fn eval_rejects_bad_requests_before_training() {
     );
     // A test trace without any episode.
     let empty = dir.path().join("empty");
-    let meta = trace::RunMeta::new("acrobot", "random", Some(1), 10);
+    let meta = trace::RunMeta::new(
+        mbrl::system_by_name("acrobot").unwrap(),
+        "random",
+        Some(1),
+        10,
+    );
     trace::write_trace(
         &trace::Trace {
             meta,

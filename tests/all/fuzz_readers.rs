@@ -314,7 +314,8 @@ fn damaged_files_give_errors_never_panics_or_hangs() {
             d.join("csv/t.csv"),
             true,
             Box::new(|p| {
-                let _ = trace::csv_io::import(p, "acrobot", "imported");
+                let _ =
+                    trace::csv_io::import(p, mbrl::system_by_name("acrobot").unwrap(), "imported");
             }),
         ),
         (

@@ -37,7 +37,7 @@ fn bridged_episodes_replay_exactly_in_gymnasium() {
     for (env, steps) in [("Pendulum-v1", 200), ("CartPole-v1", 60)] {
         let base = record(dir.path(), &format!("gym:{env}"), "3", &steps.to_string());
         let t = trace::read_trace(&base.with_extension("mcap"), ReadMode::Strict).unwrap();
-        assert_eq!(t.meta.system, format!("gym:{env}"));
+        assert_eq!(t.meta.system.name(), format!("gym:{env}"));
         assert!(t.episodes.iter().all(|e| e.reset_seed.is_some()));
         let v: serde_json::Value = serde_json::from_str(&python(
             "gym_replay.py",

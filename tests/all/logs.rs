@@ -62,7 +62,7 @@ fn check_import(dir: &Path, encoding: &str, spec: &Path, out: &Path) {
         "{encoding}: {said}"
     );
     let t = trace::read_trace(&out.with_extension("parquet"), ReadMode::Strict).unwrap();
-    assert_eq!(t.meta.system, "log:pendulum_log");
+    assert_eq!(t.meta.system.name(), "log:pendulum_log");
     let want = truth["episodes"].as_array().unwrap();
     assert_eq!(t.episodes.len(), want.len());
     for (e, w) in t.episodes.iter().zip(want) {

@@ -21,7 +21,7 @@ fn rng(seed: u64) -> ChaCha8Rng {
 fn linear_data() -> Transitions {
     let trace = csv_io::import(
         &common::reference_csv("acrobot", "linear"),
-        "acrobot",
+        mbrl::system_by_name("acrobot").unwrap(),
         "linear",
     )
     .unwrap();

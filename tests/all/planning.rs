@@ -248,7 +248,7 @@ fn sincos_linear_dataset_is_the_raw_recipe_observed_as_cos_sin() {
         );
     }
     let sc = trace::read_trace(&dir.path().join("sc_test.mcap"), ReadMode::Strict).unwrap();
-    assert_eq!(sc.meta.system, "acrobot_sincos");
+    assert_eq!(sc.meta.system.name(), "acrobot_sincos");
     assert_eq!(sc.meta.extra["observed_from"], "acrobot");
     // Planning on the cos/sin observation itself is still possible, and gives other episodes.
     let own = dir.path().join("own");

@@ -93,7 +93,7 @@ fn a_trace_recording_holds_the_trace_values_row_by_row() {
         ]);
         let read = read_rrd(&rrd);
         let t = mbrl::read_trace(&trace.with_extension("parquet"), mbrl::ReadMode::Strict).unwrap();
-        let spec = t.system().unwrap().spec().clone();
+        let spec = t.system().spec().clone();
         let (mut observations, mut episodes, mut actions, mut rewards) = (
             vec![vec![]; spec.observation_dim()],
             vec![],

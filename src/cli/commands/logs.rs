@@ -66,7 +66,7 @@ pub fn import(a: ImportArgs) -> Result<ExitCode> {
         t.episodes.len(),
         t.total_steps(),
         checked.spec.dt,
-        t.meta.system,
+        t.meta.system.name(),
         a.log.display(),
         mcap.display(),
         parquet.display()

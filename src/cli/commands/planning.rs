@@ -5,9 +5,8 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 
-use crate::cli::values::{bounded, system_name};
+use crate::cli::values::{bounded, resolve_system, system_name};
 use crate::planning::{recipes, PlannerSettings, PlannerSpec};
-use crate::system;
 
 #[derive(clap::Args, Debug)]
 pub struct OptimumArgs {
@@ -30,7 +29,7 @@ pub struct OptimumArgs {
 }
 
 pub fn optimum(a: OptimumArgs) -> Result<ExitCode> {
-    let system = system::by_name(&a.system)?;
+    let system = resolve_system(&a.system)?;
     let planner = a.planner_settings.apply(a.planner)?;
     let o = recipes::optimum(
         system,
@@ -120,7 +119,7 @@ pub fn dataset(what: DatasetCommand) -> Result<ExitCode> {
             test_episodes,
             steps,
         } => {
-            let system = system::by_name(&system)?;
+            let system = resolve_system(&system)?;
             let (train, test) =
                 recipes::random_dataset(system, seed, &out, train_episodes, test_episodes, steps)?;
             println!(
@@ -140,9 +139,9 @@ pub fn dataset(what: DatasetCommand) -> Result<ExitCode> {
             planner,
             plan_on,
         } => {
-            let system = system::by_name(&system)?;
+            let system = resolve_system(&system)?;
             let plan_on = match plan_on.as_deref().or(system.linear_recipe_twin()) {
-                Some(name) => system::by_name(name)?,
+                Some(name) => resolve_system(name)?,
                 None => system,
             };
             let d = recipes::linear_dataset(

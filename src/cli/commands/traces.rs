@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Context, Result};
 
-use crate::cli::values::{bounded, read_mode, system_name};
+use crate::cli::values::{bounded, read_mode, resolve_system, system_name};
 use crate::planning::{PlannerSettings, PolicyChoice};
 use crate::trace::replay::ReplayMode;
 use crate::trace::{self, csv_io};
@@ -43,7 +43,7 @@ pub fn record(a: RecordArgs) -> Result<ExitCode> {
     if a.episodes == 0 || a.steps == 0 {
         bail!("--episodes and --steps must be at least 1");
     }
-    let system = system::by_name(&a.system)?;
+    let system = resolve_system(&a.system)?;
     let policy = a.policy.with_settings(&a.planner_settings)?;
     let (mcap, parquet) = planning::with_policy(system, &policy, a.model.as_deref(), |policy| {
         rollout::record(rollout::RecordRequest {
@@ -75,7 +75,7 @@ pub struct ImportArgs {
 }
 
 pub fn import(a: ImportArgs) -> Result<ExitCode> {
-    let mut t = csv_io::import(&a.file, &a.system, &a.policy)?;
+    let mut t = csv_io::import(&a.file, resolve_system(&a.system)?, &a.policy)?;
     t.meta
         .extra
         .insert("imported_from".into(), a.file.display().to_string());
@@ -137,11 +137,11 @@ pub struct ReplayArgs {
 pub fn replay(a: ReplayArgs) -> Result<ExitCode> {
     let path = &a.trace;
     let t = trace::read_trace(path, read_mode(a.recover))?;
-    let system = t.system()?.simulator().with_context(|| {
+    let system = t.system().simulator().with_context(|| {
         format!(
             "{}: {} has no simulator of ours to replay on",
             path.display(),
-            t.meta.system
+            t.meta.system.name()
         )
     })?;
     let mode = if a.each_step {
@@ -192,7 +192,7 @@ pub struct InfoArgs {
 
 pub fn info(a: InfoArgs) -> Result<ExitCode> {
     let t = trace::read_trace(&a.trace, read_mode(a.recover))?;
-    let system = t.system()?;
+    let system = t.system();
     println!("{}", a.trace.display());
     print!(
         "{}",

@@ -312,8 +312,8 @@ impl SystemModel for ArLin {
     fn spec(&self) -> &ModelSpec {
         &self.spec
     }
-    fn system(&self) -> &str {
-        self.system.name()
+    fn system(&self) -> &'static dyn System {
+        self.system
     }
     fn training(&self) -> Option<&TrainingInfo> {
         None

@@ -782,8 +782,8 @@ impl SystemModel for GpModel {
     fn spec(&self) -> &ModelSpec {
         &self.spec
     }
-    fn system(&self) -> &str {
-        self.system.name()
+    fn system(&self) -> &'static dyn System {
+        self.system
     }
     fn training(&self) -> Option<&TrainingInfo> {
         Some(&self.info)

@@ -268,7 +268,7 @@ fn import_unguarded(log_path: &Path, checked: &Checked) -> Result<(Trace, Import
         .map(|e| e.actions.len())
         .max()
         .unwrap_or(0);
-    let mut meta = RunMeta::new(crate::system::System::name(system), "logged", None, longest);
+    let mut meta = RunMeta::new(system, "logged", None, longest);
     let logged: Vec<Vec<Vec<f64>>> = aligned
         .episodes
         .iter()
