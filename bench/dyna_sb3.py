@@ -93,6 +93,7 @@ def dyna(seed, a, work):
     agent = None
     trace = base
     started = time.perf_counter()
+    rows = []
     for r in range(a.rounds):
         settings = {} if a.epochs is None else {"epochs": a.epochs}
         model = microbrl.fit("darmdn:10", f"{trace}.parquet", set=settings, seed=seed + 100 * r)
@@ -103,12 +104,15 @@ def dyna(seed, a, work):
             agent.set_env(env)
         agent.learn(total_timesteps=a.model_steps, reset_num_timesteps=False)
         score = evaluate(agent, a.eval, seed)
-        print(f"seed {seed} dyna round {r}: {real_steps} real steps, return {score:.1f}", flush=True)
+        print(f"seed {seed} dyna round {r + 1}: {real_steps} real steps, return {score:.1f}", flush=True)
+        # One row per round: the agent as it stands after r + 1 rounds, with every real step
+        # collected so far (the agent's own episodes of earlier rounds included).
+        rows.append({"arm": f"dyna_darmdn10_round{r + 1}", "real_steps": real_steps, "model_steps": a.model_steps * (r + 1), "return": score, "seconds": time.perf_counter() - started})
         if r + 1 < a.rounds:
             real_steps += collect(agent, a.collect, seed, data_csv, r + 1)
             trace = work / f"seed{seed}_real{r + 1}"
             mbrl("import", data_csv, "--system", "pendulum", "--policy", "sac", "--out", trace)
-    return {"arm": "dyna_darmdn10", "real_steps": real_steps, "model_steps": a.model_steps * a.rounds, "return": score, "seconds": time.perf_counter() - started}
+    return rows
 
 
 def real(seed, steps, arm, a):
@@ -126,7 +130,7 @@ def main():
     p.add_argument("--model-steps", type=int, default=8000)
     p.add_argument("--collect", type=int, default=2)
     p.add_argument("--epochs", type=int, default=None)
-    p.add_argument("--converge", type=int, default=20000)
+    p.add_argument("--converge", type=int, default=20000, help="0: skip the converged arm")
     p.add_argument("--eval", type=int, default=10)
     p.add_argument("--dyna-only", action="store_true", help="skip the two SAC-on-real arms")
     p.add_argument("--out", required=True)
@@ -137,8 +141,11 @@ def main():
     work.mkdir(exist_ok=True)
     rows = []
     for seed in a.seeds:
-        d = dyna(seed, a, work)
-        arms = [d] if a.dyna_only else [d, real(seed, d["real_steps"], "sac_real_same_steps", a), real(seed, a.converge, "sac_real_converged", a)]
+        arms = dyna(seed, a, work)
+        if not a.dyna_only:
+            arms.append(real(seed, arms[-1]["real_steps"], "sac_real_same_steps", a))
+            if a.converge > 0:
+                arms.append(real(seed, a.converge, "sac_real_converged", a))
         for row in arms:
             row["seed"] = seed
             rows.append(row)

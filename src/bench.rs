@@ -13,7 +13,7 @@ use crate::model::{self, ModelSpec, TrainOptions, Transitions};
 use crate::trace::csv_io;
 
 /// The project virtualenv's Python: `$MBRL_PYTHON`, else `~/.cache/mbrl/venv/bin/python`.
-pub fn default_python() -> PathBuf {
+pub(crate) fn default_python() -> PathBuf {
     std::env::var_os("MBRL_PYTHON")
         .map(PathBuf::from)
         .or_else(|| {
@@ -23,7 +23,7 @@ pub fn default_python() -> PathBuf {
 }
 
 /// Runs a peer script and parses the one JSON line it prints.
-pub fn run_peer(python: &Path, script: &Path, args: &[String]) -> Result<Value> {
+pub(crate) fn run_peer(python: &Path, script: &Path, args: &[String]) -> Result<Value> {
     let out = Command::new(python)
         .arg(script)
         .args(args)
@@ -47,7 +47,7 @@ pub fn run_peer(python: &Path, script: &Path, args: &[String]) -> Result<Value> 
 /// Seconds per DARMDN(10) training epoch on the 4,500-transition training split of `csv`
 /// (10 % validation), with the epoch's validation pass and schedule step included, as the
 /// peer counts it.
-pub fn train_seconds_per_epoch(
+pub(crate) fn train_seconds_per_epoch(
     csv: &Path,
     epochs: usize,
     seed: u64,
@@ -79,7 +79,7 @@ pub fn train_seconds_per_epoch(
     Ok((per_epoch, val))
 }
 
-pub fn bench_train(
+pub(crate) fn bench_train(
     csv: &Path,
     epochs: usize,
     threads: i32,
@@ -143,7 +143,7 @@ pub fn bench_train(
 /// Median seconds of one planning step (`planner`, 5 particles, L = 10) with a DARMDN(10)
 /// trained for `train_epochs` on `csv`, from the file's first observation; iCEM and MPPI
 /// carry their shifted plans from one timed step to the next, as in an episode.
-pub fn plan_seconds_per_step(
+pub(crate) fn plan_seconds_per_step(
     csv: &Path,
     repeats: usize,
     train_epochs: usize,
@@ -172,9 +172,9 @@ pub fn plan_seconds_per_step(
 }
 
 /// The planners the PyTorch peer implements, with mbrl's default settings.
-pub const PEER_PLANNERS: [&str; 3] = ["rs:100", "icem:100", "mppi:100"];
+pub(crate) const PEER_PLANNERS: [&str; 3] = ["rs:100", "icem:100", "mppi:100"];
 
-pub fn bench_plan(
+pub(crate) fn bench_plan(
     csv: &Path,
     repeats: usize,
     threads: i32,
@@ -232,7 +232,7 @@ pub fn bench_plan(
 /// RS(100) on it. One JSON line per size. The loop's own episodes would differ from the random
 /// ones, but the epoch's cost depends on the number of transitions, not on where they come
 /// from. `on_line` hears each size's line as soon as it is measured.
-pub fn bench_loop(
+pub(crate) fn bench_loop(
     sizes: &[usize],
     steps: usize,
     overrides: &[String],
@@ -355,7 +355,7 @@ pub fn bench_loop(
 /// split and fit seed, the preset's budget). Both are scored on their validation rows (the
 /// best validation loss) and on the episode that epoch then ran, which neither saw: one
 /// JSON line per (seed, epoch).
-pub fn bench_warm_start_static(
+pub(crate) fn bench_warm_start_static(
     run: &Path,
     epochs: &[usize],
     refit_lr: Option<f64>,

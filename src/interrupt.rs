@@ -48,10 +48,12 @@ pub fn clear() {
 /// A stop requested by a signal; carries which one for the exit status.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Interrupted {
+    /// The signal's number (`SIGINT`, `SIGTERM`, or at least 1 from [`request`]).
     pub signal: i32,
 }
 
 impl Interrupted {
+    /// The signal's name for messages: `SIGINT`, `SIGTERM`, or "a signal" for any other.
     pub fn name(&self) -> &'static str {
         match self.signal {
             SIGINT => "SIGINT",

@@ -4,9 +4,9 @@
 //! dynamics) → [`trace`] (the data model and its files) → [`policy`] and [`rollout`] (acting
 //! and logging) → [`model`] (learned
 //! system models) → [`metrics`] (static metrics and simulated futures) → [`planning`] →
-//! [`mbrl_loop`] → [`sweep`] (many loop runs) → [`render`] and [`report`]; [`seeds`], [`stats`], [`output`] (safe file
+//! [`mbrl_loop`] → [`sweep`] (many loop runs) → [`render`] and [`report`]; [`seeds`], `stats`, [`output`] (safe file
 //! writing), [`interrupt`] (clean stops on signals) and [`guard`] (decoder panics as errors) are the small shared utilities every
-//! stage may use, and [`cli`] is a thin layer on top.
+//! stage may use, and `cli` is a thin layer on top.
 //!
 //! The pipeline in a few lines: record a trace, train a model on it, sample from it (the
 //! Python package `microbrl`, in `python/`, is built on the same calls).
@@ -30,8 +30,14 @@
 //! # }
 //! ```
 
-pub mod bench;
-pub mod cli;
+// The API is documented, and a `pub` item the crate root cannot reach is an internal that
+// says so (`pub(crate)`).
+#![warn(missing_docs, unreachable_pub)]
+
+// The stages, in data-flow order, and the small host utilities (seeds, safe writing and run
+// locks, clean stops on signals, guarded decoders, pinned CPU kernels) are the public API;
+// each stage keeps its internals `pub(crate)`. The CLI and the benchmarks are internal: a
+// host runs the command line through [`run_cli`].
 pub mod determinism;
 pub mod guard;
 pub mod interrupt;
@@ -45,10 +51,15 @@ pub mod render;
 pub mod report;
 pub mod rollout;
 pub mod seeds;
-pub mod stats;
 pub mod sweep;
 pub mod system;
 pub mod trace;
+
+pub(crate) mod bench;
+pub(crate) mod cli;
+pub(crate) mod stats;
+#[cfg(test)]
+mod test_support;
 
 // The library's entry points, as the Python package (`python/`) and other hosts use them: a
 // system and its spec, traces, model names, fitting and loading, the model interfaces, and
@@ -61,3 +72,5 @@ pub use model::{
 pub use planning::{Planner, PlannerSpec};
 pub use system::{by_name as system_by_name, Env, System, SystemSpec};
 pub use trace::{read_trace, Episode, ReadMode, Trace};
+
+pub use cli::entry as run_cli;

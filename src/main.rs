@@ -28,7 +28,7 @@ fn main() -> ExitCode {
         }
         eprintln!("mbrl: internal error: {info}");
     }));
-    ExitCode::from(mbrl::cli::entry(std::env::args_os()))
+    ExitCode::from(mbrl::run_cli(std::env::args_os()))
 }
 
 /// Tells glibc's allocator to keep freed memory instead of returning it to the kernel.

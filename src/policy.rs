@@ -8,6 +8,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::system::{random_action, ActionSpace};
 
+/// Chooses an action each step of an episode on a real system (the random policy, planners).
 pub trait Policy {
     /// The name written into traces (`random`, `rs:100`, …).
     fn name(&self) -> String;
@@ -25,6 +26,7 @@ pub struct RandomPolicy {
 }
 
 impl RandomPolicy {
+    /// A random policy over `space` (seeded per episode by `begin_episode`).
     pub fn new(space: &ActionSpace) -> Self {
         RandomPolicy {
             space: space.clone(),

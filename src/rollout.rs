@@ -82,12 +82,19 @@ pub fn run_episode_in(
     Ok(e)
 }
 
+/// What [`record`] runs and where it writes the trace.
 pub struct RecordRequest<'a> {
+    /// The real system the episodes run on.
     pub system: &'static dyn System,
+    /// The policy that chooses every action.
     pub policy: &'a mut dyn Policy,
+    /// Episodes to record, indexed from 0.
     pub episodes: u32,
+    /// Steps per episode at most (fewer when the system terminates or truncates it).
     pub steps: usize,
+    /// The run's seed, from which every episode's reset and policy seeds derive.
     pub seed: u64,
+    /// Output path of the trace; `.mcap` and `.parquet` are written beside it.
     pub out: &'a Path,
 }
 

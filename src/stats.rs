@@ -3,7 +3,7 @@
 //! its learning curves.
 
 /// Mean and sample standard deviation (ddof 1; 0 for fewer than two values).
-pub fn sample_mean_std(v: &[f64]) -> (f64, f64) {
+pub(crate) fn sample_mean_std(v: &[f64]) -> (f64, f64) {
     let n = v.len() as f64;
     let mean = v.iter().sum::<f64>() / n.max(1.0);
     let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
@@ -11,7 +11,7 @@ pub fn sample_mean_std(v: &[f64]) -> (f64, f64) {
 }
 
 /// 90 % Gaussian confidence half-width of a mean over `n` values with sample std `std`.
-pub fn ci90(std: f64, n: usize) -> f64 {
+pub(crate) fn ci90(std: f64, n: usize) -> f64 {
     if n < 2 || !std.is_finite() {
         return 0.0;
     }
@@ -20,7 +20,7 @@ pub fn ci90(std: f64, n: usize) -> f64 {
 
 /// Centred running mean over `±half` neighbours; near the ends it averages the neighbours
 /// that exist (the window shrinks rather than padding with zeros).
-pub fn centred_running_mean(v: &[f64], half: usize) -> Vec<f64> {
+pub(crate) fn centred_running_mean(v: &[f64], half: usize) -> Vec<f64> {
     (0..v.len())
         .map(|i| {
             let window = &v[i.saturating_sub(half)..=(i + half).min(v.len() - 1)];
@@ -30,7 +30,7 @@ pub fn centred_running_mean(v: &[f64], half: usize) -> Vec<f64> {
 }
 
 /// The paper's learning-curve smoothing: a centred 5-epoch running mean.
-pub fn five_epoch_mean(v: &[f64]) -> Vec<f64> {
+pub(crate) fn five_epoch_mean(v: &[f64]) -> Vec<f64> {
     centred_running_mean(v, 2)
 }
 
@@ -60,7 +60,7 @@ mod tests {
 }
 
 /// A byte count for messages: GiB from 1 GiB up, MiB below.
-pub fn size_text(bytes: u64) -> String {
+pub(crate) fn size_text(bytes: u64) -> String {
     const MIB: f64 = (1u64 << 20) as f64;
     let mib = bytes as f64 / MIB;
     if mib >= 1024.0 {

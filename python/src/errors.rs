@@ -12,7 +12,7 @@ pyo3::create_exception!(
     _native,
     UnhealthyFitError,
     PyRuntimeError,
-    "A fit that failed its health check on every attempt (`mbrl::metrics::health`)."
+    "A fit that failed its health check on every attempt (`mbrl::metrics::fit_one_checked`)."
 );
 
 pub fn to_py(e: anyhow::Error) -> PyErr {
@@ -20,9 +20,7 @@ pub fn to_py(e: anyhow::Error) -> PyErr {
     if mbrl::interrupt::of(&e).is_some() {
         return PyKeyboardInterrupt::new_err(line);
     }
-    if e.chain()
-        .any(|c| c.is::<mbrl::metrics::health::UnhealthyFit>())
-    {
+    if e.chain().any(|c| c.is::<mbrl::metrics::UnhealthyFit>()) {
         return UnhealthyFitError::new_err(line);
     }
     match e.chain().find_map(|c| c.downcast_ref::<std::io::Error>()) {

@@ -52,7 +52,7 @@ fn cli_main(py: Python<'_>, args: Vec<String>) -> PyResult<u8> {
         ))
     })?;
     let argv = std::iter::once("mbrl".to_string()).chain(args);
-    Ok(py.detach(|| mbrl::cli::entry(argv)))
+    Ok(py.detach(|| mbrl::run_cli(argv)))
 }
 
 /// libtorch's intra-op threads, shared with the interpreter's torch. mbrl's numbers are the

@@ -91,7 +91,7 @@ impl NativeModel {
         let (model, sidecar) = py
             .detach(|| -> anyhow::Result<_> {
                 let model = mbrl::load(&path)?;
-                let (_, json) = model::store::model_paths(&path);
+                let (_, json) = model::model_paths(&path);
                 let sidecar =
                     std::fs::read_to_string(&json).with_context(|| json.display().to_string())?;
                 Ok((model, sidecar))
@@ -132,7 +132,7 @@ impl NativeModel {
             )?;
             // Every epoch: a pending Python signal (Ctrl-C) raises mbrl's stop flag, which the
             // trainer's next safe point turns into an error.
-            let mut poll = |_: model::engine::EpochProgress<'_>| {
+            let mut poll = |_: model::EpochProgress<'_>| {
                 if stop.is_none() {
                     if let Err(e) = Python::attach(|py| py.check_signals()) {
                         stop = Some(e);

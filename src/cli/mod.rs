@@ -2,8 +2,8 @@
 //! (systems, model names and planners are parsed here, at the edge), and each stage's
 //! command lives in its own file under [`commands`] as `run(args) -> Result<ExitCode>`.
 
-pub mod commands;
-pub mod values;
+pub(crate) mod commands;
+pub(crate) mod values;
 
 use std::process::ExitCode;
 
@@ -18,7 +18,7 @@ use commands::{bench, eval, logs, mbrl_loop, planning, render, report, sweep, tr
     version,
     about = "Micro-data model-based RL around MCAP trace logs: record or import traces of a system (built-in, gymnasium, or your own log), train and score its models, plan with them, run the MBRL loop, and render it all in rerun"
 )]
-pub struct Cli {
+pub(crate) struct Cli {
     /// Threads for libtorch's intra-op pool. 1 is fastest for the small nets used here.
     #[arg(long, global = true, default_value_t = 1)]
     pub threads: i32,
@@ -36,7 +36,7 @@ pub struct Cli {
 }
 
 #[derive(Subcommand, Debug)]
-pub enum Command {
+pub(crate) enum Command {
     /// Run a policy on a real system and log the episodes to NAME.mcap and NAME.parquet.
     Record(traces::RecordArgs),
     /// Make a static data set with the paper's recipe.
@@ -141,7 +141,7 @@ fn is_broken_pipe(e: &anyhow::Error) -> bool {
 }
 
 /// Runs one parsed command line.
-pub fn run(cli: Cli) -> Result<ExitCode> {
+pub(crate) fn run(cli: Cli) -> Result<ExitCode> {
     if cli.threads < 1 {
         bail!("--threads must be at least 1");
     }

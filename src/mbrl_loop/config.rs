@@ -14,13 +14,22 @@ use crate::system::{self, System};
 /// The run's definition, saved as `run.json`; `--resume` reads it back.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LoopConfig {
+    /// The system's name, as `--system` gave it.
     pub system: String,
+    /// The model's name, as `--model` gave it (e.g. `darmdn:10`).
     pub model: String,
+    /// The `--set KEY=VALUE` overrides of the model's preset, in the order given.
     pub overrides: Vec<String>,
+    /// The planner's name, as `--planner` gave it (e.g. `rs:100`).
     pub planner: String,
+    /// Epochs per seed, at least 2; epoch 1 runs the random policy.
     pub epochs: usize,
+    /// Steps per epoch's episode (fewer where a terminating system ends it early).
     pub steps: usize,
+    /// The seeds, each run on its own.
     pub seeds: Vec<u64>,
+    /// Log the planner's predicted trajectories at every step to an MCAP file in the seed's
+    /// folder (for debugging).
     pub log_plans: bool,
     /// Whether the planner's predicted angles are wrapped (runs from before the option have
     /// none in their run.json: `auto`, which is what they did).
@@ -63,8 +72,11 @@ fn is_default_fit_attempts(n: &usize) -> bool {
 /// epochs, at `lr` (None: the preset's learning rate).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct WarmStart {
+    /// Training epochs of each warm-started fit.
     pub epochs: usize,
+    /// The warm-started fits' initial learning rate (None: the preset's).
     pub lr: Option<f64>,
+    /// The first loop epoch whose fit warm-starts (at least [`FIRST_WARM_EPOCH`]).
     pub from: usize,
 }
 
@@ -157,12 +169,15 @@ impl LoopConfig {
 pub struct LoopRun {
     /// The text form, as `run.json` holds it.
     pub config: LoopConfig,
+    /// The system the loop runs on, resolved from `config.system`.
     pub system: &'static dyn System,
+    /// The model trained at every epoch, parsed from `config.model` and its overrides.
     pub model: ModelSpec,
+    /// The planner that acts with the learned model, parsed from `config.planner`.
     pub planner: PlannerSpec,
 }
 
-/// `0..3` → [0, 1, 2]; `0,4,7` → [0, 4, 7]; `5` → [5].
+/// `0..3` → `[0, 1, 2]`; `0,4,7` → `[0, 4, 7]`; `5` → `[5]`.
 pub fn parse_seeds(s: &str) -> Result<Vec<u64>> {
     if let Some((a, b)) = s.split_once("..") {
         let (a, b): (u64, u64) = (a.trim().parse()?, b.trim().parse()?);

@@ -10,13 +10,24 @@ use super::run_folder::seed_dir;
 /// One row of `epochs.parquet`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EpochRow {
+    /// The seed whose run the row belongs to.
     pub seed: u64,
+    /// The epoch, from 1 (the random policy's episode).
     pub epoch: usize,
+    /// The epoch's episode's mean reward per step.
     pub mean_reward: f64,
+    /// Environment steps taken by the seed up to and including this epoch's episode.
     pub steps_so_far: usize,
+    /// Wall-clock seconds the epoch's model took to fit; None for the random epoch and for
+    /// rows rebuilt without the model's sidecar.
     pub train_s: Option<f64>,
+    /// The fit's summed best validation loss over the model's units; None for the random
+    /// epoch and where the model records no training.
     pub val_loss: Option<f64>,
+    /// Median planning latency per step, in seconds; None for the random epoch and for
+    /// rows rebuilt after a kill.
     pub plan_p50_s: Option<f64>,
+    /// 95th-percentile planning latency per step, in seconds; None where `plan_p50_s` is.
     pub plan_p95_s: Option<f64>,
     /// The process's CPU time for the epoch (training, planning, the episode), in seconds:
     /// its cost in core-seconds, which neither other jobs on the machine nor a paused
@@ -68,6 +79,8 @@ fn epoch_schema() -> arrow::datatypes::SchemaRef {
     ]))
 }
 
+/// Writes `rows` to the Parquet file at `path`, replacing it only once the new file is
+/// complete and reads back.
 pub fn write_epoch_rows(rows: &[EpochRow], path: &Path) -> Result<()> {
     use arrow::array::{ArrayRef, BooleanArray, Float64Array, Int64Array, RecordBatch};
     use std::sync::Arc;
@@ -109,6 +122,8 @@ pub fn write_epoch_rows(rows: &[EpochRow], path: &Path) -> Result<()> {
     )
 }
 
+/// Reads the rows of the Parquet file at `path`; none when the file does not exist.
+/// Columns added later may be absent (their fields are then None).
 pub fn read_epoch_rows(path: &Path) -> Result<Vec<EpochRow>> {
     crate::guard::decoding("Parquet file", || read_epoch_rows_unguarded(path))
 }

@@ -7,7 +7,7 @@
 //! and count.
 
 /// MAR: mean of MR over epochs τ ≥ N/2 (1-based epochs, N = the number of epochs).
-pub fn mar(mr: &[f64]) -> f64 {
+pub(crate) fn mar(mr: &[f64]) -> f64 {
     let n = mr.len();
     if n == 0 {
         return f64::NAN;
@@ -18,14 +18,20 @@ pub fn mar(mr: &[f64]) -> f64 {
     tail.iter().sum::<f64>() / tail.len() as f64
 }
 
-pub fn rmar(mar: f64, mar_random: f64, mar_optimum: f64) -> f64 {
+pub(crate) fn rmar(mar: f64, mar_random: f64, mar_optimum: f64) -> f64 {
     (mar - mar_random) / (mar_optimum - mar_random)
 }
 
 /// MRCP(p): steps × the first (1-based) epoch whose centred 5-epoch running mean of MR
 /// exceeds MAR_ran + p·(MAR_opt − MAR_ran); None when never reached. The running mean at an
 /// epoch averages the epochs within ±2 that exist.
-pub fn mrcp(mr: &[f64], steps: usize, p: f64, mar_random: f64, mar_optimum: f64) -> Option<usize> {
+pub(crate) fn mrcp(
+    mr: &[f64],
+    steps: usize,
+    p: f64,
+    mar_random: f64,
+    mar_optimum: f64,
+) -> Option<usize> {
     let threshold = mar_random + p * (mar_optimum - mar_random);
     crate::stats::five_epoch_mean(mr)
         .iter()
@@ -34,10 +40,10 @@ pub fn mrcp(mr: &[f64], steps: usize, p: f64, mar_random: f64, mar_optimum: f64)
 }
 
 /// The statistics as the authors' analysis code computes them.
-pub mod reference {
+pub(crate) mod reference {
     /// MAR over the epochs whose 0-based id is ≥ N/2: 1-based epochs N/2 + 1 ..= N (50
     /// epochs of 100; ours takes 51).
-    pub fn mar_window(mr: &[f64]) -> &[f64] {
+    pub(crate) fn mar_window(mr: &[f64]) -> &[f64] {
         &mr[mr.len() / 2..]
     }
 
@@ -45,7 +51,7 @@ pub mod reference {
     /// sample (ours: a CI across the seeds' RMARs), as `leaderboard.py` computes it: the
     /// normal 1.645 and numpy's default standard deviation (ddof = 0). Returns (RMAR, CI
     /// half-width), both in RMAR units.
-    pub fn rmar_pooled(seeds: &[Vec<f64>], mar_random: f64, mar_optimum: f64) -> (f64, f64) {
+    pub(crate) fn rmar_pooled(seeds: &[Vec<f64>], mar_random: f64, mar_optimum: f64) -> (f64, f64) {
         let pooled: Vec<f64> = seeds
             .iter()
             .flat_map(|mr| mar_window(mr).to_vec())
@@ -56,7 +62,7 @@ pub mod reference {
     }
 
     /// Mean and 1.645 · σ / √n with the population σ (numpy's `std()`); NaN for no values.
-    pub fn mean_ci_ddof0(v: &[f64]) -> (f64, f64) {
+    pub(crate) fn mean_ci_ddof0(v: &[f64]) -> (f64, f64) {
         let n = v.len() as f64;
         let mean = v.iter().sum::<f64>() / n;
         let var = v.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / n;
@@ -69,7 +75,7 @@ pub mod reference {
     /// epochs are divided by 5 whatever exists). Ours counts τ·T and averages what exists.
     /// Over seeds the code takes the mean and the ddof-0 CI of all seeds, so one seed that
     /// never gets there makes the mean infinite.
-    pub fn mrcp(
+    pub(crate) fn mrcp(
         mr: &[f64],
         steps: usize,
         p: f64,

@@ -12,12 +12,12 @@
 //! (`epochs.parquet`), `pool` (seed processes, shared with the sweep), `metrics` (MAR,
 //! RMAR, MRCP).
 
-pub mod config;
-pub mod epoch;
-pub mod epoch_table;
-pub mod metrics;
-pub mod pool;
-pub mod run_folder;
+pub(crate) mod config;
+pub(crate) mod epoch;
+pub(crate) mod epoch_table;
+pub(crate) mod metrics;
+pub(crate) mod pool;
+pub(crate) mod run_folder;
 
 use std::path::Path;
 

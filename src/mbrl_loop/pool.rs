@@ -12,7 +12,7 @@ use anyhow::{Context, Result};
 /// One seed to run: the run (or sweep cell) folder and the seed; the child's stderr goes to
 /// `log` when given, else it is kept in memory for the failure's message.
 #[derive(Debug, Clone, PartialEq)]
-pub struct SeedTask {
+pub(crate) struct SeedTask {
     pub dir: PathBuf,
     pub seed: u64,
     pub log: Option<PathBuf>,
@@ -20,7 +20,7 @@ pub struct SeedTask {
 
 /// What a failed seed does to the others.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum OnFailure {
+pub(crate) enum OnFailure {
     /// Stop every running seed (at its next safe point) and start no more: `mbrl loop`.
     StopAll,
     /// Let the others run on: a sweep reports every failed task at the end.
@@ -29,7 +29,7 @@ pub enum OnFailure {
 
 /// The flags every child gets from its parent: the same memory budget (GiB), device and
 /// intra-op workers.
-pub fn global_args(max_memory_gib: f64) -> Vec<String> {
+pub(crate) fn global_args(max_memory_gib: f64) -> Vec<String> {
     vec![
         format!("--max-memory={max_memory_gib}"),
         format!("--device={}", crate::model::device::requested()),
@@ -54,7 +54,7 @@ fn last_line(text: &str) -> String {
 /// outcome)` hears task i end: Ok, or the last line of its stderr. A signal to this process
 /// stops every child at its next safe point and returns the stop; with
 /// [`OnFailure::StopAll`] the first failure does too, after `done` has heard it.
-pub fn run(
+pub(crate) fn run(
     tasks: &[SeedTask],
     jobs: usize,
     args: &[String],
@@ -134,7 +134,7 @@ pub fn run(
 
 /// Sends SIGTERM to each child (a loop process stops at its next safe point, keeping every
 /// complete epoch) and waits for all of them.
-pub fn stop_processes(children: &mut [&mut Child]) {
+pub(crate) fn stop_processes(children: &mut [&mut Child]) {
     for child in children.iter() {
         if let Ok(pid) = i32::try_from(child.id()) {
             // SAFETY: kill(2) with a pid of our own child; no memory is involved.

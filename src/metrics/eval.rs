@@ -19,7 +19,7 @@ use crate::seeds::derive_seed;
 use crate::trace::futures_io::FuturesWriter;
 use crate::trace::{self, Episode, ReadMode, RunMeta, Trace};
 
-pub struct EvalRequest {
+pub(crate) struct EvalRequest {
     /// The models, resolved (with their `--set` overrides) before anything is trained: a
     /// typo in the last name must not cost the first's training.
     pub models: Vec<ModelSpec>,
@@ -49,7 +49,7 @@ pub struct EvalRequest {
 /// are simulated and scored either way; the log is for rendering and debugging, and at ~8 MB
 /// per model and fold of 100 × 100 futures it dominated what `eval` wrote.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
-pub enum LogFutures {
+pub(crate) enum LogFutures {
     /// The split that `report static` shows: `test` when a test trace is given, else `valid`.
     #[default]
     Reported,
@@ -72,7 +72,7 @@ impl LogFutures {
 /// Bytes the simulated futures of one scored split take while they are scored and logged:
 /// every start's futures, each a path of horizon + 1 observations (a `Vec<f64>` each: its
 /// values and its 24-byte header), held once as simulated and once as logged.
-pub fn futures_memory(
+pub(crate) fn futures_memory(
     starts: usize,
     per_start: usize,
     horizon: usize,
@@ -83,23 +83,13 @@ pub fn futures_memory(
 }
 
 /// What the caller's progress display is told.
-pub enum EvalEvent<'a> {
-    ModelStarted {
-        model: &'a str,
-        folds: usize,
-    },
-    Epoch {
-        model: &'a str,
-        epoch: usize,
-        epochs: usize,
-    },
-    FoldScored {
-        model: &'a str,
-        fold: usize,
-    },
+pub(crate) enum EvalEvent<'a> {
+    ModelStarted { model: &'a str, folds: usize },
+    Epoch { epoch: usize, epochs: usize },
+    FoldScored { model: &'a str, fold: usize },
 }
 
-pub struct EvalOutcome {
+pub(crate) struct EvalOutcome {
     pub metrics: PathBuf,
     pub futures: PathBuf,
     pub rows: Vec<MetricRow>,
@@ -452,7 +442,10 @@ fn subset<'a>(trace: &'a Trace, episodes: &[u32]) -> Vec<&'a Episode> {
         .collect()
 }
 
-pub fn run(req: &EvalRequest, progress: &mut dyn FnMut(EvalEvent<'_>)) -> Result<EvalOutcome> {
+pub(crate) fn run(
+    req: &EvalRequest,
+    progress: &mut dyn FnMut(EvalEvent<'_>),
+) -> Result<EvalOutcome> {
     if req.models.is_empty() {
         bail!("--models names no model");
     }
@@ -547,7 +540,6 @@ pub fn run(req: &EvalRequest, progress: &mut dyn FnMut(EvalEvent<'_>)) -> Result
         let started = Instant::now();
         let mut epoch_report = |p: model::engine::EpochProgress<'_>| {
             progress(EvalEvent::Epoch {
-                model: &name,
                 epoch: p.epoch + 1,
                 epochs: p.epochs,
             })

@@ -16,11 +16,11 @@ use crate::trace::futures_io::{FuturesWriter, LoggedFuture};
 use crate::trace::{Episode, RunMeta};
 
 /// A start position: (index into the episode slice, step).
-pub type Start = (usize, usize);
+pub(crate) type Start = (usize, usize);
 
 /// `count` start positions drawn (seeded, without replacement) among the steps that have at
 /// least `horizon` steps left in their episode.
-pub fn pick_starts(
+pub(crate) fn pick_starts(
     episodes: &[&Episode],
     horizon: usize,
     count: usize,
@@ -43,7 +43,7 @@ pub fn pick_starts(
 
 /// Futures of every start, `per_start` each (1 for deterministic models), the model's draws
 /// taken from `rng`: returns `[start][future][h]` observations, h = 0..=horizon.
-pub fn simulate(
+pub(crate) fn simulate(
     model: &dyn Dynamics,
     episodes: &[&Episode],
     starts: &[Start],
@@ -86,12 +86,12 @@ pub fn simulate(
 }
 
 /// R2(L) and KS(L) per dimension from futures; KS(L) is None for a single future per start.
-pub struct HorizonScores {
+pub(crate) struct HorizonScores {
     pub r2: Vec<f64>,
     pub ks: Option<Vec<f64>>,
 }
 
-pub fn score(
+pub(crate) fn score(
     episodes: &[&Episode],
     starts: &[Start],
     futures: &[Vec<Vec<Vec<f64>>>],
@@ -127,7 +127,7 @@ pub fn score(
 }
 
 /// The futures of one scoring as loggable records.
-pub fn to_logged(
+pub(crate) fn to_logged(
     model: &str,
     fold: u32,
     split: &str,
@@ -156,7 +156,7 @@ pub fn to_logged(
 
 /// Futures to simulate from one start with saved models, for the models that have none
 /// logged there.
-pub struct MissingFutures<'a> {
+pub(crate) struct MissingFutures<'a> {
     /// The trace the episode comes from (named in the log's metadata).
     pub trace: &'a Path,
     pub system: &'static dyn System,
@@ -177,7 +177,7 @@ pub struct MissingFutures<'a> {
 
 /// Simulates the missing futures with every matching model file (the model's draws seeded
 /// by 0) and logs them to `req.log`; returns them.
-pub fn simulate_missing(req: &MissingFutures<'_>) -> Result<Vec<LoggedFuture>> {
+pub(crate) fn simulate_missing(req: &MissingFutures<'_>) -> Result<Vec<LoggedFuture>> {
     if req.start + req.horizon > req.episode.steps() {
         bail!(
             "--start {} leaves fewer than --horizon {} steps in episode {}",

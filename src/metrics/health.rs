@@ -21,34 +21,34 @@ use crate::seeds::derive_seed;
 
 /// The check scores at most this many of a fit's rows (evenly spaced): every row of the
 /// paper's data sets (4,500 transitions a fold), a bounded cost on a user's million.
-pub const MAX_CHECK_ROWS: usize = 20_000;
+pub(crate) const MAX_CHECK_ROWS: usize = 20_000;
 
 /// R2 on the fit's own rows may fall at most this far below ARLin's on the same rows. The
 /// healthy fits of the committed Table 4 runs fall at most 0.135 below (DARMDN(1) on the raw
 /// linear data, whose one Gaussian cannot follow an angle that wraps); the failed DMDN(10)
 /// fold falls 0.68 below.
-pub const R2_SHORTFALL: f64 = 0.25;
+pub(crate) const R2_SHORTFALL: f64 = 0.25;
 
 /// LR on the fit's own rows must reach this, or ARLin's LR where that is lower (data that
 /// even the least squares cannot predict): the model must beat the targets' own Gaussian by
 /// a margin. The committed healthy fits' lowest is 2.4 (ARLin), their lowest net 8.3 (VAE).
-pub const MIN_LR: f64 = 1.2;
+pub(crate) const MIN_LR: f64 = 1.2;
 
 /// The median predictive standard deviation of a continuous dimension must be at least the
 /// first of these times the median absolute error of the model's mean on the same rows
 /// (a calibrated Gaussian's is 1.48 times; below, the
 /// predictive collapsed onto its mean: every error an outlier) and at most the second times
 /// the dimension's own standard deviation (above, it is wider than knowing nothing).
-pub const SIGMA_BOUNDS: (f64, f64) = (1e-2, 3.0);
+pub(crate) const SIGMA_BOUNDS: (f64, f64) = (1e-2, 3.0);
 
 /// The σ-to-error ratio recorded for a dimension whose mean is exact (round-off errors).
 const SIGMA_RATIO_CAP: f64 = 1e12;
 
 /// How many fits a failed fit may take in all (the first and its retries).
-pub const DEFAULT_ATTEMPTS: usize = 3;
+pub(crate) const DEFAULT_ATTEMPTS: usize = 3;
 
 /// [`DEFAULT_ATTEMPTS`], for serde's `default = …` of the files that hold a policy.
-pub fn default_attempts() -> usize {
+pub(crate) fn default_attempts() -> usize {
     DEFAULT_ATTEMPTS
 }
 
@@ -90,9 +90,13 @@ impl Default for HealthPolicy {
 /// `microbrl.UnhealthyFitError`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct UnhealthyFit {
+    /// The data set the fit was on (`fold 3`, `epoch 7`); empty when there is only one.
     pub at: String,
+    /// The model's spec name.
     pub model: String,
+    /// Fits tried, the first included.
     pub attempts: usize,
+    /// What the last attempt's check failed on.
     pub why: String,
 }
 
@@ -113,7 +117,7 @@ impl std::error::Error for UnhealthyFit {}
 
 /// ARLin's scores on the rows a check scores, the bar a fit is held to.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Baseline {
+pub(crate) struct Baseline {
     pub r2: f64,
     pub lr: f64,
 }
@@ -193,7 +197,7 @@ fn scores(
 
 /// ARLin fitted and scored on the check rows of `data`, or None where ARLin cannot model the
 /// system (binary and categorical observables) or its least squares has no solution.
-pub fn baseline(data: &Transitions) -> Option<Baseline> {
+pub(crate) fn baseline(data: &Transitions) -> Option<Baseline> {
     let spec = ModelSpec::parse("arlin", &[]).ok()?;
     let arlin = model::fit(&spec, data, 0).ok()?;
     let (r2, lr, _) = scores(arlin.as_ref(), &check_rows(data)).ok()?;
@@ -201,7 +205,7 @@ pub fn baseline(data: &Transitions) -> Option<Baseline> {
 }
 
 /// The health check of `m`, fitted on `data` with `seed`, against `baseline`.
-pub fn check(
+pub(crate) fn check(
     m: &dyn SystemModel,
     data: &Transitions,
     seed: u64,
@@ -249,7 +253,7 @@ pub fn check(
 }
 
 /// The seed of retry `attempt` (1, 2, …) of a fit first seeded `seed`.
-pub fn retry_seed(seed: u64, attempt: usize) -> u64 {
+pub(crate) fn retry_seed(seed: u64, attempt: usize) -> u64 {
     derive_seed(seed, RETRY_STREAM + attempt as u64)
 }
 
@@ -258,7 +262,7 @@ pub fn retry_seed(seed: u64, attempt: usize) -> u64 {
 /// `policy.attempts` are spent. `label(k)` names data set k in the error (`fold 3`,
 /// `epoch 7`, or nothing). Every model's record gets its checks (`TrainingInfo::health`). A closed-form
 /// family does not depend on its seed, so a failed ARLin fit is not retried.
-pub fn fit_checked(
+pub(crate) fn fit_checked(
     spec: &ModelSpec,
     datasets: &[Transitions],
     seeds: &[u64],
@@ -321,7 +325,7 @@ pub fn fit_checked(
     Ok(models)
 }
 
-/// [`fit_checked`] of one data set.
+/// `fit_checked` of one data set.
 pub fn fit_one_checked(
     spec: &ModelSpec,
     data: &Transitions,

@@ -2,12 +2,16 @@
 //! LR, OR, R2, KS (one step, teacher forced) and R2(L), KS(L) (from simulated futures).
 //!
 //! The definitions are exactly those of the issue; each function here is a formula, the
-//! cross-validation protocol lives in [`eval`], the check every fit passes in [`health`].
+//! cross-validation protocol lives in `eval`, the check every fit passes in `health`.
 
-pub mod eval;
-pub mod futures;
-pub mod health;
-pub mod table;
+pub(crate) mod eval;
+pub(crate) mod futures;
+pub(crate) mod health;
+pub(crate) mod table;
+
+pub use eval::fold_episodes;
+pub use health::{fit_one_checked, HealthPolicy, UnhealthyFit};
+pub use table::read_calibration;
 
 use crate::model::MixtureColumn;
 
@@ -30,7 +34,10 @@ fn gaussian_log_pdf(y: f64, mean: f64, std: f64) -> f64 {
 /// The one-step scores of one dimension (or of all, when aggregated).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DensityScores {
+    /// Likelihood ratio: exp(mean log-density of the valid entries − mean log-density of
+    /// the baseline, the data's own Gaussian or class frequencies); 0 when no entry is valid.
     pub lr: f64,
+    /// Outlier rate: the fraction of entries whose density is not above [`P_MIN`].
     pub or: f64,
     /// None for a discrete observable: a CDF with jumps is not uniform at the truth even
     /// under a perfect model, so the statistic measures nothing ([`KS_UNDEFINED`]). The
@@ -246,7 +253,7 @@ mod tests {
     /// Box–Muller standard normals, so the tests need no extra crate.
     mod rand_distr_free {
         use rand::Rng;
-        pub fn normal(rng: &mut impl Rng) -> f64 {
+        pub(super) fn normal(rng: &mut impl Rng) -> f64 {
             let (u1, u2): (f64, f64) = (rng.random::<f64>().max(1e-300), rng.random());
             (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
         }

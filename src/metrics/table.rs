@@ -13,7 +13,7 @@ use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::properties::WriterProperties;
 
 #[derive(Debug, Clone, PartialEq)]
-pub struct MetricRow {
+pub(crate) struct MetricRow {
     pub system: String,
     /// The scored data set's name (the training trace's file stem).
     pub dataset: String,
@@ -37,7 +37,7 @@ pub struct MetricRow {
     pub note: Option<String>,
 }
 
-pub fn schema() -> SchemaRef {
+pub(crate) fn schema() -> SchemaRef {
     let s = |n: &str| Field::new(n, DataType::Utf8, false);
     Arc::new(Schema::new(vec![
         s("system"),
@@ -54,7 +54,7 @@ pub fn schema() -> SchemaRef {
     ]))
 }
 
-pub fn write(rows: &[MetricRow], path: &Path) -> Result<()> {
+pub(crate) fn write(rows: &[MetricRow], path: &Path) -> Result<()> {
     let strings = |f: fn(&MetricRow) -> &str| -> ArrayRef {
         Arc::new(StringArray::from_iter_values(rows.iter().map(f)))
     };
@@ -90,7 +90,7 @@ pub struct CalibrationRow {
 
 /// `calibration.parquet`: one row per scored entry — model, fold, split, dimension, rank i
 /// (1-based), cdf F_(i) and the uniform quantile i/n.
-pub fn write_calibration(rows: &[CalibrationRow], path: &Path) -> Result<()> {
+pub(crate) fn write_calibration(rows: &[CalibrationRow], path: &Path) -> Result<()> {
     let fields = Arc::new(Schema::new(vec![
         Field::new("model", DataType::Utf8, false),
         Field::new("fold", DataType::Int64, false),

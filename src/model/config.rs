@@ -27,7 +27,10 @@ macro_rules! settings {
         #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
         #[serde(tag = "family", rename_all = "lowercase")]
         pub enum Settings {
-            $($family($config),)*
+            $(
+                #[doc = concat!("The settings of ", stringify!($family), " models.")]
+                $family($config),
+            )*
         }
 
         impl Settings {
@@ -77,11 +80,13 @@ pub struct ModelConfig {
     /// From the name (`_det`): samples are the mean, no density, one particle suffices.
     #[serde(default)]
     pub deterministic: bool,
+    /// The family (the `family` tag) and its own settings, stored flat beside `deterministic`.
     #[serde(flatten)]
     pub settings: Settings,
 }
 
 impl ModelConfig {
+    /// The family these settings belong to.
     pub fn family(&self) -> Family {
         self.settings.family()
     }
@@ -102,6 +107,7 @@ impl ModelConfig {
         })
     }
 
+    /// The settings of a Gaussian process; an error for any other family.
     pub fn gp(&self) -> Result<&GpConfig> {
         match &self.settings {
             Settings::Gp(c) => Ok(c),
@@ -151,7 +157,9 @@ fn read_table(table: &toml::Table) -> std::result::Result<ModelConfig, String> {
 /// A model name resolved to its configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelSpec {
+    /// The name as written (`darmdn:10`, `pets_det`, `dmdn:3@reference`).
     pub name: ModelName,
+    /// The configuration it resolves to: preset, `@reference` settings and overrides applied.
     pub config: ModelConfig,
 }
 
@@ -258,7 +266,7 @@ fn preset_table(name: ModelName) -> Result<toml::Table> {
 
 /// Resolves several models with one set of overrides (`eval --set`): each override applies to
 /// the models whose family has its key; a key no listed model has is an error.
-pub fn resolve_all(names: &[ModelName], overrides: &[String]) -> Result<Vec<ModelSpec>> {
+pub(crate) fn resolve_all(names: &[ModelName], overrides: &[String]) -> Result<Vec<ModelSpec>> {
     let key_of = |o: &str| o.split_once('=').map(|(k, _)| k.trim().to_string());
     let keys = names
         .iter()

@@ -11,11 +11,13 @@ use crate::trace::Trace;
 pub struct Transitions {
     /// The system the transitions are of, resolved once where they are made.
     pub system: &'static dyn System,
+    /// d: the system's observation dimension (width of a row of `observations` and `next`).
     pub observation_dim: usize,
     /// n × d, row-major.
     pub observations: Vec<f64>,
     /// n × action_dim, row-major: the index of a discrete action, the values of a box action.
     pub actions: Vec<f64>,
+    /// Width of a row of `actions` (1 for a discrete action).
     pub action_dim: usize,
     /// n × d, row-major.
     pub next: Vec<f64>,
@@ -28,6 +30,7 @@ pub struct Transitions {
 }
 
 impl Transitions {
+    /// Every transition of every episode of `trace`, in order; an error when it holds none.
     pub fn from_trace(trace: &Trace) -> Result<Self> {
         let system = trace.system();
         let d = system.observation_dim();
@@ -57,18 +60,23 @@ impl Transitions {
         Ok(t)
     }
 
+    /// The number of transitions n.
     pub fn len(&self) -> usize {
         self.episode.len()
     }
+    /// No transitions at all.
     pub fn is_empty(&self) -> bool {
         self.episode.is_empty()
     }
+    /// The action of transition i (`action_dim` values).
     pub fn action(&self, i: usize) -> &[f64] {
         &self.actions[i * self.action_dim..(i + 1) * self.action_dim]
     }
+    /// The observation transition i starts from (d values).
     pub fn observation(&self, i: usize) -> &[f64] {
         &self.observations[i * self.observation_dim..(i + 1) * self.observation_dim]
     }
+    /// The observation transition i leads to (d values).
     pub fn next_observation(&self, i: usize) -> &[f64] {
         &self.next[i * self.observation_dim..(i + 1) * self.observation_dim]
     }
@@ -117,7 +125,7 @@ impl Transitions {
 }
 
 /// Width of the feature vector s_t (including the action) for a system.
-pub fn feature_dim(spec: &SystemSpec) -> usize {
+pub(crate) fn feature_dim(spec: &SystemSpec) -> usize {
     let observed: usize = spec
         .observables
         .iter()
@@ -132,7 +140,12 @@ pub fn feature_dim(spec: &SystemSpec) -> usize {
 /// The paper's features, by observable kind: an `angle` θ gives [θ, sin θ, cos θ], any other
 /// kind its value; then the action (a discrete index as a number, the values of a box). Raw
 /// Acrobot: [θ1, sin θ1, cos θ1, θ2, sin θ2, cos θ2, θ̇1, θ̇2, a]. Appends to `out`.
-pub fn push_features(spec: &SystemSpec, observation: &[f64], action: &[f64], out: &mut Vec<f64>) {
+pub(crate) fn push_features(
+    spec: &SystemSpec,
+    observation: &[f64],
+    action: &[f64],
+    out: &mut Vec<f64>,
+) {
     for (o, &v) in spec.observables.iter().zip(observation) {
         match o.kind {
             ObservableKind::Angle => out.extend_from_slice(&[v, v.sin(), v.cos()]),
@@ -144,7 +157,7 @@ pub fn push_features(spec: &SystemSpec, observation: &[f64], action: &[f64], out
 
 /// The number of rows in a batch of (observation, action) pairs, checking that both hold the
 /// same number of rows for the system's observation and action dimensions.
-pub fn batch_rows(
+pub(crate) fn batch_rows(
     spec: &SystemSpec,
     observations: &[f64],
     actions: &[f64],
@@ -163,7 +176,12 @@ pub fn batch_rows(
 }
 
 /// Feature rows (n × feature_dim) for many (observation, action) pairs.
-pub fn features(spec: &SystemSpec, observations: &[f64], actions: &[f64], d: usize) -> Vec<f64> {
+pub(crate) fn features(
+    spec: &SystemSpec,
+    observations: &[f64],
+    actions: &[f64],
+    d: usize,
+) -> Vec<f64> {
     let (n, da) = (observations.len() / d, spec.action_dim());
     let mut out = Vec::with_capacity(n * feature_dim(spec));
     for i in 0..n {
@@ -180,7 +198,7 @@ pub fn features(spec: &SystemSpec, observations: &[f64], actions: &[f64], d: usi
 /// Refuses data whose binary or categorical observables hold anything but their class codes
 /// (0..n), naming the observable and the first bad transition: the class heads would
 /// otherwise train on a label that does not exist.
-pub fn check_class_codes(spec: &SystemSpec, data: &Transitions) -> Result<()> {
+pub(crate) fn check_class_codes(spec: &SystemSpec, data: &Transitions) -> Result<()> {
     let d = data.observation_dim;
     for (j, o) in spec.observables.iter().enumerate() {
         let Some(n) = o.kind.classes() else { continue };
@@ -204,7 +222,7 @@ pub fn check_class_codes(spec: &SystemSpec, data: &Transitions) -> Result<()> {
 
 /// Per observable, the number of classes of a discrete one and 0 for a real or angle one:
 /// what the nets need to give each dimension its head.
-pub fn target_classes(spec: &SystemSpec) -> Vec<u32> {
+pub(crate) fn target_classes(spec: &SystemSpec) -> Vec<u32> {
     spec.observables
         .iter()
         .map(|o| o.kind.classes().unwrap_or(0))
@@ -214,13 +232,13 @@ pub fn target_classes(spec: &SystemSpec) -> Vec<u32> {
 /// Column means and standard deviations (ddof 0) of a row-major matrix; constant columns get
 /// a standard deviation of 1 so that they pass through unscaled.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Standardizer {
+pub(crate) struct Standardizer {
     pub mean: Vec<f64>,
     pub std: Vec<f64>,
 }
 
 impl Standardizer {
-    pub fn fit(rows: &[f64], width: usize) -> Self {
+    pub(crate) fn fit(rows: &[f64], width: usize) -> Self {
         let n = (rows.len() / width).max(1) as f64;
         let mut mean = vec![0.0; width];
         for r in rows.chunks(width) {
@@ -242,7 +260,7 @@ impl Standardizer {
     }
 
     /// Mean 0 and standard deviation 1 for every column: values pass through unchanged.
-    pub fn identity(width: usize) -> Self {
+    pub(crate) fn identity(width: usize) -> Self {
         Standardizer {
             mean: vec![0.0; width],
             std: vec![1.0; width],
@@ -251,7 +269,7 @@ impl Standardizer {
 
     /// Leaves the columns marked in `keep` unscaled (mean 0, standard deviation 1): class codes
     /// stay the labels that the class heads are trained on and sample.
-    pub fn pass_through(mut self, keep: &[bool]) -> Self {
+    pub(crate) fn pass_through(mut self, keep: &[bool]) -> Self {
         for (j, &k) in keep.iter().enumerate() {
             if k {
                 self.mean[j] = 0.0;
@@ -261,7 +279,7 @@ impl Standardizer {
         self
     }
 
-    pub fn apply(&self, rows: &[f64]) -> Vec<f32> {
+    pub(crate) fn apply(&self, rows: &[f64]) -> Vec<f32> {
         let w = self.mean.len();
         rows.iter()
             .enumerate()

@@ -13,7 +13,7 @@ use tch::Device;
 
 /// What the user asked for with `--device`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
-pub enum DeviceChoice {
+pub(crate) enum DeviceChoice {
     /// The CPU, with the hand-written training kernels (the default).
     #[default]
     Cpu,
@@ -35,7 +35,7 @@ impl std::fmt::Display for DeviceChoice {
 
 /// The device a choice resolves to on this machine, and what to tell the user when it is
 /// not the one asked for.
-pub fn resolve(choice: DeviceChoice, cuda_available: bool) -> (Device, Option<String>) {
+pub(crate) fn resolve(choice: DeviceChoice, cuda_available: bool) -> (Device, Option<String>) {
     match (choice, cuda_available) {
         (DeviceChoice::Cpu, _) => (Device::Cpu, None),
         (DeviceChoice::Cuda | DeviceChoice::Auto, true) => (Device::Cuda(0), None),
@@ -54,7 +54,7 @@ static SELECTED: OnceLock<(DeviceChoice, Device)> = OnceLock::new();
 
 /// Fixes this process's training device from `choice` (first call wins) and returns the
 /// message to print when it falls back to the CPU.
-pub fn select(choice: DeviceChoice) -> Option<String> {
+pub(crate) fn select(choice: DeviceChoice) -> Option<String> {
     let cuda = choice != DeviceChoice::Cpu && tch::Cuda::is_available();
     let (device, note) = resolve(choice, cuda);
     let _ = SELECTED.set((choice, device));
@@ -62,17 +62,17 @@ pub fn select(choice: DeviceChoice) -> Option<String> {
 }
 
 /// The device training runs on in this process (the CPU unless [`select`] chose another).
-pub fn current() -> Device {
+pub(crate) fn current() -> Device {
     SELECTED.get().map_or(Device::Cpu, |s| s.1)
 }
 
 /// What this process was asked for, to pass on to the processes it spawns.
-pub fn requested() -> DeviceChoice {
+pub(crate) fn requested() -> DeviceChoice {
     SELECTED.get().map_or(DeviceChoice::Cpu, |s| s.0)
 }
 
 /// The name a training record keeps of a device (`cpu`, `cuda:0`).
-pub fn name(device: Device) -> String {
+pub(crate) fn name(device: Device) -> String {
     match device {
         Device::Cpu => "cpu".to_string(),
         Device::Cuda(i) => format!("cuda:{i}"),

@@ -19,40 +19,37 @@ use super::settings::{KeepWeights, PlateauRule, TrainerConfig};
 
 /// Named slices of a per-unit flat vector.
 #[derive(Debug, Clone, Default)]
-pub struct Layout {
+pub(crate) struct Layout {
     entries: Vec<(String, Vec<i64>, i64)>,
     total: i64,
 }
 
 impl Layout {
     /// Adds an entry of per-unit `shape`; returns its index.
-    pub fn add(&mut self, name: &str, shape: &[i64]) -> usize {
+    pub(crate) fn add(&mut self, name: &str, shape: &[i64]) -> usize {
         self.entries
             .push((name.to_string(), shape.to_vec(), self.total));
         self.total += shape.iter().product::<i64>();
         self.entries.len() - 1
     }
-    pub fn total(&self) -> i64 {
+    pub(crate) fn total(&self) -> i64 {
         self.total
     }
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.entries.len()
     }
-    pub fn is_empty(&self) -> bool {
-        self.entries.is_empty()
-    }
-    pub fn shape(&self, i: usize) -> &[i64] {
+    pub(crate) fn shape(&self, i: usize) -> &[i64] {
         &self.entries[i].1
     }
-    pub fn name(&self, i: usize) -> &str {
+    pub(crate) fn name(&self, i: usize) -> &str {
         &self.entries[i].0
     }
     /// Every entry of `flat` ([U, total]) as [U, shape…] views sharing its storage.
-    pub fn views(&self, flat: &Tensor) -> Vec<Tensor> {
+    pub(crate) fn views(&self, flat: &Tensor) -> Vec<Tensor> {
         (0..self.len()).map(|i| self.view(flat, i)).collect()
     }
 
-    pub fn index(&self, name: &str) -> usize {
+    pub(crate) fn index(&self, name: &str) -> usize {
         self.entries
             .iter()
             .position(|e| e.0 == name)
@@ -60,7 +57,7 @@ impl Layout {
     }
 
     /// Entry `i` of every unit of `flat` ([U, total]) as a [U, shape…] view (no copy).
-    pub fn view(&self, flat: &Tensor, i: usize) -> Tensor {
+    pub(crate) fn view(&self, flat: &Tensor, i: usize) -> Tensor {
         let (_, shape, offset) = &self.entries[i];
         let size: i64 = shape.iter().product();
         let units = flat.size()[0];
@@ -71,7 +68,7 @@ impl Layout {
 }
 
 /// A stackable architecture: `units_per_group` nets per data set (group).
-pub trait Arch {
+pub(crate) trait Arch {
     fn units_per_group(&self) -> usize;
     /// L2 weight decay added to each gradient, as torch.optim.Adam's `weight_decay` (a key of
     /// RealNVP only).
@@ -119,7 +116,7 @@ pub trait Arch {
 }
 
 /// Per-unit mean of per-row losses [U, B]; `weight` [U, B] masks padded rows.
-pub fn mean_rows(rows: Tensor, weight: Option<&Tensor>) -> Tensor {
+pub(crate) fn mean_rows(rows: Tensor, weight: Option<&Tensor>) -> Tensor {
     match weight {
         None => rows.mean_dim(1i64, false, Kind::Float),
         Some(w) => {
@@ -130,7 +127,7 @@ pub fn mean_rows(rows: Tensor, weight: Option<&Tensor>) -> Tensor {
 }
 
 /// One group's data, already standardised: row-major f32 matrices.
-pub struct GroupData {
+pub(crate) struct GroupData {
     pub x_train: Vec<f32>,
     pub y_train: Vec<f32>,
     pub x_val: Vec<f32>,
@@ -411,8 +408,11 @@ fn stack_padded(rows: &[&[f32]], width: usize, n_max: usize) -> (Tensor, Tensor)
 
 /// Progress of one epoch, reported to the caller (progress bars).
 pub struct EpochProgress<'a> {
+    /// The epoch just finished, counted from 0.
     pub epoch: usize,
+    /// The run's epoch budget (a run that stops at the learning-rate floor may end sooner).
     pub epochs: usize,
+    /// The finished epoch's losses and learning rates per unit.
     pub record: &'a EpochRecord,
 }
 
@@ -484,7 +484,9 @@ impl Default for TrainOptions {
 /// model's, of the same configuration.
 #[derive(Debug)]
 pub struct InitialWeights {
+    /// The flat parameters, [U, P]: one row per unit.
     pub params: Tensor,
+    /// The flat non-trained buffers, [U, Q]: one row per unit (Q may be 0).
     pub buffers: Tensor,
 }
 
@@ -497,7 +499,11 @@ pub enum SplitRule {
     /// its role as the data set grows. A warm-started fit needs this: with a fresh split,
     /// rows its starting weights were trained on would judge it, and the best-epoch choice
     /// would favour memorisation.
-    Stable { key: u64 },
+    Stable {
+        /// Keys the hash, so that different keys split the rows differently (the loop
+        /// passes its seed).
+        key: u64,
+    },
 }
 
 /// The training sets of all groups stacked and padded to one length, and the validation sets
@@ -863,7 +869,7 @@ impl<'a> Run<'a> {
 /// Trains every group's units together for `cfg.epochs` epochs (with `stop_at_floor`, until
 /// every unit's learning rate is at the floor) and keeps, per unit, the parameters of its best
 /// validation epoch.
-pub fn train(
+pub(crate) fn train(
     arch: &dyn Arch,
     groups: &[GroupData],
     cfg: &TrainerConfig,
@@ -926,7 +932,12 @@ fn restart_unit(
 }
 
 /// PyTorch's default Linear initialisation, U(−1/√fan_in, 1/√fan_in), for weights and biases.
-pub fn uniform_fan_in(rng: &mut ChaCha8Rng, count: usize, fan_in: usize, out: &mut Vec<f32>) {
+pub(crate) fn uniform_fan_in(
+    rng: &mut ChaCha8Rng,
+    count: usize,
+    fan_in: usize,
+    out: &mut Vec<f32>,
+) {
     use rand::Rng;
     let bound = 1.0 / (fan_in.max(1) as f32).sqrt();
     out.extend((0..count).map(|_| rng.random_range(-bound..bound)));

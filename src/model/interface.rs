@@ -20,6 +20,7 @@ use super::training::TrainingInfo;
 /// futures use it. Sampling draws from the generator the caller passes, so a shared model has
 /// no hidden state: the same generator state gives the same draws, from any thread.
 pub trait Dynamics: Send + Sync {
+    /// d, the number of observation dimensions a row has, in and out.
     fn observation_dim(&self) -> usize;
     /// True when a step is a function of its inputs (the `_det` variants, the true dynamics):
     /// one particle is enough.
@@ -62,6 +63,7 @@ pub enum Density {
 }
 
 impl Density {
+    /// The name the metric tables use: `exact`, `kde` or `none`.
     pub fn as_str(self) -> &'static str {
         match self {
             Density::Exact => "exact",
@@ -81,13 +83,17 @@ impl fmt::Display for Density {
 /// dimensions (teacher forcing), one column per observation dimension.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Predictive {
+    /// The model's closed-form mixtures, one column per dimension.
     Exact(Vec<MixtureColumn>),
+    /// Gaussian kernel density estimates over the model's own samples, as mixtures, one
+    /// column per dimension.
     Kde(Vec<MixtureColumn>),
     /// A deterministic model has no density.
     None,
 }
 
 impl Predictive {
+    /// How these densities were obtained.
     pub fn density(&self) -> Density {
         match self {
             Predictive::Exact(_) => Density::Exact,
@@ -95,6 +101,7 @@ impl Predictive {
             Predictive::None => Density::None,
         }
     }
+    /// The per-dimension columns; None for a deterministic model.
     pub fn columns(&self) -> Option<&[MixtureColumn]> {
         match self {
             Predictive::Exact(c) | Predictive::Kde(c) => Some(c),
@@ -107,6 +114,8 @@ impl Predictive {
 pub trait DensityModel {
     /// How [`DensityModel::predictive`] gets its densities.
     fn density(&self) -> Density;
+    /// The teacher-forced predictive distribution of every row of `data`, one column per
+    /// observation dimension ([`Predictive::None`] for a deterministic model).
     fn predictive(&self, data: &Transitions) -> Result<Predictive>;
     /// Mean of y_{t+1} given s_t and the true earlier dimensions (n × d, row-major); for the
     /// `_det` variants the mean they predict with.
@@ -125,11 +134,14 @@ pub trait DensityModel {
 
 /// Writing a model to `PATH.safetensors` and its `PATH.json` sidecar.
 pub trait Persist {
+    /// Writes `PATH.safetensors` and `PATH.json` (`path` with or without either extension),
+    /// replacing the pair only once both are written.
     fn save(&self, path: &Path) -> Result<()>;
 }
 
 /// A trained system model: its identity, how it was trained, and the three interfaces.
 pub trait SystemModel: Dynamics + DensityModel + Persist {
+    /// The name and resolved configuration the model was trained with.
     fn spec(&self) -> &ModelSpec;
     /// The system of the training data.
     fn system(&self) -> &'static dyn System;

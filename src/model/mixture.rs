@@ -9,14 +9,14 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 /// A standard normal draw (Box–Muller), as every model samples its noise.
-pub fn normal(rng: &mut ChaCha8Rng) -> f32 {
+pub(crate) fn normal(rng: &mut ChaCha8Rng) -> f32 {
     let u1: f64 = rng.random::<f64>().max(f64::MIN_POSITIVE);
     let u2: f64 = rng.random();
     ((-2.0 * u1.ln()).sqrt() * (2.0 * PI * u2).cos()) as f32
 }
 
 /// Row-major n × d means from per-dimension mixtures.
-pub fn interleave_means(columns: &[MixtureColumn]) -> Vec<f64> {
+pub(crate) fn interleave_means(columns: &[MixtureColumn]) -> Vec<f64> {
     let n = columns.first().map_or(0, MixtureColumn::len);
     (0..n)
         .flat_map(|i| columns.iter().map(move |c| c.mean(i)))
@@ -30,10 +30,15 @@ pub fn interleave_means(columns: &[MixtureColumn]) -> Vec<f64> {
 /// probabilities, and its "density" is the probability mass.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MixtureColumn {
+    /// Components per row (the number of classes for a discrete column).
     pub k: usize,
+    /// n × k component weights, each row summing to 1 (a discrete column's class probabilities).
     pub weights: Vec<f64>,
+    /// n × k component means (a discrete column's class codes 0..k).
     pub means: Vec<f64>,
+    /// n × k component standard deviations (0 for a discrete column).
     pub sigmas: Vec<f64>,
+    /// True for a column of point masses on class codes (a binary or categorical observable).
     pub discrete: bool,
 }
 
@@ -47,6 +52,7 @@ fn normal_cdf(y: f64, mu: f64, sigma: f64) -> f64 {
 }
 
 impl MixtureColumn {
+    /// One Gaussian per row (k = 1), of the given means and standard deviations.
     pub fn gaussian(means: Vec<f64>, sigmas: Vec<f64>) -> Self {
         MixtureColumn {
             k: 1,
@@ -75,9 +81,11 @@ impl MixtureColumn {
         ((y - c).abs() < 1e-9 && c >= 0.0 && (c as usize) < self.k).then_some(c as usize)
     }
 
+    /// The number of rows n.
     pub fn len(&self) -> usize {
         self.means.len() / self.k
     }
+    /// No rows at all.
     pub fn is_empty(&self) -> bool {
         self.means.is_empty()
     }
@@ -111,6 +119,7 @@ impl MixtureColumn {
         max + terms.iter().map(|t| (t - max).exp()).sum::<f64>().ln()
     }
 
+    /// p_i(y): the density at y (a discrete column's probability mass of the class y).
     pub fn density(&self, i: usize, y: f64) -> f64 {
         self.log_density(i, y).exp()
     }
@@ -140,6 +149,7 @@ impl MixtureColumn {
             .1
     }
 
+    /// The mean of row i's mixture, Σ w μ.
     pub fn mean(&self, i: usize) -> f64 {
         self.row(i).map(|(w, m, _)| w * m).sum()
     }

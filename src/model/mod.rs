@@ -1,35 +1,35 @@
 //! System models: generative models of p(y_{t+1} | s_t) learned from traces.
 //!
 //! The layout follows what a model is made of:
-//! - [`name`]: the typed name (`darmdn:10`, `pets_det`); [`config`]: the family's preset
+//! - `name`: the typed name (`darmdn:10`, `pets_det`); `config`: the family's preset
 //!   and `--set` overrides, resolved into a [`ModelSpec`] whose settings are the family's
-//!   own struct (in its module under [`families`]); [`settings`]: the typed values those
+//!   own struct (in its module under `families`); `settings`: the typed values those
 //!   structs are made of, and the trainer's shared keys;
-//! - [`interface`]: what later stages need, one trait per need ([`Dynamics`] for planning,
+//! - `interface`: what later stages need, one trait per need ([`Dynamics`] for planning,
 //!   [`DensityModel`] for the metrics, [`Persist`] for files);
-//! - [`families`]: one module per family and the registry that names them all;
-//! - [`data`] (features by observable kind, standardisation), [`training`] (the split and
-//!   training records every trained family shares), [`engine`] (the batched trainer),
-//!   [`nets`] (the nets it trains), [`mixture`] (the predictive mixtures);
-//! - [`device`]: where training runs (`--device cpu|cuda|auto`);
-//! - [`store`]: the file format (safetensors + JSON sidecar), and nothing about families;
-//! - [`wrapped`]: predicted angles wrapped into [−π, π), for any model.
+//! - `families`: one module per family and the registry that names them all;
+//! - `data` (features by observable kind, standardisation), `training` (the split and
+//!   training records every trained family shares), `engine` (the batched trainer),
+//!   `nets` (the nets it trains), `mixture` (the predictive mixtures);
+//! - `device`: where training runs (`--device cpu|cuda|auto`);
+//! - `store`: the file format (safetensors + JSON sidecar), and nothing about families;
+//! - `wrapped`: predicted angles wrapped into [−π, π), for any model.
 
-pub mod config;
-pub mod data;
-pub mod device;
-pub mod engine;
-pub mod families;
-pub mod interface;
-pub mod mixture;
-pub mod name;
-pub mod nets;
-pub mod presets;
-pub mod settings;
-pub mod store;
-pub mod training;
-pub mod workers;
-pub mod wrapped;
+pub(crate) mod config;
+pub(crate) mod data;
+pub(crate) mod device;
+pub(crate) mod engine;
+pub(crate) mod families;
+pub(crate) mod interface;
+pub(crate) mod mixture;
+pub(crate) mod name;
+pub(crate) mod nets;
+pub(crate) mod presets;
+pub(crate) mod settings;
+pub(crate) mod store;
+pub(crate) mod training;
+pub(crate) mod workers;
+pub(crate) mod wrapped;
 
 use std::path::Path;
 
@@ -39,11 +39,12 @@ use crate::system::System;
 
 pub use config::{FamilyConfig, ModelConfig, ModelSpec, Settings};
 pub use data::Transitions;
-pub use engine::{InitialWeights, SplitRule, TrainOptions};
+pub use engine::{EpochProgress, InitialWeights, SplitRule, TrainOptions};
 pub use interface::{Density, DensityModel, Dynamics, Persist, Predictive, SystemModel};
 pub use mixture::MixtureColumn;
 pub use name::{file_stem, model_names, Family, ModelName};
 pub use settings::{PlateauRule, TrainerConfig};
+pub use store::model_paths;
 pub use training::{FitHealth, HealthCheck, TrainingInfo};
 pub use wrapped::{ClipObservations, Constrained, WrapAngles};
 

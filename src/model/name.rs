@@ -11,17 +11,28 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Family {
+    /// ARLin_σ (`arlin`): autoregressive least squares per dimension, Gaussian with the
+    /// residual σ; closed form.
     Arlin,
+    /// DARNN (`darnn`): one regression net per dimension, Gaussian with the residual σ.
     Darnn,
+    /// DMDN(D) (`dmdn:D`): one net giving a D-component diagonal Gaussian mixture over all
+    /// dimensions.
     Dmdn,
+    /// DARMDN(D) (`darmdn:D`): one net per dimension giving a 1-D D-component mixture.
     Darmdn,
+    /// PETS (`pets`): an ensemble of DMDN(1) members on bootstrap resamples.
     Pets,
+    /// The Gaussian process (`gp`): one GP per dimension on the autoregressive inputs.
     Gp,
+    /// The conditional VAE (`vae`), scored through kernel density estimates.
     Vae,
+    /// The conditional RealNVP flow (`realnvp`), scored through kernel density estimates.
     Realnvp,
 }
 
 impl Family {
+    /// Every family, in the order the names are listed.
     pub const ALL: [Family; 8] = [
         Family::Arlin,
         Family::Darnn,
@@ -33,6 +44,7 @@ impl Family {
         Family::Realnvp,
     ];
 
+    /// The family's name as model names start (`darmdn`).
     pub fn as_str(self) -> &'static str {
         match self {
             Family::Arlin => "arlin",
@@ -73,12 +85,13 @@ impl fmt::Display for Family {
 }
 
 /// Largest mixture size `:D` (and `components`).
-pub const MAX_COMPONENTS: usize = 100;
+pub(crate) const MAX_COMPONENTS: usize = 100;
 
 /// A model as the command line names it: family, `_det` variant, `:D` components and the
 /// preset set (`@reference`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ModelName {
+    /// The family the name starts with.
     pub family: Family,
     /// The `_det` variants: samples are the mean, no density.
     pub deterministic: bool,

@@ -23,7 +23,7 @@ use super::settings::{Activation, TrainerConfig};
 mod fused;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum NetKind {
+pub(crate) enum NetKind {
     /// MLP → mean, trained by MSE (DARNN).
     Regression,
     /// MLP → D-component diagonal mixture over all dimensions (DMDN, PETS members).
@@ -38,7 +38,7 @@ pub enum NetKind {
 
 impl NetKind {
     /// The residual batch-norm trunk (DARMDN's blocks).
-    pub fn residual(self) -> bool {
+    pub(crate) fn residual(self) -> bool {
         matches!(self, NetKind::DimMixture | NetKind::JointResidual)
     }
 }
@@ -63,7 +63,7 @@ pub struct MdnArchitecture {
 }
 
 /// Outputs of a forward pass, in standardised target units.
-pub enum Heads {
+pub(crate) enum Heads {
     /// [U, B, 1]
     Mean(Tensor),
     /// mixture logits [U, B, D] (log w up to a constant), μ and log σ [U, B, D, d_y]
@@ -82,7 +82,7 @@ pub enum Heads {
 
 /// How a forward pass treats batch norm and dropout.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Pass {
+pub(crate) enum Pass {
     /// Batch statistics (and running-statistics updates), dropout on.
     Train,
     /// Running statistics, no dropout.
@@ -95,9 +95,9 @@ pub enum Pass {
 const BN_EPS: f64 = 1e-5;
 const BN_MOMENTUM: f64 = 0.1;
 /// The mixture density is clamped below at float32 epsilon before the log.
-pub const LOG_DENSITY_FLOOR: f64 = -15.942385152878742; // ln(2^-23)
+pub(crate) const LOG_DENSITY_FLOOR: f64 = -15.942385152878742; // ln(2^-23)
 
-pub struct Net {
+pub(crate) struct Net {
     pub kind: NetKind,
     pub feature_dim: usize,
     pub target_dim: usize,
@@ -134,7 +134,7 @@ impl Net {
     /// `classes[j]`: dimension j's number of classes, 0 for a continuous one (empty: all
     /// continuous). Only autoregressive nets have per-dimension units to give class heads;
     /// the caller refuses discrete targets for the others.
-    pub fn new(
+    pub(crate) fn new(
         kind: NetKind,
         feature_dim: usize,
         target_dim: usize,
@@ -283,7 +283,7 @@ impl Net {
     }
 
     /// Seeds the dropout masks (training reseeds it so that a run is reproducible).
-    pub fn seed_dropout(&self, seed: u64) {
+    pub(crate) fn seed_dropout(&self, seed: u64) {
         self.dropout_state
             .store(seed | 1, std::sync::atomic::Ordering::Relaxed);
     }
@@ -318,7 +318,7 @@ impl Net {
         mask
     }
 
-    pub fn autoregressive(&self) -> bool {
+    pub(crate) fn autoregressive(&self) -> bool {
         matches!(self.kind, NetKind::Regression | NetKind::DimMixture)
     }
 
@@ -342,7 +342,7 @@ impl Net {
         (self.layers - 1) / 2
     }
 
-    pub fn unit_input_dim(&self) -> usize {
+    pub(crate) fn unit_input_dim(&self) -> usize {
         if self.autoregressive() {
             self.feature_dim + self.target_dim
         } else {
@@ -395,7 +395,7 @@ impl Net {
     /// Forward pass of the units whose parameters are `params` ([U, P]) on x [U, B, in].
     /// Copies of `params` with every eval-mode batch norm folded into the linear layer
     /// before it (W·s, (b − μ)·s + β, s = γ/√(σ² + ε)); use with [`Pass::Folded`].
-    pub fn fold_batch_norm(&self, params: &[Tensor], buffers: &[Tensor]) -> Vec<Tensor> {
+    pub(crate) fn fold_batch_norm(&self, params: &[Tensor], buffers: &[Tensor]) -> Vec<Tensor> {
         let mut out: Vec<Tensor> = params.iter().map(Tensor::copy).collect();
         if !self.kind.residual() {
             return out;
@@ -416,18 +416,24 @@ impl Net {
         out
     }
 
-    pub fn forward(&self, params: &[Tensor], buffers: &[Tensor], x: &Tensor, pass: Pass) -> Heads {
+    pub(crate) fn forward(
+        &self,
+        params: &[Tensor],
+        buffers: &[Tensor],
+        x: &Tensor,
+        pass: Pass,
+    ) -> Heads {
         self.forward_with_classes(params, buffers, x, pass).0
     }
 
     /// True when some target dimension is binary or categorical.
-    pub fn has_class_heads(&self) -> bool {
+    pub(crate) fn has_class_heads(&self) -> bool {
         self.class_width > 0
     }
 
     /// The heads and, where the net has class heads, every unit's raw class-head outputs
     /// [U, B, class_width] (turn them into log-probabilities with [`Net::class_log_probs`]).
-    pub fn forward_with_classes(
+    pub(crate) fn forward_with_classes(
         &self,
         params: &[Tensor],
         buffers: &[Tensor],
@@ -545,7 +551,7 @@ impl Net {
     /// Class log-probabilities [U, B, C] from raw class-head outputs [U, B, class_width].
     /// `unit`: Some(j) when the one unit is dimension j's; None when the units are whole
     /// groups of d_y, in dimension order.
-    pub fn class_log_probs(&self, raw: &Tensor, unit: Option<usize>) -> Tensor {
+    pub(crate) fn class_log_probs(&self, raw: &Tensor, unit: Option<usize>) -> Tensor {
         let (select, offset) = match unit {
             Some(j) => (
                 self.class_select.narrow(0, j as i64, 1),
@@ -568,7 +574,7 @@ impl Net {
     }
 
     /// [G, B, in_full] group inputs → [G·d_y, B, in_full] masked unit inputs.
-    pub fn unit_inputs(&self, x_full: &Tensor) -> Tensor {
+    pub(crate) fn unit_inputs(&self, x_full: &Tensor) -> Tensor {
         let (g, b, f) = (x_full.size()[0], x_full.size()[1], x_full.size()[2]);
         let d = self.target_dim as i64;
         let mask = self.mask.view([1, d, 1, f]).to_device(x_full.device());

@@ -14,7 +14,7 @@ use serde::{Deserialize, Deserializer, Serialize};
 
 /// A whole number in `MIN..=MAX`: wide enough for any model of this field, narrow enough
 /// that a typo (`components=1000000`) is refused before anything is allocated.
-pub fn whole<'de, D: Deserializer<'de>, const MIN: usize, const MAX: usize>(
+pub(crate) fn whole<'de, D: Deserializer<'de>, const MIN: usize, const MAX: usize>(
     d: D,
 ) -> Result<usize, D::Error> {
     match toml::Value::deserialize(d)?.as_integer() {
@@ -26,7 +26,7 @@ pub fn whole<'de, D: Deserializer<'de>, const MIN: usize, const MAX: usize>(
 }
 
 /// The interval a real-valued key accepts.
-pub trait Interval {
+pub(crate) trait Interval {
     const MIN: f64;
     const MAX: f64;
     /// `MIN` itself is excluded.
@@ -38,7 +38,7 @@ pub trait Interval {
 /// Defines the marker types of [`Interval`].
 macro_rules! intervals {
     ($($(#[$doc:meta])* $name:ident = $open_min:literal $min:literal, $max:literal $open_max:literal;)*) => {
-        $($(#[$doc])* pub struct $name;
+        $($(#[$doc])* pub(crate) struct $name;
         impl Interval for $name {
             const MIN: f64 = $min;
             const MAX: f64 = $max;
@@ -62,7 +62,7 @@ intervals! {
 }
 
 /// A finite real in the interval `I` (whole numbers are accepted: `lr=1`).
-pub fn real<'de, D: Deserializer<'de>, I: Interval>(d: D) -> Result<f64, D::Error> {
+pub(crate) fn real<'de, D: Deserializer<'de>, I: Interval>(d: D) -> Result<f64, D::Error> {
     let value = toml::Value::deserialize(d)?;
     let v = value
         .as_float()
@@ -85,7 +85,7 @@ pub fn real<'de, D: Deserializer<'de>, I: Interval>(d: D) -> Result<f64, D::Erro
 }
 
 /// `true` or `false`, nothing else.
-pub fn flag<'de, D: Deserializer<'de>>(d: D) -> Result<bool, D::Error> {
+pub(crate) fn flag<'de, D: Deserializer<'de>>(d: D) -> Result<bool, D::Error> {
     toml::Value::deserialize(d)?
         .as_bool()
         .ok_or_else(|| D::Error::custom("must be true or false"))
@@ -93,7 +93,7 @@ pub fn flag<'de, D: Deserializer<'de>>(d: D) -> Result<bool, D::Error> {
 
 /// One of the names of a choice enum (its serde spelling); the error lists them, as serde's
 /// own derive knows them.
-pub fn choice<'de, D: Deserializer<'de>, T: DeserializeOwned>(d: D) -> Result<T, D::Error> {
+pub(crate) fn choice<'de, D: Deserializer<'de>, T: DeserializeOwned>(d: D) -> Result<T, D::Error> {
     let value = toml::Value::deserialize(d)?;
     // A non-string is looked up as a name no enum has, so its error lists the choices too.
     let name = value.as_str().unwrap_or("\u{0}");
@@ -142,6 +142,8 @@ pub trait FamilyConfig {
     fn trainer(&self) -> Option<&TrainerConfig> {
         None
     }
+    /// The same keys, mutable, so that a run can override them (epochs, learning rate);
+    /// None for a family without a trainer.
     fn trainer_mut(&mut self) -> Option<&mut TrainerConfig> {
         None
     }
@@ -180,24 +182,31 @@ fn yes() -> bool {
 /// they had before, so old sidecars still load.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainerConfig {
+    /// Initial learning rate of every net, in (0, 1e6].
     #[serde(deserialize_with = "real::<_, Rate>")]
     pub lr: f64,
+    /// Passes over the training transitions, 1 to 100 000.
     #[serde(deserialize_with = "whole::<_, 1, 100_000>")]
     pub epochs: usize,
+    /// Transitions per minibatch (capped at the training set's size).
     #[serde(deserialize_with = "whole::<_, 1, 1_000_000>")]
     pub batch: usize,
     /// Fraction of the transitions drawn at random for validation (best-weights selection).
     #[serde(deserialize_with = "real::<_, Fraction>")]
     pub val_fraction: f64,
+    /// What the plateau schedule multiplies the learning rate by when it cuts it, in (0, 1].
     #[serde(deserialize_with = "real::<_, Factor>")]
     pub plateau_factor: f64,
+    /// Epochs without a validation improvement the schedule tolerates; one more cuts the rate.
     #[serde(deserialize_with = "whole::<_, 0, 100_000>")]
     pub plateau_patience: usize,
+    /// Epochs after a cut during which the schedule counts no epoch as bad.
     #[serde(deserialize_with = "whole::<_, 0, 100_000>")]
     pub plateau_cooldown: usize,
     /// When the plateau schedule counts a validation loss as an improvement.
     #[serde(default, deserialize_with = "choice")]
     pub plateau_rule: PlateauRule,
+    /// Floor the plateau schedule never cuts the learning rate below, in [0, 1].
     #[serde(deserialize_with = "real::<_, Unit>")]
     pub min_lr: f64,
     /// Re-initialisations allowed per net after a NaN/inf loss before training fails.

@@ -16,10 +16,10 @@ use super::config::ModelSpec;
 use super::data::Standardizer;
 use super::training::TrainingInfo;
 
-pub const FORMAT: &str = "mbrl-model-v1";
+pub(crate) const FORMAT: &str = "mbrl-model-v1";
 
 #[derive(Debug, Serialize, Deserialize)]
-pub struct Sidecar {
+pub(crate) struct Sidecar {
     pub format: String,
     pub model: ModelSpec,
     pub system: String,
@@ -37,7 +37,7 @@ pub struct Sidecar {
 impl Sidecar {
     /// The sidecar of a model of `spec` on `system` with `observation_dim` outputs; the
     /// weights' hash is filled in by [`write`].
-    pub fn new(spec: &ModelSpec, system: &str, observation_dim: usize) -> Self {
+    pub(crate) fn new(spec: &ModelSpec, system: &str, observation_dim: usize) -> Self {
         Sidecar {
             format: FORMAT.into(),
             model: spec.clone(),
@@ -52,7 +52,7 @@ impl Sidecar {
         }
     }
 
-    pub fn trained(
+    pub(crate) fn trained(
         spec: &ModelSpec,
         system: &str,
         observation_dim: usize,
@@ -88,7 +88,7 @@ fn sha256_file(path: &Path) -> Result<String> {
         .collect())
 }
 
-pub fn write(path: &Path, tensors: &[(String, Tensor)], mut sidecar: Sidecar) -> Result<()> {
+pub(crate) fn write(path: &Path, tensors: &[(String, Tensor)], mut sidecar: Sidecar) -> Result<()> {
     let (weights, json) = model_paths(path);
     // One lock for the pair; both files are replaced only once both are written.
     let (pending_weights, pending_json) = (
@@ -109,13 +109,13 @@ pub fn write(path: &Path, tensors: &[(String, Tensor)], mut sidecar: Sidecar) ->
 }
 
 /// A named f64 tensor for [`write`].
-pub fn f64_tensor(name: impl Into<String>, v: &[f64]) -> (String, Tensor) {
+pub(crate) fn f64_tensor(name: impl Into<String>, v: &[f64]) -> (String, Tensor) {
     (name.into(), Tensor::from_slice(v))
 }
 
 /// The tensors of a trained net: its stacked parameters and buffers and the standardisers of
 /// its inputs and targets, as every net family stores them.
-pub fn net_tensors(
+pub(crate) fn net_tensors(
     params: &Tensor,
     buffers: &Tensor,
     features: &Standardizer,
@@ -131,7 +131,7 @@ pub fn net_tensors(
 }
 
 /// A model file read back and checked against its sidecar, its tensors not yet claimed.
-pub struct Stored {
+pub(crate) struct Stored {
     pub sidecar: Sidecar,
     /// The sidecar's system, resolved once as the model is read.
     pub system: &'static dyn crate::system::System,
@@ -139,7 +139,7 @@ pub struct Stored {
 }
 
 impl Stored {
-    pub fn take(&mut self, name: &str) -> Result<Tensor> {
+    pub(crate) fn take(&mut self, name: &str) -> Result<Tensor> {
         let i = self
             .tensors
             .iter()
@@ -148,14 +148,14 @@ impl Stored {
         Ok(self.tensors.swap_remove(i).1)
     }
 
-    pub fn take_f64(&mut self, name: &str) -> Result<Vec<f64>> {
+    pub(crate) fn take_f64(&mut self, name: &str) -> Result<Vec<f64>> {
         Ok(Vec::<f64>::try_from(
             self.take(name)?.to_kind(Kind::Double),
         )?)
     }
 
     /// A standardiser stored as `<prefix>_mean` and `<prefix>_std`, of `width` columns.
-    pub fn take_standardizer(&mut self, prefix: &str, width: usize) -> Result<Standardizer> {
+    pub(crate) fn take_standardizer(&mut self, prefix: &str, width: usize) -> Result<Standardizer> {
         let st = Standardizer {
             mean: self.take_f64(&format!("{prefix}_mean"))?,
             std: self.take_f64(&format!("{prefix}_std"))?,
@@ -167,7 +167,7 @@ impl Stored {
     }
 
     /// The standardiser's two tensors, as [`Stored::take_standardizer`] reads them.
-    pub fn standardizer_tensors(prefix: &str, st: &Standardizer) -> [(String, Tensor); 2] {
+    pub(crate) fn standardizer_tensors(prefix: &str, st: &Standardizer) -> [(String, Tensor); 2] {
         [
             f64_tensor(format!("{prefix}_mean"), &st.mean),
             f64_tensor(format!("{prefix}_std"), &st.std),
@@ -177,7 +177,7 @@ impl Stored {
 
 /// Reads only the sidecar `PATH.json` (what a model's training left behind), without the
 /// weights.
-pub fn read_sidecar(path: &Path) -> Result<Sidecar> {
+pub(crate) fn read_sidecar(path: &Path) -> Result<Sidecar> {
     let (_, json) = model_paths(path);
     let text = std::fs::read_to_string(&json)
         .with_context(|| format!("{}: cannot read model sidecar", json.display()))?;
@@ -186,7 +186,7 @@ pub fn read_sidecar(path: &Path) -> Result<Sidecar> {
 }
 
 /// Reads `PATH.json` and `PATH.safetensors`, checking the format and the weights' hash.
-pub fn read(path: &Path) -> Result<Stored> {
+pub(crate) fn read(path: &Path) -> Result<Stored> {
     let (weights, json) = model_paths(path);
     read_files(&weights, &json).with_context(|| json.display().to_string())
 }

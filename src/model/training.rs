@@ -15,13 +15,21 @@ use super::engine::{EpochRecord, SplitRule, Trained};
 /// What training left behind, kept in the model's sidecar.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
 pub struct TrainingInfo {
+    /// The seed the fit was given (it draws the validation split and the initial weights).
     pub seed: u64,
+    /// Content hash of the trace the training data came from.
     pub source_hash: String,
+    /// Transitions in the training split.
     pub train_transitions: usize,
+    /// Transitions held out for validation (0 for a fit without a validation split).
     pub val_transitions: usize,
+    /// Wall-clock seconds the fit took (a batched run's time shared evenly by its models).
     pub train_seconds: f64,
+    /// Re-initialisations after a NaN/inf loss, per unit (net, member or output dimension).
     pub retries: Vec<usize>,
+    /// The loss of the kept weights, per unit: validation loss, or a GP's final objective.
     pub best_val_loss: Vec<f64>,
+    /// Losses and learning rates of every epoch (GP: optimiser iteration), per unit.
     pub history: Vec<EpochRecord>,
     /// Where it trained (`cuda:0`); absent for the CPU, so CPU sidecars read as before.
     #[serde(default = "cpu_name", skip_serializing_if = "is_cpu_name")]
@@ -35,6 +43,7 @@ pub struct TrainingInfo {
 /// The health checks a fit went through: one per attempt, the kept fit's last.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
 pub struct FitHealth {
+    /// One check per fit tried, in order; the last is the kept fit's.
     pub attempts: Vec<HealthCheck>,
     /// True when the last attempt failed too and was kept on request (`--keep-unhealthy`).
     pub kept_unhealthy: bool,
@@ -67,7 +76,7 @@ impl FitHealth {
 mod nan_as_null {
     use serde::{Deserialize, Deserializer, Serializer};
 
-    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+    pub(super) fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
         if v.is_finite() {
             s.serialize_f64(*v)
         } else {
@@ -75,7 +84,7 @@ mod nan_as_null {
         }
     }
 
-    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    pub(super) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
         Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
     }
 }
@@ -83,6 +92,7 @@ mod nan_as_null {
 /// One attempt's check, computed on the fit's own rows.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
 pub struct HealthCheck {
+    /// The seed this attempt was fitted with (a retry's derived seed after the first).
     pub seed: u64,
     /// The rows the check scored (all of the fit's, up to a cap).
     pub rows: usize,
@@ -94,6 +104,7 @@ pub struct HealthCheck {
     pub baseline_r2: Option<f64>,
     /// LR on the same rows (None for a model without a density).
     pub lr: Option<f64>,
+    /// ARLin's LR on the same rows (None where ARLin cannot model the system).
     pub baseline_lr: Option<f64>,
     /// Over continuous dimensions, the smallest median predictive standard deviation
     /// relative to the mean's median absolute error (1e12 where the error is round-off) and the
@@ -205,7 +216,7 @@ pub struct SplitSizes {
 /// A data set as every trained family sees it: checked, split at random into training and
 /// validation rows, with the standardisers fitted on the training rows (identities when the
 /// model trains on raw values).
-pub struct Split {
+pub(crate) struct Split {
     /// The data's system, resolved once.
     pub system: &'static dyn crate::system::System,
     pub train: Transitions,
@@ -218,7 +229,7 @@ pub struct Split {
 }
 
 impl Split {
-    pub fn new(
+    pub(crate) fn new(
         data: &Transitions,
         val_fraction: f64,
         rule: SplitRule,
@@ -264,7 +275,7 @@ impl Split {
     }
 
     /// Standardised feature rows of `t`.
-    pub fn inputs(&self, t: &Transitions) -> Vec<f32> {
+    pub(crate) fn inputs(&self, t: &Transitions) -> Vec<f32> {
         self.features.apply(&data::features(
             self.system.spec(),
             &t.observations,
@@ -274,7 +285,7 @@ impl Split {
     }
 
     /// Standardised target rows of `t`.
-    pub fn outputs(&self, t: &Transitions) -> Vec<f32> {
+    pub(crate) fn outputs(&self, t: &Transitions) -> Vec<f32> {
         self.targets.apply(&t.next)
     }
 }

@@ -15,12 +15,12 @@ static WORKERS: AtomicUsize = AtomicUsize::new(1);
 /// Sets how many threads (this one included) a CPU training step may use: the command
 /// line's global `--workers`. Like the device it changes the speed, never the numbers, so it
 /// is not part of a model's configuration.
-pub fn set_workers(n: usize) {
+pub(crate) fn set_workers(n: usize) {
     WORKERS.store(n.max(1), Ordering::Relaxed);
 }
 
 /// Threads per CPU training step in this process (1 unless [`set_workers`]).
-pub fn workers() -> usize {
+pub(crate) fn workers() -> usize {
     WORKERS.load(Ordering::Relaxed)
 }
 
@@ -54,7 +54,7 @@ fn helper(index: usize) -> mpsc::Sender<Job> {
 
 /// Runs every job, the first on this thread and each other one on a helper thread of its
 /// own, and returns their results in order.
-pub fn run_all<T: Send + 'static>(mut jobs: Vec<Box<dyn FnOnce() -> T + Send>>) -> Vec<T> {
+pub(crate) fn run_all<T: Send + 'static>(mut jobs: Vec<Box<dyn FnOnce() -> T + Send>>) -> Vec<T> {
     if jobs.len() <= 1 {
         return jobs.drain(..).map(|job| job()).collect();
     }

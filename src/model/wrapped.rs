@@ -36,11 +36,14 @@ pub enum WrapAngles {
     /// As the system says: logged systems wrap, the built-in ones follow the paper and do not.
     #[default]
     Auto,
+    /// Every angle observable is wrapped into [−π, π), whatever the system.
     On,
+    /// Predicted angles pass unwrapped.
     Off,
 }
 
 impl WrapAngles {
+    /// Whether predicted angles of `system` are wrapped under this rule.
     pub fn applies_to(self, system: &dyn System) -> bool {
         match self {
             WrapAngles::Auto => system.wraps_predicted_angles(),
@@ -73,12 +76,13 @@ pub enum ClipObservations {
 }
 
 impl ClipObservations {
+    /// True when predictions pass unclipped.
     pub fn is_off(&self) -> bool {
         *self == ClipObservations::Off
     }
 }
 
-pub use crate::system::spec::wrap_angle;
+pub(crate) use crate::system::spec::wrap_angle;
 
 /// `inner`'s predictions with the angle dimensions wrapped and, when asked, the bounded ones
 /// clipped.

@@ -20,12 +20,12 @@ const MOMENTUM: f64 = 0.1;
 const INITIAL_STD: f64 = 0.5;
 
 /// The population of iteration `i` for an initial population `n` and `elites` elites.
-pub fn population(n: usize, elites: usize, i: usize) -> usize {
+pub(super) fn population(n: usize, elites: usize, i: usize) -> usize {
     ((n as f64 / DECAY.powi(i as i32)).round() as usize).max(2 * elites)
 }
 
 /// The elite size for an initial population `n`.
-pub fn elites(n: usize) -> usize {
+pub(super) fn elites(n: usize) -> usize {
     ELITES.min(n / 2).max(1)
 }
 

@@ -25,6 +25,7 @@ pub struct TrueDynamics {
 }
 
 impl TrueDynamics {
+    /// The true dynamics of `system`.
     pub fn new(system: &'static dyn Simulator) -> Self {
         TrueDynamics { system }
     }
@@ -67,6 +68,7 @@ pub type PlanRecord = (Vec<f64>, Vec<Vec<f64>>, Vec<Vec<f64>>);
 
 /// A planner bound to the model it plans with; usable as a recording policy.
 pub struct Planner<'a> {
+    /// The method and settings it plans with.
     pub spec: PlannerSpec,
     model: ModelRef<'a>,
     system: &'static dyn System,
@@ -80,6 +82,7 @@ pub struct Planner<'a> {
     pub latencies: Vec<f64>,
     /// With `keep_plans`, every step's [`PlanRecord`].
     pub keep_plans: bool,
+    /// The planning steps recorded so far (empty unless `keep_plans`).
     pub plans: Vec<PlanRecord>,
     /// Sequences evaluated so far (iCEM's and MPPI's budgets are not `sequences` per step).
     pub evaluated: usize,
@@ -130,6 +133,7 @@ pub struct Relaxation {
 }
 
 impl Relaxation {
+    /// The box searched for `space`: its bounds, or a discrete space's range of values.
     pub fn of(space: &ActionSpace) -> Self {
         match space {
             ActionSpace::Box { low, high, .. } => Relaxation {
@@ -145,6 +149,7 @@ impl Relaxation {
         }
     }
 
+    /// Numbers per action (1 for a discrete space).
     pub fn dim(&self) -> usize {
         self.low.len()
     }
@@ -175,6 +180,7 @@ impl Relaxation {
 }
 
 impl<'a> Planner<'a> {
+    /// A planner that borrows its model (5 particles per sequence, 1 for a deterministic model).
     pub fn new(spec: PlannerSpec, model: &'a dyn Dynamics, system: &'static dyn System) -> Self {
         Self::with_model(spec, ModelRef::Borrowed(model), system)
     }
@@ -478,7 +484,9 @@ pub fn latency_percentiles(latencies: &[f64]) -> (f64, f64) {
 /// A recording policy as the command line names it: `random`, or a planner.
 #[derive(Debug, Clone, PartialEq)]
 pub enum PolicyChoice {
+    /// The random policy: uniform over the action indices, or uniform in the box.
     Random,
+    /// A planner, on a model or (`true-`) on the true dynamics.
     Planner(PlannerSpec),
 }
 
@@ -574,8 +582,9 @@ pub fn with_policy<R>(
 
 mod icem;
 mod mppi;
-pub mod noise;
-pub mod recipes;
+pub(crate) mod noise;
+pub(crate) mod recipes;
+pub use recipes::optimum;
 mod spec;
 
 pub use spec::{Method, PlannerSettings, PlannerSpec};

@@ -11,14 +11,14 @@ use rustfft::num_complex::Complex;
 use rustfft::{Fft, FftPlanner};
 
 /// A standard normal draw (Box–Muller).
-pub fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
+pub(crate) fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
     let u1: f64 = 1.0 - rng.random::<f64>();
     let u2: f64 = rng.random();
     (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
 }
 
 /// Draws series of one length and one exponent; the FFT plan is made once.
-pub struct ColouredNoise {
+pub(crate) struct ColouredNoise {
     len: usize,
     /// f^(−β/2) for the frequencies 0, 1/n, …, ⌊n/2⌋/n (the zero frequency takes 1/n's).
     scale: Vec<f64>,
@@ -28,7 +28,7 @@ pub struct ColouredNoise {
 }
 
 impl ColouredNoise {
-    pub fn new(len: usize, beta: f64) -> Self {
+    pub(crate) fn new(len: usize, beta: f64) -> Self {
         let n = len.max(1);
         let m = n / 2 + 1;
         let scale: Vec<f64> = (0..m)
@@ -49,7 +49,7 @@ impl ColouredNoise {
     }
 
     /// One series of `len` values.
-    pub fn draw(&self, rng: &mut ChaCha8Rng) -> Vec<f64> {
+    pub(crate) fn draw(&self, rng: &mut ChaCha8Rng) -> Vec<f64> {
         let n = self.len;
         if n == 1 {
             // One value has no spectrum: white noise.

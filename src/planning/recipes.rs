@@ -93,7 +93,7 @@ pub fn optimum(
 /// The paper's "random" data: episodes of the uniform random policy, `train_episodes` and
 /// `test_episodes` of `steps` each, seeded apart as the linear recipe's are. Returns the
 /// (train, test) base paths.
-pub fn random_dataset(
+pub(crate) fn random_dataset(
     system: &'static dyn System,
     seed: u64,
     out: &Path,
@@ -121,7 +121,7 @@ pub fn random_dataset(
     Ok((train, test))
 }
 
-pub struct LinearDataset {
+pub(crate) struct LinearDataset {
     pub random: PathBuf,
     pub model: PathBuf,
     pub train: PathBuf,
@@ -138,7 +138,7 @@ pub struct LinearDataset {
 /// observation of `system`'s simulator (the paper planned on raw angles for its cos/sin
 /// data), the episodes are recorded on `plan_on` and observed again as `system` sees them.
 #[allow(clippy::too_many_arguments)]
-pub fn linear_dataset(
+pub(crate) fn linear_dataset(
     system: &'static dyn System,
     plan_on: &'static dyn System,
     seed: u64,

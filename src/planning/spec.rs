@@ -9,9 +9,13 @@ use std::str::FromStr;
 
 use anyhow::{bail, Context, Result};
 
+/// A planning method, as a planner's name starts (`rs`, `cem`, `icem`, `mppi`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Method {
+    /// Random shooting: uniform random sequences, the best one's first action taken.
     RandomShooting,
+    /// The cross-entropy method: categorical over discrete actions (the paper's), Gaussian in
+    /// a box.
     Cem,
     /// Pinneri et al. 2020, "Sample-efficient cross-entropy method for real-time planning".
     Icem,
@@ -42,19 +46,19 @@ impl Method {
 }
 
 /// The paper's planning horizon L (10 steps, 2 s on Acrobot; only 0.5 s on Pendulum).
-pub const DEFAULT_HORIZON: usize = 10;
+pub(super) const DEFAULT_HORIZON: usize = 10;
 /// iCEM's coloured-noise exponent: 2.0 is the iCEM paper's choice for most of its tasks
 /// (pink noise is 1.0, white 0.0); smoother sequences suit Pendulum-like swing-ups.
-pub const DEFAULT_BETA: f64 = 2.0;
+pub(super) const DEFAULT_BETA: f64 = 2.0;
 /// MPPI's temperature λ, in reward units over the horizon: weights are exp((R − max R)/λ).
 /// Measured on the true dynamics (10 episodes × 200 steps, n = 100): λ = 1 averages
 /// Acrobot's nearly flat returns from rest into no torque at all (mean reward 0.003); from
 /// λ = 0.1 down MPPI matches RS(100), and Pendulum (horizon 30) is the same from 0.3 to 0.03.
-pub const DEFAULT_TEMPERATURE: f64 = 0.1;
+pub(super) const DEFAULT_TEMPERATURE: f64 = 0.1;
 /// MPPI's noise σ as a fraction of each action dimension's half-width. Measured as above:
 /// Acrobot 2.21 ± 0.03 with 1.0 against 2.02 ± 0.08 with 0.5 (RS(100): 2.11 ± 0.06);
 /// Pendulum −0.97 ± 0.22 against −0.91 ± 0.17, within each other's CI.
-pub const DEFAULT_NOISE: f64 = 1.0;
+pub(super) const DEFAULT_NOISE: f64 = 1.0;
 /// The longest horizon a planner takes: far beyond any useful plan, small enough that the
 /// rollout buffers stay bounded.
 const MAX_HORIZON: usize = 10_000;
@@ -64,16 +68,21 @@ const KNOWN: &str = "rs:N, cem:N, icem:N, mppi:N, and true-rs:N, true-cem:N, tru
 /// A planner's settings.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlannerSpec {
+    /// The method, from the name's head (`rs`, `cem`, `icem`, `mppi`).
     pub method: Method,
     /// RS and CEM: sequences evaluated per planning step (CEM: over all its iterations).
     /// iCEM: the first iteration's population, as the iCEM paper defines N (later iterations
     /// shrink by its decay factor). MPPI: samples per iteration.
     pub sequences: usize,
+    /// Planning horizon L in steps (default 10, the paper's).
     pub horizon: usize,
     /// Plan on the true dynamics instead of a model.
     pub on_true_dynamics: bool,
+    /// Iterations per planning step (defaults: RS 1, CEM 5, iCEM 3, MPPI 1).
     pub iterations: usize,
+    /// CEM's elite size (50), at most half of each iteration's population.
     pub cem_elite: usize,
+    /// CEM's smoothing (0.1): the weight of the old distribution when it is refitted to the elite.
     pub cem_smoothing: f64,
     /// iCEM's coloured-noise exponent β.
     pub beta: f64,
@@ -84,6 +93,7 @@ pub struct PlannerSpec {
 }
 
 impl PlannerSpec {
+    /// Parses a planner name (`icem:100,horizon=30`), refusing unknown methods and bad settings.
     pub fn parse(name: &str) -> Result<Self> {
         let mut parts = name.split(',');
         let head = parts.next().unwrap_or_default();
@@ -209,6 +219,7 @@ impl PlannerSpec {
         Ok(self)
     }
 
+    /// The canonical name: method, sequences, and only the settings that differ from the defaults.
     pub fn name(&self) -> String {
         let mut s = format!(
             "{}{}:{}",
@@ -274,6 +285,7 @@ pub struct PlannerSettings {
 }
 
 impl PlannerSettings {
+    /// True when any setting was given.
     pub fn any(&self) -> bool {
         self.horizon.is_some()
             || self.iterations.is_some()
@@ -282,6 +294,7 @@ impl PlannerSettings {
             || self.noise.is_some()
     }
 
+    /// `spec` with the given settings laid over its own; an error for one its method lacks.
     pub fn apply(&self, spec: PlannerSpec) -> Result<PlannerSpec> {
         let mut given: Vec<(&str, String)> = vec![];
         if let Some(v) = self.horizon {

@@ -21,9 +21,11 @@ use crate::trace::{self, futures_io, Episode, ReadMode, Trace};
 /// The parts of Rerun's SDK the renders use, from the SDK's own crates (Cargo.toml says why
 /// not the `rerun` crate); the recordings are the same.
 mod rerun {
-    pub use re_sdk::log::TimeColumn;
-    pub use re_sdk::{RecordingStream, RecordingStreamBuilder};
-    pub use re_sdk_types::archetypes::{BarChart, LineStrips2D, Points2D, Scalars, SeriesLines};
+    pub(super) use re_sdk::log::TimeColumn;
+    pub(super) use re_sdk::{RecordingStream, RecordingStreamBuilder};
+    pub(super) use re_sdk_types::archetypes::{
+        BarChart, LineStrips2D, Points2D, Scalars, SeriesLines,
+    };
 }
 
 /// A recording being saved: rerun writes the temporary file of a locked
@@ -280,9 +282,11 @@ pub fn render_loop(runs: &[PathBuf], out: &Path) -> Result<usize> {
 
 /// What `render futures` draws: the logged futures of `models` from one start position.
 pub struct FuturesRequest<'a> {
+    /// The trace the futures start from (its recorded past and future are drawn too).
     pub trace: &'a Path,
     /// Futures logged by `mbrl eval`, if any.
     pub futures: Option<&'a Path>,
+    /// Names of the models whose futures are drawn, as the eval named them.
     pub models: &'a [String],
     /// Saved models (`mbrl train` files) that simulate the futures of any listed model whose
     /// futures are not logged; what they simulate is logged to OUT.futures.mcap.
@@ -291,9 +295,11 @@ pub struct FuturesRequest<'a> {
     pub horizon: usize,
     /// The start position; None: the first start logged for the first model.
     pub at: Option<(u32, usize)>,
+    /// At most this many futures drawn per model.
     pub count: usize,
     /// Split the futures were scored on (`valid`, `test`, …); None: any.
     pub split: Option<&'a str>,
+    /// The rerun recording written.
     pub out: &'a Path,
 }
 

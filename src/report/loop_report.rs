@@ -11,7 +11,7 @@ use crate::mbrl_loop::metrics::{mar, mrcp, reference as authors, rmar};
 use crate::mbrl_loop::{read_config, read_run_rows, EpochRow};
 use crate::stats::{ci90, five_epoch_mean, sample_mean_std};
 
-pub struct SeedSummary {
+pub(crate) struct SeedSummary {
     pub seed: u64,
     pub epochs: usize,
     pub mar: f64,
@@ -37,7 +37,7 @@ pub struct SeedSummary {
 
 /// Per-seed MAR, RMAR and MRCP(70) of a run's rows, against `reference` = (MAR_ran,
 /// MAR_opt); without reference scores RMAR is NaN and MRCP(70) undefined (None).
-pub fn summarize_rows(
+pub(crate) fn summarize_rows(
     rows: &[EpochRow],
     steps: usize,
     reference: Option<(f64, f64)>,
@@ -95,7 +95,7 @@ pub fn summarize_rows(
         .collect()
 }
 
-pub struct RunSummary {
+pub(crate) struct RunSummary {
     pub system: String,
     pub model: String,
     pub planner: String,
@@ -139,7 +139,7 @@ fn learning_curve(rows: &[EpochRow]) -> Vec<(i64, f64, f64)> {
 
 /// The reference scores of a system: its own (MAR_ran, MAR_opt), each replaceable by an
 /// override; None when the system has none and no override gives both.
-pub fn reference_of(
+pub(crate) fn reference_of(
     system: &str,
     mar_random: Option<f64>,
     mar_optimum: Option<f64>,
@@ -158,7 +158,7 @@ pub fn reference_of(
 
 /// Summaries of loop runs, each scored against its system's reference scores (or the
 /// overrides).
-pub fn summarize(
+pub(crate) fn summarize(
     runs: &[PathBuf],
     mar_random: Option<f64>,
     mar_optimum: Option<f64>,
@@ -208,7 +208,7 @@ pub fn summarize(
 
 /// One run's Table 3 cells, formatted: what `render` prints and a sweep's comparison with the
 /// paper reuses.
-pub struct TableCells {
+pub(crate) struct TableCells {
     pub seeds: String,
     pub epochs: String,
     pub rmar: String,
@@ -218,7 +218,7 @@ pub struct TableCells {
     pub mrcp_authors: String,
 }
 
-pub fn table_cells(r: &RunSummary) -> TableCells {
+pub(crate) fn table_cells(r: &RunSummary) -> TableCells {
     // Once a seed has finished, the unfinished seeds would pull the mean towards
     // their early epochs: score the finished ones and count the others apart.
     let finished: Vec<&SeedSummary> = r
@@ -324,7 +324,7 @@ pub fn table_cells(r: &RunSummary) -> TableCells {
     }
 }
 
-pub fn render(runs: &[RunSummary]) -> String {
+pub(crate) fn render(runs: &[RunSummary]) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "# MBRL loop (mean ± 90 % CI over seeds)\n");
     let _ = writeln!(
@@ -407,7 +407,7 @@ fn render_seeds(s: &mut String, runs: &[RunSummary]) {
 }
 
 /// Writes the learning curves (run, epoch, mean MR over seeds, its 5-epoch running mean).
-pub fn write_curves(runs: &[RunSummary], path: &Path) -> Result<()> {
+pub(crate) fn write_curves(runs: &[RunSummary], path: &Path) -> Result<()> {
     let mut labels = vec![];
     let mut epochs = vec![];
     let mut mr = vec![];
@@ -438,7 +438,7 @@ pub fn write_curves(runs: &[RunSummary], path: &Path) -> Result<()> {
 
 /// The learning curves as an SVG figure: per run the mean MR over seeds (thin) and its
 /// 5-epoch running mean (thick), with MAR_opt and MAR_ran as reference lines.
-pub fn curves_svg(runs: &[RunSummary]) -> String {
+pub(crate) fn curves_svg(runs: &[RunSummary]) -> String {
     use super::svg::{render, Mark, Panel};
     const COLORS: [&str; 6] = [
         "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b",
@@ -494,7 +494,7 @@ pub fn curves_svg(runs: &[RunSummary]) -> String {
 /// Writes the report of `summary` to `out` (Markdown), with its learning curves beside it
 /// (`OUT.curves.svg`, linked from the Markdown, and `OUT.curves.parquet`); returns the
 /// Markdown and the curves table's path.
-pub fn write_report(summary: &[RunSummary], out: &Path) -> Result<(String, PathBuf)> {
+pub(crate) fn write_report(summary: &[RunSummary], out: &Path) -> Result<(String, PathBuf)> {
     let mut text = render(summary);
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)

@@ -1,7 +1,9 @@
 //! Reports: polars aggregations of the metric tables into Markdown, shaped like the paper's.
 
-pub mod loop_report;
-pub mod published;
-pub mod static_report;
-pub mod svg;
-pub mod sweep_report;
+pub(crate) mod loop_report;
+pub(crate) mod published;
+pub(crate) mod static_report;
+pub(crate) mod svg;
+pub(crate) mod sweep_report;
+
+pub use static_report::aggregate;

@@ -24,7 +24,7 @@ use super::static_report::{cell, Aggregate, StaticTables};
 /// always print every metric for every model.
 #[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
-pub struct PublishedRow {
+pub(crate) struct PublishedRow {
     pub lr: Option<f64>,
     pub or: Option<f64>,
     pub r2: Option<f64>,
@@ -107,10 +107,10 @@ const COLUMNS: [Column; 6] = [
 
 /// Data set → model → published values.
 #[derive(Debug, Clone, Default, PartialEq)]
-pub struct Published(pub BTreeMap<String, BTreeMap<String, PublishedRow>>);
+pub(crate) struct Published(pub BTreeMap<String, BTreeMap<String, PublishedRow>>);
 
 /// Reads and checks a published-values file; every problem names the file and the row.
-pub fn read(path: &Path) -> Result<Published> {
+pub(crate) fn read(path: &Path) -> Result<Published> {
     let text = std::fs::read_to_string(path).with_context(|| path.display().to_string())?;
     parse(&text).with_context(|| path.display().to_string())
 }
@@ -152,7 +152,7 @@ fn ours<'a>(t: &'a StaticTables, model: &str, metric: &str) -> Option<&'a Aggreg
 /// The section `report static` appends: each of our models that the file names for its data
 /// set, ours beside the published values, and the metrics where ours is short. Empty when the
 /// file names none of them.
-pub fn beside(t: &StaticTables, published: &Published) -> String {
+pub(crate) fn beside(t: &StaticTables, published: &Published) -> String {
     let h = t.horizon.unwrap_or(10);
     let label = |c: &Column| c.label.replace("{L}", &h.to_string());
     let mut rows = String::new();

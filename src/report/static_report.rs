@@ -45,7 +45,7 @@ fn metrics_file(dir: &Path) -> PathBuf {
 
 /// The split a report shows when none is asked for: `test` where a metric table holds test
 /// rows (a separate test trace, as the paper's Table 4), else `valid`.
-pub fn default_split(dirs: &[PathBuf]) -> Result<&'static str> {
+pub(crate) fn default_split(dirs: &[PathBuf]) -> Result<&'static str> {
     crate::guard::decoding("metrics table", || {
         for dir in dirs {
             let path = metrics_file(dir);
@@ -237,7 +237,7 @@ pub(super) fn retried_cell(t: &StaticTables, model: &str) -> String {
 }
 
 /// The Markdown report: the Table-4 summary and one per-dimension table per model.
-pub fn render(t: &StaticTables, split: &str) -> String {
+pub(crate) fn render(t: &StaticTables, split: &str) -> String {
     let h = t.horizon.unwrap_or(10);
     let mut s = String::new();
     let folds = t
@@ -345,7 +345,7 @@ const BLACK: &str = "#141414";
 /// that the Markdown's relative links resolve) — per model, the calibration plot (from
 /// `calibration.parquet`) and the simulated-futures figure at the first logged start (from
 /// `futures.mcap` and the training trace it names) — and returns Markdown image lines.
-pub fn figures(dir: &Path, split: &str, beside: &Path) -> Result<Vec<String>> {
+pub(crate) fn figures(dir: &Path, split: &str, beside: &Path) -> Result<Vec<String>> {
     use super::svg::{render, Mark, Panel};
     let mut lines = vec![];
     let calibration = dir.join("calibration.parquet");
@@ -509,7 +509,7 @@ pub fn figures(dir: &Path, split: &str, beside: &Path) -> Result<Vec<String>> {
 /// Writes Table 4 of `dirs` on `split`, then what `appendix` makes of the tables (the
 /// published values beside ours, or nothing), then the first folder's figures, to `out`
 /// [default: FIRST/table.md]; returns the Markdown and where it went.
-pub fn write_report(
+pub(crate) fn write_report(
     dirs: &[PathBuf],
     split: &str,
     appendix: &dyn Fn(&StaticTables) -> String,

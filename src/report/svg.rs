@@ -4,7 +4,7 @@
 use std::fmt::Write as _;
 
 #[derive(Debug, Clone)]
-pub enum Mark {
+pub(crate) enum Mark {
     Line {
         points: Vec<(f64, f64)>,
         color: &'static str,
@@ -16,16 +16,11 @@ pub enum Mark {
         color: &'static str,
         radius: f64,
     },
-    /// Vertical bars from 0: (left, right, height).
-    Bars {
-        bars: Vec<(f64, f64, f64)>,
-        color: &'static str,
-    },
 }
 
 /// One panel: title, axis labels and its marks.
 #[derive(Debug, Clone, Default)]
-pub struct Panel {
+pub(crate) struct Panel {
     pub title: String,
     pub x_label: String,
     pub y_label: String,
@@ -58,10 +53,6 @@ fn bounds(marks: &[Mark]) -> (f64, f64, f64, f64) {
             Mark::Line { points, .. } | Mark::Dots { points, .. } => {
                 points.iter().for_each(|&(x, y)| take(x, y))
             }
-            Mark::Bars { bars, .. } => bars.iter().for_each(|&(l, r, h)| {
-                take(l, 0.0);
-                take(r, h);
-            }),
         }
     }
     if !b.0.is_finite() {
@@ -193,17 +184,6 @@ fn panel_svg(p: &Panel, y_offset: f64, out: &mut String) {
                     );
                 }
             }
-            Mark::Bars { bars, color } => {
-                for &(l, r, h) in bars {
-                    let (xl, xr, yt, yb) = (sx(l), sx(r), sy(h), sy(0.0));
-                    let _ = writeln!(
-                        out,
-                        r#"<rect x="{xl:.1}" y="{yt:.1}" width="{:.1}" height="{:.1}" fill="{color}" fill-opacity="0.7"/>"#,
-                        (xr - xl).max(0.5),
-                        (yb - yt).max(0.0)
-                    );
-                }
-            }
         }
     }
     for (i, (color, label)) in p.legend.iter().enumerate() {
@@ -231,7 +211,7 @@ fn fmt_tick(t: f64) -> String {
 }
 
 /// Panels stacked vertically in one SVG document.
-pub fn render(panels: &[Panel]) -> String {
+pub(crate) fn render(panels: &[Panel]) -> String {
     let mut out = String::new();
     let height = H * panels.len().max(1) as f64;
     let _ = writeln!(
@@ -264,18 +244,12 @@ mod tests {
     fn a_chart_is_an_svg_with_its_marks() {
         let p = Panel {
             title: "a < b".into(),
-            marks: vec![
-                Mark::Line {
-                    points: vec![(0.0, 0.0), (1.0, 2.0), (2.0, f64::NAN)],
-                    color: "red",
-                    opacity: 1.0,
-                    width: 1.5,
-                },
-                Mark::Bars {
-                    bars: vec![(0.0, 0.5, 3.0)],
-                    color: "blue",
-                },
-            ],
+            marks: vec![Mark::Line {
+                points: vec![(0.0, 0.0), (1.0, 2.0), (2.0, f64::NAN)],
+                color: "red",
+                opacity: 1.0,
+                width: 1.5,
+            }],
             ..Default::default()
         };
         let svg = render(&[p.clone(), p]);

@@ -11,14 +11,14 @@ use super::loop_report;
 use crate::sweep::{PaperValues, Sweep};
 
 /// What `write` saved.
-pub struct SweepReport {
+pub(crate) struct SweepReport {
     pub text: String,
     /// The learning curves (none before any cell has an epoch).
     pub curves: Option<PathBuf>,
 }
 
 /// Writes `out` (Markdown) and, beside it, the learning curves of the sweep in `folder`.
-pub fn write(folder: &Path, out: &Path) -> Result<SweepReport> {
+pub(crate) fn write(folder: &Path, out: &Path) -> Result<SweepReport> {
     let sweep = Sweep::of_folder(folder, u64::MAX)?;
     let (mut started, mut waiting) = (vec![], vec![]);
     for cell in &sweep.cells {

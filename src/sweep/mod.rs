@@ -8,7 +8,7 @@
 //! their state from the run folders, estimates their cost and runs them in a local process
 //! pool. The sweep file is copied into `OUT/sweep.toml`, so a sweep folder describes itself.
 
-pub mod slurm;
+pub(crate) mod slurm;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -23,11 +23,17 @@ use crate::model::{ClipObservations, WrapAngles};
 #[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct SweepFile {
+    /// System names, as `mbrl loop --system` takes them; at least one.
     pub systems: Vec<String>,
+    /// Model names, as `mbrl loop --model` takes them (`darmdn:10`); at least one.
     pub models: Vec<String>,
+    /// Planner names, as `mbrl loop --planner` takes them (`rs:100`); at least one.
     pub planners: Vec<String>,
+    /// The seeds every cell runs, each a task of its own; at least one, none twice.
     pub seeds: Vec<u64>,
+    /// Loop epochs per seed (`mbrl loop --epochs`); epoch 1 runs the random policy.
     pub epochs: usize,
+    /// Steps per epoch's episode (`mbrl loop --steps`).
     pub steps: usize,
     /// `mbrl loop --warm-start EPOCHS` for every cell.
     #[serde(default)]
@@ -60,11 +66,13 @@ pub struct SweepFile {
 #[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct PaperValues {
+    /// The paper's RMAR, as a fraction (0.963, not 963 × 1e-3).
     pub rmar: Option<f64>,
     /// Half-width of the paper's 90 % CI of RMAR.
     pub rmar_ci: Option<f64>,
     /// In system steps.
     pub mrcp: Option<f64>,
+    /// Half-width of the paper's 90 % CI of MRCP(70), in system steps.
     pub mrcp_ci: Option<f64>,
     /// Where the values come from (paper, table, version).
     pub source: String,
@@ -89,16 +97,20 @@ pub struct Cell {
 /// One (cell, seed): one `mbrl loop --only-seed`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Task {
+    /// Index of the task's cell in [`Sweep::cells`].
     pub cell: usize,
+    /// The loop seed the task runs.
     pub seed: u64,
 }
 
 /// A checked sweep: its cells and tasks.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Sweep {
+    /// The parsed sweep file.
     pub file: SweepFile,
     /// The file's text, kept as `OUT/sweep.toml`.
     pub text: String,
+    /// Every (system, model, planner) combination, systems outermost, planners innermost.
     pub cells: Vec<Cell>,
 }
 
@@ -253,6 +265,7 @@ impl Sweep {
             .collect()
     }
 
+    /// The run folder of `task`'s cell under the sweep's output folder `out`.
     pub fn cell_dir(&self, out: &Path, task: &Task) -> PathBuf {
         out.join(&self.cells[task.cell].name)
     }
@@ -298,17 +311,21 @@ impl Sweep {
 /// Where a task stands, read from its seed folder alone.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum TaskState {
+    /// No epoch done and no process holds the seed.
     NotStarted,
     /// Some epochs done; no process holds the seed.
     Stopped,
     /// A live process holds the seed's lock.
     Running {
+        /// The process id of the lock's holder.
         pid: u32,
     },
+    /// Every planned epoch is done.
     Done,
 }
 
 impl TaskState {
+    /// The state in words for the status table (`running (pid 123)`).
     pub fn label(self) -> String {
         match self {
             TaskState::NotStarted => "not started".into(),
@@ -322,7 +339,9 @@ impl TaskState {
 /// A task's progress: complete epochs and state.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TaskProgress {
+    /// Epochs complete in the seed's `epochs.parquet`.
     pub epochs_done: usize,
+    /// Where the task stands.
     pub state: TaskState,
     /// Per complete epoch (≥ 2): (transitions trained on, training seconds, planning seconds
     /// estimated as p50 × steps). Where the epoch logged its CPU time, the two are that CPU
@@ -374,7 +393,10 @@ pub fn progress(sweep: &Sweep, out: &Path, task: &Task) -> Result<TaskProgress> 
 /// A cost estimate of a task's remaining epochs and what it rests on.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Estimate {
+    /// Estimated seconds of the remaining epochs (0 when done); None before any epoch of
+    /// the cell has been measured.
     pub seconds: Option<f64>,
+    /// What the estimate rests on, in words (whose measured epochs, CPU or wall-clock time).
     pub source: String,
 }
 
@@ -453,7 +475,9 @@ pub fn estimate(sweep: &Sweep, out: &Path, task: &Task) -> Result<Estimate> {
 /// What one local run of a sweep did.
 #[derive(Debug, Default, Clone, PartialEq)]
 pub struct LocalOutcome {
+    /// Tasks already done before the run, not started again.
     pub skipped_done: usize,
+    /// Tasks run to completion by this run.
     pub completed: usize,
     /// (cell, seed, last error line) of every task that failed.
     pub failed: Vec<(String, u64, String)>,

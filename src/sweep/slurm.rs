@@ -16,7 +16,7 @@ use super::{progress, Sweep, TaskState};
 
 /// What `sbatch` is given beyond the array.
 #[derive(Debug, Clone, Default, PartialEq)]
-pub struct SlurmOptions {
+pub(crate) struct SlurmOptions {
     pub time: Option<String>,
     pub mem: Option<String>,
     pub partition: Option<String>,
@@ -37,7 +37,7 @@ pub struct SlurmOptions {
 
 /// One `sbatch` of the sweep's script.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Submission {
+pub(crate) struct Submission {
     pub job_id: String,
     pub indices: Vec<usize>,
 }
@@ -50,7 +50,7 @@ fn submissions_path(out: &Path) -> PathBuf {
     slurm_dir(out).join("submissions.json")
 }
 
-pub fn read_submissions(out: &Path) -> Result<Vec<Submission>> {
+pub(crate) fn read_submissions(out: &Path) -> Result<Vec<Submission>> {
     let p = submissions_path(out);
     if !p.exists() {
         return Ok(vec![]);
@@ -69,7 +69,7 @@ fn shell_quote(s: &str) -> String {
 /// node, and the task itself as a job step. With `requeue`, Slurm's warning signal before
 /// the time limit reaches the task, which abandons its epoch at a safe point; the script
 /// then asks Slurm to requeue this array task, which resumes it.
-pub fn batch_script(sweep: &Sweep, out: &Path, exe: &Path, o: &SlurmOptions) -> String {
+pub(crate) fn batch_script(sweep: &Sweep, out: &Path, exe: &Path, o: &SlurmOptions) -> String {
     let mut s = String::from("#!/bin/bash\n");
     s += "# Written by `mbrl sweep --backend slurm`: one array task per (cell, seed).\n";
     s += &format!(
@@ -176,7 +176,7 @@ fn run_tool(cmd: &mut Command, what: &str) -> Result<String> {
 
 /// Submits the tasks at `indices` (all unfinished ones when None) as one array and records
 /// the submission. Returns the job id, or None when every task is done.
-pub fn submit(
+pub(crate) fn submit(
     sweep: &Sweep,
     out: &Path,
     o: &SlurmOptions,
@@ -240,7 +240,7 @@ pub fn submit(
 /// Slurm's state of array tasks, by (job id, array index): from `squeue` for live tasks,
 /// `scontrol show job` for recently finished ones, and `sacct` where accounting is kept.
 /// A later source does not override an earlier one's live state.
-pub fn slurm_states(submissions: &[Submission]) -> BTreeMap<(String, usize), String> {
+pub(crate) fn slurm_states(submissions: &[Submission]) -> BTreeMap<(String, usize), String> {
     let mut states = BTreeMap::new();
     if submissions.is_empty() {
         return states;
@@ -329,7 +329,7 @@ fn expand_indices(s: &str) -> Vec<usize> {
 }
 
 /// The Slurm states that `sweep resubmit` submits again.
-pub const RESUBMITTED: &[&str] = &[
+pub(crate) const RESUBMITTED: &[&str] = &[
     "FAILED",
     "CANCELLED",
     "TIMEOUT",
@@ -341,7 +341,7 @@ pub const RESUBMITTED: &[&str] = &[
 ];
 
 /// Per task index: the state Slurm gives its latest submission, if Slurm still knows it.
-pub fn task_slurm_states(out: &Path) -> Result<BTreeMap<usize, (String, String)>> {
+pub(crate) fn task_slurm_states(out: &Path) -> Result<BTreeMap<usize, (String, String)>> {
     let submissions = read_submissions(out)?;
     let states = slurm_states(&submissions);
     let mut by_task = BTreeMap::new();
@@ -360,7 +360,7 @@ pub fn task_slurm_states(out: &Path) -> Result<BTreeMap<usize, (String, String)>
 
 /// The tasks to submit again: not done in their folders, and failed, timed out or cancelled
 /// in Slurm.
-pub fn to_resubmit(sweep: &Sweep, out: &Path) -> Result<Vec<usize>> {
+pub(crate) fn to_resubmit(sweep: &Sweep, out: &Path) -> Result<Vec<usize>> {
     let slurm = task_slurm_states(out)?;
     let mut v = vec![];
     for (i, t) in sweep.tasks().iter().enumerate() {

@@ -17,8 +17,11 @@ use super::{ActionSpace, Observable, ReferenceScores, Simulator, System, SystemS
 /// Full physical state: (θ1, θ2, θ̇1, θ̇2).
 pub type State = [f64; 4];
 
+/// One control step, in seconds (Gym's `dt`).
 pub const DT: f64 = 0.2;
+/// Bound of |θ̇1|, in rad/s: the step clips the first joint's velocity to it.
 pub const MAX_VEL_1: f64 = 4.0 * PI;
+/// Bound of |θ̇2|, in rad/s: the step clips the second joint's velocity to it.
 pub const MAX_VEL_2: f64 = 9.0 * PI;
 /// Action index → torque.
 pub const TORQUES: [f64; 3] = [-1.0, 0.0, 1.0];

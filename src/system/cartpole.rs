@@ -50,6 +50,8 @@ static SPEC: LazyLock<SystemSpec> = LazyLock::new(|| SystemSpec {
     reference: None,
 });
 
+/// CartPole-v1 observed as [x, ẋ, θ, θ̇] (gymnasium's order), pushed by −10 N or +10 N
+/// (action 0 or 1).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct CartPole;
 

@@ -20,12 +20,12 @@ use super::{ActionSpace, Environment, Observable, Step, System, SystemSpec};
 
 /// The bridge program, carried inside the binary so that it runs from anywhere.
 const BRIDGE: &str = include_str!("../../bridge/gym_bridge.py");
-pub const PREFIX: &str = "gym:";
+pub(crate) const PREFIX: &str = "gym:";
 
 /// Environments whose reward (and termination) mbrl can compute from observations, so that it
 /// can plan on a learned model of them: the reward of the built-in system with the same
 /// observation layout, or the environment's own rule.
-pub const KNOWN_REWARDS: [&str; 4] = [
+pub(crate) const KNOWN_REWARDS: [&str; 4] = [
     "Pendulum-v1",
     "CartPole-v1",
     "MountainCarContinuous-v0",
@@ -52,7 +52,7 @@ fn known_reward(env_id: &str) -> Option<KnownReward> {
     }
 }
 
-pub struct GymSystem {
+pub(crate) struct GymSystem {
     spec: SystemSpec,
     env_id: String,
     reward: Option<KnownReward>,
@@ -203,7 +203,7 @@ fn numbers(v: &Value, what: &str) -> Result<Vec<Option<f64>>> {
 
 impl GymSystem {
     /// Asks the bridge for the environment's spaces and builds the spec.
-    pub fn describe(env_id: &str) -> Result<GymSystem> {
+    pub(crate) fn describe(env_id: &str) -> Result<GymSystem> {
         let (_bridge, hello) = Bridge::start(env_id)?;
         let name = format!("{PREFIX}{env_id}");
         let dim = hello["observation"]["dim"]
@@ -361,7 +361,7 @@ static DESCRIBED: Mutex<Vec<&'static GymSystem>> = Mutex::new(Vec::new());
 
 /// The bridged system a trace's embedded spec describes: no bridge is started, so reading,
 /// training on and scoring a bridged trace need neither gymnasium nor the environment.
-pub fn from_spec(spec: SystemSpec) -> Result<&'static GymSystem> {
+pub(crate) fn from_spec(spec: SystemSpec) -> Result<&'static GymSystem> {
     let env_id = spec
         .name
         .strip_prefix(PREFIX)
@@ -381,7 +381,7 @@ pub fn from_spec(spec: SystemSpec) -> Result<&'static GymSystem> {
 }
 
 /// The bridged system `gym:ENV_ID`, described once per process.
-pub fn by_env_id(env_id: &str) -> Result<&'static GymSystem> {
+pub(crate) fn by_env_id(env_id: &str) -> Result<&'static GymSystem> {
     let mut known = DESCRIBED.lock().expect("registry lock");
     if let Some(s) = known.iter().find(|s| s.env_id == env_id) {
         return Ok(*s);

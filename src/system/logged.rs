@@ -9,9 +9,9 @@ use anyhow::{bail, Result};
 
 use super::{System, SystemSpec};
 
-pub const PREFIX: &str = "log:";
+pub(crate) const PREFIX: &str = "log:";
 
-pub struct LoggedSystem {
+pub(crate) struct LoggedSystem {
     spec: SystemSpec,
 }
 
@@ -46,7 +46,7 @@ static KNOWN: Mutex<Vec<&'static LoggedSystem>> = Mutex::new(Vec::new());
 /// The logged system a spec describes (an import's, or a trace's embedded one). Two specs of
 /// the same name must agree: two different logs imported under one name would otherwise be
 /// mixed up by every later stage.
-pub fn from_spec(spec: SystemSpec) -> Result<&'static LoggedSystem> {
+pub(crate) fn from_spec(spec: SystemSpec) -> Result<&'static LoggedSystem> {
     if !spec.name.starts_with(PREFIX) {
         bail!("'{}' is not a {PREFIX}NAME system", spec.name);
     }
@@ -66,7 +66,7 @@ pub fn from_spec(spec: SystemSpec) -> Result<&'static LoggedSystem> {
 }
 
 /// A logged system already met in this process (through its trace).
-pub fn by_name(name: &str) -> Result<&'static LoggedSystem> {
+pub(crate) fn by_name(name: &str) -> Result<&'static LoggedSystem> {
     let known = KNOWN.lock().expect("registry lock");
     match known.iter().find(|s| s.spec.name == name) {
         Some(s) => Ok(*s),

@@ -3,16 +3,16 @@
 //! A [`System`] is stateless: its [`SystemSpec`] (spaces, timing, episode rules), its dynamics,
 //! observation map and reward. [`Env`] adds the one mutable state and the step count that a
 //! real rollout needs, and returns gymnasium-style [`Step`]s. Planners use
-//! [`System::step_batch`] on many states at once. Adding a system is one file here and one
+//! [`Simulator::step_batch`] on many states at once. Adding a system is one file here and one
 //! line in [`BUILT_IN`].
 
 pub mod acrobot;
 pub mod cartpole;
-pub mod gym;
-pub mod logged;
+pub(crate) mod gym;
+pub(crate) mod logged;
 pub mod mountaincar;
 pub mod pendulum;
-pub mod spec;
+pub(crate) mod spec;
 
 use anyhow::{bail, Result};
 use rand::Rng;
@@ -22,6 +22,7 @@ pub use spec::{ActionSpace, Observable, ObservableKind, ReferenceScores, SystemS
 /// What every stage knows of a system: its spec, its reward and termination rule (planners
 /// apply them to predicted observations), and, for the built-in systems, the simulator.
 pub trait System: Send + Sync {
+    /// The system's description: name, observables, state, action space, episode limit.
     fn spec(&self) -> &SystemSpec;
     /// The system's identifier in files and on the command line.
     fn name(&self) -> &str {
@@ -78,6 +79,7 @@ pub trait System: Send + Sync {
             None => bail!("{}: no environment to run", self.name()),
         }
     }
+    /// Width of an observation (the spec's observation dimension).
     fn observation_dim(&self) -> usize {
         self.spec().observation_dim()
     }
@@ -129,6 +131,7 @@ pub trait Simulator: System {
         self.advance(&mut next, action);
         next
     }
+    /// The observation of `state`, as a new vector.
     fn observation_of(&self, state: &[f64]) -> Vec<f64> {
         let mut out = vec![0.0; self.observation_dim()];
         self.observe(state, &mut out);
@@ -156,6 +159,7 @@ pub const BUILT_IN: [&'static dyn Simulator; 5] = [
     &mountaincar::MountainCarContinuous,
 ];
 
+/// The names of the built-in systems, in [`BUILT_IN`]'s order.
 pub fn system_names() -> Vec<&'static str> {
     BUILT_IN.iter().map(|s| s.name()).collect()
 }
@@ -222,7 +226,9 @@ pub fn simulator_by_name(name: &str) -> Result<&'static dyn Simulator> {
 /// What one step of a real system returns (gymnasium's contract).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Step {
+    /// The observation after the step.
     pub observation: Vec<f64>,
+    /// The reward of the step.
     pub reward: f64,
     /// The system ended the episode (a failure or a goal state).
     pub terminated: bool,
@@ -239,6 +245,7 @@ pub struct Env {
 }
 
 impl Env {
+    /// An environment of `system`, at an all-zero state until [`Env::reset`].
     pub fn new(system: &'static dyn Simulator) -> Self {
         Env {
             system,
@@ -247,6 +254,7 @@ impl Env {
             steps: 0,
         }
     }
+    /// The simulator this environment steps.
     pub fn system(&self) -> &'static dyn Simulator {
         self.system
     }
@@ -278,9 +286,12 @@ impl Env {
             truncated,
         }
     }
+    /// The current full state.
     pub fn state(&self) -> &[f64] {
         &self.state
     }
+    /// Puts the simulator in `state` and recomputes the observation; the episode's step
+    /// count is left as it is.
     pub fn set_state(&mut self, state: Vec<f64>) {
         self.observation = self.system.observation_of(&state);
         self.state = state;

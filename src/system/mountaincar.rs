@@ -41,6 +41,8 @@ static SPEC: LazyLock<SystemSpec> = LazyLock::new(|| SystemSpec {
     reference: None,
 });
 
+/// The `mountaincar_continuous` system: Gymnasium's MountainCarContinuous-v0, stepped in
+/// float32 as Gymnasium does.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct MountainCarContinuous;
 

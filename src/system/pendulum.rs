@@ -40,6 +40,7 @@ static SPEC: LazyLock<SystemSpec> = LazyLock::new(|| SystemSpec {
     reference: None,
 });
 
+/// Pendulum-v1 observed as [cos θ, sin θ, θ̇] (gymnasium's order), torque in [−2, 2] N·m.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Pendulum;
 

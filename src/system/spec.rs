@@ -21,6 +21,7 @@ pub enum ObservableKind {
 }
 
 impl ObservableKind {
+    /// The kind as specs and messages spell it (`real`, `angle`, `binary`, `categorical(n)`).
     pub fn label(&self) -> String {
         match self {
             ObservableKind::Real => "real".into(),
@@ -54,7 +55,7 @@ impl ObservableKind {
 /// θ ↦ θ − 2π·⌊(θ + π) / 2π⌋, in [−π, π): the one meaning of an `angle` observable inside
 /// mbrl, whatever convention the source counted turns in (a continuous joint's or a multi-turn
 /// encoder's accumulated position). Values already inside are returned bit for bit.
-pub fn wrap_angle(theta: f64) -> f64 {
+pub(crate) fn wrap_angle(theta: f64) -> f64 {
     use std::f64::consts::{PI, TAU};
     if (-PI..PI).contains(&theta) {
         return theta;
@@ -68,18 +69,24 @@ pub fn wrap_angle(theta: f64) -> f64 {
     }
 }
 
+/// One component of the observation: its name, its kind and the bounds it is known to keep.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Observable {
+    /// The observable's name in traces (its field of the observation, its CSV column).
     pub name: String,
+    /// How the value is represented (stored flat as `kind` and, when categorical, `classes`).
     #[serde(flatten)]
     pub kind: ObservableKind,
+    /// Lowest value the system produces, if known (None for imported data).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub low: Option<f64>,
+    /// Highest value the system produces, if known (None for imported data).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub high: Option<f64>,
 }
 
 impl Observable {
+    /// An unbounded real observable.
     pub fn real(name: &str) -> Self {
         Observable {
             name: name.into(),
@@ -88,12 +95,14 @@ impl Observable {
             high: None,
         }
     }
+    /// An unbounded angle observable, in radians.
     pub fn angle(name: &str) -> Self {
         Observable {
             kind: ObservableKind::Angle,
             ..Observable::real(name)
         }
     }
+    /// The same observable, known to stay within [low, high].
     pub fn bounded(mut self, low: f64, high: f64) -> Self {
         self.low = Some(low);
         self.high = Some(high);
@@ -107,11 +116,19 @@ impl Observable {
 pub enum ActionSpace {
     /// A choice among fixed inputs: the action is an index into `values`, the applied input
     /// `values[index]` (Acrobot: index 0/1/2 → torque −1/0/+1 N·m).
-    Discrete { name: String, values: Vec<f64> },
+    Discrete {
+        /// The input's name (a Parquet column and a log field).
+        name: String,
+        /// The inputs the indices choose among, in index order.
+        values: Vec<f64>,
+    },
     /// A vector of continuous inputs, one per name, each within [low, high].
     Box {
+        /// The input names, one per dimension of the action.
         names: Vec<String>,
+        /// Lower bound of each input.
         low: Vec<f64>,
+        /// Upper bound of each input.
         high: Vec<f64>,
     },
 }
@@ -131,6 +148,7 @@ impl ActionSpace {
             ActionSpace::Box { names, .. } => names.iter().map(String::as_str).collect(),
         }
     }
+    /// True for a discrete space (the action is an index).
     pub fn is_discrete(&self) -> bool {
         matches!(self, ActionSpace::Discrete { .. })
     }
@@ -187,6 +205,7 @@ impl ActionSpace {
             }
         }
     }
+    /// A one-line human description (`discrete force ∈ {-10, 10}`, `box torque ∈ [-2, 2]`).
     pub fn describe(&self) -> String {
         match self {
             ActionSpace::Discrete { name, values } => format!(
@@ -214,22 +233,27 @@ impl ActionSpace {
 /// dynamics: the two ends of the RMAR scale.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ReferenceScores {
+    /// MAR_ran: mean reward per step of the random policy.
     pub mar_random: f64,
+    /// MAR_opt: mean reward per step of the best known planner on the true dynamics.
     pub mar_optimum: f64,
     /// Where the two numbers come from.
     #[serde(skip)]
     pub source: &'static str,
 }
 
+/// What a system is: its observables, state, actions, control step and episode ending.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SystemSpec {
     /// The system's identifier in files and on the command line.
     pub name: String,
     /// Seconds between two control steps (the log time between two rows).
     pub dt: f64,
+    /// The components of an observation, in the order of its values.
     pub observables: Vec<Observable>,
     /// Names of the full state's components (what `step` advances); may equal the observables.
     pub state: Vec<String>,
+    /// What a policy may send to the system.
     pub action: ActionSpace,
     /// Steps after which an episode is truncated (gymnasium's TimeLimit), if any.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -237,23 +261,29 @@ pub struct SystemSpec {
     /// True when the system can end an episode on its own (`terminated`).
     #[serde(default)]
     pub terminates: bool,
+    /// The two ends of the RMAR scale (MAR_ran, MAR_opt), where known.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reference: Option<ReferenceScores>,
 }
 
 impl SystemSpec {
+    /// Numbers per observation (one per observable).
     pub fn observation_dim(&self) -> usize {
         self.observables.len()
     }
+    /// Numbers per full state.
     pub fn state_dim(&self) -> usize {
         self.state.len()
     }
+    /// Numbers per action (1 for a discrete space).
     pub fn action_dim(&self) -> usize {
         self.action.dim()
     }
+    /// The observables' names, in observation order.
     pub fn observation_names(&self) -> Vec<&str> {
         self.observables.iter().map(|o| o.name.as_str()).collect()
     }
+    /// The full state's component names, in state order.
     pub fn state_names(&self) -> Vec<&str> {
         self.state.iter().map(String::as_str).collect()
     }
@@ -273,6 +303,7 @@ impl SystemSpec {
     pub fn to_json(&self) -> String {
         serde_json::to_string(self).expect("a spec always serialises")
     }
+    /// Reads a spec back from its JSON (trace metadata).
     pub fn from_json(text: &str) -> Result<Self> {
         Ok(serde_json::from_str(text)?)
     }

@@ -25,6 +25,7 @@ pub fn future_schema(system: &dyn System) -> (String, String) {
     )
 }
 
+/// The MCAP topic of a system's futures: `/<system>/future`.
 pub fn future_topic(system: &str) -> String {
     format!("/{system}/future")
 }
@@ -34,13 +35,17 @@ pub fn future_topic(system: &str) -> String {
 pub struct LoggedFuture {
     /// The model's name as on the command line (`darmdn:10`).
     pub model: String,
+    /// The cross-validation fold whose model simulated it, from 0 (the loop: the epoch).
     pub fold: u32,
     /// `train`, `valid` or `test`.
     pub split: String,
+    /// The recorded episode it starts from, by its index in the trace.
     pub start_episode: u32,
+    /// The step of that episode it starts at; the message is logged at this step's time.
     pub start_step: u32,
+    /// Which of the futures simulated from this start it is, from 0 (`future_index`).
     pub index: u32,
-    /// horizon + 1 observations; [0] is the recorded start.
+    /// horizon + 1 observations; the first is the recorded start.
     pub observations: Vec<Vec<f64>>,
     /// The recorded actions followed, as in [`crate::trace::Episode::actions`].
     pub actions: Vec<Vec<f64>>,
@@ -60,6 +65,8 @@ pub struct FuturesWriter {
 }
 
 impl FuturesWriter {
+    /// Starts the futures file of `system` at `path`, with the run's metadata `meta`; it
+    /// takes its real name only at [`FuturesWriter::finish`].
     pub fn create(path: &Path, system: &'static dyn System, meta: &RunMeta) -> Result<Self> {
         let pending = crate::output::Pending::begin(path)?;
         let lock = crate::output::Lock::acquire(pending.target())?;
@@ -82,6 +89,7 @@ impl FuturesWriter {
         })
     }
 
+    /// Appends one future as a message on the system's future topic.
     pub fn write(&mut self, f: &LoggedFuture) -> Result<()> {
         let spec = self.system.spec();
         let names = spec.observation_names();
@@ -142,6 +150,8 @@ impl FuturesWriter {
             .with_context(|| self.path.display().to_string())
     }
 
+    /// Closes the file, checks that it reads back and moves it into place, replacing the
+    /// previous file of its name.
     pub fn finish(self) -> Result<()> {
         let hash: String = self
             .hasher

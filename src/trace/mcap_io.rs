@@ -19,12 +19,12 @@ use super::schema::{self, EPISODE_SCHEMA_NAME};
 use super::{validate_episode, Episode, ReadMode, RunMeta, Trace};
 use crate::system::{ActionSpace, System};
 
-pub const PROFILE: &str = "mbrl";
-pub const RUN_METADATA: &str = "mbrl.run";
-pub const RUN_END_METADATA: &str = "mbrl.run_end";
+pub(crate) const PROFILE: &str = "mbrl";
+pub(crate) const RUN_METADATA: &str = "mbrl.run";
+pub(crate) const RUN_END_METADATA: &str = "mbrl.run_end";
 
 /// The step schema's name and text for a system.
-pub fn step_schema(system: &dyn System) -> (String, String) {
+pub(crate) fn step_schema(system: &dyn System) -> (String, String) {
     (
         schema::step_schema_name(system.name()),
         schema::text(&schema::step_schema(system.spec())),
@@ -32,7 +32,7 @@ pub fn step_schema(system: &dyn System) -> (String, String) {
 }
 
 /// An action as a message field: the index of a discrete space, the named inputs of a box.
-pub fn action_json(space: &ActionSpace, action: &[f64]) -> Value {
+pub(crate) fn action_json(space: &ActionSpace, action: &[f64]) -> Value {
     match space {
         ActionSpace::Discrete { .. } => json!(action[0] as u64),
         ActionSpace::Box { names, .. } => {
@@ -43,7 +43,7 @@ pub fn action_json(space: &ActionSpace, action: &[f64]) -> Value {
 }
 
 /// Reads an action field back (the inverse of [`action_json`]), checked against the space.
-pub fn action_from_json(space: &ActionSpace, v: &Value) -> Result<Vec<f64>> {
+pub(crate) fn action_from_json(space: &ActionSpace, v: &Value) -> Result<Vec<f64>> {
     let action = match space {
         ActionSpace::Discrete { .. } => vec![v
             .as_u64()
@@ -58,16 +58,16 @@ pub fn action_from_json(space: &ActionSpace, v: &Value) -> Result<Vec<f64>> {
     Ok(action)
 }
 
-pub fn step_topic(system: &str) -> String {
+pub(crate) fn step_topic(system: &str) -> String {
     format!("/{system}/step")
 }
-pub fn episode_topic(system: &str) -> String {
+pub(crate) fn episode_topic(system: &str) -> String {
     format!("/{system}/episode")
 }
 
 /// Creates an MCAP file with one JSON channel per (schema name, schema text, topic) and the
 /// run's `mbrl.run` metadata record; returns the writer and the channel ids in order.
-pub fn open_writer(
+pub(crate) fn open_writer(
     path: &Path,
     meta: &RunMeta,
     channels: &[(&str, &str, &str)],
@@ -105,7 +105,7 @@ pub fn open_writer(
 
 /// Writes the `mbrl.run_end` record, the summary and the footer, then makes the summary
 /// byte-stable.
-pub fn finish_writer(
+pub(crate) fn finish_writer(
     mut writer: mcap::Writer<BufWriter<File>>,
     path: &Path,
     content_hash: &str,
@@ -124,7 +124,7 @@ pub fn finish_writer(
     canonicalize_summary(path).with_context(ctx)
 }
 
-pub struct McapTraceWriter {
+pub(crate) struct McapTraceWriter {
     writer: mcap::Writer<BufWriter<File>>,
     path: PathBuf,
     system: &'static dyn System,
@@ -134,7 +134,7 @@ pub struct McapTraceWriter {
 }
 
 impl McapTraceWriter {
-    pub fn create(path: &Path, system: &'static dyn System, meta: &RunMeta) -> Result<Self> {
+    pub(crate) fn create(path: &Path, system: &'static dyn System, meta: &RunMeta) -> Result<Self> {
         let (step_name, step_text) = step_schema(system);
         let episode_text = schema::text(&schema::episode_schema());
         let (writer, channels) = open_writer(
@@ -177,7 +177,7 @@ impl McapTraceWriter {
     }
 
     /// Writes the episode's rows and its summary, then flushes so the episode survives a kill.
-    pub fn write_episode(&mut self, e: &Episode, first_row: u64) -> Result<()> {
+    pub(crate) fn write_episode(&mut self, e: &Episode, first_row: u64) -> Result<()> {
         let spec = self.system.spec();
         let step_ns = spec.step_ns();
         let names = spec.observation_names();
@@ -224,7 +224,7 @@ impl McapTraceWriter {
             .with_context(|| self.path.display().to_string())
     }
 
-    pub fn finish(self, content_hash: &str) -> Result<()> {
+    pub(crate) fn finish(self, content_hash: &str) -> Result<()> {
         finish_writer(self.writer, &self.path, content_hash)
     }
 }
@@ -309,7 +309,7 @@ struct PendingEpisode {
 /// to allocate exabytes and abort), and chunks are decompressed in one bounded call of the
 /// `zstd` crate (the crate's streaming decompressor loops forever on some damaged chunks).
 /// The mcap crate still frames the file and parses every record.
-pub struct Records<'a> {
+pub(crate) struct Records<'a> {
     buf: &'a [u8],
     at: usize,
     reader: mcap::sans_io::LinearReader,
@@ -320,12 +320,12 @@ pub struct Records<'a> {
 
 /// The longest chunk content a file of `file_len` bytes may unpack to: 64 times the file
 /// (zstd seldom compresses our JSON messages more), and never less than 16 MiB.
-pub fn record_limit(file_len: usize) -> usize {
+pub(crate) fn record_limit(file_len: usize) -> usize {
     file_len.saturating_mul(64).max(16 << 20)
 }
 
 impl<'a> Records<'a> {
-    pub fn new(buf: &'a [u8]) -> Self {
+    pub(crate) fn new(buf: &'a [u8]) -> Self {
         Self::with_options(buf, false)
     }
 
@@ -444,7 +444,7 @@ impl Iterator for Records<'_> {
 
 /// Checks a finished MCAP file as its readers will see it: magic bytes at both ends, every
 /// record parses, the chunk, data-section and summary CRCs match, and there is a summary.
-pub fn verify(path: &Path) -> Result<()> {
+pub(crate) fn verify(path: &Path) -> Result<()> {
     let bytes = std::fs::read(path).context("cannot read back")?;
     let mut footer = false;
     for record in Records::with_options(&bytes, true) {
@@ -464,7 +464,7 @@ pub fn verify(path: &Path) -> Result<()> {
 
 /// The content hash a finished trace MCAP records in its `mbrl.run_end` record, found
 /// through the summary's metadata index without reading the messages.
-pub fn recorded_hash(path: &Path) -> Option<String> {
+pub(crate) fn recorded_hash(path: &Path) -> Option<String> {
     crate::guard::decoding("MCAP file", || Ok(recorded_hash_unguarded(path)))
         .ok()
         .flatten()
@@ -483,7 +483,7 @@ fn recorded_hash_unguarded(path: &Path) -> Option<String> {
 
 /// Reads a trace written by [`McapTraceWriter`]. In `Strict` mode any damage is an error; in
 /// `Recover` mode the complete episodes before the damage are returned.
-pub fn read(path: &Path, mode: ReadMode) -> Result<Trace> {
+pub(crate) fn read(path: &Path, mode: ReadMode) -> Result<Trace> {
     crate::guard::decoding("MCAP file", || read_unguarded(path, mode))
 }
 

@@ -3,16 +3,18 @@
 //! An episode of T steps holds T+1 observations/states and T actions/rewards: the last row
 //! carries the final observation with no action (the reference CSVs' convention). Everything a
 //! stage needs to know about a run (system, policy, seed, provenance) travels in [`RunMeta`],
-//! and [`content_hash`] identifies the data independently of when and where it was written.
+//! and [`Trace::content_hash`] identifies the data independently of when and where it was written.
 
 pub mod csv_io;
 pub mod futures_io;
 pub mod logs;
-pub mod mcap_io;
-pub mod parquet_io;
-pub mod replay;
-pub mod schema;
-pub mod summary;
+pub(crate) mod mcap_io;
+pub(crate) mod parquet_io;
+pub(crate) mod replay;
+pub(crate) mod schema;
+pub(crate) mod summary;
+
+pub use parquet_io::recorded_hash;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -24,14 +26,17 @@ use crate::output;
 use crate::system::{self, System, SystemSpec};
 /// Bumped when the on-disk layout changes incompatibly.
 pub const FORMAT_VERSION: &str = "1";
+/// The `source` of an episode run on the real system (simulated ones are `model:<name>`).
 pub const SOURCE_REAL: &str = "real";
 
+/// One episode of T steps: T+1 observation and state rows, T actions and rewards.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Episode {
     /// Position of the episode within its run (0-based).
     pub index: u32,
     /// The MBRL epoch (or the reference files' `epoch_id`) the episode belongs to.
     pub epoch: i64,
+    /// Name of the policy that chose the actions (`random`, a planner such as `rs:100`).
     pub policy: String,
     /// `real`, or `model:<name>` for simulated data.
     pub source: String,
@@ -53,12 +58,15 @@ pub struct Episode {
 }
 
 impl Episode {
+    /// T, the number of actions taken.
     pub fn steps(&self) -> usize {
         self.actions.len()
     }
+    /// T+1, the number of observation rows (the final observation included).
     pub fn rows(&self) -> usize {
         self.observations.len()
     }
+    /// Mean reward per step (0 for an episode without steps).
     pub fn mean_reward(&self) -> f64 {
         self.rewards.iter().sum::<f64>() / self.rewards.len().max(1) as f64
     }
@@ -69,10 +77,14 @@ impl Episode {
 pub struct RunMeta {
     /// The system the run is of, resolved once where the metadata is made or read.
     pub system: &'static dyn System,
+    /// Name of the policy or stage that made the run (`random`, `rs:100`, `logged`, `futures`).
     pub policy: String,
     /// None for data that mbrl did not generate (imports).
     pub seed: Option<u64>,
+    /// Steps per episode the run was made with (an import: its episodes' length, 0 when
+    /// they differ in a CSV, the longest for logs).
     pub episode_length: usize,
+    /// Version of the mbrl crate that made the run.
     pub mbrl_version: String,
     /// UTC, RFC 3339; the only field allowed to differ between two runs with the same seed.
     pub created_at: String,
@@ -81,6 +93,7 @@ pub struct RunMeta {
 }
 
 impl RunMeta {
+    /// The metadata of a run made now by this build, with no extra provenance.
     pub fn new(
         system: &'static dyn System,
         policy: &str,
@@ -156,22 +169,30 @@ impl RunMeta {
     }
 }
 
+/// A run held in memory: its metadata and its episodes in order.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Trace {
+    /// Run-level facts (system, policy, seed, provenance).
     pub meta: RunMeta,
+    /// The episodes, in the order they were run.
     pub episodes: Vec<Episode>,
 }
 
 impl Trace {
+    /// The system the run is of.
     pub fn system(&self) -> &'static dyn System {
         self.meta.system
     }
+    /// Steps (actions) over all episodes.
     pub fn total_steps(&self) -> usize {
         self.episodes.iter().map(Episode::steps).sum()
     }
+    /// Observation rows over all episodes (steps plus one per episode).
     pub fn total_rows(&self) -> usize {
         self.episodes.iter().map(Episode::rows).sum()
     }
+    /// The hex SHA-256 of the data ([`ContentHasher`]): the same for the same content,
+    /// whenever and wherever it was written.
     pub fn content_hash(&self) -> String {
         let mut h = ContentHasher::new(self.system().spec());
         for e in &self.episodes {
@@ -257,6 +278,7 @@ pub struct ContentHasher {
 }
 
 impl ContentHasher {
+    /// A hasher for episodes of the system `spec` describes (its name is hashed first).
     pub fn new(spec: &SystemSpec) -> Self {
         let mut h = Sha256::new();
         h.update(b"mbrl-trace-v1\0");
@@ -266,6 +288,7 @@ impl ContentHasher {
             discrete: spec.action.is_discrete(),
         }
     }
+    /// Feeds one episode; episodes must come in the trace's order.
     pub fn add_episode(&mut self, e: &Episode) {
         let h = &mut self.hash;
         h.update(b"\0episode");
@@ -297,6 +320,7 @@ impl ContentHasher {
             h.update(b"\0terminated");
         }
     }
+    /// The digest as 64 lowercase hex digits.
     pub fn finish(self) -> String {
         self.hash
             .finalize()
@@ -502,6 +526,8 @@ impl TraceWriter {
         self.pending.0.temp()
     }
 
+    /// Checks `e` against the system and appends it to both files; an invalid episode is
+    /// refused and nothing is written.
     pub fn write_episode(&mut self, e: &Episode) -> Result<()> {
         validate_episode(self.system, e)
             .with_context(|| format!("{}: refusing to write", self.paths.0.display()))?;
@@ -563,12 +589,15 @@ pub fn now_rfc3339() -> String {
 /// An `angle` observable whose values, as a source brought them, left [−π, π).
 #[derive(Debug, Clone, PartialEq)]
 pub struct WrappedAngle {
+    /// The observable's name.
     pub name: String,
     /// How many of its values were outside, and were wrapped.
     pub outside: usize,
+    /// How many of its values were seen in all.
     pub values: usize,
     /// The range the source held.
     pub min: f64,
+    /// The upper end of that range (`min` is the lower).
     pub max: f64,
 }
 

@@ -27,19 +27,19 @@ use super::{validate_episode, Episode, RunMeta, Trace};
 use crate::system::{ActionSpace, System};
 
 /// Prefix of our key-value metadata keys (Arrow keeps its own `ARROW:schema` beside them).
-pub const META_PREFIX: &str = "mbrl.";
+pub(crate) const META_PREFIX: &str = "mbrl.";
 
-pub fn state_column(name: &str) -> String {
+pub(crate) fn state_column(name: &str) -> String {
     format!("state_{name}")
 }
 
 /// The column of the input a discrete action index applies (`applied_torque`).
-pub fn applied_column(name: &str) -> String {
+pub(crate) fn applied_column(name: &str) -> String {
     format!("applied_{name}")
 }
 
 /// The exact column layout of a system's trace table, in order.
-pub fn arrow_schema(system: &dyn System) -> SchemaRef {
+pub(crate) fn arrow_schema(system: &dyn System) -> SchemaRef {
     let mut fields = vec![
         Field::new("episode", DataType::UInt32, false),
         Field::new("epoch_id", DataType::Int64, false),
@@ -76,7 +76,7 @@ pub fn arrow_schema(system: &dyn System) -> SchemaRef {
     Arc::new(Schema::new(fields))
 }
 
-pub struct ParquetTraceWriter {
+pub(crate) struct ParquetTraceWriter {
     writer: ArrowWriter<File>,
     schema: SchemaRef,
     system: &'static dyn System,
@@ -84,7 +84,7 @@ pub struct ParquetTraceWriter {
 }
 
 impl ParquetTraceWriter {
-    pub fn create(path: &Path, system: &'static dyn System, meta: &RunMeta) -> Result<Self> {
+    pub(crate) fn create(path: &Path, system: &'static dyn System, meta: &RunMeta) -> Result<Self> {
         let file =
             File::create(path).with_context(|| format!("{}: cannot create", path.display()))?;
         let kv = meta
@@ -107,14 +107,14 @@ impl ParquetTraceWriter {
         })
     }
 
-    pub fn write_episode(&mut self, e: &Episode, first_row: u64) -> Result<()> {
+    pub(crate) fn write_episode(&mut self, e: &Episode, first_row: u64) -> Result<()> {
         let batch = episode_batch(self.system, &self.schema, e, first_row)?;
         self.writer
             .write(&batch)
             .with_context(|| self.path.display().to_string())
     }
 
-    pub fn finish(mut self, content_hash: &str) -> Result<()> {
+    pub(crate) fn finish(mut self, content_hash: &str) -> Result<()> {
         self.writer.append_key_value_metadata(KeyValue::new(
             format!("{META_PREFIX}content_hash"),
             content_hash.to_string(),
@@ -191,7 +191,6 @@ fn episode_batch(
     Ok(RecordBatch::try_new(schema.clone(), columns)?)
 }
 
-/// Reads a trace table written by [`ParquetTraceWriter`] and checks it column by column.
 /// The content hash a trace Parquet records in its footer, without reading its rows.
 pub fn recorded_hash(path: &Path) -> Option<String> {
     crate::guard::decoding("Parquet file", || Ok(recorded_hash_unguarded(path)))
@@ -212,7 +211,8 @@ fn recorded_hash_unguarded(path: &Path) -> Option<String> {
         .and_then(|kv| kv.value.clone())
 }
 
-pub fn read(path: &Path) -> Result<Trace> {
+/// Reads a trace table written by [`ParquetTraceWriter`] and checks it column by column.
+pub(crate) fn read(path: &Path) -> Result<Trace> {
     crate::guard::decoding("Parquet file", || read_unguarded(path))
 }
 

@@ -4,7 +4,7 @@ use crate::system::Simulator;
 use crate::trace::Trace;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ReplayMode {
+pub(crate) enum ReplayMode {
     /// Re-simulate each episode from its recorded initial state, open loop: a check of the
     /// whole recorded run (chaotic systems amplify any rounding of the stored initial state).
     Episode,
@@ -13,7 +13,7 @@ pub enum ReplayMode {
 }
 
 #[derive(Debug, Clone)]
-pub struct ReplayReport {
+pub(crate) struct ReplayReport {
     pub observation_names: Vec<String>,
     /// Max |simulated − recorded| per observable, then for the reward.
     pub max_deviation: Vec<f64>,
@@ -24,12 +24,12 @@ pub struct ReplayReport {
 }
 
 impl ReplayReport {
-    pub fn max_observation_deviation(&self) -> f64 {
+    pub(crate) fn max_observation_deviation(&self) -> f64 {
         self.max_deviation.iter().copied().fold(0.0, f64::max)
     }
 }
 
-pub fn replay(trace: &Trace, system: &dyn Simulator, mode: ReplayMode) -> ReplayReport {
+pub(crate) fn replay(trace: &Trace, system: &dyn Simulator, mode: ReplayMode) -> ReplayReport {
     let d = system.observation_dim();
     let mut max_deviation = vec![0.0f64; d];
     let mut max_reward_deviation = 0.0f64;

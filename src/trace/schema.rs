@@ -7,12 +7,12 @@ use serde_json::{json, Map, Value};
 
 use crate::system::{ActionSpace, SystemSpec};
 
-pub const EPISODE_SCHEMA_NAME: &str = "mbrl.Episode";
+pub(crate) const EPISODE_SCHEMA_NAME: &str = "mbrl.Episode";
 
-pub fn step_schema_name(system: &str) -> String {
+pub(crate) fn step_schema_name(system: &str) -> String {
     format!("mbrl.{system}.Step")
 }
-pub fn future_schema_name(system: &str) -> String {
+pub(crate) fn future_schema_name(system: &str) -> String {
     format!("mbrl.{system}.Future")
 }
 
@@ -71,7 +71,7 @@ fn source_schema(pattern: &str) -> Value {
 }
 
 /// The step message of a system's traces (one per row).
-pub fn step_schema(spec: &SystemSpec) -> Value {
+pub(crate) fn step_schema(spec: &SystemSpec) -> Value {
     let number = json!({ "type": "number" });
     let mut properties = Map::new();
     let mut required: Vec<String> = vec![];
@@ -157,7 +157,7 @@ pub fn step_schema(spec: &SystemSpec) -> Value {
 }
 
 /// The future message of a system (one model-simulated future).
-pub fn future_schema(spec: &SystemSpec) -> Value {
+pub(crate) fn future_schema(spec: &SystemSpec) -> Value {
     let series = json!({ "type": "array", "items": { "type": "number" }, "minItems": 2 });
     let action_item = match &spec.action {
         ActionSpace::Discrete { .. } => action_schema(&spec.action),
@@ -193,7 +193,7 @@ pub fn future_schema(spec: &SystemSpec) -> Value {
 }
 
 /// The episode summary message (the same for every system).
-pub fn episode_schema() -> Value {
+pub(crate) fn episode_schema() -> Value {
     json!({
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "title": EPISODE_SCHEMA_NAME,
@@ -218,14 +218,14 @@ pub fn episode_schema() -> Value {
 }
 
 /// A schema as the text stored in MCAP files and in `schemas/`.
-pub fn text(schema: &Value) -> String {
+pub(crate) fn text(schema: &Value) -> String {
     let mut s = serde_json::to_string_pretty(schema).expect("a schema serialises");
     s.push('\n');
     s
 }
 
 /// (file name, text) of every schema file of the given systems, as `schemas/` holds them.
-pub fn files(specs: &[&SystemSpec]) -> Vec<(String, String)> {
+pub(crate) fn files(specs: &[&SystemSpec]) -> Vec<(String, String)> {
     let mut out = vec![("episode.schema.json".to_string(), text(&episode_schema()))];
     for spec in specs {
         out.push((

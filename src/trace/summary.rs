@@ -4,14 +4,14 @@ use std::fmt::Write as _;
 
 use crate::trace::Trace;
 
-pub struct ObservableStats {
+pub(crate) struct ObservableStats {
     pub name: String,
     pub min: f64,
     pub max: f64,
     pub mean: f64,
 }
 
-pub fn observable_stats(trace: &Trace, names: &[&str]) -> Vec<ObservableStats> {
+pub(crate) fn observable_stats(trace: &Trace, names: &[&str]) -> Vec<ObservableStats> {
     names
         .iter()
         .enumerate()
@@ -38,7 +38,7 @@ pub fn observable_stats(trace: &Trace, names: &[&str]) -> Vec<ObservableStats> {
         .collect()
 }
 
-pub fn render(trace: &Trace, names: &[&str]) -> String {
+pub(crate) fn render(trace: &Trace, names: &[&str]) -> String {
     let mut s = String::new();
     let m = &trace.meta;
     let _ = writeln!(s, "system        {}", m.system.name());

@@ -5,7 +5,7 @@ use crate::common;
 use std::path::Path;
 
 use common::{fails_with, ok, python, s, tmp};
-use mbrl::metrics::eval::fold_episodes;
+use mbrl::metrics::fold_episodes;
 use mbrl::metrics::r2;
 use mbrl::trace::{self, futures_io, ReadMode};
 

@@ -347,10 +347,7 @@ fn damaged_files_give_errors_never_panics_or_hangs() {
             d.join("eval/metrics.parquet"),
             false,
             Box::new(|p| {
-                let _ = mbrl::report::static_report::aggregate(
-                    &[p.parent().unwrap().to_path_buf()],
-                    "valid",
-                );
+                let _ = mbrl::report::aggregate(&[p.parent().unwrap().to_path_buf()], "valid");
             }),
         ),
         (
@@ -358,7 +355,7 @@ fn damaged_files_give_errors_never_panics_or_hangs() {
             d.join("eval/calibration.parquet"),
             false,
             Box::new(|p| {
-                let _ = mbrl::metrics::table::read_calibration(p);
+                let _ = mbrl::metrics::read_calibration(p);
             }),
         ),
         (
@@ -383,7 +380,7 @@ fn damaged_files_give_errors_never_panics_or_hangs() {
             true,
             Box::new(|p| {
                 let text = String::from_utf8_lossy(&std::fs::read(p).unwrap()).into_owned();
-                let _ = mbrl::system::spec::SystemSpec::from_json(&text);
+                let _ = mbrl::system::SystemSpec::from_json(&text);
             }),
         ),
         (

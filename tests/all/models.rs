@@ -8,8 +8,7 @@ fn pin() {
     mbrl::determinism::pin_cpu_kernels();
 }
 
-use mbrl::model::families::mdn;
-use mbrl::model::{self, Density, Dynamics, ModelSpec, Predictive, TrainOptions, Transitions};
+use mbrl::model::{self, Density, ModelSpec, Predictive, TrainOptions, Transitions};
 use mbrl::trace::csv_io;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -87,33 +86,7 @@ fn every_model_beats_a_one_step_r2_floor() {
 }
 
 #[test]
-fn arlin_matches_numpy_least_squares() {
-    pin();
-    let csv = common::reference_csv("acrobot", "linear");
-    let data = linear_data();
-    let arlin = model::families::arlin::ArLin::fit(&spec("arlin", 1), &data).unwrap();
-    let reference: serde_json::Value =
-        serde_json::from_str(&common::python("arlin_lstsq.py", &[csv.to_str().unwrap()])).unwrap();
-    assert_eq!(reference["transitions"], data.len());
-    for j in 0..4 {
-        let want: Vec<f64> = serde_json::from_value(reference["coefficients"][j].clone()).unwrap();
-        assert_eq!(arlin.coefficients[j].len(), want.len());
-        for (got, want) in arlin.coefficients[j].iter().zip(&want) {
-            assert!(
-                (got - want).abs() <= 1e-7 * want.abs().max(1.0),
-                "dim {j}: {got} vs {want}"
-            );
-        }
-        let sigma = reference["sigma"][j].as_f64().unwrap();
-        assert!(
-            (arlin.sigma[j] - sigma).abs() <= 1e-9 * sigma.max(1.0),
-            "sigma {j}"
-        );
-    }
-}
-
-#[test]
-fn deterministic_samples_are_means_and_pets_members_differ() {
+fn deterministic_samples_are_means() {
     pin();
     let (train, test) = split(&linear_data());
     let few = test.select(&(0..50).collect::<Vec<_>>());
@@ -124,22 +97,6 @@ fn deterministic_samples_are_means_and_pets_members_differ() {
             .unwrap();
         let b = m.predict_mean(&few.observations, &few.actions).unwrap();
         assert_eq!(a, b, "{name}: samples must equal means");
-    }
-    let pets = mdn::fit_many(
-        &spec("pets", 3),
-        std::slice::from_ref(&train),
-        &[3],
-        &TrainOptions::default(),
-        &mut |_| {},
-    )
-    .unwrap();
-    let p = &pets[0].params;
-    assert_eq!(p.size()[0], 5, "five members");
-    for i in 0..5 {
-        for j in i + 1..5 {
-            let diff = (p.get(i) - p.get(j)).abs().max().double_value(&[]);
-            assert!(diff > 1e-3, "members {i} and {j} are identical");
-        }
     }
 }
 
@@ -289,7 +246,7 @@ fn batched_training_equals_training_each_model_alone() {
         // Dropout masks come from one stream per run, so equality needs dropout off.
         let spec = ModelSpec::parse(name, &["epochs=3".into(), "dropout=0.0".into()]).unwrap();
         let options = TrainOptions::default();
-        let both = mdn::fit_many(
+        let both = model::fit_many(
             &spec,
             &[fold_a.clone(), fold_b.clone()],
             &[21, 22],
@@ -298,7 +255,7 @@ fn batched_training_equals_training_each_model_alone() {
         )
         .unwrap();
         let alone = |fold: &Transitions, seed| {
-            mdn::fit_many(
+            model::fit_many(
                 &spec,
                 std::slice::from_ref(fold),
                 &[seed],
@@ -312,7 +269,13 @@ fn batched_training_equals_training_each_model_alone() {
             // The per-epoch losses of every net agree; final weights are the best-validation
             // epoch's, which a last-bit difference in a near tie could move, so they are not
             // compared directly.
-            for (eb, ea) in batched.info.history.iter().zip(&alone.info.history) {
+            for (eb, ea) in batched
+                .training()
+                .unwrap()
+                .history
+                .iter()
+                .zip(&alone.training().unwrap().history)
+            {
                 for (vb, va) in eb
                     .val_loss
                     .iter()
@@ -326,7 +289,10 @@ fn batched_training_equals_training_each_model_alone() {
                     );
                 }
             }
-            assert_eq!(batched.info.history.len(), alone.info.history.len());
+            assert_eq!(
+                batched.training().unwrap().history.len(),
+                alone.training().unwrap().history.len()
+            );
         }
         let differ = both[0]
             .predict_mean(&probe.observations, &probe.actions)
@@ -657,7 +623,7 @@ fn stop_at_floor_ends_the_fit_at_the_first_epoch_with_every_rate_at_the_floor() 
         .unwrap()
     };
     let fit = |stop: bool| {
-        mdn::fit_many(
+        model::fit_many(
             &spec(stop),
             std::slice::from_ref(&small),
             &[3],
@@ -668,18 +634,25 @@ fn stop_at_floor_ends_the_fit_at_the_first_epoch_with_every_rate_at_the_floor() 
         .remove(0)
     };
     let (full, stopped) = (fit(false), fit(true));
-    assert_eq!(full.info.history.len(), 80);
+    assert_eq!(full.training().unwrap().history.len(), 80);
     // The first epoch after which every net trains at the floor, read off the full fit.
     let last = full
-        .info
+        .training()
+        .unwrap()
         .history
         .iter()
         .position(|r| r.lr.iter().all(|&lr| lr <= 1e-5))
         .expect("the schedule reaches its floor within 80 epochs");
     assert!(last < 79, "reached the floor only at the end");
-    assert_eq!(stopped.info.history.len(), last + 1);
+    assert_eq!(stopped.training().unwrap().history.len(), last + 1);
     // Up to there the two fits are the same fit, epoch for epoch.
-    for (a, b) in stopped.info.history.iter().zip(&full.info.history) {
+    for (a, b) in stopped
+        .training()
+        .unwrap()
+        .history
+        .iter()
+        .zip(&full.training().unwrap().history)
+    {
         assert_eq!(a.val_loss, b.val_loss);
         assert_eq!(a.lr, b.lr);
     }
@@ -692,7 +665,7 @@ fn stop_at_floor_ends_the_fit_at_the_first_epoch_with_every_rate_at_the_floor() 
 
 #[test]
 fn a_warm_started_fit_starts_from_the_earlier_weights_and_refuses_another_architecture() {
-    use mbrl::model::{Persist, SplitRule};
+    use mbrl::model::SplitRule;
     use std::rc::Rc;
     pin();
     let data = linear_data();
@@ -704,7 +677,7 @@ fn a_warm_started_fit_starts_from_the_earlier_weights_and_refuses_another_archit
         ModelSpec::parse("darmdn:3", &o).unwrap()
     };
     let fit = |spec: &ModelSpec, options: &TrainOptions| {
-        mdn::fit_many(
+        model::fit_many(
             spec,
             std::slice::from_ref(&small),
             &[11],
@@ -733,15 +706,41 @@ fn a_warm_started_fit_starts_from_the_earlier_weights_and_refuses_another_archit
         },
     )
     .unwrap();
-    let flat = |t: &tch::Tensor| Vec::<f32>::try_from(t.contiguous().view([-1])).unwrap();
-    assert_eq!(flat(&warm.params), flat(&earlier.params));
-    assert_eq!(warm.info.history.len(), 2);
-    // The stable split gives the same validation rows, so the same standardisers.
-    assert_eq!(warm.features.mean, earlier.features.mean);
-    assert_eq!(warm.info.val_transitions, earlier.info.val_transitions);
+    // The saved tensors, read back by an independent safetensors reader: the parameters
+    // equal the starting ones bit for bit, and so do the standardisers (the stable split gives
+    // the same validation rows). Batch-norm statistics are buffers, not weights: training
+    // updates them even when no weight can move.
+    let tensors = |m: &dyn mbrl::SystemModel, name: &str| {
+        let path = dir.path().join(name);
+        m.save(&path).unwrap();
+        let file = path.with_extension("safetensors");
+        let read = common::python("read_safetensors.py", &[file.to_str().unwrap()]);
+        serde_json::from_str::<serde_json::Value>(&read).unwrap()
+    };
+    let (earlier_tensors, warm_tensors) = (
+        tensors(earlier.as_ref(), "earlier_again"),
+        tensors(warm.as_ref(), "warm"),
+    );
+    for name in [
+        "params",
+        "feature_mean",
+        "feature_std",
+        "target_mean",
+        "target_std",
+    ] {
+        assert_eq!(warm_tensors[name], earlier_tensors[name], "{name}");
+    }
+    assert_eq!(warm.training().unwrap().history.len(), 2);
+    assert_eq!(
+        warm.training().unwrap().val_transitions,
+        earlier.training().unwrap().val_transitions
+    );
     // Without the starting weights the same frozen fit keeps a fresh initialisation.
     let cold = fit(&frozen, &stable_options).unwrap();
-    assert_ne!(flat(&cold.params), flat(&earlier.params));
+    assert_ne!(
+        tensors(cold.as_ref(), "cold")["params"],
+        earlier_tensors["params"]
+    );
     // Another width is another parameter layout; another family another model.
     let wider = spec(&["width=30"]);
     let e = fit(
@@ -843,11 +842,11 @@ fn the_device_path_computes_the_cpu_paths_numbers() {
     }
 }
 
-/// `standardize=false` trains on raw values (the authors' DARMDN code does): identity
-/// standardisers, a model that still predicts, and a setting the sidecar keeps.
+/// `standardize=false` trains on raw values (the authors' DARMDN code does): a model that
+/// still predicts, and a setting the sidecar keeps (its identity standardisers are checked
+/// beside the nets, in `model::families::mdn`'s unit tests).
 #[test]
 fn a_model_can_train_on_raw_values() {
-    use mbrl::model::Persist;
     pin();
     let (train, test) = split(&linear_data());
     let raw = ModelSpec::parse(
@@ -856,7 +855,7 @@ fn a_model_can_train_on_raw_values() {
     )
     .unwrap();
     let fit = |spec: &ModelSpec| {
-        mdn::fit_many(
+        model::fit_many(
             spec,
             std::slice::from_ref(&train),
             &[4],
@@ -867,10 +866,7 @@ fn a_model_can_train_on_raw_values() {
         .remove(0)
     };
     let m = fit(&raw);
-    assert!(m.features.mean.iter().all(|&v| v == 0.0));
-    assert!(m.features.std.iter().all(|&v| v == 1.0));
-    assert!(m.targets.mean.iter().all(|&v| v == 0.0));
-    let r2 = one_step_r2(&m, &test);
+    let r2 = one_step_r2(m.as_ref(), &test);
     assert!(r2 > 0.5, "one-step R2 {r2}");
     let dir = common::tmp();
     let path = dir.path().join("raw");
@@ -887,7 +883,6 @@ fn a_model_can_train_on_raw_values() {
     // its name and settings through the sidecar.
     let reference = ModelSpec::parse("darmdn:1@reference", &["epochs=2".into()]).unwrap();
     let r = fit(&reference);
-    assert!(r.features.std.iter().all(|&v| v == 1.0));
     let rpath = dir.path().join("reference");
     r.save(&rpath).unwrap();
     let back = model::load(&rpath).unwrap();

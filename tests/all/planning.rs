@@ -17,7 +17,7 @@ fn planners_on_the_true_dynamics_beat_random_by_far() {
     let sys = system::by_name("acrobot").unwrap();
     for planner in ["rs:100", "cem:500"] {
         let spec = PlannerSpec::parse(planner).unwrap();
-        let o = mbrl::planning::recipes::optimum(sys, &spec, 2, 100, 3, None).unwrap();
+        let o = mbrl::planning::optimum(sys, &spec, 2, 100, 3, None).unwrap();
         assert!(
             o.mean_reward > 1.0,
             "{planner}: mean reward {}",
@@ -25,7 +25,7 @@ fn planners_on_the_true_dynamics_beat_random_by_far() {
         );
     }
     let one = PlannerSpec::parse("rs:1").unwrap();
-    let random = mbrl::planning::recipes::optimum(sys, &one, 2, 100, 3, None).unwrap();
+    let random = mbrl::planning::optimum(sys, &one, 2, 100, 3, None).unwrap();
     assert!(
         random.mean_reward < 0.6,
         "one random sequence is a random policy: {}",
@@ -687,7 +687,7 @@ fn gp_vae_and_realnvp_run_the_loop_on_both_systems() {
 fn optimum_of(system: &str, planner: &str, episodes: u32, steps: usize) -> f64 {
     let sys = system::by_name(system).unwrap();
     let spec = PlannerSpec::parse(planner).unwrap();
-    mbrl::planning::recipes::optimum(sys, &spec, episodes, steps, 11, None)
+    mbrl::planning::optimum(sys, &spec, episodes, steps, 11, None)
         .unwrap()
         .mean_reward
 }
@@ -1132,7 +1132,7 @@ fn a_run_folder_written_before_the_typed_names_resumes_as_then() {
         assert_eq!(row.fit_retries, expected["fit_retries"][i].as_i64());
     }
     assert_eq!(
-        trace::parquet_io::recorded_hash(&run.join("seed_0/trace.parquet")).as_deref(),
+        trace::recorded_hash(&run.join("seed_0/trace.parquet")).as_deref(),
         expected["trace_hash"]["mbrl.content_hash"].as_str()
     );
     // The old model file was the warm start's source: epoch 3 exists beside it.

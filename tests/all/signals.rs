@@ -296,7 +296,7 @@ fn a_stopped_loop_resumes_exactly_as_an_uninterrupted_one() {
     let mut child = spawn(&loop_args(s(&cut), "0"));
     let seed = cut.join("seed_0");
     wait_until(&mut child, "epoch 2", || {
-        mbrl::trace::parquet_io::recorded_hash(&seed.join("trace.parquet")).is_some()
+        mbrl::trace::recorded_hash(&seed.join("trace.parquet")).is_some()
             && seed.join("models/epoch_002.json").exists()
     });
     let line = stop(child, SIGTERM);

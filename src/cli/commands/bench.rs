@@ -10,7 +10,7 @@ use crate::bench;
 
 /// What a benchmark needs to run its PyTorch peer on the reference data.
 #[derive(clap::Args, Debug)]
-pub struct PeerArgs {
+pub(crate) struct PeerArgs {
     /// The reference raw-angle linear data set (the benchmarked model learns from it).
     #[arg(
         long,
@@ -26,7 +26,7 @@ pub struct PeerArgs {
 }
 
 #[derive(clap::Subcommand, Debug)]
-pub enum BenchCommand {
+pub(crate) enum BenchCommand {
     /// Median seconds of one planning step (100 sequences × 5 particles × 10 steps for RS)
     /// with DARMDN(10), against bench/plan_peer.py.
     Plan {
@@ -89,7 +89,7 @@ pub enum BenchCommand {
     },
 }
 
-pub fn run(what: BenchCommand, threads: i32) -> Result<ExitCode> {
+pub(crate) fn run(what: BenchCommand, threads: i32) -> Result<ExitCode> {
     let result = match what {
         BenchCommand::Loop {
             sizes,

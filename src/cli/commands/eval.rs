@@ -11,7 +11,7 @@ use crate::model::{self, ClipObservations, ModelName, WrapAngles};
 use crate::rollout;
 
 #[derive(clap::Args, Debug)]
-pub struct EvalArgs {
+pub(crate) struct EvalArgs {
     /// Comma-separated model names, e.g. darmdn:10,dmdn:10,arlin.
     #[arg(long, value_delimiter = ',', required = true)]
     pub models: Vec<ModelName>,
@@ -63,7 +63,7 @@ pub struct EvalArgs {
     pub preset: crate::cli::values::PresetSet,
 }
 
-pub fn run(a: EvalArgs) -> Result<ExitCode> {
+pub(crate) fn run(a: EvalArgs) -> Result<ExitCode> {
     let named: Vec<ModelName> = a.models.iter().map(|&m| a.preset.apply(m)).collect();
     let models = model::config::resolve_all(&named, &a.overrides)?;
     let req = EvalRequest {

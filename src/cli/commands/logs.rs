@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use crate::trace::{self, logs};
 
 #[derive(clap::Args, Debug)]
-pub struct InspectArgs {
+pub(crate) struct InspectArgs {
     /// The MCAP log.
     pub log: PathBuf,
     /// A log spec: also report the range of every field it declares an `angle`, and whether
@@ -17,7 +17,7 @@ pub struct InspectArgs {
     pub spec: Option<PathBuf>,
 }
 
-pub fn inspect(a: InspectArgs) -> Result<ExitCode> {
+pub(crate) fn inspect(a: InspectArgs) -> Result<ExitCode> {
     let checked = a
         .spec
         .as_ref()
@@ -30,7 +30,7 @@ pub fn inspect(a: InspectArgs) -> Result<ExitCode> {
 }
 
 #[derive(clap::Args, Debug)]
-pub struct ImportArgs {
+pub(crate) struct ImportArgs {
     /// The MCAP log.
     pub log: PathBuf,
     /// The log spec (TOML) mapping topics and fields to observables, actions, reward and
@@ -42,7 +42,7 @@ pub struct ImportArgs {
     pub out: PathBuf,
 }
 
-pub fn import(a: ImportArgs) -> Result<ExitCode> {
+pub(crate) fn import(a: ImportArgs) -> Result<ExitCode> {
     // The trace must not replace the log it is made from.
     if let Ok(log) = a.log.canonicalize() {
         for ext in ["mcap", "parquet"] {

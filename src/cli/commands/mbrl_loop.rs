@@ -12,7 +12,7 @@ use crate::planning::{PlannerSettings, PlannerSpec};
 use crate::report::loop_report;
 
 #[derive(clap::Args, Debug)]
-pub struct LoopArgs {
+pub(crate) struct LoopArgs {
     #[arg(long, value_parser = system_name)]
     pub system: Option<String>,
     /// Model trained at every epoch (e.g. darmdn:10).
@@ -150,7 +150,7 @@ fn refuse_redefinition(a: &LoopArgs, config: &LoopConfig) -> Result<()> {
     Ok(())
 }
 
-pub fn run(a: LoopArgs) -> Result<ExitCode> {
+pub(crate) fn run(a: LoopArgs) -> Result<ExitCode> {
     let (run, config, new) = match a.resume.clone() {
         Some(run) => {
             if a.planner_settings.any()

@@ -9,7 +9,7 @@ use crate::cli::values::{bounded, resolve_system, system_name};
 use crate::planning::{recipes, PlannerSettings, PlannerSpec};
 
 #[derive(clap::Args, Debug)]
-pub struct OptimumArgs {
+pub(crate) struct OptimumArgs {
     #[arg(long, value_parser = system_name, default_value = "acrobot")]
     pub system: String,
     /// Planner: rs:N, cem:N, icem:N or mppi:N (planned on the true dynamics).
@@ -28,7 +28,7 @@ pub struct OptimumArgs {
     pub out: Option<PathBuf>,
 }
 
-pub fn optimum(a: OptimumArgs) -> Result<ExitCode> {
+pub(crate) fn optimum(a: OptimumArgs) -> Result<ExitCode> {
     let system = resolve_system(&a.system)?;
     let planner = a.planner_settings.apply(a.planner)?;
     let o = recipes::optimum(
@@ -59,7 +59,7 @@ pub fn optimum(a: OptimumArgs) -> Result<ExitCode> {
 }
 
 #[derive(clap::Subcommand, Debug)]
-pub enum DatasetCommand {
+pub(crate) enum DatasetCommand {
     /// One random episode, ARLin_σ on it, then random shooting with it: OUT_train / OUT_test.
     Linear {
         #[arg(long, value_parser = system_name)]
@@ -109,7 +109,7 @@ pub enum DatasetCommand {
     },
 }
 
-pub fn dataset(what: DatasetCommand) -> Result<ExitCode> {
+pub(crate) fn dataset(what: DatasetCommand) -> Result<ExitCode> {
     match what {
         DatasetCommand::Random {
             system,

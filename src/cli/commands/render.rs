@@ -9,7 +9,7 @@ use crate::cli::values::{bounded, SPLITS};
 use crate::render;
 
 #[derive(clap::Subcommand, Debug)]
-pub enum RenderCommand {
+pub(crate) enum RenderCommand {
     /// The acrobot's two links over time with observables, action and reward as series
     /// (a real trace, or a futures/plans MCAP whose futures are drawn one after another).
     Trace {
@@ -88,7 +88,7 @@ fn wrote(out: &std::path::Path, what: String) -> ExitCode {
     ExitCode::SUCCESS
 }
 
-pub fn run(what: RenderCommand) -> Result<ExitCode> {
+pub(crate) fn run(what: RenderCommand) -> Result<ExitCode> {
     Ok(match what {
         RenderCommand::Trace {
             trace,

@@ -9,7 +9,7 @@ use crate::cli::values::SPLITS;
 use crate::report::{loop_report, static_report};
 
 #[derive(clap::Subcommand, Debug)]
-pub enum ReportCommand {
+pub(crate) enum ReportCommand {
     /// The paper's Table 3 from loop runs (prints it, saves OUT and the learning curves).
     Loop {
         /// Run folders (runs/NAME).
@@ -56,7 +56,7 @@ pub enum ReportCommand {
     },
 }
 
-pub fn run(what: ReportCommand) -> Result<ExitCode> {
+pub(crate) fn run(what: ReportCommand) -> Result<ExitCode> {
     match what {
         ReportCommand::Loop {
             runs,

@@ -10,7 +10,7 @@ use crate::sweep::{self, Sweep};
 
 #[derive(clap::Args, Debug)]
 #[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
-pub struct SweepArgs {
+pub(crate) struct SweepArgs {
     #[command(subcommand)]
     pub command: Option<SweepCommand>,
     /// The sweep file (`sweeps/NAME.toml`): systems × models × planners × seeds.
@@ -35,7 +35,7 @@ pub struct SweepArgs {
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Backend {
+pub(crate) enum Backend {
     /// A pool of `--jobs` processes on this machine.
     Local,
     /// One Slurm job array (`sbatch --array`), one array task per (cell, seed).
@@ -44,7 +44,7 @@ pub enum Backend {
 
 /// What `sbatch` gets (Slurm backend, and `sweep resubmit`).
 #[derive(clap::Args, Debug, Clone)]
-pub struct SlurmArgs {
+pub(crate) struct SlurmArgs {
     /// sbatch --time (e.g. 04:00:00).
     #[arg(long)]
     pub time: Option<String>,
@@ -93,7 +93,7 @@ impl SlurmArgs {
 }
 
 #[derive(clap::Subcommand, Debug)]
-pub enum SweepCommand {
+pub(crate) enum SweepCommand {
     /// One row per task: epochs done of planned, and whether it is done, running, stopped or
     /// not started.
     Status {
@@ -110,7 +110,7 @@ pub enum SweepCommand {
     },
 }
 
-pub fn run(a: SweepArgs) -> Result<ExitCode> {
+pub(crate) fn run(a: SweepArgs) -> Result<ExitCode> {
     let budget = a.memory.bytes();
     match a.command {
         Some(SweepCommand::Status { out }) => {

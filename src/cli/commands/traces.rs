@@ -12,7 +12,7 @@ use crate::trace::{self, csv_io};
 use crate::{planning, rollout, system};
 
 #[derive(clap::Args, Debug)]
-pub struct RecordArgs {
+pub(crate) struct RecordArgs {
     /// System to run (`mbrl systems` lists them).
     #[arg(long, value_parser = system_name)]
     pub system: String,
@@ -39,7 +39,7 @@ pub struct RecordArgs {
     pub out: PathBuf,
 }
 
-pub fn record(a: RecordArgs) -> Result<ExitCode> {
+pub(crate) fn record(a: RecordArgs) -> Result<ExitCode> {
     if a.episodes == 0 || a.steps == 0 {
         bail!("--episodes and --steps must be at least 1");
     }
@@ -60,7 +60,7 @@ pub fn record(a: RecordArgs) -> Result<ExitCode> {
 }
 
 #[derive(clap::Args, Debug)]
-pub struct ImportArgs {
+pub(crate) struct ImportArgs {
     /// The CSV file.
     pub file: PathBuf,
     /// System whose observation columns the file holds.
@@ -74,7 +74,7 @@ pub struct ImportArgs {
     pub out: PathBuf,
 }
 
-pub fn import(a: ImportArgs) -> Result<ExitCode> {
+pub(crate) fn import(a: ImportArgs) -> Result<ExitCode> {
     let mut t = csv_io::import(&a.file, resolve_system(&a.system)?, &a.policy)?;
     t.meta
         .extra
@@ -95,7 +95,7 @@ pub fn import(a: ImportArgs) -> Result<ExitCode> {
 }
 
 #[derive(clap::Args, Debug)]
-pub struct ExportArgs {
+pub(crate) struct ExportArgs {
     /// Trace file (.mcap or .parquet).
     pub trace: PathBuf,
     /// Output CSV path (`-`: standard output; a symlink is written through).
@@ -106,7 +106,7 @@ pub struct ExportArgs {
     pub recover: bool,
 }
 
-pub fn export(a: ExportArgs) -> Result<ExitCode> {
+pub(crate) fn export(a: ExportArgs) -> Result<ExitCode> {
     let t = trace::read_trace(&a.trace, read_mode(a.recover))?;
     csv_io::export(&t, &a.csv)?;
     // When the CSV goes to standard output (`-`, /dev/stdout) or another stream, that
@@ -118,7 +118,7 @@ pub fn export(a: ExportArgs) -> Result<ExitCode> {
 }
 
 #[derive(clap::Args, Debug)]
-pub struct ReplayArgs {
+pub(crate) struct ReplayArgs {
     /// Trace file (.mcap or .parquet).
     pub trace: PathBuf,
     /// Largest allowed |simulated − recorded| of any observable; exits 1 above it.
@@ -134,7 +134,7 @@ pub struct ReplayArgs {
     pub recover: bool,
 }
 
-pub fn replay(a: ReplayArgs) -> Result<ExitCode> {
+pub(crate) fn replay(a: ReplayArgs) -> Result<ExitCode> {
     let path = &a.trace;
     let t = trace::read_trace(path, read_mode(a.recover))?;
     let system = t.system().simulator().with_context(|| {
@@ -182,7 +182,7 @@ pub fn replay(a: ReplayArgs) -> Result<ExitCode> {
 }
 
 #[derive(clap::Args, Debug)]
-pub struct InfoArgs {
+pub(crate) struct InfoArgs {
     /// Trace file (.mcap or .parquet).
     pub trace: PathBuf,
     /// Read the complete episodes of a truncated MCAP instead of failing.
@@ -190,7 +190,7 @@ pub struct InfoArgs {
     pub recover: bool,
 }
 
-pub fn info(a: InfoArgs) -> Result<ExitCode> {
+pub(crate) fn info(a: InfoArgs) -> Result<ExitCode> {
     let t = trace::read_trace(&a.trace, read_mode(a.recover))?;
     let system = t.system();
     println!("{}", a.trace.display());
@@ -206,13 +206,13 @@ pub fn info(a: InfoArgs) -> Result<ExitCode> {
 }
 
 #[derive(clap::Args, Debug)]
-pub struct SystemsArgs {
+pub(crate) struct SystemsArgs {
     /// Print each spec as one JSON line instead.
     #[arg(long)]
     pub json: bool,
 }
 
-pub fn systems(a: SystemsArgs) -> Result<ExitCode> {
+pub(crate) fn systems(a: SystemsArgs) -> Result<ExitCode> {
     for system in system::BUILT_IN {
         if a.json {
             println!("{}", system.spec().to_json());
@@ -224,12 +224,12 @@ pub fn systems(a: SystemsArgs) -> Result<ExitCode> {
 }
 
 #[derive(clap::Args, Debug)]
-pub struct SchemasArgs {
+pub(crate) struct SchemasArgs {
     #[arg(long, default_value = "schemas")]
     pub out: PathBuf,
 }
 
-pub fn schemas(a: SchemasArgs) -> Result<ExitCode> {
+pub(crate) fn schemas(a: SchemasArgs) -> Result<ExitCode> {
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("{}: cannot create", a.out.display()))?;
     let specs: Vec<_> = system::BUILT_IN.iter().map(|s| s.spec()).collect();

@@ -11,7 +11,7 @@ use crate::rollout;
 use crate::trace::{self, ReadMode};
 
 #[derive(clap::Args, Debug)]
-pub struct TrainArgs {
+pub(crate) struct TrainArgs {
     /// Model: arlin, darnn, darnn_det, dmdn:D, dmdn_det:D, darmdn:D, darmdn_det:D, pets, pets_det, gp, vae, realnvp.
     #[arg(long)]
     pub model: ModelName,
@@ -35,7 +35,7 @@ pub struct TrainArgs {
     pub preset: crate::cli::values::PresetSet,
 }
 
-pub fn run(a: TrainArgs) -> Result<ExitCode> {
+pub(crate) fn run(a: TrainArgs) -> Result<ExitCode> {
     let spec = ModelSpec::resolve(a.preset.apply(a.model), &a.overrides)?;
     let path = &a.trace;
     let t = trace::read_trace(path, ReadMode::Strict)?;

@@ -6,9 +6,7 @@ use std::path::Path;
 use anyhow::{bail, Context, Result};
 use rand_chacha::ChaCha8Rng;
 
-pub mod config;
-
-pub use config::ArlinConfig;
+pub(crate) mod config;
 
 use super::ModelFamily;
 use crate::model::config::ModelSpec;
@@ -22,7 +20,7 @@ use crate::model::training::TrainingInfo;
 use crate::system::System;
 
 /// ARLin's entry in the registry: closed-form fits, one per data set.
-pub struct ArLinFamily;
+pub(crate) struct ArLinFamily;
 
 impl ModelFamily for ArLinFamily {
     fn serves(&self) -> &'static [Family] {
@@ -73,7 +71,7 @@ impl ModelFamily for ArLinFamily {
     }
 }
 
-pub struct ArLin {
+pub(crate) struct ArLin {
     pub spec: ModelSpec,
     /// Resolved once, when the model is fitted or loaded.
     pub system: &'static dyn System,
@@ -87,7 +85,7 @@ pub struct ArLin {
 }
 
 /// Least-squares solution of `a x ≈ b` (a: m × n row-major, m ≥ n) by Householder QR.
-pub fn least_squares(a: &[f64], m: usize, n: usize, b: &[f64]) -> Result<Vec<f64>> {
+pub(crate) fn least_squares(a: &[f64], m: usize, n: usize, b: &[f64]) -> Result<Vec<f64>> {
     if m < n {
         bail!("least squares needs at least {n} rows, got {m}");
     }
@@ -133,7 +131,7 @@ pub fn least_squares(a: &[f64], m: usize, n: usize, b: &[f64]) -> Result<Vec<f64
 /// The minimum-norm least-squares solution of `a x ≈ b` (LAPACK's SVD-based `gelsd` through
 /// libtorch, as `numpy.linalg.lstsq`): for designs whose columns are exactly dependent, as
 /// CartPole's Euler step makes the next position a linear function of the state.
-pub fn least_squares_min_norm(a: &[f64], m: usize, n: usize, b: &[f64]) -> Result<Vec<f64>> {
+pub(crate) fn least_squares_min_norm(a: &[f64], m: usize, n: usize, b: &[f64]) -> Result<Vec<f64>> {
     let a = tch::Tensor::from_slice(a).view([m as i64, n as i64]);
     let b = tch::Tensor::from_slice(b).view([m as i64, 1]);
     let (x, _, _, _) = a.f_linalg_lstsq(&b, None, "gelsd")?;
@@ -149,7 +147,7 @@ fn regressors(features: &[f64], previous: &[f64], out: &mut Vec<f64>) {
 }
 
 impl ArLin {
-    pub fn fit(spec: &ModelSpec, data: &Transitions) -> Result<Self> {
+    pub(crate) fn fit(spec: &ModelSpec, data: &Transitions) -> Result<Self> {
         let started = std::time::Instant::now();
         let d = data.observation_dim;
         let system = data.system;
@@ -326,6 +324,37 @@ impl SystemModel for ArLin {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_support;
+
+    #[test]
+    fn arlin_matches_numpy_least_squares() {
+        let data = test_support::acrobot_transitions("linear");
+        let spec = ModelSpec::parse("arlin", &[]).unwrap();
+        let arlin = ArLin::fit(&spec, &data).unwrap();
+        let csv = test_support::reference_csv("acrobot", "linear");
+        let reference: serde_json::Value = serde_json::from_str(&test_support::python(
+            "arlin_lstsq.py",
+            &[csv.to_str().unwrap()],
+        ))
+        .unwrap();
+        assert_eq!(reference["transitions"], data.len());
+        for j in 0..4 {
+            let want: Vec<f64> =
+                serde_json::from_value(reference["coefficients"][j].clone()).unwrap();
+            assert_eq!(arlin.coefficients[j].len(), want.len());
+            for (got, want) in arlin.coefficients[j].iter().zip(&want) {
+                assert!(
+                    (got - want).abs() <= 1e-7 * want.abs().max(1.0),
+                    "dim {j}: {got} vs {want}"
+                );
+            }
+            let sigma = reference["sigma"][j].as_f64().unwrap();
+            assert!(
+                (arlin.sigma[j] - sigma).abs() <= 1e-9 * sigma.max(1.0),
+                "sigma {j}"
+            );
+        }
+    }
 
     #[test]
     fn least_squares_recovers_an_exact_fit() {

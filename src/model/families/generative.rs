@@ -14,11 +14,10 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tch::{Device, Kind, Tensor};
 
-pub mod config;
+pub(crate) mod config;
 
-pub use config::{
-    FirstKept, FlowNormStats, GenerativeArchitecture, RealnvpConfig, Reconstruction, ScaleOutput,
-    VaeConfig, VaeValidation,
+pub(crate) use config::{
+    FirstKept, FlowNormStats, GenerativeArchitecture, Reconstruction, ScaleOutput, VaeValidation,
 };
 
 use super::{boxed, ModelFamily};
@@ -35,7 +34,7 @@ use crate::model::training::{Split, TrainingInfo};
 use crate::system::System;
 
 /// The VAE's and RealNVP's entry in the registry.
-pub struct GenerativeFamily;
+pub(crate) struct GenerativeFamily;
 
 impl ModelFamily for GenerativeFamily {
     fn serves(&self) -> &'static [Family] {
@@ -80,7 +79,7 @@ const BN_EPS: f64 = 1e-5;
 const BN_MOMENTUM: f64 = 0.1;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum GenKind {
+pub(crate) enum GenKind {
     Vae,
     RealNvp,
 }
@@ -92,7 +91,7 @@ enum Act {
 }
 
 /// The stackable network of either family: parameters of U units laid out flat.
-pub struct GenNet {
+pub(crate) struct GenNet {
     pub kind: GenKind,
     /// Conditioning width (the features of s_t).
     pub cond_dim: usize,
@@ -126,7 +125,7 @@ fn add_mlp(l: &mut Layout, prefix: &str, input: usize, hidden: usize, width: usi
 }
 
 impl GenNet {
-    pub fn new(
+    pub(crate) fn new(
         kind: GenKind,
         cond_dim: usize,
         target_dim: usize,
@@ -248,7 +247,7 @@ impl GenNet {
 
     /// y [U, B, d] → (z, log |det ∂z/∂y| [U, B]) given the condition [U, B, cond_dim]. In
     /// training the batch-norm layers use (and update the running copies of) batch statistics.
-    pub fn flow_forward(
+    pub(crate) fn flow_forward(
         &self,
         params: &[Tensor],
         buffers: &[Tensor],
@@ -294,7 +293,7 @@ impl GenNet {
     }
 
     /// z → y, the inverse of [`GenNet::flow_forward`] with running batch-norm statistics.
-    pub fn flow_inverse(
+    pub(crate) fn flow_inverse(
         &self,
         params: &[Tensor],
         buffers: &[Tensor],
@@ -316,7 +315,7 @@ impl GenNet {
     }
 
     /// Exact log p(y | cond) [U, B] (standardised units), eval-mode batch norm.
-    pub fn log_prob(
+    pub(crate) fn log_prob(
         &self,
         params: &[Tensor],
         buffers: &[Tensor],
@@ -497,14 +496,14 @@ impl Arch for GenNet {
 
 /// Silverman's rule-of-thumb bandwidth factor for n one-dimensional samples, as scipy's
 /// `gaussian_kde(bw_method="silverman")`: (n · 3/4)^(−1/5), times the sample standard deviation.
-pub fn silverman_factor(n: usize) -> f64 {
+pub(crate) fn silverman_factor(n: usize) -> f64 {
     (n as f64 * 0.75).powf(-0.2)
 }
 
 /// Per-dimension Gaussian KDEs of `draws` (n inputs × s draws × d, row-major by input then
 /// draw), one mixture column per dimension with s equal-weight components each. `floor`
 /// bounds each dimension's bandwidth from below (all draws equal would give a zero width).
-pub fn kde_columns(
+pub(crate) fn kde_columns(
     draws: &[f64],
     n: usize,
     s: usize,
@@ -535,7 +534,7 @@ pub fn kde_columns(
         .collect()
 }
 
-pub struct GenerativeModel {
+pub(crate) struct GenerativeModel {
     pub spec: ModelSpec,
     /// Resolved once, when the model is fitted or loaded.
     pub system: &'static dyn System,
@@ -561,7 +560,7 @@ fn kind_of(family: Family) -> Result<GenKind> {
 
 /// Fits one VAE or RealNVP per data set in one batched engine run (see
 /// [`super::fit_many`]).
-pub fn fit_many(
+pub(crate) fn fit_many(
     spec: &ModelSpec,
     datasets: &[Transitions],
     seeds: &[u64],
@@ -621,7 +620,7 @@ pub fn fit_many(
 
 impl GenerativeModel {
     #[allow(clippy::too_many_arguments)]
-    pub fn assemble(
+    pub(crate) fn assemble(
         spec: ModelSpec,
         system: &'static dyn System,
         observation_dim: usize,
@@ -736,7 +735,7 @@ impl GenerativeModel {
     }
 
     /// Exact log p(next | observation, action) of RealNVP, in observation units.
-    pub fn log_density(
+    pub(crate) fn log_density(
         &self,
         observations: &[f64],
         actions: &[f64],

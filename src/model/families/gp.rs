@@ -19,9 +19,9 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tch::{Device, Kind, Tensor};
 
-pub mod config;
+pub(crate) mod config;
 
-pub use config::{GpConfig, InducingInputs};
+pub(crate) use config::InducingInputs;
 
 use super::{boxed, ModelFamily};
 use crate::model::config::ModelSpec;
@@ -35,7 +35,7 @@ use crate::model::training::{Split, TrainingInfo};
 use crate::system::System;
 
 /// The GP's entry in the registry.
-pub struct GpFamily;
+pub(crate) struct GpFamily;
 
 impl ModelFamily for GpFamily {
     fn serves(&self) -> &'static [Family] {
@@ -98,7 +98,7 @@ const JITTER: f64 = 1e-6;
 
 /// One target dimension's fitted GP.
 #[derive(Debug, Clone, PartialEq)]
-pub struct GpDim {
+pub(crate) struct GpDim {
     /// ARD lengthscales, one per input column (features, then earlier targets).
     pub lengthscales: Vec<f64>,
     /// Signal variance s².
@@ -157,7 +157,7 @@ impl Predictor {
     }
 }
 
-pub struct GpModel {
+pub(crate) struct GpModel {
     pub spec: ModelSpec,
     /// Resolved once, when the model is fitted or loaded.
     pub system: &'static dyn System,
@@ -431,8 +431,9 @@ fn f64s(t: &Tensor) -> Result<Vec<f64>> {
 }
 
 /// Fits GPs with hyperparameters (ℓ, s², σ²) to raw inputs x (n × width) and targets y, as
-/// one unit; exposed for checks on synthetic data.
-pub fn fit_dimension(
+/// one unit: the checks on synthetic data.
+#[cfg(test)]
+fn fit_dimension(
     x: &[f64],
     width: usize,
     y: &[f64],
@@ -492,7 +493,7 @@ fn finish(
 }
 
 /// Fits one GP model per data set (one after another; a data set's d dimensions as a batch).
-pub fn fit_many(
+pub(crate) fn fit_many(
     spec: &ModelSpec,
     datasets: &[Transitions],
     seeds: &[u64],
@@ -586,7 +587,7 @@ pub fn fit_many(
 }
 
 impl GpModel {
-    pub fn assemble(
+    pub(crate) fn assemble(
         spec: ModelSpec,
         system: &'static dyn System,
         observation_dim: usize,

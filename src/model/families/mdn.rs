@@ -9,9 +9,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
-pub mod config;
-
-pub use config::{DarmdnConfig, DarnnConfig, DmdnConfig, PetsConfig};
+pub(crate) mod config;
 
 use super::{boxed, ModelFamily};
 use crate::model::config::ModelSpec;
@@ -68,7 +66,7 @@ fn net_for(
 }
 
 /// The mixture-density nets' entry in the registry.
-pub struct MdnFamily;
+pub(crate) struct MdnFamily;
 
 impl ModelFamily for MdnFamily {
     fn serves(&self) -> &'static [Family] {
@@ -127,7 +125,7 @@ impl ModelFamily for MdnFamily {
     }
 }
 
-pub struct NeuralModel {
+pub(crate) struct NeuralModel {
     pub spec: ModelSpec,
     /// Resolved once, when the model is fitted or loaded.
     pub system: &'static dyn System,
@@ -228,7 +226,7 @@ fn to_f64(t: &Tensor) -> Result<Vec<f64>> {
 /// Fits one model per data set, all in one batched training run. `seeds[k]` seeds data set
 /// k's split, bootstrap, initialisation and minibatches, so a data set trained alone with the
 /// same seed gives the same model.
-pub fn fit_many(
+pub(crate) fn fit_many(
     spec: &ModelSpec,
     datasets: &[Transitions],
     seeds: &[u64],
@@ -338,7 +336,7 @@ fn net_units(net: &Net) -> usize {
 
 impl NeuralModel {
     #[allow(clippy::too_many_arguments)]
-    pub fn assemble(
+    pub(crate) fn assemble(
         spec: ModelSpec,
         system: &'static dyn System,
         observation_dim: usize,
@@ -752,3 +750,6 @@ impl SystemModel for NeuralModel {
 // no_grad, no in-place operations), and libtorch's reference counts are atomic; concurrent
 // readers through `&NeuralModel` are therefore sound.
 unsafe impl Sync for NeuralModel {}
+
+#[cfg(test)]
+mod tests;

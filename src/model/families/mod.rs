@@ -2,10 +2,10 @@
 //! (cross-validation folds share one batched run), and rebuilds a model from its stored
 //! tensors; everything else goes through the traits of `model::interface`.
 
-pub mod arlin;
-pub mod generative;
-pub mod gp;
-pub mod mdn;
+pub(crate) mod arlin;
+pub(crate) mod generative;
+pub(crate) mod gp;
+pub(crate) mod mdn;
 
 use anyhow::Result;
 
@@ -17,7 +17,7 @@ use super::name::Family;
 use super::store::Stored;
 
 /// One family of system models: how to train it and how to load it back.
-pub trait ModelFamily: Sync {
+pub(crate) trait ModelFamily: Sync {
     /// The [`Family`] values (model names) this implementation serves.
     fn serves(&self) -> &'static [Family];
     /// One model per data set; `seeds[k]` seeds data set k.
@@ -38,7 +38,7 @@ pub trait ModelFamily: Sync {
 /// and the `--set` check at once. A new family is one module above with its `config.rs`,
 /// one line here, one line in `model::config`'s `settings!` list, its name in
 /// `model::name::Family` and its preset in `src/model/presets/`.
-pub static FAMILIES: [&dyn ModelFamily; 4] = [
+pub(crate) static FAMILIES: [&dyn ModelFamily; 4] = [
     &arlin::ArLinFamily,
     &mdn::MdnFamily,
     &gp::GpFamily,
@@ -46,7 +46,7 @@ pub static FAMILIES: [&dyn ModelFamily; 4] = [
 ];
 
 /// The implementation serving `family`.
-pub fn of(family: Family) -> &'static dyn ModelFamily {
+pub(crate) fn of(family: Family) -> &'static dyn ModelFamily {
     FAMILIES
         .iter()
         .copied()

@@ -6,7 +6,7 @@
 use super::name::Family;
 
 /// The paper's preset of `family` (TOML, the family's keys).
-pub fn paper(family: Family) -> &'static str {
+pub(crate) fn paper(family: Family) -> &'static str {
     match family {
         Family::Arlin => include_str!("arlin.toml"),
         Family::Darnn => include_str!("darnn.toml"),
@@ -22,7 +22,7 @@ pub fn paper(family: Family) -> &'static str {
 /// The authors' code's settings for `family`, where they differ from the paper's and mbrl
 /// can follow every difference; None where a difference needs an architecture mbrl does not
 /// have yet.
-pub fn reference(family: Family) -> Option<&'static str> {
+pub(crate) fn reference(family: Family) -> Option<&'static str> {
     match family {
         Family::Darmdn => Some(include_str!("reference/darmdn.toml")),
         Family::Dmdn => Some(include_str!("reference/dmdn.toml")),

@@ -8,7 +8,7 @@
 
 /// One field's values over time, sorted by time (ns).
 #[derive(Debug, Clone, Default)]
-pub struct Series {
+pub(crate) struct Series {
     pub name: String,
     pub times: Vec<u64>,
     pub values: Vec<f64>,
@@ -35,15 +35,17 @@ impl Series {
 }
 
 /// Where episodes begin.
-pub enum Boundaries {
+pub(crate) enum Boundaries {
     /// A silence of all observation topics longer than this (ns).
     Gap(u64),
     /// The times of reset messages.
     Resets(Vec<u64>),
 }
 
-pub struct AlignedEpisode {
-    /// Log time of the first tick (ns).
+pub(crate) struct AlignedEpisode {
+    /// Log time of the first tick (ns). Only the alignment tests read it: a trace keeps
+    /// steps, not log times.
+    #[cfg_attr(not(test), allow(dead_code))]
     pub start_ns: u64,
     pub observations: Vec<Vec<f64>>,
     pub actions: Vec<Vec<f64>>,
@@ -51,7 +53,7 @@ pub struct AlignedEpisode {
     pub rewards: Option<Vec<f64>>,
 }
 
-pub struct Aligned {
+pub(crate) struct Aligned {
     pub episodes: Vec<AlignedEpisode>,
     /// Why episodes were cut short, one line each.
     pub cuts: Vec<String>,
@@ -60,7 +62,7 @@ pub struct Aligned {
 }
 
 /// Aligns `observations` and `actions` (and a reward topic's values) on ticks every `dt_ns`.
-pub fn align(
+pub(crate) fn align(
     observations: &[Series],
     actions: &[Series],
     reward: Option<&Series>,

@@ -13,9 +13,9 @@ use serde_json::{Map, Number, Value};
 
 use super::Channel;
 
-pub const SUPPORTED_ENCODINGS: [&str; 3] = ["json", "protobuf", "cdr"];
+pub(crate) const SUPPORTED_ENCODINGS: [&str; 3] = ["json", "protobuf", "cdr"];
 
-pub enum Decoder {
+pub(crate) enum Decoder {
     Json,
     Protobuf(prost_reflect::MessageDescriptor),
     Cdr(Box<re_ros_msg::MessageSchema>),
@@ -23,7 +23,7 @@ pub enum Decoder {
 
 impl Decoder {
     /// The decoder of a channel's messages, its schema parsed.
-    pub fn for_channel(c: &Channel) -> Result<Self> {
+    pub(crate) fn for_channel(c: &Channel) -> Result<Self> {
         match c.message_encoding.as_str() {
             "json" => Ok(Decoder::Json),
             "protobuf" => {
@@ -67,7 +67,7 @@ impl Decoder {
         }
     }
 
-    pub fn decode(&self, data: &[u8]) -> Result<Value> {
+    pub(crate) fn decode(&self, data: &[u8]) -> Result<Value> {
         match self {
             Decoder::Json => {
                 serde_json::from_slice(data).map_err(|e| anyhow::anyhow!("not JSON ({e})"))

@@ -136,7 +136,7 @@ fn truncate(s: &str) -> String {
     }
 }
 
-pub fn type_name(v: &Value) -> &'static str {
+pub(crate) fn type_name(v: &Value) -> &'static str {
     match v {
         Value::Null => "null",
         Value::Bool(_) => "bool",
@@ -150,7 +150,7 @@ pub fn type_name(v: &Value) -> &'static str {
 
 /// Every leaf path of a decoded message with its type; arrays longer than `max_items` list
 /// their first items and say how many there are.
-pub fn leaf_paths(message: &Value, max_items: usize) -> Vec<(String, String)> {
+pub(crate) fn leaf_paths(message: &Value, max_items: usize) -> Vec<(String, String)> {
     let mut out = vec![];
     walk(message, String::new(), max_items, &mut out);
     out

@@ -1,13 +1,13 @@
 //! A user's own MCAP logs as traces: `inspect-mcap` lists what a log holds (topics, schemas,
 //! encodings, counts, rates, field paths), and `import-mcap` maps it through a log spec
-//! ([`spec`]) onto the time grid of a logged system ([`align`]) and writes a normal trace.
+//! ([`spec`]) onto the time grid of a logged system (`align`) and writes a normal trace.
 //!
-//! Messages are decoded by their MCAP message encoding ([`decode`]: JSON, protobuf, ROS 2
+//! Messages are decoded by their MCAP message encoding (`decode`: JSON, protobuf, ROS 2
 //! CDR); another encoding is refused with one line naming the topic.
 
-pub mod align;
-pub mod decode;
-pub mod fields;
+pub(crate) mod align;
+pub(crate) mod decode;
+pub(crate) mod fields;
 pub mod spec;
 
 use std::collections::BTreeMap;
@@ -24,27 +24,42 @@ use super::mcap_io::Records;
 use super::{Episode, RunMeta, Trace, SOURCE_REAL};
 use crate::system::logged;
 
+/// One MCAP channel of a log, with the schema it declares.
 pub struct Channel {
+    /// The topic its messages are published on (several channels may share one).
     pub topic: String,
+    /// How its messages are encoded (`json`, `protobuf`, `cdr`, …).
     pub message_encoding: String,
+    /// The schema's name (a message type); empty when the channel has no schema.
     pub schema_name: String,
+    /// How the schema is written (`protobuf`, `ros2msg`, …); empty without a schema.
     pub schema_encoding: String,
+    /// The schema itself (a protobuf descriptor set, a ROS 2 message definition, …).
     pub schema_data: Vec<u8>,
 }
 
+/// One MCAP message of a log, undecoded.
 pub struct Message {
+    /// Id of the channel it was published on (a key of [`Log::channels`]).
     pub channel: u16,
+    /// The time it was logged, in nanoseconds.
     pub log_time: u64,
+    /// The time it was published, in nanoseconds.
     pub publish_time: u64,
+    /// The encoded message, as the channel's `message_encoding` writes it.
     pub data: Vec<u8>,
 }
 
 /// A whole log in memory (micro-data logs are small).
 pub struct Log {
+    /// The channels, by id.
     pub channels: BTreeMap<u16, Channel>,
+    /// Every message, in file order.
     pub messages: Vec<Message>,
 }
 
+/// Reads a whole MCAP file into memory; an error for a file that is not MCAP or is corrupt,
+/// or whose messages name a channel it never declares.
 pub fn read_log(path: &Path) -> Result<Log> {
     crate::guard::decoding("MCAP file", || {
         let buf = std::fs::read(path).context("cannot read file")?;
@@ -152,7 +167,9 @@ impl Log {
 
 /// What `import` did besides the trace.
 pub struct ImportReport {
+    /// Why each cut episode was cut short, one line each.
     pub cuts: Vec<String>,
+    /// Fragments dropped because they hold no complete step.
     pub dropped: usize,
 }
 

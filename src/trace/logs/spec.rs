@@ -23,41 +23,57 @@ pub enum TimeBase {
     Publish,
 }
 
+/// One `[[observation]]` table: an observable and where the log holds it.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ObservationField {
+    /// The observable's name (unique among observations and actions; the reward expression
+    /// reads it by this name).
     pub name: String,
     /// real | angle | binary | categorical
     pub kind: String,
     /// The number of classes of a categorical observable.
     #[serde(default)]
     pub classes: Option<u32>,
+    /// The MCAP topic whose messages carry it.
     pub topic: String,
+    /// Its path in those messages: dotted names and `[i]` indexes (`position[0]`).
     pub field: String,
 }
 
+/// One `[[action]]` table: a dimension of the box action and where the log holds it.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ActionField {
+    /// The action dimension's name (unique among observations and actions).
     pub name: String,
+    /// The box's lower bound (finite, below `high`).
     pub low: f64,
+    /// The box's upper bound (finite, above `low`).
     pub high: f64,
+    /// The MCAP topic whose messages carry the commands.
     pub topic: String,
+    /// Its path in those messages: dotted names and `[i]` indexes (`data[0]`).
     pub field: String,
 }
 
+/// The `[reward]` table: either `expr`, or `topic` and `field`.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RewardField {
     /// An expression of the observables (at the step's start) and the step's actions.
     #[serde(default)]
     pub expr: Option<String>,
+    /// The topic of logged reward messages (with `field`); the step's reward is the message
+    /// nearest to its end, within dt/2.
     #[serde(default)]
     pub topic: Option<String>,
+    /// The reward's path in the `topic` messages.
     #[serde(default)]
     pub field: Option<String>,
 }
 
+/// The `[episodes]` table: how the log is cut into episodes, by `gap_s` or by `topic`.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EpisodeRule {
@@ -69,42 +85,64 @@ pub struct EpisodeRule {
     pub topic: Option<String>,
 }
 
+/// A log spec's TOML, as written (checked by [`Checked::parse`]).
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LogSpec {
+    /// Names the system `log:NAME`: letters, digits, `_` or `-`.
     pub name: String,
     /// The model's step in seconds: messages are aligned to this grid.
     pub dt: f64,
+    /// Which MCAP timestamp the messages are aligned on (default: the log time).
     #[serde(default)]
     pub time: TimeBase,
+    /// The observables, in the observation's order (at least one).
     pub observation: Vec<ObservationField>,
+    /// The action's dimensions, in order (at least one).
     pub action: Vec<ActionField>,
+    /// How each step's reward is obtained.
     pub reward: RewardField,
+    /// How the log is cut into episodes.
     pub episodes: EpisodeRule,
 }
 
 /// How a step's reward is obtained.
 pub enum Reward {
+    /// Computed from the step's observations (at its start) and actions by the parsed
+    /// `expr`, whose variables are all observation or action names.
     Expression(Box<exmex::FlatEx<f64>>),
-    Field { topic: String, path: FieldPath },
+    /// Read from the log: the message on `topic` nearest to the step's end, within dt/2.
+    Field {
+        /// The topic of the reward messages.
+        topic: String,
+        /// The reward's path in those messages.
+        path: FieldPath,
+    },
 }
 
 /// A parsed and checked spec.
 pub struct Checked {
+    /// The spec as parsed.
     pub spec: LogSpec,
     /// The spec's text, embedded in the trace's metadata.
     pub text: String,
+    /// Each observation's parsed `field`, in the spec's order.
     pub observation_paths: Vec<FieldPath>,
+    /// Each action's parsed `field`, in the spec's order.
     pub action_paths: Vec<FieldPath>,
+    /// How each step's reward is obtained, checked.
     pub reward: Reward,
 }
 
 impl Checked {
+    /// Reads the spec file at `path` and checks it as [`Checked::parse`] does.
     pub fn read(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).context("cannot read the spec")?;
         Self::parse(&text)
     }
 
+    /// Parses a spec's TOML text and checks everything that needs no log: the name, dt,
+    /// kinds, bounds, field paths, the reward and the episode rule.
     pub fn parse(text: &str) -> Result<Self> {
         let spec: LogSpec = toml::from_str(text)
             .map_err(|e| anyhow::anyhow!("not a log spec: {}", e.to_string().replace('\n', " ")))?;
