@@ -250,7 +250,7 @@ fn preset_table(name: ModelName) -> Result<toml::Table> {
         let reference: toml::Table = presets::reference(family)
             .with_context(|| {
                 format!(
-                    "model '{name}': {family} has no @reference preset yet (the authors' code differs from the paper in ways mbrl cannot follow for it yet); @reference is available for darmdn, dmdn, darnn, vae and realnvp"
+                    "model '{name}': {family} has no @reference preset yet (the authors' code differs from the paper in ways mbrl cannot follow for it yet); @reference is available for darmdn, dmdn, darnn, gp, vae and realnvp"
                 )
             })?
             .parse()

@@ -144,7 +144,7 @@ fn bad_names_and_overrides_are_errors() {
     assert!(
         gp.contains("gp has no key 'dropout'")
             && gp.contains(
-                "gp's keys: epochs, inducing, inducing_inputs, init_noise, lr, sparse_above"
+                "gp's keys: epochs, inducing, inducing_inputs, init_noise, lr, noise_fit, parameterization, sparse_above"
             ),
         "{gp}"
     );
@@ -171,6 +171,8 @@ fn configurations_are_stored_flat_with_their_own_keys_and_read_old_sidecars() {
             "inducing_inputs",
             "init_noise",
             "lr",
+            "noise_fit",
+            "parameterization",
             "sparse_above"
         ]
     );

@@ -21,7 +21,7 @@ use tch::{Device, Kind, Tensor};
 
 pub(crate) mod config;
 
-pub(crate) use config::InducingInputs;
+pub(crate) use config::{GpStart, InducingInputs, NoiseFit, Parameterization};
 
 use super::{boxed, ModelFamily};
 use crate::model::config::ModelSpec;
@@ -209,23 +209,39 @@ fn cholesky(k: &Tensor) -> Result<Tensor> {
     bail!("kernel matrix is not positive definite even with 1e-2 relative jitter")
 }
 
-/// Log-hyperparameters of U GPs being optimised.
+/// The hyperparameters of U GPs being optimised, as the optimiser sees them: logarithms
+/// (log ℓ⁻¹, log s², log(σ² − floor)), or gpytorch's raw values under softplus.
 struct Hyper {
-    log_inv_l: Tensor,
-    log_scale: Tensor,
-    log_noise: Tensor,
+    raw_l: Tensor,
+    raw_scale: Tensor,
+    raw_noise: Tensor,
+    parameterization: Parameterization,
 }
 
 impl Hyper {
     fn inv_l(&self) -> Tensor {
-        self.log_inv_l.exp()
+        match self.parameterization {
+            Parameterization::Log => self.raw_l.exp(),
+            Parameterization::Softplus => self.raw_l.softplus().reciprocal(),
+        }
     }
     fn scale(&self) -> Tensor {
-        self.log_scale.exp()
+        match self.parameterization {
+            Parameterization::Log => self.raw_scale.exp(),
+            Parameterization::Softplus => self.raw_scale.softplus(),
+        }
     }
     fn noise(&self) -> Tensor {
-        self.log_noise.exp() + MIN_NOISE
+        match self.parameterization {
+            Parameterization::Log => self.raw_noise.exp() + MIN_NOISE,
+            Parameterization::Softplus => self.raw_noise.softplus() + MIN_NOISE,
+        }
     }
+}
+
+/// softplus⁻¹(v) = ln(eᵛ − 1), for v > 0.
+fn inv_softplus(v: f64) -> f64 {
+    v.exp_m1().ln()
 }
 
 /// Negative log marginal likelihood per point [U]: exact on x [U, n, W], y [U, n], or the
@@ -309,15 +325,19 @@ fn sparse_terms(
     })
 }
 
-/// How `optimise` runs: its budget, rate and starting noise, and whether the inducing inputs
-/// move with the log-hyperparameters.
+/// How `optimise` runs: its budget, rate and starting point, what it moves (the noise, the
+/// inducing inputs) and in which parameterisation.
 #[derive(Clone, Copy)]
-struct Optimised {
+struct Optimised<'a> {
     iterations: usize,
     lr: f64,
     init_noise: f64,
+    /// Per unit, where σ², s² and ℓ start (None: `init_noise`, 1 and 1).
+    start: Option<&'a GpStart>,
     /// Also the inducing inputs (`inducing_inputs = "learned"`).
     inducing_inputs: InducingInputs,
+    noise_fit: NoiseFit,
+    parameterization: Parameterization,
 }
 
 /// Plain Adam on the log-hyperparameters (and, when learned, the inducing inputs), the
@@ -333,15 +353,60 @@ fn optimise(
         iterations,
         lr,
         init_noise,
+        start,
         inducing_inputs,
+        noise_fit,
+        parameterization,
     } = settings;
     let (u, w) = (x.size()[0], x.size()[2]);
+    let h = match (parameterization, start) {
+        (Parameterization::Log, None) => Hyper {
+            raw_l: Tensor::zeros([u, w], F64),
+            raw_scale: Tensor::zeros([u], F64),
+            raw_noise: Tensor::full([u], (init_noise - MIN_NOISE).max(MIN_NOISE), F64).log(),
+            parameterization,
+        },
+        _ => {
+            // Each unit's lengthscales, padded with 1 over the zero columns it does not
+            // see (a zero column adds nothing to any distance, whatever its lengthscale).
+            let unit = |j: usize| start.map(|s| s.lengthscales[j].as_slice()).unwrap_or(&[]);
+            let mut l = vec![1.0; (u * w) as usize];
+            for j in 0..u as usize {
+                for (k, &v) in unit(j).iter().enumerate() {
+                    l[j * w as usize + k] = v;
+                }
+            }
+            let scale = start.map_or(vec![1.0; u as usize], |s| s.scale.clone());
+            let noise = start.map_or(vec![init_noise; u as usize], |s| s.noise.clone());
+            let raw = |v: f64, log_of: fn(f64) -> f64| match parameterization {
+                Parameterization::Log => log_of(v),
+                Parameterization::Softplus => inv_softplus(v),
+            };
+            Hyper {
+                raw_l: Tensor::from_slice(
+                    &l.iter().map(|&v| raw(v, |v| -v.ln())).collect::<Vec<_>>(),
+                )
+                .view([u, w]),
+                raw_scale: Tensor::from_slice(
+                    &scale.iter().map(|&v| raw(v, f64::ln)).collect::<Vec<_>>(),
+                ),
+                raw_noise: Tensor::from_slice(
+                    &noise
+                        .iter()
+                        .map(|&v| raw((v - MIN_NOISE).max(MIN_NOISE), f64::ln))
+                        .collect::<Vec<_>>(),
+                ),
+                parameterization,
+            }
+        }
+    };
     let h = Hyper {
-        log_inv_l: Tensor::zeros([u, w], F64).set_requires_grad(true),
-        log_scale: Tensor::zeros([u], F64).set_requires_grad(true),
-        log_noise: Tensor::full([u], (init_noise - MIN_NOISE).max(MIN_NOISE), F64)
-            .log()
-            .set_requires_grad(true),
+        raw_l: h.raw_l.set_requires_grad(true),
+        raw_scale: h.raw_scale.set_requires_grad(true),
+        raw_noise: h
+            .raw_noise
+            .set_requires_grad(noise_fit == NoiseFit::Learned),
+        ..h
     };
     // A learned copy starts where the inputs were drawn. Zero-padded columns of an early
     // dimension stay zero: their gradient is zero there (both sides of every distance are).
@@ -349,7 +414,10 @@ fn optimise(
         InducingInputs::Fixed => z.shallow_clone(),
         InducingInputs::Learned => z.detach().copy().set_requires_grad(true),
     });
-    let mut leaves = vec![&h.log_inv_l, &h.log_scale, &h.log_noise];
+    let mut leaves = vec![&h.raw_l, &h.raw_scale];
+    if noise_fit == NoiseFit::Learned {
+        leaves.push(&h.raw_noise);
+    }
     if let (Some(z), InducingInputs::Learned) = (&z, inducing_inputs) {
         leaves.push(z);
     }
@@ -452,7 +520,10 @@ fn fit_dimension(
         iterations,
         lr,
         init_noise: 0.1,
+        start: None,
         inducing_inputs: InducingInputs::Fixed,
+        noise_fit: NoiseFit::Learned,
+        parameterization: Parameterization::Log,
     };
     let (h, zt, _) = optimise(&xt, &yt, zt.as_ref(), settings, &mut |_| {})?;
     let mut dims = finish(&h, &xt, &yt, zt.as_ref(), &[width])?;
@@ -546,11 +617,27 @@ pub(crate) fn fit_many(
             rows.sort_unstable();
             xt.index_select(1, &Tensor::from_slice(&rows))
         });
+        let start = match cfg.start.get(system.name()) {
+            Some(start) => {
+                start.check(system.name(), d, fdim)?;
+                Some(start)
+            }
+            None if cfg.start.is_empty() => None,
+            None => bail!(
+                "{} holds starting values for {} only, not for {}",
+                spec.name,
+                cfg.start.keys().cloned().collect::<Vec<_>>().join(", "),
+                system.name()
+            ),
+        };
         let settings = Optimised {
             iterations: cfg.epochs,
             lr: cfg.lr,
             init_noise: cfg.init_noise,
+            start,
             inducing_inputs: cfg.inducing_inputs,
+            noise_fit: cfg.noise_fit,
+            parameterization: cfg.parameterization,
         };
         let (h, zt, history) = optimise(&xt, &yt, zt.as_ref(), settings, progress)
             .with_context(|| format!("fitting {}", spec.name))?;
@@ -833,7 +920,10 @@ mod tests {
                 iterations: 500,
                 lr: 5e-2,
                 init_noise: 0.1,
+                start: None,
                 inducing_inputs,
+                noise_fit: NoiseFit::Learned,
+                parameterization: Parameterization::Log,
             };
             let (h, z, _) = optimise(&xt, &yt, Some(&z0), settings, &mut |_| {}).unwrap();
             let z = z.unwrap();
@@ -934,5 +1024,121 @@ mod tests {
             .unwrap()
             .iter()
             .all(|&v| v >= exact.noise && v < exact.noise + scale));
+    }
+
+    #[test]
+    fn the_reference_preset_holds_the_authors_settings_for_sincos_acrobot() {
+        let spec = ModelSpec::parse("gp@reference", &[]).unwrap();
+        let cfg = spec.config.gp().unwrap();
+        assert_eq!(cfg.inducing, 1000);
+        assert_eq!(cfg.inducing_inputs, InducingInputs::Learned);
+        assert_eq!(cfg.parameterization, Parameterization::Softplus);
+        assert_eq!(cfg.noise_fit, NoiseFit::Fixed);
+        let start = &cfg.start["acrobot_sincos"];
+        let sincos = &crate::system::acrobot::AcrobotSincos;
+        let (d, fdim) = (6, data::feature_dim(sincos.spec()));
+        assert_eq!(fdim, 7);
+        start.check("acrobot_sincos", d, fdim).unwrap();
+        // The paper's preset keeps today's fit: no table, logarithms, a learned noise.
+        let paper = ModelSpec::parse("gp", &[]).unwrap();
+        let paper = paper.config.gp().unwrap();
+        assert!(paper.start.is_empty());
+        assert_eq!(paper.parameterization, Parameterization::Log);
+        assert_eq!(paper.noise_fit, NoiseFit::Learned);
+        // A table of the wrong shape is refused, naming the entry.
+        let mut short = start.clone();
+        short.lengthscales[2].pop();
+        let e = short
+            .check("acrobot_sincos", d, fdim)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("lengthscales[2] needs 9 values"), "{e}");
+    }
+
+    /// Adam's first step moves every raw value by exactly the learning rate (m̂/√v̂ = ±1), so
+    /// after one iteration each lengthscale and scale is its start moved by ±lr in the raw
+    /// coordinate: ℓ·e^{±lr} under logarithms, softplus(softplus⁻¹(ℓ) ± lr) under softplus.
+    /// A fixed noise stays at its start.
+    #[test]
+    fn starts_land_in_their_units_and_a_fixed_noise_stays() {
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let n = 60;
+        let x: Vec<f64> = (0..4 * n).map(|_| f64::from(normal(&mut rng))).collect();
+        let y: Vec<f64> = (0..2 * n)
+            .map(|i| (x[i * 2]).sin() + 0.1 * f64::from(normal(&mut rng)))
+            .collect();
+        // Two units of width 2; the first sees one column (the second is zero padding).
+        let mut xs = x.clone();
+        for i in 0..n {
+            xs[i * 2 + 1] = 0.0;
+        }
+        let xt = Tensor::from_slice(&xs).view([2, n as i64, 2]);
+        let yt = Tensor::from_slice(&y).view([2, n as i64]);
+        let start = GpStart {
+            noise: vec![4e-6, 5e-2],
+            scale: vec![0.5, 2.5],
+            lengthscales: vec![vec![2.78], vec![21.48, 1.0]],
+        };
+        let lr = 5e-2;
+        for parameterization in [Parameterization::Log, Parameterization::Softplus] {
+            let run = |iterations| {
+                let settings = Optimised {
+                    iterations,
+                    lr,
+                    init_noise: 0.1,
+                    start: Some(&start),
+                    inducing_inputs: InducingInputs::Fixed,
+                    noise_fit: NoiseFit::Fixed,
+                    parameterization,
+                };
+                let (h, _, _) = optimise(&xt, &yt, None, settings, &mut |_| {}).unwrap();
+                let l: Vec<f64> = f64s(&h.inv_l().detach())
+                    .unwrap()
+                    .iter()
+                    .map(|v| 1.0 / v)
+                    .collect();
+                (
+                    l,
+                    f64s(&h.scale().detach()).unwrap(),
+                    f64s(&h.noise().detach()).unwrap(),
+                )
+            };
+            let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs().max(1.0);
+            let (l0, s0, n0) = run(0);
+            assert!(
+                close(l0[0], 2.78) && close(l0[2], 21.48) && close(l0[3], 1.0),
+                "{l0:?}"
+            );
+            assert!(close(s0[0], 0.5) && close(s0[1], 2.5), "{s0:?}");
+            assert!(close(n0[0], 4e-6) && close(n0[1], 5e-2), "{n0:?}");
+            let (l1, s1, n1) = run(1);
+            assert_eq!(n1, n0, "a fixed noise moved");
+            let moved = |from: f64, to: f64| {
+                let candidates = match parameterization {
+                    Parameterization::Log => [from * lr.exp(), from / lr.exp()],
+                    Parameterization::Softplus => {
+                        let softplus = |r: f64| r.exp().ln_1p();
+                        let r = inv_softplus(from);
+                        [softplus(r + lr), softplus(r - lr)]
+                    }
+                };
+                candidates.iter().any(|&c| close(to, c))
+            };
+            for (k, &from) in [2.78, 21.48, 1.0].iter().enumerate() {
+                let at = [0, 2, 3][k];
+                assert!(
+                    moved(from, l1[at]),
+                    "{parameterization:?} ℓ[{at}]: {from} → {}",
+                    l1[at]
+                );
+            }
+            for (j, &from) in [0.5, 2.5].iter().enumerate() {
+                assert!(
+                    moved(from, s1[j]),
+                    "{parameterization:?} s²[{j}]: {from} → {}",
+                    s1[j]
+                );
+            }
+        }
     }
 }

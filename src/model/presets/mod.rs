@@ -29,6 +29,7 @@ pub(crate) fn reference(family: Family) -> Option<&'static str> {
         Family::Darnn => Some(include_str!("reference/darnn.toml")),
         Family::Vae => Some(include_str!("reference/vae.toml")),
         Family::Realnvp => Some(include_str!("reference/realnvp.toml")),
+        Family::Gp => Some(include_str!("reference/gp.toml")),
         _ => None,
     }
 }
