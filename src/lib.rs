@@ -58,8 +58,6 @@ pub mod trace;
 pub(crate) mod bench;
 pub(crate) mod cli;
 pub(crate) mod stats;
-#[cfg(test)]
-mod test_support;
 
 // The library's entry points, as the Python package (`python/`) and other hosts use them: a
 // system and its spec, traces, model names, fitting and loading, the model interfaces, and

@@ -27,10 +27,7 @@ macro_rules! settings {
         #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
         #[serde(tag = "family", rename_all = "lowercase")]
         pub enum Settings {
-            $(
-                #[doc = concat!("The settings of ", stringify!($family), " models.")]
-                $family($config),
-            )*
+            $(#[doc = concat!("The settings of ", stringify!($family), " models.")] $family($config),)*
         }
 
         impl Settings {

@@ -27,6 +27,8 @@ pub(crate) mod nets;
 pub(crate) mod presets;
 pub(crate) mod settings;
 pub(crate) mod store;
+#[cfg(test)]
+pub(crate) mod test_support;
 pub(crate) mod training;
 pub(crate) mod workers;
 pub(crate) mod wrapped;

@@ -383,6 +383,31 @@ fn train_command_writes_a_model_and_rejects_bad_requests() {
         ],
         "pets has no @reference preset yet",
     );
+    // The authors' GP holds starting values for sincos Acrobot only: on another system its
+    // preset is refused in one line, before anything is written.
+    let raw = dir.path().join("raw_acrobot");
+    let raw_csv = common::reference_csv("acrobot", "linear");
+    common::ok(&[
+        "import",
+        raw_csv.to_str().unwrap(),
+        "--system",
+        "acrobot",
+        "--out",
+        raw.to_str().unwrap(),
+    ]);
+    let raw_trace = raw.with_extension("parquet");
+    common::fails_with(
+        &[
+            "train",
+            "--model",
+            "gp@reference",
+            "--trace",
+            raw_trace.to_str().unwrap(),
+            "--out",
+            o,
+        ],
+        "gp@reference holds starting values for acrobot_sincos only, not for acrobot",
+    );
     // The first model's training again under a global flag: its stderr, and whether its
     // weights are the first model's bit for bit.
     let retrain = |flag: &str, value: &str| {

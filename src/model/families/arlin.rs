@@ -324,7 +324,7 @@ impl SystemModel for ArLin {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::test_support;
+    use crate::model::test_support;
 
     #[test]
     fn arlin_matches_numpy_least_squares() {

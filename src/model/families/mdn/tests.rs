@@ -2,7 +2,7 @@
 //! values keeps identity standardisers.
 
 use super::*;
-use crate::test_support;
+use crate::model::test_support;
 
 fn fit_one(name: &str, sets: &[&str], data: &Transitions, seed: u64) -> NeuralModel {
     let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();

@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use crate::model::Transitions;
+use super::Transitions;
 
 /// `../shared/reference-data`, or `MBRL_REFERENCE_DATA`.
 pub(crate) fn reference_csv(system: &str, set: &str) -> PathBuf {
