@@ -2,11 +2,12 @@
 //!
 //! Modules follow the data flow, each importing only earlier ones: [`system`] (real
 //! dynamics) → [`trace`] (the data model and its files) → [`policy`] and [`rollout`] (acting
-//! and logging) → [`model`] (learned
-//! system models) → [`metrics`] (static metrics and simulated futures) → [`planning`] →
-//! [`mbrl_loop`] → [`sweep`] (many loop runs) → [`render`] and [`report`]; [`seeds`], `stats`, [`output`] (safe file
-//! writing), [`interrupt`] (clean stops on signals) and [`guard`] (decoder panics as errors) are the small shared utilities every
-//! stage may use, and `cli` is a thin layer on top.
+//! and logging) → [`model`] (learned system models) → [`metrics`] (static metrics and
+//! simulated futures) → [`planning`] → [`mbrl_loop`] → [`sweep`] (many loop runs) →
+//! [`render`] and [`report`]. [`seeds`], [`output`] (safe file writing and run locks),
+//! [`interrupt`] (clean stops on signals), [`guard`] (decoder panics as errors) and
+//! [`determinism`] (pinned CPU kernels) are the small shared utilities every stage may use;
+//! the command line is a thin internal layer on top, run by hosts through [`run_cli`].
 //!
 //! The pipeline in a few lines: record a trace, train a model on it, sample from it (the
 //! Python package `microbrl`, in `python/`, is built on the same calls).
