@@ -125,14 +125,45 @@ def r2(prediction, truth):
     return 1.0 - float(np.sum((truth - prediction) ** 2) / np.sum((truth - truth.mean()) ** 2))
 
 
-def score(dims, eps, starts, futures, horizon, rng):
+def mbrl_futures(path, split="test"):
+    """Per fold, from a futures MCAP that `mbrl eval` wrote: its starts (episode, step) and
+    its own R2(L) recomputed here from its logged futures (mean of the futures at the
+    horizon against the recorded state), so that the peer can be scored on the same starts."""
+    from mcap.reader import make_reader
+
+    by_fold = {}
+    with open(path, "rb") as f:
+        for _, _, message in make_reader(f).iter_messages():
+            d = json.loads(message.data)
+            if d["split"] != split:
+                continue
+            start = (d["start_episode"], d["start_step"])
+            path_ = np.array([d["observations"][name] for name in OBS]).T
+            by_fold.setdefault(d["fold"], {}).setdefault(start, []).append(path_)
+    return {fold: (sorted(starts), starts) for fold, starts in by_fold.items()}
+
+
+def logged_r2(test, given, paths, horizon):
+    """mbrl's R2(L) per dimension from its logged futures, after checking that each logged
+    start is the recorded state of this test file."""
+    for e, st in given:
+        assert np.allclose(paths[(e, st)][0][0], test[e][0][st]), f"start {(e, st)} is not this test file's state"
+    truth = np.array([test[e][0][st + horizon] for e, st in given])
+    at_h = np.array([np.mean([p[horizon] for p in paths[start]], axis=0) for start in given])
+    return [r2(at_h[:, j], truth[:, j]) for j in range(truth.shape[1])]
+
+
+def score(dims, eps, starts, futures, horizon, rng, given=None):
     x, y = transitions(eps)
     teacher = []
     for j, g in enumerate(dims):
         mean, _ = g.predict(np.column_stack([x, y[:, :j]]))
         teacher.append(r2(mean, y[:, j]))
-    candidates = [(e, s) for e, (o, _) in enumerate(eps) for s in range(len(o) - horizon)]
-    picked = [candidates[i] for i in sorted(rng.choice(len(candidates), min(starts, len(candidates)), replace=False))]
+    if given is None:
+        candidates = [(e, s) for e, (o, _) in enumerate(eps) for s in range(len(o) - horizon)]
+        picked = [candidates[i] for i in sorted(rng.choice(len(candidates), min(starts, len(candidates)), replace=False))]
+    else:
+        picked = given
     state = np.repeat(np.array([eps[e][0][s] for e, s in picked]), futures, axis=0)
     for h in range(horizon):
         action = np.repeat(np.array([eps[e][1][s + h] for e, s in picked]), futures)
@@ -159,11 +190,22 @@ def main():
     p.add_argument("--iterations", type=int, default=50)
     p.add_argument("--lr", type=float, default=5e-2)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--only-folds", help="comma-separated folds to run (default: all)")
+    p.add_argument("--starts-from", help="mbrl eval's futures.mcap: score R2(L) on its starts, and recompute its R2(L)")
+    p.add_argument("--check-only", action="store_true", help="with --starts-from: only recompute mbrl's R2(L) per fold")
     a = p.parse_args()
     train, test = episodes(a.train), episodes(a.test)
+    logged = mbrl_futures(a.starts_from) if a.starts_from else {}
+    only = {int(f) for f in a.only_folds.split(",")} if a.only_folds else None
+    if a.check_only:
+        for fold, (given, paths) in sorted(logged.items()):
+            print(json.dumps({"fold": fold, "starts": len(given), f"mbrl_r2_{a.horizon}_recomputed": float(np.mean(logged_r2(test, given, paths, a.horizon)))}))
+        return
     # mbrl's folds: contiguous groups of episodes, sizes differing by at most one.
     bounds = [round(k * len(train) / a.folds) for k in range(a.folds + 1)]
     for fold in range(a.folds):
+        if only is not None and fold not in only:
+            continue
         held = set(range(bounds[fold], bounds[fold + 1]))
         x, y = transitions([e for i, e in enumerate(train) if i not in held])
         rng = np.random.default_rng([a.seed, fold])
@@ -172,8 +214,15 @@ def main():
         dims = [Dimension(j, np.column_stack([x, y[:, :j]]), y[:, j], rng, a.iterations, a.lr) for j in range(y.shape[1])]
         train_s = time.process_time() - started
         started = time.process_time()
-        teacher, long = score(dims, test, a.starts, a.futures, a.horizon, rng)
-        print(json.dumps({
+        extra = {}
+        given = None
+        if fold in logged:
+            given, paths = logged[fold]
+            mbrl_long = logged_r2(test, given, paths, a.horizon)
+            extra = {"starts": "mbrl's", f"mbrl_r2_{a.horizon}_recomputed": float(np.mean(mbrl_long)),
+                     f"mbrl_r2_{a.horizon}_recomputed_by_dimension": mbrl_long}
+        teacher, long = score(dims, test, a.starts, a.futures, a.horizon, rng, given)
+        print(json.dumps({**extra,
             "fold": fold,
             "train_transitions": len(x),
             "r2": float(np.mean(teacher)),

@@ -4,14 +4,16 @@ of the same nets, in one run.
 The peers are what a PyTorch user writes, under `torch.no_grad()`, on Pendulum (3
 observations, 1 action), each with the system's reward and a clip to the observation space:
 DARMDN(10)'s per-dimension nets (bench/darmdn_peer.py) stepped autoregressively with
-standardisation and the mixture draw; PETS's five members (3 × 200) on every row, each row's
-draw from a member picked at random.
+standardisation and the mixture draw; PETS's five members (3 × 200), each row's member
+picked at random first and each member run only on its own rows (TS-1 particles, as mbrl-lib
+propagates them).
 Both envs step the same batch of random actions; the peer's nets have the same architecture
 with random weights (speed does not depend on the values).
 
 Usage: python bench/py_model_env.py TRACE.parquet [--steps N] [--repeats R]
-Prints a Markdown table: num_envs, microbrl steps/s, peer steps/s, ratio, and microbrl's
-per-call time at num_envs 1.
+Prints Markdown tables: num_envs, microbrl steps/s, peer steps/s, ratio, and microbrl's
+per-call time; PETS against both the member-per-row peer and the all-members one; the env's
+own Python per call, on ARLin.
 """
 import argparse
 import statistics
@@ -48,8 +50,9 @@ class PetsMember(nn.Module):
 
 
 class PetsPeerEnv:
-    """A plain PyTorch vector model env of PETS (5 members) on Pendulum: every member on every
-    row, then each row's draw from a member picked at random (TS-1 particles)."""
+    """A plain PyTorch vector model env of PETS (5 members) on Pendulum: each row's member
+    picked at random, the rows sorted by member, each member run once on its own rows, and
+    each row's draw from its member's Gaussian (TS-1 particles)."""
 
     def __init__(self, n, seed=0):
         torch.manual_seed(seed)
@@ -60,6 +63,30 @@ class PetsPeerEnv:
         self.gen = torch.Generator().manual_seed(seed)
         self.obs = torch.zeros(n, 3)
         self.obs[:, 0] = 1.0
+
+    @torch.no_grad()
+    def step(self, actions):
+        a = torch.from_numpy(actions).float()
+        x = torch.cat([self.obs, a], 1)
+        pick = torch.randint(0, len(self.members), (self.n,), generator=self.gen)
+        eps = torch.randn(self.n, 3, generator=self.gen)
+        order = torch.argsort(pick)
+        counts = torch.bincount(pick, minlength=len(self.members)).tolist()
+        mu, sigma = torch.empty(self.n, 3), torch.empty(self.n, 3)
+        for member, rows in zip(self.members, order.split(counts)):
+            if len(rows):
+                mu[rows], sigma[rows] = member(x[rows])
+        nxt = torch.clamp(mu + sigma * eps, self.low, self.high)
+        theta = torch.atan2(self.obs[:, 1], self.obs[:, 0])
+        reward = -(theta**2 + 0.1 * self.obs[:, 2] ** 2 + 0.001 * a[:, 0] ** 2)
+        self.obs = nxt
+        return nxt.numpy(), reward.numpy()
+
+
+class PetsAllMembersPeerEnv(PetsPeerEnv):
+    """The PETS peer as it was before mbrl drew each row's member first: every member on
+    every row, then each row's draw from a member picked at random. It measures what the
+    member-per-row evaluation is worth, not an implementation."""
 
     @torch.no_grad()
     def step(self, actions):
@@ -183,6 +210,15 @@ def main():
             peer_text, ratio = f"{peer:,.0f}", f"{ours / peer:.2f}×"
             per_call, native_call = 1e6 * n / ours, 1e6 * n / native
             print(f"| {name} | {n} | {ours:,.0f} | {peer_text} | {ratio} | {per_call:,.1f} | {per_call - native_call:,.1f} |")
+    print("\n| PETS, num_envs | microbrl steps/s | member-per-row peer | all-members peer |")
+    print("|---:|---:|---:|---:|")
+    for n in [1, 16, 256]:
+        actions = np.random.default_rng(0).uniform(-2, 2, (a.steps, n, 1))
+        env = microbrl.ModelVectorEnv(models["pets"], num_envs=n, max_episode_steps=10**9)
+        env.reset(seed=0)
+        ours = rate(env.step, actions, a.steps, a.repeats)
+        cells = [f"{p:,.0f} ({ours / p:.2f}×)" for p in (rate(cls(n).step, actions, a.steps, a.repeats) for cls in (PetsPeerEnv, PetsAllMembersPeerEnv))]
+        print(f"| {n} | {ours:,.0f} | {cells[0]} | {cells[1]} |")
     env_overhead(a.trace)
 
 

@@ -7,6 +7,20 @@ use std::process::Command;
 
 use super::Transitions;
 
+/// The binary pins libtorch's and MKL's CPU kernels before its first tensor operation
+/// (`crate::determinism`); so must the unit-test process, whose tests run tensor operations
+/// in any order and on any thread. A constructor in `.init_array` runs before the harness
+/// starts: without it, MKL's unpinned branch made a product's last bits depend on where its
+/// arrays sat in memory, and a bit-for-bit test passed alone and failed beside the others.
+#[used]
+#[link_section = ".init_array"]
+static PIN_CPU_KERNELS: extern "C" fn() = {
+    extern "C" fn pin() {
+        crate::determinism::pin_cpu_kernels();
+    }
+    pin
+};
+
 /// `../shared/reference-data`, or `MBRL_REFERENCE_DATA`.
 pub(crate) fn reference_csv(system: &str, set: &str) -> PathBuf {
     let dir = std::env::var_os("MBRL_REFERENCE_DATA")
@@ -23,9 +37,6 @@ pub(crate) fn reference_csv(system: &str, set: &str) -> PathBuf {
 
 /// The authors' Acrobot data of one policy (`linear` or `random`), as transitions.
 pub(crate) fn acrobot_transitions(set: &str) -> Transitions {
-    // The kernels the binary pins before its first tensor operation, so that batched and
-    // single fits block their GEMMs alike.
-    crate::determinism::pin_cpu_kernels();
     let trace = crate::trace::csv_io::import(
         &reference_csv("acrobot", set),
         &crate::system::acrobot::Acrobot,

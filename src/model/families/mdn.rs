@@ -147,6 +147,8 @@ pub(crate) struct NeuralModel {
 struct Views {
     params: Vec<Tensor>,
     buffers: Vec<Tensor>,
+    /// All units, with eval-mode batch norm folded into the linear layers before it.
+    folded_params: Vec<Tensor>,
     /// Per unit, with eval-mode batch norm folded into the linear layers before it.
     folded_unit_params: Vec<Vec<Tensor>>,
     unit_buffers: Vec<Vec<Tensor>>,
@@ -162,11 +164,16 @@ impl Views {
         Views {
             folded_unit_params: (0..units).map(|u| narrow(&folded, u)).collect(),
             unit_buffers: (0..units).map(|u| narrow(&b, u)).collect(),
+            folded_params: folded,
             params: p,
             buffers: b,
         }
     }
 }
+
+/// Rows from which a product's row comes out the same whatever the number of rows (see
+/// [`NeuralModel::sample_member_per_row`]).
+const SAME_ROWS_FROM: usize = 4;
 
 fn to_tensor(rows: &[f32], width: usize) -> Tensor {
     Tensor::from_slice(rows).view([1, (rows.len() / width) as i64, width as i64])
@@ -458,6 +465,152 @@ impl NeuralModel {
         (log_w, mu, log_sigma)
     }
 
+    /// Next observations (standardised) of a one-net or ensemble mixture (DMDN, PETS) from
+    /// standardised features: a draw from the mixture over every member's components, or
+    /// without a generator its mean. Every member is evaluated on every row.
+    fn joint_next_std(&self, x: &[f32], mut rng: Option<&mut ChaCha8Rng>) -> Result<Vec<f32>> {
+        let d = self.observation_dim;
+        let fdim = self.net.feature_dim;
+        let n = x.len() / fdim;
+        let m = self.members();
+        let _guard = tch::no_grad_guard();
+        let heads = self.net.forward(
+            &self.views.folded_params,
+            &self.views.buffers,
+            &to_tensor(x, fdim).expand([m, -1, -1], false),
+            Pass::Folded,
+        );
+        let (log_w, mu, log_sigma) = self.joint_mixture(heads);
+        let c = mu.size()[1] as usize;
+        let (w, mu, ls) = (
+            f32s(&log_w.softmax(-1, Kind::Float))?,
+            f32s(&mu)?,
+            f32s(&log_sigma)?,
+        );
+        let mut y = vec![0f32; n * d];
+        for i in 0..n {
+            let row = &w[i * c..(i + 1) * c];
+            if let Some(rng) = rng.as_deref_mut() {
+                let k = categorical(row, rng.random::<f32>());
+                for j in 0..d {
+                    let at = (i * c + k) * d + j;
+                    y[i * d + j] = mu[at] + ls[at].exp() * normal(rng);
+                }
+            } else {
+                for j in 0..d {
+                    y[i * d + j] = (0..c).map(|k| row[k] * mu[(i * c + k) * d + j]).sum();
+                }
+            }
+        }
+        Ok(y)
+    }
+
+    /// A draw from an ensemble of single-Gaussian members (PETS), each row from one member:
+    /// the rows' members are drawn first and each member's net runs only on its own rows
+    /// (one batched call, rows grouped by member and padded to the largest group; the drawn
+    /// member alone when all rows drew the same one), so n rows cost about n member
+    /// evaluations instead of n × members. The generator is read in the order
+    /// of [`Self::joint_next_std`] (a member, then d normals, row by row) and the members'
+    /// weights are its exact 1/m, so the draws are the same; the tests hold the two paths
+    /// equal bit for bit.
+    fn sample_member_per_row(&self, x: &[f32], rng: &mut ChaCha8Rng) -> Result<Vec<f32>> {
+        let d = self.observation_dim;
+        let fdim = self.net.feature_dim;
+        let n = x.len() / fdim;
+        let m = self.members() as usize;
+        if n == 0 {
+            return Ok(Vec::new());
+        }
+        // The all-members path's weights: the softmax of m equal log-weights, 1/m exactly.
+        let weights = vec![1.0 / m as f32; m];
+        let mut member = Vec::with_capacity(n);
+        let mut noise = Vec::with_capacity(n * d);
+        for _ in 0..n {
+            member.push(categorical(&weights, rng.random::<f32>()));
+            noise.extend((0..d).map(|_| normal(rng)));
+        }
+        let mut group_size = vec![0usize; m];
+        let slot: Vec<usize> = member
+            .iter()
+            .map(|&e| {
+                group_size[e] += 1;
+                group_size[e] - 1
+            })
+            .collect();
+        // Every product keeps at least `SAME_ROWS_FROM` rows where the all-members path's
+        // have that many: libtorch's CPU products compute a row of a product of fewer rows in
+        // another order (the last bits differ; measured: 1–3 rows against 4 and more), so the
+        // padding keeps both paths on the same kernel.
+        let least = n.min(SAME_ROWS_FROM);
+        let active = group_size.iter().filter(|&&c| c > 0).count();
+        let _guard = tch::no_grad_guard();
+        let run = |params: &[Tensor],
+                   buffers: &[Tensor],
+                   units: usize,
+                   rows: usize,
+                   input: &[f32]|
+         -> Result<(Vec<f32>, Vec<f32>)> {
+            let input = Tensor::from_slice(input).view([units as i64, rows as i64, fdim as i64]);
+            match self.net.forward(params, buffers, &input, Pass::Folded) {
+                // [units, rows, 1, d], row-major.
+                Heads::Joint { mu, log_sigma, .. } => Ok((f32s(&mu)?, f32s(&log_sigma)?)),
+                _ => unreachable!("joint heads"),
+            }
+        };
+        let (mut mu, mut ls) = (vec![0f32; n * d], vec![0f32; n * d]);
+        if active == 1 {
+            // One drawn member (one row, or a few that drew alike): only its weights are read,
+            // which is most of what a step of a few rows costs.
+            for e in (0..m).filter(|&e| group_size[e] > 0) {
+                let rows_e: Vec<usize> = (0..n).filter(|&i| member[i] == e).collect();
+                let g = rows_e.len().max(least);
+                let mut input = vec![0f32; g * fdim];
+                for (s, &i) in rows_e.iter().enumerate() {
+                    input[s * fdim..(s + 1) * fdim].copy_from_slice(&x[i * fdim..(i + 1) * fdim]);
+                }
+                let views = &self.views;
+                let (mu_e, ls_e) = run(
+                    &views.folded_unit_params[e],
+                    &views.unit_buffers[e],
+                    1,
+                    g,
+                    &input,
+                )?;
+                for (s, &i) in rows_e.iter().enumerate() {
+                    mu[i * d..(i + 1) * d].copy_from_slice(&mu_e[s * d..(s + 1) * d]);
+                    ls[i * d..(i + 1) * d].copy_from_slice(&ls_e[s * d..(s + 1) * d]);
+                }
+            }
+        } else {
+            // One batched call of all members, each on its rows padded to the largest group.
+            // Measured against one call per drawn member, at 16 to 256 rows: as fast or
+            // faster (the padding costs less than the extra calls).
+            let g = group_size.iter().copied().max().unwrap_or(0).max(least);
+            let mut grouped = vec![0f32; m * g * fdim];
+            for i in 0..n {
+                let at = (member[i] * g + slot[i]) * fdim;
+                grouped[at..at + fdim].copy_from_slice(&x[i * fdim..(i + 1) * fdim]);
+            }
+            let (mu_g, ls_g) = run(
+                &self.views.folded_params,
+                &self.views.buffers,
+                m,
+                g,
+                &grouped,
+            )?;
+            for i in 0..n {
+                let at = (member[i] * g + slot[i]) * d;
+                mu[i * d..(i + 1) * d].copy_from_slice(&mu_g[at..at + d]);
+                ls[i * d..(i + 1) * d].copy_from_slice(&ls_g[at..at + d]);
+            }
+        }
+        let mut y = vec![0f32; n * d];
+        for (k, value) in y.iter_mut().enumerate() {
+            *value = mu[k] + ls[k].exp() * noise[k];
+        }
+        Ok(y)
+    }
+
     /// Autoregressive next observations (standardised, n × d row-major): dimension j's unit
     /// sees the features and the already drawn y^1..y^{j−1}. With a generator, each y^j is
     /// drawn from the predictive mixtures; without, it is the mixture's mean.
@@ -473,36 +626,12 @@ impl NeuralModel {
         let x = self.standardized_features(observations, actions)?;
         let _guard = tch::no_grad_guard();
         if !self.net.autoregressive() {
-            let m = self.members();
-            let heads = self.net.forward(
-                &self.views.params,
-                &self.views.buffers,
-                &to_tensor(&x, fdim).expand([m, -1, -1], false),
-                Pass::Folded,
-            );
-            let (log_w, mu, log_sigma) = self.joint_mixture(heads);
-            let c = mu.size()[1] as usize;
-            let (w, mu, ls) = (
-                f32s(&log_w.softmax(-1, Kind::Float))?,
-                f32s(&mu)?,
-                f32s(&log_sigma)?,
-            );
-            let mut y = vec![0f32; n * d];
-            for i in 0..n {
-                let row = &w[i * c..(i + 1) * c];
-                if let Some(rng) = rng.as_deref_mut() {
-                    let k = categorical(row, rng.random::<f32>());
-                    for j in 0..d {
-                        let at = (i * c + k) * d + j;
-                        y[i * d + j] = mu[at] + ls[at].exp() * normal(rng);
-                    }
-                } else {
-                    for j in 0..d {
-                        y[i * d + j] = (0..c).map(|k| row[k] * mu[(i * c + k) * d + j]).sum();
-                    }
+            return match rng {
+                Some(rng) if self.members() > 1 && self.net.components == 1 => {
+                    self.sample_member_per_row(&x, rng)
                 }
-            }
-            return Ok(y);
+                rng => self.joint_next_std(&x, rng),
+            };
         }
         let width = fdim + d;
         let mut full = vec![0f32; n * width];
