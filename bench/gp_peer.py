@@ -18,7 +18,14 @@ included, the drawn values fed to the later dimensions, the recorded actions fol
 seeded starts. The starts are this script's own draw, so R2(10) agrees with mbrl's in
 distribution, not start for start.
 
+With `--starts-from FUTURES.mcap` (what `mbrl eval` wrote for the same test file), each fold's
+R2(L) is scored on mbrl's own starts for that fold instead, and mbrl's R2(L) is recomputed
+here from its logged futures, so that the two compare start for start: with 100 starts, the
+draw of starts alone moves one fold's R2(L) by ~0.08 (measured on fold 0: the same fitted
+peer scored 0.957 on its own starts, 0.880 on mbrl's).
+
 Usage: python bench/gp_peer.py TRAIN.csv TEST.csv [--folds 2] [--starts 20] [--futures 20]
+           [--only-folds 0,1,2] [--starts-from FUTURES.mcap [--check-only]]
        (reference-CSV files: the authors' X_train.csv, or `mbrl export TRACE --csv`)
 Prints one JSON line per fold. Needs gpytorch (`pip install gpytorch==1.15.2`); not used by
 the tests or the demo, so not in requirements.txt.
