@@ -530,19 +530,9 @@ impl NeuralModel {
             noise.extend((0..d).map(|_| normal(rng)));
         }
         let mut group_size = vec![0usize; m];
-        let slot: Vec<usize> = member
-            .iter()
-            .map(|&e| {
-                group_size[e] += 1;
-                group_size[e] - 1
-            })
-            .collect();
-        // Every product keeps at least `SAME_ROWS_FROM` rows where the all-members path's
-        // have that many: libtorch's CPU products compute a row of a product of fewer rows in
-        // another order (the last bits differ; measured: 1–3 rows against 4 and more), so the
-        // padding keeps both paths on the same kernel.
-        let least = n.min(SAME_ROWS_FROM);
-        let active = group_size.iter().filter(|&&c| c > 0).count();
+        for &e in &member {
+            group_size[e] += 1;
+        }
         let _guard = tch::no_grad_guard();
         let run = |params: &[Tensor],
                    buffers: &[Tensor],
@@ -557,39 +547,43 @@ impl NeuralModel {
                 _ => unreachable!("joint heads"),
             }
         };
-        let (mut mu, mut ls) = (vec![0f32; n * d], vec![0f32; n * d]);
-        if active == 1 {
-            // One drawn member (one row, or a few that drew alike): only its weights are read,
-            // which is most of what a step of a few rows costs.
-            for e in (0..m).filter(|&e| group_size[e] > 0) {
-                let rows_e: Vec<usize> = (0..n).filter(|&i| member[i] == e).collect();
-                let g = rows_e.len().max(least);
-                let mut input = vec![0f32; g * fdim];
-                for (s, &i) in rows_e.iter().enumerate() {
-                    input[s * fdim..(s + 1) * fdim].copy_from_slice(&x[i * fdim..(i + 1) * fdim]);
-                }
-                let views = &self.views;
-                let (mu_e, ls_e) = run(
-                    &views.folded_unit_params[e],
-                    &views.unit_buffers[e],
-                    1,
-                    g,
-                    &input,
-                )?;
-                for (s, &i) in rows_e.iter().enumerate() {
-                    mu[i * d..(i + 1) * d].copy_from_slice(&mu_e[s * d..(s + 1) * d]);
-                    ls[i * d..(i + 1) * d].copy_from_slice(&ls_e[s * d..(s + 1) * d]);
-                }
-            }
+        let (mu, ls) = if group_size[member[0]] == n {
+            // Every row drew the same member (one row, or a few that drew alike): only its
+            // weights are read, which is most of what a step of a few rows costs. Its rows
+            // are all rows, in order, as many as the all-members path's products had.
+            let e = member[0];
+            run(
+                &self.views.folded_unit_params[e],
+                &self.views.unit_buffers[e],
+                1,
+                n,
+                x,
+            )?
         } else {
             // One batched call of all members, each on its rows padded to the largest group.
             // Measured against one call per drawn member, at 16 to 256 rows: as fast or
-            // faster (the padding costs less than the extra calls).
-            let g = group_size.iter().copied().max().unwrap_or(0).max(least);
+            // faster (the padding costs less than the extra calls). Every group keeps at
+            // least `SAME_ROWS_FROM` rows where the all-members path's products have that
+            // many: libtorch's CPU products compute a row of a product of fewer rows in
+            // another order (the last bits differ; measured: 1–3 rows against 4 and more),
+            // so the padding keeps both paths on the same kernel.
+            let g = group_size
+                .iter()
+                .copied()
+                .max()
+                .unwrap_or(0)
+                .max(n.min(SAME_ROWS_FROM));
+            let mut filled = vec![0usize; m];
+            let slot: Vec<usize> = member
+                .iter()
+                .map(|&e| {
+                    filled[e] += 1;
+                    e * g + filled[e] - 1
+                })
+                .collect();
             let mut grouped = vec![0f32; m * g * fdim];
-            for i in 0..n {
-                let at = (member[i] * g + slot[i]) * fdim;
-                grouped[at..at + fdim].copy_from_slice(&x[i * fdim..(i + 1) * fdim]);
+            for (i, &at) in slot.iter().enumerate() {
+                grouped[at * fdim..(at + 1) * fdim].copy_from_slice(&x[i * fdim..(i + 1) * fdim]);
             }
             let (mu_g, ls_g) = run(
                 &self.views.folded_params,
@@ -598,12 +592,13 @@ impl NeuralModel {
                 g,
                 &grouped,
             )?;
-            for i in 0..n {
-                let at = (member[i] * g + slot[i]) * d;
-                mu[i * d..(i + 1) * d].copy_from_slice(&mu_g[at..at + d]);
-                ls[i * d..(i + 1) * d].copy_from_slice(&ls_g[at..at + d]);
-            }
-        }
+            let in_row_order = |v: &[f32]| -> Vec<f32> {
+                slot.iter()
+                    .flat_map(|&at| v[at * d..(at + 1) * d].iter().copied())
+                    .collect()
+            };
+            (in_row_order(&mu_g), in_row_order(&ls_g))
+        };
         let mut y = vec![0f32; n * d];
         for (k, value) in y.iter_mut().enumerate() {
             *value = mu[k] + ls[k].exp() * noise[k];
