@@ -10,6 +10,45 @@ pub(crate) fn sample_mean_std(v: &[f64]) -> (f64, f64) {
     (mean, var.sqrt())
 }
 
+/// Mean by compensated (Kahan) summation, `None` for no values: what polars' group-by mean
+/// computes, so the report tables read the same numbers bit for bit as when polars' query
+/// engine aggregated them.
+pub(crate) fn kahan_mean(v: &[f64]) -> Option<f64> {
+    match v {
+        [] => None,
+        [one] => Some(*one),
+        _ => {
+            let (mut sum, mut err) = (0.0f64, 0.0f64);
+            for x in v {
+                let y = x - err;
+                let next = sum + y;
+                let next_err = (next - sum) - y;
+                sum = next;
+                // As polars: an infinite error term would turn the sum into NaN (inf - inf).
+                if next_err.is_finite() {
+                    err = next_err;
+                }
+            }
+            Some(sum / v.len() as f64)
+        }
+    }
+}
+
+/// Sample standard deviation (ddof 1) by Welford's online update, `None` for fewer than two
+/// values: polars' group-by `std(1)`, to the bit.
+pub(crate) fn welford_std(v: &[f64]) -> Option<f64> {
+    if v.len() < 2 {
+        return None;
+    }
+    let (mut mean, mut m2) = (0.0f64, 0.0f64);
+    for (i, x) in v.iter().enumerate() {
+        let delta = x - mean;
+        mean += delta / (i + 1) as f64;
+        m2 += delta * (x - mean);
+    }
+    Some((m2 / (v.len() - 1) as f64).sqrt())
+}
+
 /// 90 % Gaussian confidence half-width of a mean over `n` values with sample std `std`.
 pub(crate) fn ci90(std: f64, n: usize) -> f64 {
     if n < 2 || !std.is_finite() {

@@ -1,4 +1,4 @@
-//! Reports: polars aggregations of the metric tables into Markdown, shaped like the paper's.
+//! Reports: the metric tables (read by polars) aggregated into Markdown, shaped like the paper's.
 
 pub(crate) mod loop_report;
 pub(crate) mod published;

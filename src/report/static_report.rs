@@ -1,18 +1,17 @@
 //! `mbrl report static`: the paper's Table 4 (models × LR, OR, R2, KS, R2(L), KS(L), training
-//! and scoring time, each mean ± 90 % CI over folds) and per-dimension tables, computed with
-//! polars from one or more `metrics.parquet` files.
+//! and scoring time, each mean ± 90 % CI over folds) and per-dimension tables, from one or more
+//! `metrics.parquet` files that polars reads (tables written before and after a column was
+//! added report together).
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
+use std::fs::File;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use polars::prelude::{
-    col, concat, lit, DataType, LazyFrame, PlRefPath, ScanArgsParquet, SortMultipleOptions,
-    UnionArgs,
-};
+use polars::prelude::{ParquetReader, SerReader, StringChunked};
 
-use crate::stats::ci90;
+use crate::stats::{ci90, kahan_mean, welford_std};
 
 /// Mean, sample std and count per (model, dimension, metric) of the chosen split.
 #[derive(Debug, Clone, PartialEq)]
@@ -52,22 +51,67 @@ pub(crate) fn default_split(dirs: &[PathBuf]) -> Result<&'static str> {
             if !path.exists() {
                 continue;
             }
-            let tests = LazyFrame::scan_parquet(
-                PlRefPath::try_from_path(&path).with_context(|| path.display().to_string())?,
-                ScanArgsParquet::default(),
-            )
-            .with_context(|| path.display().to_string())?
-            .filter(col("split").eq(lit("test")))
-            .select([col("split").count().alias("n")])
-            .collect()
-            .with_context(|| path.display().to_string())?;
-            let n = tests.column("n")?.u32()?.get(0).unwrap_or(0);
-            if n > 0 {
+            let rows = read_metric_rows(&path)?;
+            if rows.iter().any(|r| r.split == "test") {
                 return Ok("test");
             }
         }
         Ok("valid")
     })
+}
+
+/// The columns of one metric-table row that the report reads.
+struct ReportRow {
+    model: String,
+    dimension: String,
+    metric: String,
+    split: String,
+    horizon: Option<i64>,
+    value: Option<f64>,
+    density: String,
+    dataset: String,
+}
+
+/// One `metrics.parquet`, read by polars (eagerly: the report needs every row, and an eager
+/// read keeps polars' query engine, some 40 % of polars' compile time, out of the build).
+fn read_metric_rows(path: &Path) -> Result<Vec<ReportRow>> {
+    let named = || path.display().to_string();
+    let file = File::open(path).with_context(named)?;
+    let frame = ParquetReader::new(file).finish().with_context(named)?;
+    let text = |name: &str| -> Result<StringChunked> {
+        frame
+            .column(name)
+            .and_then(|c| c.str().cloned())
+            .with_context(|| format!("{}: column '{name}'", named()))
+    };
+    let (model, dimension, metric, split) = (
+        text("model")?,
+        text("dimension")?,
+        text("metric")?,
+        text("split")?,
+    );
+    let (density, dataset) = (text("density")?, text("dataset")?);
+    let horizon = frame
+        .column("horizon")
+        .and_then(|c| c.i64().cloned())
+        .with_context(|| format!("{}: column 'horizon'", named()))?;
+    let value = frame
+        .column("value")
+        .and_then(|c| c.f64().cloned())
+        .with_context(|| format!("{}: column 'value'", named()))?;
+    let owned = |c: &StringChunked, i: usize| c.get(i).unwrap_or_default().to_string();
+    Ok((0..frame.height())
+        .map(|i| ReportRow {
+            model: owned(&model, i),
+            dimension: owned(&dimension, i),
+            metric: owned(&metric, i),
+            split: owned(&split, i),
+            horizon: horizon.get(i),
+            value: value.get(i),
+            density: owned(&density, i),
+            dataset: owned(&dataset, i),
+        })
+        .collect())
 }
 
 /// What each split holds, for the report's heading.
@@ -86,11 +130,21 @@ pub fn aggregate(dirs: &[PathBuf], split: &str) -> Result<StaticTables> {
     crate::guard::decoding("metrics table", || aggregate_unguarded(dirs, split))
 }
 
+/// The rows of one (model, dimension, metric) cell, in table order; density and data set are
+/// its first row's.
+struct Cell {
+    values: Vec<f64>,
+    horizon: Option<i64>,
+    density: String,
+    dataset: String,
+}
+
 fn aggregate_unguarded(dirs: &[PathBuf], split: &str) -> Result<StaticTables> {
     if dirs.is_empty() {
         bail!("no report folder given");
     }
-    let mut frames = vec![];
+    // (model, dimension, metric) → its rows; the BTreeMap orders the cells as the tables do.
+    let mut cells: BTreeMap<(String, String, String), Cell> = BTreeMap::new();
     for dir in dirs {
         let path = metrics_file(dir);
         if !path.exists() {
@@ -99,59 +153,31 @@ fn aggregate_unguarded(dirs: &[PathBuf], split: &str) -> Result<StaticTables> {
                 path.display()
             );
         }
-        let lf = LazyFrame::scan_parquet(
-            PlRefPath::try_from_path(&path).with_context(|| path.display().to_string())?,
-            ScanArgsParquet::default(),
-        )
-        .with_context(|| path.display().to_string())?;
-        frames.push(lf);
+        for row in read_metric_rows(&path)? {
+            // Times and the fits' health are recorded once per fold, whatever split is
+            // reported.
+            let once_per_fold = matches!(
+                row.metric.as_str(),
+                "train_s" | "test_s" | "fit_retries" | "fit_unhealthy"
+            );
+            if row.split != split && !once_per_fold {
+                continue;
+            }
+            let cell = cells
+                .entry((row.model, row.dimension, row.metric))
+                .or_insert_with(|| Cell {
+                    values: vec![],
+                    horizon: None,
+                    density: row.density,
+                    dataset: row.dataset,
+                });
+            cell.values.extend(row.value);
+            cell.horizon = cell.horizon.max(row.horizon);
+        }
     }
-    let all = concat(frames, UnionArgs::default())?;
-    // Times and the fits' health are recorded once per fold, whatever split is reported.
-    let is_time = col("metric")
-        .eq(lit("train_s"))
-        .or(col("metric").eq(lit("test_s")))
-        .or(col("metric").eq(lit("fit_retries")))
-        .or(col("metric").eq(lit("fit_unhealthy")));
-    let chosen = all
-        .filter(col("split").eq(lit(split)).or(is_time))
-        .group_by([col("model"), col("dimension"), col("metric")])
-        .agg([
-            col("value").mean().alias("mean"),
-            col("value").std(1).alias("std"),
-            col("value").count().alias("n"),
-            col("value")
-                .gt(lit(0.0))
-                .cast(DataType::UInt32)
-                .sum()
-                .alias("positive"),
-            col("horizon").max().alias("horizon"),
-            col("density").first().alias("density"),
-            col("dataset").first().alias("dataset"),
-        ])
-        .sort(
-            ["model", "dimension", "metric"],
-            SortMultipleOptions::default(),
-        )
-        .collect()
-        .context("cannot aggregate the metric tables")?;
-    if chosen.height() == 0 {
+    if cells.is_empty() {
         bail!("the metric tables hold no rows for split '{split}'");
     }
-    let model = chosen.column("model")?.str()?.clone();
-    let dimension = chosen.column("dimension")?.str()?.clone();
-    let metric = chosen.column("metric")?.str()?.clone();
-    let mean = chosen.column("mean")?.f64()?.clone();
-    let std = chosen.column("std")?.f64()?.clone();
-    let n = chosen.column("n")?.cast(&DataType::UInt64)?.u64()?.clone();
-    let positive = chosen
-        .column("positive")?
-        .cast(&DataType::UInt64)?
-        .u64()?
-        .clone();
-    let horizon = chosen.column("horizon")?.i64()?.clone();
-    let density = chosen.column("density")?.str()?.clone();
-    let dataset = chosen.column("dataset")?.str()?.clone();
     let mut tables = StaticTables {
         models: vec![],
         dimensions: vec![],
@@ -160,12 +186,7 @@ fn aggregate_unguarded(dirs: &[PathBuf], split: &str) -> Result<StaticTables> {
         density: BTreeMap::new(),
         dataset: BTreeMap::new(),
     };
-    for i in 0..chosen.height() {
-        let (m, d, k) = (
-            model.get(i).unwrap_or_default().to_string(),
-            dimension.get(i).unwrap_or_default().to_string(),
-            metric.get(i).unwrap_or_default().to_string(),
-        );
+    for ((m, d, k), cell) in cells {
         if !tables.models.contains(&m) {
             tables.models.push(m.clone());
         }
@@ -173,24 +194,20 @@ fn aggregate_unguarded(dirs: &[PathBuf], split: &str) -> Result<StaticTables> {
             tables.dimensions.push(d.clone());
         }
         if k == "r2_L" {
-            tables.horizon = horizon.get(i);
+            tables.horizon = cell.horizon;
         }
         if k == "r2" {
-            tables
-                .density
-                .insert(m.clone(), density.get(i).unwrap_or_default().to_string());
-            tables
-                .dataset
-                .insert(m.clone(), dataset.get(i).unwrap_or_default().to_string());
+            tables.density.insert(m.clone(), cell.density);
+            tables.dataset.insert(m.clone(), cell.dataset);
         }
-        let folds = n.get(i).unwrap_or(0) as usize;
+        let folds = cell.values.len();
         tables.cells.insert(
             (m, d, k),
             Aggregate {
-                mean: mean.get(i),
-                ci: ci90(std.get(i).unwrap_or(0.0), folds),
+                mean: kahan_mean(&cell.values),
+                ci: ci90(welford_std(&cell.values).unwrap_or(0.0), folds),
                 folds,
-                positive: positive.get(i).unwrap_or(0) as usize,
+                positive: cell.values.iter().filter(|v| **v > 0.0).count(),
             },
         );
     }

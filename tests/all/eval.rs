@@ -25,6 +25,84 @@ fn import(dir: &Path, system: &str, set: &str) -> std::path::PathBuf {
     out.with_extension("parquet")
 }
 
+/// The committed Table-4 runs (ten folds, times and fit retries recorded once per fold, two
+/// tables at once): `report static`'s cells against polars' own group-by.
+#[test]
+fn the_report_aggregates_the_committed_tables_as_polars_does() {
+    let reports = Path::new(env!("CARGO_MANIFEST_DIR")).join("reports");
+    let cases: [(&[&str], &str); 4] = [
+        (&["static_acrobot_linear_health/metrics.parquet"], "valid"),
+        (
+            &["static_acrobot_sincos_random_test/metrics.parquet"],
+            "test",
+        ),
+        (&["static_acrobot_linear/metrics.parquet"], "valid"),
+        (
+            &[
+                "static_acrobot_sincos_random_gp_test/metrics.parquet",
+                "static_acrobot_sincos_random_gp_test/metrics_reference.parquet",
+            ],
+            "test",
+        ),
+    ];
+    for (files, split) in cases {
+        let paths: Vec<std::path::PathBuf> = files.iter().map(|f| reports.join(f)).collect();
+        let tables = mbrl::report::aggregate(&paths, split).unwrap();
+        let mut args = vec![split];
+        args.extend(paths.iter().map(|p| s(p)));
+        let by_polars: serde_json::Map<String, serde_json::Value> =
+            serde_json::from_str(&python("report_cells.py", &args)).unwrap();
+        assert_eq!(tables.cells.len(), by_polars.len(), "{files:?}");
+        let mut null_means = 0;
+        let mut retried = 0;
+        for ((model, dim, metric), cell) in &tables.cells {
+            let want = &by_polars[&format!("{model}|{dim}|{metric}")];
+            let n = want["n"].as_u64().unwrap() as usize;
+            assert_eq!(
+                (cell.folds, cell.positive as u64),
+                (n, want["positive"].as_u64().unwrap())
+            );
+            match (cell.mean, want["mean"].as_f64()) {
+                (Some(got), Some(mean)) => {
+                    assert!(
+                        (got - mean).abs() <= 1e-12 * mean.abs().max(1.0),
+                        "{model} {dim} {metric}: {got} vs {mean}"
+                    );
+                    let sd = want["sd"].as_f64().unwrap_or(0.0);
+                    let ci = if n > 1 {
+                        1.645 * sd / (n as f64).sqrt()
+                    } else {
+                        0.0
+                    };
+                    assert!(
+                        (cell.ci - ci).abs() <= 1e-12 * ci.max(1e-300),
+                        "{model} {dim} {metric}: ci {} vs {ci}",
+                        cell.ci
+                    );
+                }
+                (None, None) => null_means += 1,
+                (got, mean) => panic!("{model} {dim} {metric}: {got:?} vs {mean:?}"),
+            }
+            if metric == "fit_retries" {
+                retried += cell.positive;
+            }
+            if metric == "r2" {
+                assert_eq!(tables.density[model], want["density"].as_str().unwrap());
+                assert_eq!(tables.dataset[model], want["dataset"].as_str().unwrap());
+            }
+            if metric == "r2_L" {
+                assert_eq!(tables.horizon, want["horizon"].as_i64());
+            }
+        }
+        assert_eq!(null_means, 0, "{files:?}");
+        // The health run retried two fits (docs/health.md): the count of positive values is
+        // exercised there.
+        if files[0].starts_with("static_acrobot_linear_health") {
+            assert!(retried > 0, "{files:?}");
+        }
+    }
+}
+
 #[test]
 fn folds_partition_the_episodes_without_leaks() {
     let episodes: Vec<u32> = (0..10).collect();
