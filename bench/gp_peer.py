@@ -22,10 +22,23 @@ With `--starts-from FUTURES.mcap` (what `mbrl eval` wrote for the same test file
 R2(L) is scored on mbrl's own starts for that fold instead, and mbrl's R2(L) is recomputed
 here from its logged futures, so that the two compare start for start: with 100 starts, the
 draw of starts alone moves one fold's R2(L) by ~0.08 (measured on fold 0: the same fitted
-peer scored 0.957 on its own starts, 0.880 on mbrl's).
+peer scored 0.957 on its own starts, 0.880 on mbrl's). mbrl's starts depend only on its seed, the fold
+and the test file, so the futures of a 10-second `mbrl eval --models arlin --folds 10` on the
+same files give the same starts as a GP run (the mbrl_* fields are then ARLin's).
+
+`--inducing-seed S` fits with another random choice of the 1,000 inducing points (the authors
+draw them at random), on the same starts and with the same futures' normals: the spread of
+R2(L) between equally valid fits.
+
+`--redraws K` scores R2(L) K more times on the same fitted model and the same starts, each
+with futures drawn from a generator of its own: the spread of R2(L) that the futures' draw
+alone makes. `--exact-variance` scores each redraw a second time with the exact predictive
+variance. For this model the two are the same to the bit: with an `InducingPointKernel`,
+gpytorch predicts through its SGPR prediction strategy, which `fast_pred_var` does not change.
 
 Usage: python bench/gp_peer.py TRAIN.csv TEST.csv [--folds 2] [--starts 20] [--futures 20]
            [--only-folds 0,1,2] [--starts-from FUTURES.mcap [--check-only]]
+           [--redraws 4 [--exact-variance]] [--inducing-seed 1]
        (reference-CSV files: the authors' X_train.csv, or `mbrl export TRACE --csv`)
 Prints one JSON line per fold. Needs gpytorch (`pip install gpytorch==1.15.2`); not used by
 the tests or the demo, so not in requirements.txt.
@@ -88,13 +101,17 @@ class AuthorsGP(gpytorch.models.ExactGP):
 class Dimension:
     """One target dimension's GP with its scalers."""
 
-    def __init__(self, j, x, y, rng, iterations, lr):
+    def __init__(self, j, x, y, rng, iterations, lr, inducing_rng=None):
         noise, scale, lengthscales = START[j]
         self.x_mean, self.x_std = x.mean(0), x.std(0)
         self.y_mean, self.y_std = y.mean(), y.std()
         xs = torch.tensor((x - self.x_mean) / self.x_std)
         ys = torch.tensor((y - self.y_mean) / self.y_std)
         inducing = rng.choice(len(xs), min(len(xs), 1000), replace=False)
+        if inducing_rng is not None:
+            # Another equally valid fit: other inducing points, while `rng` moves on as in
+            # the default run, so that the starts and the futures' normals stay the same.
+            inducing = inducing_rng.choice(len(xs), min(len(xs), 1000), replace=False)
         self.likelihood = gpytorch.likelihoods.GaussianLikelihood(noise_constraint=gpytorch.constraints.GreaterThan(noise))
         self.model = AuthorsGP(xs, ys, self.likelihood, torch.tensor(inducing))
         self.model.initialize(**{
@@ -114,8 +131,10 @@ class Dimension:
         self.model.eval()
         self.likelihood.eval()
 
-    def predict(self, x):
-        with torch.no_grad(), gpytorch.settings.fast_pred_var():
+    def predict(self, x, fast_variance=True):
+        # The authors predict under `fast_pred_var` (LOVE: a low-rank approximation of the
+        # predictive covariance); `fast_variance=False` computes it exactly, as mbrl does.
+        with torch.no_grad(), gpytorch.settings.fast_pred_var(fast_variance):
             p = self.likelihood(self.model(torch.tensor((x - self.x_mean) / self.x_std)))
             mean, var = p.mean.numpy(), p.variance.numpy()
         return mean * self.y_std + self.y_mean, np.sqrt(np.abs(var)) * self.y_std
@@ -160,30 +179,34 @@ def logged_r2(test, given, paths, horizon):
     return [r2(at_h[:, j], truth[:, j]) for j in range(truth.shape[1])]
 
 
-def score(dims, eps, starts, futures, horizon, rng, given=None):
+def teacher_forced_r2(dims, eps):
     x, y = transitions(eps)
     teacher = []
     for j, g in enumerate(dims):
         mean, _ = g.predict(np.column_stack([x, y[:, :j]]))
         teacher.append(r2(mean, y[:, j]))
-    if given is None:
-        candidates = [(e, s) for e, (o, _) in enumerate(eps) for s in range(len(o) - horizon)]
-        picked = [candidates[i] for i in sorted(rng.choice(len(candidates), min(starts, len(candidates)), replace=False))]
-    else:
-        picked = given
+    return teacher
+
+
+def pick_starts(eps, starts, horizon, rng):
+    candidates = [(e, s) for e, (o, _) in enumerate(eps) for s in range(len(o) - horizon)]
+    return [candidates[i] for i in sorted(rng.choice(len(candidates), min(starts, len(candidates)), replace=False))]
+
+
+def futures_r2(dims, eps, picked, futures, horizon, rng, fast_variance=True):
+    """R2(L) per dimension of the mean of `futures` sampled futures at each start."""
     state = np.repeat(np.array([eps[e][0][s] for e, s in picked]), futures, axis=0)
     for h in range(horizon):
         action = np.repeat(np.array([eps[e][1][s + h] for e, s in picked]), futures)
         features = np.column_stack([state, action])
         drawn = np.zeros_like(state)
         for j, g in enumerate(dims):
-            mean, sd = g.predict(np.column_stack([features, drawn[:, :j]]))
+            mean, sd = g.predict(np.column_stack([features, drawn[:, :j]]), fast_variance)
             drawn[:, j] = mean + sd * rng.standard_normal(len(mean))
         state = drawn
     at_horizon = state.reshape(len(picked), futures, -1).mean(1)
     truth = np.array([eps[e][0][s + horizon] for e, s in picked])
-    long = [r2(at_horizon[:, j], truth[:, j]) for j in range(truth.shape[1])]
-    return teacher, long
+    return [r2(at_horizon[:, j], truth[:, j]) for j in range(truth.shape[1])]
 
 
 def main():
@@ -200,6 +223,12 @@ def main():
     p.add_argument("--only-folds", help="comma-separated folds to run (default: all)")
     p.add_argument("--starts-from", help="mbrl eval's futures.mcap: score R2(L) on its starts, and recompute its R2(L)")
     p.add_argument("--check-only", action="store_true", help="with --starts-from: only recompute mbrl's R2(L) per fold")
+    p.add_argument("--redraws", type=int, default=0,
+                   help="score R2(L) again on the same starts with this many other futures seeds (the draw's own spread)")
+    p.add_argument("--inducing-seed", type=int,
+                   help="draw the inducing points from this seed instead (the same starts and futures' draws)")
+    p.add_argument("--exact-variance", action="store_true",
+                   help="also score every draw with the exact predictive variance instead of fast_pred_var")
     a = p.parse_args()
     train, test = episodes(a.train), episodes(a.test)
     logged = mbrl_futures(a.starts_from) if a.starts_from else {}
@@ -218,7 +247,9 @@ def main():
         rng = np.random.default_rng([a.seed, fold])
         torch.manual_seed(7)
         started = time.process_time()
-        dims = [Dimension(j, np.column_stack([x, y[:, :j]]), y[:, j], rng, a.iterations, a.lr) for j in range(y.shape[1])]
+        inducing_rng = None if a.inducing_seed is None else np.random.default_rng([a.inducing_seed, fold, 2000])
+        dims = [Dimension(j, np.column_stack([x, y[:, :j]]), y[:, j], rng, a.iterations, a.lr, inducing_rng)
+                for j in range(y.shape[1])]
         train_s = time.process_time() - started
         started = time.process_time()
         extra = {}
@@ -228,9 +259,26 @@ def main():
             mbrl_long = logged_r2(test, given, paths, a.horizon)
             extra = {"starts": "mbrl's", f"mbrl_r2_{a.horizon}_recomputed": float(np.mean(mbrl_long)),
                      f"mbrl_r2_{a.horizon}_recomputed_by_dimension": mbrl_long}
-        teacher, long = score(dims, test, a.starts, a.futures, a.horizon, rng, given)
+        teacher = teacher_forced_r2(dims, test)
+        picked = given if given is not None else pick_starts(test, a.starts, a.horizon, rng)
+        # Draw 0 continues the fold's generator (the figures of runs without --redraws); the
+        # redraws and the exact-variance draws each start a generator of their own, so that
+        # the fast and the exact variance see the same normals.
+        draw_seed = lambda k: np.random.default_rng([a.seed, fold, 1000 + k])
+        long = futures_r2(dims, test, picked, a.futures, a.horizon, rng)
+        draws = []
+        for k in range(1, a.redraws + 1):
+            for fast in [True, False] if a.exact_variance else [True]:
+                started_draw = time.process_time()
+                by_dim = futures_r2(dims, test, picked, a.futures, a.horizon, draw_seed(k), fast)
+                draws.append({"draw": k, "variance": "fast_pred_var" if fast else "exact",
+                              f"r2_{a.horizon}": float(np.mean(by_dim)), f"r2_{a.horizon}_by_dimension": by_dim,
+                              "cpu_s": round(time.process_time() - started_draw, 1)})
+        if draws:
+            extra["redraws"] = draws
         print(json.dumps({**extra,
             "fold": fold,
+            "inducing_seed": a.inducing_seed,
             "train_transitions": len(x),
             "r2": float(np.mean(teacher)),
             "r2_by_dimension": teacher,
