@@ -88,9 +88,11 @@ def transitions(eps):
 
 
 class AuthorsGP(gpytorch.models.ExactGP):
-    def __init__(self, x, y, likelihood, inducing):
+    def __init__(self, x, y, likelihood, inducing, zero_mean=False):
         super().__init__(x, y, likelihood)
-        self.mean_module = gpytorch.means.ConstantMean()
+        # The authors' prior mean is a constant that Adam fits with the rest; `--zero-mean`
+        # holds it at 0, the training mean of the standardised target, as mbrl's GP does.
+        self.mean_module = gpytorch.means.ZeroMean() if zero_mean else gpytorch.means.ConstantMean()
         self.base = gpytorch.kernels.ScaleKernel(gpytorch.kernels.RBFKernel(ard_num_dims=x.shape[1]))
         self.covar_module = gpytorch.kernels.InducingPointKernel(self.base, inducing_points=x[inducing].clone(), likelihood=likelihood)
 
@@ -101,7 +103,7 @@ class AuthorsGP(gpytorch.models.ExactGP):
 class Dimension:
     """One target dimension's GP with its scalers."""
 
-    def __init__(self, j, x, y, rng, iterations, lr, inducing_rng=None):
+    def __init__(self, j, x, y, rng, iterations, lr, inducing_rng=None, zero_mean=False):
         noise, scale, lengthscales = START[j]
         self.x_mean, self.x_std = x.mean(0), x.std(0)
         self.y_mean, self.y_std = y.mean(), y.std()
@@ -113,7 +115,7 @@ class Dimension:
             # the default run, so that the starts and the futures' normals stay the same.
             inducing = inducing_rng.choice(len(xs), min(len(xs), 1000), replace=False)
         self.likelihood = gpytorch.likelihoods.GaussianLikelihood(noise_constraint=gpytorch.constraints.GreaterThan(noise))
-        self.model = AuthorsGP(xs, ys, self.likelihood, torch.tensor(inducing))
+        self.model = AuthorsGP(xs, ys, self.likelihood, torch.tensor(inducing), zero_mean)
         self.model.initialize(**{
             "likelihood.noise_covar.noise": noise,
             "base.outputscale": scale,
@@ -140,7 +142,9 @@ class Dimension:
         return mean * self.y_std + self.y_mean, np.sqrt(np.abs(var)) * self.y_std
 
     def hyper(self):
+        constant = getattr(self.model.mean_module, "constant", None)
         return {
+            "constant": None if constant is None else round(float(constant.item()), 6),
             "noise": float(self.likelihood.noise.item()),
             "outputscale": float(self.model.base.outputscale.item()),
             "lengthscales": [round(float(v), 4) for v in self.model.base.base_kernel.lengthscale.flatten()],
@@ -227,6 +231,8 @@ def main():
                    help="score R2(L) again on the same starts with this many other futures seeds (the draw's own spread)")
     p.add_argument("--inducing-seed", type=int,
                    help="draw the inducing points from this seed instead (the same starts and futures' draws)")
+    p.add_argument("--zero-mean", action="store_true",
+                   help="a prior mean held at 0 (mbrl's GP) instead of the authors' fitted constant")
     p.add_argument("--exact-variance", action="store_true",
                    help="also score every draw with the exact predictive variance instead of fast_pred_var")
     a = p.parse_args()
@@ -248,7 +254,7 @@ def main():
         torch.manual_seed(7)
         started = time.process_time()
         inducing_rng = None if a.inducing_seed is None else np.random.default_rng([a.inducing_seed, fold, 2000])
-        dims = [Dimension(j, np.column_stack([x, y[:, :j]]), y[:, j], rng, a.iterations, a.lr, inducing_rng)
+        dims = [Dimension(j, np.column_stack([x, y[:, :j]]), y[:, j], rng, a.iterations, a.lr, inducing_rng, a.zero_mean)
                 for j in range(y.shape[1])]
         train_s = time.process_time() - started
         started = time.process_time()
@@ -279,6 +285,7 @@ def main():
         print(json.dumps({**extra,
             "fold": fold,
             "inducing_seed": a.inducing_seed,
+            "prior_mean": "zero" if a.zero_mean else "constant",
             "train_transitions": len(x),
             "r2": float(np.mean(teacher)),
             "r2_by_dimension": teacher,

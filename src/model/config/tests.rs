@@ -144,7 +144,7 @@ fn bad_names_and_overrides_are_errors() {
     assert!(
         gp.contains("gp has no key 'dropout'")
             && gp.contains(
-                "gp's keys: epochs, inducing, inducing_inputs, init_noise, lr, noise_fit, parameterization, sparse_above"
+                "gp's keys: epochs, inducing, inducing_inputs, init_noise, lr, noise_fit, parameterization, prior_mean, sparse_above"
             ),
         "{gp}"
     );
@@ -173,6 +173,7 @@ fn configurations_are_stored_flat_with_their_own_keys_and_read_old_sidecars() {
             "lr",
             "noise_fit",
             "parameterization",
+            "prior_mean",
             "sparse_above"
         ]
     );

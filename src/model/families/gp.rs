@@ -7,8 +7,9 @@
 //! Adam on their logarithms; the d dimensions of one data set are optimised as one batch (the
 //! narrower inputs of early dimensions are zero-padded, and a zero column adds nothing to any
 //! distance). Both cases reduce to one predictor over support points S:
-//! mean = k(x, S) w and variance = s² − k(x, S) M k(S, x) + σ², evaluated for all queries at
-//! once, a dimension at a time.
+//! mean = c + k(x, S) w and variance = s² − k(x, S) M k(S, x) + σ², evaluated for all queries
+//! at once, a dimension at a time. The prior mean c is 0, or with `prior_mean = "constant"`
+//! fitted with the hyperparameters (the authors' gpytorch `ConstantMean`).
 
 use std::path::Path;
 use std::time::Instant;
@@ -21,7 +22,7 @@ use tch::{Device, Kind, Tensor};
 
 pub(crate) mod config;
 
-pub(crate) use config::{GpStart, InducingInputs, NoiseFit, Parameterization};
+pub(crate) use config::{GpStart, InducingInputs, NoiseFit, Parameterization, PriorMean};
 
 use super::{boxed, ModelFamily};
 use crate::model::config::ModelSpec;
@@ -61,11 +62,14 @@ impl ModelFamily for GpFamily {
         let targets = stored.take_standardizer("target", d)?;
         let dims = (0..d)
             .map(|j| {
+                // [s², σ², sparse], and the prior mean c where it was fitted (a GP with
+                // c = 0 writes the three values every GP wrote before c existed).
                 let hyper = stored.take_f64(&format!("gp{j}_hyper"))?;
-                if hyper.len() != 3 {
-                    bail!("gp{j}_hyper has {} values, expected 3", hyper.len());
+                if hyper.len() != 3 && hyper.len() != 4 {
+                    bail!("gp{j}_hyper has {} values, expected 3 or 4", hyper.len());
                 }
                 Ok(GpDim {
+                    mean: hyper.get(3).copied().unwrap_or(0.0),
                     lengthscales: stored.take_f64(&format!("gp{j}_lengthscales"))?,
                     scale: hyper[0],
                     noise: hyper[1],
@@ -105,9 +109,11 @@ pub(crate) struct GpDim {
     pub scale: f64,
     /// Noise variance σ².
     pub noise: f64,
+    /// Prior mean c (standardised units; 0 unless `prior_mean = "constant"`).
+    pub mean: f64,
     /// Support points (m × width): the training inputs, or the inducing points.
     pub support: Vec<f64>,
-    /// m predictor weights: mean = k(x, S) w.
+    /// m predictor weights: mean = c + k(x, S) w.
     pub weights: Vec<f64>,
     /// m × m: variance = s² − k(x, S) M k(S, x) + σ².
     pub cov: Vec<f64>,
@@ -124,6 +130,7 @@ struct Predictor {
     cov: Tensor,
     scale: f64,
     noise: f64,
+    mean: f64,
 }
 
 impl Predictor {
@@ -140,6 +147,7 @@ impl Predictor {
             cov: Tensor::from_slice(&g.cov).view([g.weights.len() as i64, -1]),
             scale: g.scale,
             noise: g.noise,
+            mean: g.mean,
         }
     }
 
@@ -150,7 +158,10 @@ impl Predictor {
             + self.support_sq.unsqueeze(0)
             - xs.matmul(&self.scaled_support.tr()) * 2.0;
         let k = (sq.clamp_min(0.0) * -0.5).exp() * self.scale;
-        let mean = k.matmul(&self.weights).squeeze_dim(1);
+        let mut mean = k.matmul(&self.weights).squeeze_dim(1);
+        if self.mean != 0.0 {
+            mean = mean + self.mean;
+        }
         let explained = (k.matmul(&self.cov) * &k).sum_dim_intlist(1i64, false, Kind::Double);
         let var = (-explained + self.scale).clamp_min(0.0) + self.noise;
         (mean, var)
@@ -215,6 +226,8 @@ struct Hyper {
     raw_l: Tensor,
     raw_scale: Tensor,
     raw_noise: Tensor,
+    /// The prior means c [U], where they are fitted (`prior_mean = "constant"`); None: 0.
+    mean: Option<Tensor>,
     parameterization: Parameterization,
 }
 
@@ -237,6 +250,14 @@ impl Hyper {
             Parameterization::Softplus => self.raw_noise.softplus() + MIN_NOISE,
         }
     }
+    /// The targets y [U, n] less the prior means, as a column [U, n, 1]. With a zero mean
+    /// y itself, untouched, so that those fits stay the same to the bit.
+    fn centred(&self, y: &Tensor) -> Tensor {
+        match &self.mean {
+            Some(c) => (y - c.unsqueeze(1)).unsqueeze(2),
+            None => y.unsqueeze(2),
+        }
+    }
 }
 
 /// softplus⁻¹(v) = ln(eᵛ − 1), for v > 0.
@@ -250,7 +271,7 @@ fn objective(h: &Hyper, x: &Tensor, y: &Tensor, z: Option<&Tensor>) -> Result<Te
     let (u, n) = (x.size()[0], x.size()[1]);
     let (inv_l, scale, noise) = (h.inv_l(), h.scale(), h.noise());
     let log_2pi = (2.0 * std::f64::consts::PI).ln();
-    let yv = y.unsqueeze(2);
+    let yv = h.centred(y);
     let bound = match z {
         None => {
             let k = rbf(x, x, &inv_l, &scale) + eye(u, n) * noise.view([-1, 1, 1]);
@@ -266,41 +287,40 @@ fn objective(h: &Hyper, x: &Tensor, y: &Tensor, z: Option<&Tensor>) -> Result<Te
         Some(z) => {
             let s = sparse_terms(z, x, &yv, &inv_l, &scale, &noise)?;
             let sum = |t: Tensor| t.sum_dim_intlist([1i64, 2].as_slice(), false, Kind::Double);
-            let log_det = |l: &Tensor| {
-                l.diagonal(0, 1, 2)
+            // |Q + σ²I| = σ^{2n} |B| (determinant lemma).
+            let log_det_q =
+                s.l_b
+                    .diagonal(0, 1, 2)
                     .log()
                     .sum_dim_intlist(1i64, false, Kind::Double)
                     * 2.0
-            };
-            // |Q + σ²I| = σ^{2n} |Σ⁻¹| / |K_uu| (determinant lemma).
-            let log_det_q = log_det(&s.l_sigma_inv) - log_det(&s.l_uu) + noise.log() * n as f64;
-            // yᵀ(Q + σ²I)⁻¹y = yᵀy/σ² − bᵀ Σ b / σ⁴ with b = K_uf y.
-            let sigma_b = s.kuf_y.cholesky_solve(&s.l_sigma_inv, false);
-            let fit = sum(yv.square()) / &noise - sum(&s.kuf_y * sigma_b) / noise.square();
-            // tr(Q_ff) = tr(K_uu⁻¹ Φ).
-            let trace_q = sum(s
-                .phi
-                .cholesky_solve(&s.l_uu, false)
-                .diagonal(0, 1, 2)
-                .unsqueeze(2));
+                    + noise.log() * n as f64;
+            // yᵀ(Q + σ²I)⁻¹y = yᵀy/σ² − cᵀc (Woodbury).
+            let fit = sum(yv.square()) / &noise - sum(s.c.square());
+            // tr(Q_ff)/σ² = tr(A Aᵀ).
+            let trace_q = sum(s.aat.diagonal(0, 1, 2).unsqueeze(2));
             (log_det_q + fit) * -0.5
                 - 0.5 * n as f64 * log_2pi
-                - (&scale * n as f64 - trace_q) * 0.5 / &noise
+                - (&scale * n as f64 / &noise - trace_q) * 0.5
         }
     };
     Ok(-bound / n as f64)
 }
 
-/// The m × m quantities of the SGPR bound and predictor: with Φ = K_uf K_fu, the posterior
-/// precision of the inducing values is Σ⁻¹ = K_uu + Φ/σ². Forming Φ by one batched matmul
-/// keeps every other operation at m × m, instead of triangular solves against the m × n
-/// K_uf.
+/// The m × m quantities of the SGPR bound and predictor, in the form GPflow's SGPR uses:
+/// A = L_uu⁻¹ K_uf / σ, B = I + A Aᵀ, c = L_B⁻¹ A y / σ. The posterior precision of the
+/// inducing values, Σ⁻¹ = K_uu + K_uf K_fu / σ² = L_uu B L_uuᵀ, is never formed: with the
+/// authors' noise floors (σ² down to 4e-6) and 1,000 inducing points its condition number
+/// reaches 1e14–1e21, past what f64 holds, and its Cholesky factor gave predictive means off
+/// by up to 8 standardised units on the sincos test file. B's is at most 1 + n s²/σ².
 struct SparseTerms {
     l_uu: Tensor,
-    l_sigma_inv: Tensor,
-    phi: Tensor,
-    /// K_uf y, [U, m, 1].
-    kuf_y: Tensor,
+    /// Cholesky factor of B, [U, m, m].
+    l_b: Tensor,
+    /// A Aᵀ, [U, m, m].
+    aat: Tensor,
+    /// c = L_B⁻¹ A y / σ, [U, m, 1].
+    c: Tensor,
 }
 
 fn sparse_terms(
@@ -314,15 +334,13 @@ fn sparse_terms(
     let (u, m) = (z.size()[0], z.size()[1]);
     let kuu = rbf(z, z, inv_l, scale) + eye(u, m) * (scale * JITTER).view([-1, 1, 1]);
     let kuf = rbf(z, x, inv_l, scale);
-    let phi = kuf.bmm(&kuf.transpose(1, 2));
     let l_uu = cholesky(&kuu)?;
-    let l_sigma_inv = cholesky(&(&kuu + &phi / noise.view([-1, 1, 1])))?;
-    Ok(SparseTerms {
-        l_uu,
-        l_sigma_inv,
-        phi,
-        kuf_y: kuf.bmm(yv),
-    })
+    let sigma = noise.sqrt().view([-1, 1, 1]);
+    let a = l_uu.linalg_solve_triangular(&kuf, false, true, false) / &sigma;
+    let aat = a.bmm(&a.transpose(1, 2));
+    let l_b = cholesky(&(&aat + eye(u, m)))?;
+    let c = l_b.linalg_solve_triangular(&(a.bmm(yv) / &sigma), false, true, false);
+    Ok(SparseTerms { l_uu, l_b, aat, c })
 }
 
 /// How `optimise` runs: its budget, rate and starting point, what it moves (the noise, the
@@ -338,6 +356,7 @@ struct Optimised<'a> {
     inducing_inputs: InducingInputs,
     noise_fit: NoiseFit,
     parameterization: Parameterization,
+    prior_mean: PriorMean,
 }
 
 /// Plain Adam on the log-hyperparameters (and, when learned, the inducing inputs), the
@@ -357,6 +376,7 @@ fn optimise(
         inducing_inputs,
         noise_fit,
         parameterization,
+        prior_mean,
     } = settings;
     let (u, w) = (x.size()[0], x.size()[2]);
     let h = match (parameterization, start) {
@@ -364,6 +384,7 @@ fn optimise(
             raw_l: Tensor::zeros([u, w], F64),
             raw_scale: Tensor::zeros([u], F64),
             raw_noise: Tensor::full([u], (init_noise - MIN_NOISE).max(MIN_NOISE), F64).log(),
+            mean: None,
             parameterization,
         },
         _ => {
@@ -396,6 +417,7 @@ fn optimise(
                         .map(|&v| raw((v - MIN_NOISE).max(MIN_NOISE), f64::ln))
                         .collect::<Vec<_>>(),
                 ),
+                mean: None,
                 parameterization,
             }
         }
@@ -406,6 +428,9 @@ fn optimise(
         raw_noise: h
             .raw_noise
             .set_requires_grad(noise_fit == NoiseFit::Learned),
+        // gpytorch's ConstantMean starts at 0.
+        mean: (prior_mean == PriorMean::Constant)
+            .then(|| Tensor::zeros([u], F64).set_requires_grad(true)),
         ..h
     };
     // A learned copy starts where the inputs were drawn. Zero-padded columns of an early
@@ -417,6 +442,9 @@ fn optimise(
     let mut leaves = vec![&h.raw_l, &h.raw_scale];
     if noise_fit == NoiseFit::Learned {
         leaves.push(&h.raw_noise);
+    }
+    if let Some(c) = &h.mean {
+        leaves.push(c);
     }
     if let (Some(z), InducingInputs::Learned) = (&z, inducing_inputs) {
         leaves.push(z);
@@ -470,7 +498,7 @@ fn predictors(
     let _guard = tch::no_grad_guard();
     let (u, n) = (x.size()[0], x.size()[1]);
     let (inv_l, scale, noise) = (h.inv_l(), h.scale(), h.noise());
-    let yv = y.unsqueeze(2);
+    let yv = h.centred(y);
     let (support, w, cov) = match z {
         None => {
             let k = rbf(x, x, &inv_l, &scale) + eye(u, n) * noise.view([-1, 1, 1]);
@@ -483,9 +511,23 @@ fn predictors(
         }
         Some(z) => {
             let s = sparse_terms(z, x, &yv, &inv_l, &scale, &noise)?;
-            // mean = k Σ K_uf y / σ², variance = s² − k (K_uu⁻¹ − Σ) kᵀ + σ².
-            let w = s.kuf_y.cholesky_solve(&s.l_sigma_inv, false) / noise.view([-1, 1, 1]);
-            let cov = s.l_uu.cholesky_inverse(false) - s.l_sigma_inv.cholesky_inverse(false);
+            // mean = k w with w = L_uu⁻ᵀ L_B⁻ᵀ c, variance = s² − k M kᵀ + σ² with
+            // M = K_uu⁻¹ − Σ = L_uu⁻ᵀ (I − B⁻¹) L_uu⁻¹: both from the well-conditioned
+            // factors (against the fully triangular predictor they agree to 1e-9 in the
+            // mean and 4e-7 in the standard deviation on the sincos test file).
+            let upper = |l: &Tensor| l.transpose(1, 2);
+            let w = upper(&s.l_uu).linalg_solve_triangular(
+                &upper(&s.l_b).linalg_solve_triangular(&s.c, true, true, false),
+                true,
+                true,
+                false,
+            );
+            let l_uu_inv = s
+                .l_uu
+                .linalg_solve_triangular(&eye(u, z.size()[1]), false, true, false);
+            let cov = upper(&l_uu_inv)
+                .bmm(&(eye(u, z.size()[1]) - s.l_b.cholesky_inverse(false)))
+                .bmm(&l_uu_inv);
             (z.shallow_clone(), w, cov)
         }
     };
@@ -508,6 +550,7 @@ fn fit_dimension(
     inducing: Option<&[usize]>,
     iterations: usize,
     lr: f64,
+    prior_mean: PriorMean,
 ) -> Result<GpDim> {
     let n = y.len() as i64;
     let xt = Tensor::from_slice(x).view([1, n, width as i64]);
@@ -524,6 +567,7 @@ fn fit_dimension(
         inducing_inputs: InducingInputs::Fixed,
         noise_fit: NoiseFit::Learned,
         parameterization: Parameterization::Log,
+        prior_mean,
     };
     let (h, zt, _) = optimise(&xt, &yt, zt.as_ref(), settings, &mut |_| {})?;
     let mut dims = finish(&h, &xt, &yt, zt.as_ref(), &[width])?;
@@ -541,6 +585,10 @@ fn finish(
     let inv_l = f64s(&h.inv_l().detach())?;
     let scale = f64s(&h.scale().detach())?;
     let noise = f64s(&h.noise().detach())?;
+    let mean = match &h.mean {
+        Some(c) => f64s(&c.detach())?,
+        None => vec![0.0; noise.len()],
+    };
     let w_all = x.size()[2] as usize;
     preds
         .into_iter()
@@ -554,6 +602,7 @@ fn finish(
                     .collect(),
                 scale: scale[u],
                 noise: noise[u],
+                mean: mean[u],
                 support: f64s(&support.narrow(1, 0, width as i64))?,
                 weights: f64s(&weights)?,
                 cov: f64s(&cov)?,
@@ -638,6 +687,7 @@ pub(crate) fn fit_many(
             inducing_inputs: cfg.inducing_inputs,
             noise_fit: cfg.noise_fit,
             parameterization: cfg.parameterization,
+            prior_mean: cfg.prior_mean,
         };
         let (h, zt, history) = optimise(&xt, &yt, zt.as_ref(), settings, progress)
             .with_context(|| format!("fitting {}", spec.name))?;
@@ -854,10 +904,12 @@ impl Persist for GpModel {
         for (j, g) in self.dims.iter().enumerate() {
             let sparse = if g.sparse { 1.0 } else { 0.0 };
             tensors.push(f64_tensor(format!("gp{j}_lengthscales"), &g.lengthscales));
-            tensors.push(f64_tensor(
-                format!("gp{j}_hyper"),
-                &[g.scale, g.noise, sparse],
-            ));
+            let hyper = if g.mean == 0.0 {
+                vec![g.scale, g.noise, sparse]
+            } else {
+                vec![g.scale, g.noise, sparse, g.mean]
+            };
+            tensors.push(f64_tensor(format!("gp{j}_hyper"), &hyper));
             tensors.push(f64_tensor(format!("gp{j}_support"), &g.support));
             tensors.push(f64_tensor(format!("gp{j}_weights"), &g.weights));
             tensors.push(f64_tensor(format!("gp{j}_cov"), &g.cov));
@@ -924,6 +976,7 @@ mod tests {
                 inducing_inputs,
                 noise_fit: NoiseFit::Learned,
                 parameterization: Parameterization::Log,
+                prior_mean: PriorMean::Zero,
             };
             let (h, z, _) = optimise(&xt, &yt, Some(&z0), settings, &mut |_| {}).unwrap();
             let z = z.unwrap();
@@ -986,9 +1039,9 @@ mod tests {
             .map(|v| v + noise.sqrt() * f64::from(normal(&mut rng)))
             .collect();
 
-        let exact = fit_dimension(&x, 2, &y, None, 300, 5e-2).unwrap();
+        let exact = fit_dimension(&x, 2, &y, None, 300, 5e-2, PriorMean::Zero).unwrap();
         let inducing: Vec<usize> = (0..n).step_by(2).collect();
-        let sparse = fit_dimension(&x, 2, &y, Some(&inducing), 300, 5e-2).unwrap();
+        let sparse = fit_dimension(&x, 2, &y, Some(&inducing), 300, 5e-2, PriorMean::Zero).unwrap();
         for g in [&exact, &sparse] {
             let ratio = |a: f64, b: f64| a / b;
             assert!(
@@ -1034,6 +1087,7 @@ mod tests {
         assert_eq!(cfg.inducing_inputs, InducingInputs::Learned);
         assert_eq!(cfg.parameterization, Parameterization::Softplus);
         assert_eq!(cfg.noise_fit, NoiseFit::Fixed);
+        assert_eq!(cfg.prior_mean, PriorMean::Constant);
         let start = &cfg.start["acrobot_sincos"];
         let sincos = &crate::system::acrobot::AcrobotSincos;
         let (d, fdim) = (6, data::feature_dim(sincos.spec()));
@@ -1045,6 +1099,7 @@ mod tests {
         assert!(paper.start.is_empty());
         assert_eq!(paper.parameterization, Parameterization::Log);
         assert_eq!(paper.noise_fit, NoiseFit::Learned);
+        assert_eq!(paper.prior_mean, PriorMean::Zero);
         // A table of the wrong shape is refused, naming the entry.
         let mut short = start.clone();
         short.lengthscales[2].pop();
@@ -1090,6 +1145,7 @@ mod tests {
                     inducing_inputs: InducingInputs::Fixed,
                     noise_fit: NoiseFit::Fixed,
                     parameterization,
+                    prior_mean: PriorMean::Zero,
                 };
                 let (h, _, _) = optimise(&xt, &yt, None, settings, &mut |_| {}).unwrap();
                 let l: Vec<f64> = f64s(&h.inv_l().detach())
@@ -1139,6 +1195,77 @@ mod tests {
                     s1[j]
                 );
             }
+        }
+    }
+
+    /// A constant prior mean, on 1-D data offset by 3 from the zero the targets are not
+    /// standardised to here. Adam's first step moves c by lr·ĝ/(|ĝ| + ε), where
+    /// ĝ = ∂ log p / ∂c / n = 1ᵀ(K + σ²I)⁻¹(y − c) / n at the start, computed here from a
+    /// kernel matrix built by hand; after the fit, far from the data, the prediction is c itself (the zero-mean GP
+    /// predicts 0 there), and c has moved towards the offset.
+    #[test]
+    fn a_constant_prior_mean_is_fitted_and_far_predictions_revert_to_it() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let n = 80usize;
+        let x: Vec<f64> = (0..n)
+            .map(|i| -2.0 + 4.0 * i as f64 / (n - 1) as f64)
+            .collect();
+        let y: Vec<f64> = x
+            .iter()
+            .map(|v| 3.0 + (2.0 * v).sin() + 0.05 * f64::from(normal(&mut rng)))
+            .collect();
+        // The start of fit_dimension: ℓ = 1, s² = 1, σ² = 0.1.
+        let k = |a: f64, b: f64| (-0.5 * (a - b) * (a - b)).exp();
+        let gram: Vec<f64> = (0..n * n)
+            .map(|ij| k(x[ij / n], x[ij % n]) + if ij / n == ij % n { 0.1 } else { 0.0 })
+            .collect();
+        let alpha = Tensor::linalg_solve(
+            &Tensor::from_slice(&gram).view([n as i64, n as i64]),
+            &Tensor::from_slice(&y).view([n as i64, 1]),
+            true,
+        );
+        let slope = alpha.sum(Kind::Double).double_value(&[]);
+        let lr = 5e-2;
+        // The objective is per point, so its gradient in c is −slope/n, and Adam's first
+        // step is lr·ĝ/(|ĝ| + 1e-8) with ĝ = slope/n: its size checks the gradient too.
+        let g = slope / n as f64;
+        let one = fit_dimension(&x, 1, &y, None, 1, lr, PriorMean::Constant).unwrap();
+        assert!(
+            (one.mean - lr * g / (g.abs() + 1e-8)).abs() < 1e-13,
+            "c after one step: {} (slope {slope})",
+            one.mean
+        );
+        let constant = fit_dimension(&x, 1, &y, None, 300, lr, PriorMean::Constant).unwrap();
+        let zero = fit_dimension(&x, 1, &y, None, 300, lr, PriorMean::Zero).unwrap();
+        assert_eq!(zero.mean, 0.0);
+        assert!(
+            constant.mean > 1.5 && constant.mean < 4.5,
+            "c = {}",
+            constant.mean
+        );
+        let far = Tensor::from_slice(&[50.0f64, -50.0]).view([2, 1]);
+        let (at_c, _) = Predictor::new(&constant).predict(&far);
+        let (at_0, _) = Predictor::new(&zero).predict(&far);
+        for v in f64s(&at_c).unwrap() {
+            assert!(
+                (v - constant.mean).abs() < 1e-9,
+                "{v} vs c = {}",
+                constant.mean
+            );
+        }
+        for v in f64s(&at_0).unwrap() {
+            assert!(v.abs() < 1e-9, "{v}");
+        }
+        // Near the data both fit it.
+        let near = Tensor::from_slice(&x).view([n as i64, 1]);
+        for g in [&constant, &zero] {
+            let (mean, _) = Predictor::new(g).predict(&near);
+            let rmse = (mean - Tensor::from_slice(&y))
+                .square()
+                .mean(Kind::Double)
+                .double_value(&[])
+                .sqrt();
+            assert!(rmse < 0.1, "rmse {rmse} with c = {}", g.mean);
         }
     }
 }

@@ -38,6 +38,11 @@ pub struct GpConfig {
     /// Whether σ² is optimised, or stays at its starting value.
     #[serde(default, deserialize_with = "choice")]
     pub noise_fit: NoiseFit,
+    /// The GP's prior mean: 0 (the standardised target's training mean), or a constant that
+    /// Adam fits with the hyperparameters. Sidecars written before the key existed read as
+    /// 0, which is what those GPs had.
+    #[serde(default, deserialize_with = "choice")]
+    pub prior_mean: PriorMean,
     /// Per system, per target dimension: where σ², s² and the lengthscales start (in
     /// standardised units), instead of `init_noise`, 1 and 1. A system without an entry
     /// fits from those defaults only when the table is empty.
@@ -119,6 +124,19 @@ pub enum NoiseFit {
     /// (`GreaterThan(noise)`) and starts it there, where softplus's gradient is zero: it
     /// never moves.
     Fixed,
+}
+
+/// The prior mean of each dimension's GP, in standardised target units.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PriorMean {
+    /// Zero: far from the training inputs a prediction reverts to the training mean.
+    #[default]
+    Zero,
+    /// A constant c per dimension, optimised with the hyperparameters from 0, as the authors'
+    /// gpytorch code does (`ConstantMean`); far from the training inputs a prediction
+    /// reverts to c.
+    Constant,
 }
 
 /// The inducing inputs of the sparse GP after their random draw from the training inputs.
