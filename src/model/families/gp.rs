@@ -522,11 +522,12 @@ fn predictors(
                 true,
                 false,
             );
+            let identity = eye(u, z.size()[1]);
             let l_uu_inv = s
                 .l_uu
-                .linalg_solve_triangular(&eye(u, z.size()[1]), false, true, false);
+                .linalg_solve_triangular(&identity, false, true, false);
             let cov = upper(&l_uu_inv)
-                .bmm(&(eye(u, z.size()[1]) - s.l_b.cholesky_inverse(false)))
+                .bmm(&(identity - s.l_b.cholesky_inverse(false)))
                 .bmm(&l_uu_inv);
             (z.shallow_clone(), w, cov)
         }
