@@ -48,8 +48,8 @@ def main():
     for f in folds:
         cells = []
         for _, metric, dim, of_peer in cols:
-            cells += [f"{mbrl[(f, metric, dim)]:.5f}" if metric == "r2" else f"{mbrl[(f, metric, dim)]:.3f}",
-                      f"{of_peer(peer[f]):.5f}" if metric == "r2" else f"{of_peer(peer[f]):.3f}"]
+            digits = ".5f" if metric == "r2" else ".3f"
+            cells += [format(mbrl[(f, metric, dim)], digits), format(of_peer(peer[f]), digits)]
         print(f"| {f} | " + " | ".join(cells) + f" | {peer[f]['train_cpu_s']:.0f} |")
     print()
     for name, metric, dim, of_peer in cols:
