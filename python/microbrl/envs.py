@@ -58,11 +58,26 @@ def _initial(model: Model, starts, np_random: np.random.Generator, n: int) -> np
     return starts[picked].copy()
 
 
-def _check_reward(model: Model, reward):
-    if reward is None and not model.system.has_reward_rule:
-        raise ValueError(
-            f"{model.system.name} has no reward rule of its own (a logged system's rewards were computed at import): give reward="
+def _check_rules(model: Model, reward, terminated):
+    """Refuses a model environment whose rewards would be NaN or whose episodes would never
+    end for want of the system's own rules: the user gives them."""
+    system = model.system
+    missing = [
+        name
+        for name, given, known in (
+            ("reward=", reward, system.has_reward_rule),
+            ("terminated=", terminated, system.has_termination_rule),
         )
+        if given is None and not known
+    ]
+    if not missing:
+        return
+    rules = " or ".join(name.rstrip("=").replace("terminated", "termination") for name in missing)
+    if system.name.startswith("log:"):
+        why = "a logged system's rewards were computed at import"
+    else:
+        why = "mbrl knows no such rule of this gymnasium environment's observations"
+    raise ValueError(f"{system.name} has no {rules} rule of its own ({why}): give {' and '.join(missing)}")
 
 
 def _spec_limit(model: Model, max_episode_steps):
@@ -89,7 +104,7 @@ class ModelEnv(gym.Env):
         self.observation_space = model.system.observation_space
         self.action_space = model.system.action_space
         self._starts = _starts(model, initial)
-        _check_reward(model, reward)
+        _check_rules(model, reward, terminated)
         self._reward = reward
         self._terminated = terminated
         self.max_episode_steps = _spec_limit(model, max_episode_steps)
@@ -138,7 +153,7 @@ class ModelVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._starts = _starts(model, initial)
-        _check_reward(model, reward)
+        _check_rules(model, reward, terminated)
         self._reward = reward
         self._terminated = terminated
         self.max_episode_steps = _spec_limit(model, max_episode_steps)

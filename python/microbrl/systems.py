@@ -118,8 +118,15 @@ class System:
 
     @property
     def has_reward_rule(self) -> bool:
-        """False for a logged system (its rewards were computed at import)."""
+        """False for a logged system (its rewards were computed at import) and for a
+        gymnasium environment whose reward mbrl does not know (`reward` then gives NaN)."""
         return self._native.has_reward_rule
+
+    @property
+    def has_termination_rule(self) -> bool:
+        """False for a gymnasium environment whose rules mbrl does not know (`terminated`
+        then never fires, whatever the environment would do)."""
+        return self._native.has_termination_rule
 
     def reset(self, seed: int) -> np.ndarray:
         return np.array(self._native.reset(int(seed)))

@@ -3,6 +3,7 @@
 //! polls Python's signal handlers at every epoch, so Ctrl-C stops it with a
 //! `KeyboardInterrupt` and leaves the interpreter as it was.
 
+use std::borrow::Cow;
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -46,30 +47,43 @@ impl NativeModel {
     }
 
     /// Observations and actions of one batch, checked: shapes, finite values, actions in the
-    /// action space (a bad index would otherwise reach the feature extractor).
+    /// action space (a bad index would otherwise reach the feature extractor), those a few
+    /// ulps outside a bound taken at the bound.
     fn inputs<'a>(
         &self,
         observations: &'a PyReadonlyArray2<'_, f64>,
         actions: &'a PyReadonlyArray2<'_, f64>,
-    ) -> PyResult<(&'a [f64], &'a [f64], usize)> {
+    ) -> PyResult<(&'a [f64], Cow<'a, [f64]>, usize)> {
         let spec = self.system.spec();
         let (o, n) = rows(observations, "observations", spec.observation_dim())?;
         let (a, na) = rows(actions, "actions", spec.action_dim())?;
         arrays::same_count(&[("observations", n), ("actions", na)])?;
         finite(o, "observations")?;
-        check_actions(self.system, a)?;
+        let a = admit_actions(self.system, a)?;
         Ok((o, a, n))
     }
 }
 
-fn check_actions(system: &dyn System, actions: &[f64]) -> PyResult<()> {
+/// The actions as the model takes them: every row checked against the action space, and a
+/// box value a few float32 ulps outside its bound moved onto it (`ActionSpace::admit`), so
+/// that an agent's rescaled or float32 action is taken as gymnasium's environments take it.
+/// The rows are copied only when one had to move.
+fn admit_actions<'a>(system: &dyn System, actions: &'a [f64]) -> PyResult<Cow<'a, [f64]>> {
     let space = &system.spec().action;
-    for (i, a) in actions.chunks(space.dim().max(1)).enumerate() {
+    let width = space.dim().max(1);
+    let mut out = Cow::Borrowed(actions);
+    for i in 0..actions.len() / width {
+        let row = &actions[i * width..(i + 1) * width];
+        if space.check(row).is_ok() {
+            continue;
+        }
+        let mut moved = row.to_vec();
         space
-            .check(a)
+            .admit(&mut moved)
             .map_err(|e| value_error(format!("actions row {i}: {e:#}")))?;
+        out.to_mut()[i * width..(i + 1) * width].copy_from_slice(&moved);
     }
-    Ok(())
+    Ok(out)
 }
 
 /// The sidecar fields a fitted model would write, before it is saved.
@@ -223,7 +237,7 @@ impl NativeModel {
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let (o, a, n) = self.inputs(&observations, &actions)?;
         let model = self.model()?;
-        let out = py.detach(|| model.predict_mean(o, a)).py()?;
+        let out = py.detach(|| model.predict_mean(o, &a)).py()?;
         let name = model.spec().name.to_string();
         arrays::predictions(py, out, n, self.system.observation_dim(), &name)
     }
@@ -239,7 +253,7 @@ impl NativeModel {
         let (o, a, n) = self.inputs(&observations, &actions)?;
         let model = self.model()?;
         let g = &mut rng.inner;
-        let out = py.detach(|| model.sample(o, a, g)).py()?;
+        let out = py.detach(|| model.sample(o, &a, g)).py()?;
         let name = model.spec().name.to_string();
         arrays::predictions(py, out, n, self.system.observation_dim(), &name)
     }
@@ -279,7 +293,7 @@ impl NativeModel {
         };
         let out = py
             .detach(|| -> anyhow::Result<Vec<f64>> {
-                if let Some(joint) = model.joint_log_density(o, a, x)? {
+                if let Some(joint) = model.joint_log_density(o, &a, x)? {
                     return Ok(joint);
                 }
                 let predictive = model.predictive(&data)?;
@@ -323,7 +337,7 @@ impl NativeModel {
         let a = actions
             .as_slice()
             .map_err(|_| value_error("actions is not a C-contiguous array"))?;
-        check_actions(self.system, a)?;
+        let a = admit_actions(self.system, a)?;
         let model = self.model()?;
         let system = self.system;
         let g = &mut rng.inner;
@@ -378,7 +392,7 @@ impl NativeModel {
                 // A gymnasium environment's observations lie in its observation space.
                 let dynamics = Constrained::new(model.as_ref(), system, WrapAngles::On)
                     .clipped(system, ClipObservations::On);
-                let next = dynamics.step(o, a, g)?;
+                let next = dynamics.step(o, &a, g)?;
                 let mut rewards = Vec::with_capacity(n);
                 let mut ended = Vec::with_capacity(n);
                 for i in 0..n {

@@ -4,6 +4,7 @@
 //! before polars reads the Parquet mirror.
 
 use std::path::PathBuf;
+use std::sync::Mutex;
 
 use mbrl::system::Environment;
 use mbrl::System;
@@ -45,16 +46,29 @@ pub fn trace_info(
 }
 
 /// A system: its spec, its reward and termination rule over batches, and (for a system with
-/// an environment) one live episode to reset and step.
-#[pyclass(module = "microbrl._native", unsendable)]
+/// an environment) one live episode to reset and step. Usable from any thread (every model
+/// holds one, and agents run in thread pools): the live episode sits behind a lock, so two
+/// threads stepping one system take turns.
+#[pyclass(module = "microbrl._native")]
 pub struct NativeSystem {
     pub(crate) system: &'static dyn System,
-    env: Option<Box<dyn Environment>>,
+    env: Mutex<Option<Box<dyn Environment>>>,
 }
 
 impl NativeSystem {
     pub fn of(system: &'static dyn System) -> Self {
-        NativeSystem { system, env: None }
+        NativeSystem {
+            system,
+            env: Mutex::new(None),
+        }
+    }
+
+    /// The live episode's lock; a thread that panicked while holding it left an episode
+    /// that is still a valid state to reset from.
+    fn env(&self) -> std::sync::MutexGuard<'_, Option<Box<dyn Environment>>> {
+        self.env
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
     }
 }
 
@@ -85,38 +99,61 @@ impl NativeSystem {
         self.system.simulator().is_some()
     }
 
-    /// False for a logged system: its rewards were computed at import, and `reward` gives NaN.
+    /// False for a logged system (its rewards were computed at import) and a gymnasium
+    /// environment whose reward mbrl does not know: `reward` gives NaN.
     #[getter]
     fn has_reward_rule(&self) -> bool {
         self.system.has_reward_rule()
     }
 
-    /// Starts an episode from `seed` and returns its first observation.
-    fn reset(&mut self, seed: u64) -> PyResult<Vec<f64>> {
-        if self.env.is_none() {
-            self.env = Some(self.system.environment().py()?);
-        }
-        let env = self.env.as_mut().expect("made above");
-        env.reset(seed).py()
+    /// False for a gymnasium environment whose rules mbrl does not know: `terminated` is
+    /// then always false, whatever the environment would do.
+    #[getter]
+    fn has_termination_rule(&self) -> bool {
+        self.system.has_termination_rule()
     }
 
-    /// One step of the live episode: (observation, reward, terminated, truncated).
-    fn step(&mut self, action: PyReadonlyArray1<'_, f64>) -> PyResult<(Vec<f64>, f64, bool, bool)> {
-        let action = action
+    /// Starts an episode from `seed` and returns its first observation.
+    fn reset(&self, py: Python<'_>, seed: u64) -> PyResult<Vec<f64>> {
+        let system = self.system;
+        py.detach(|| -> anyhow::Result<Vec<f64>> {
+            let mut env = self.env();
+            if env.is_none() {
+                *env = Some(system.environment()?);
+            }
+            env.as_mut().expect("made above").reset(seed)
+        })
+        .py()
+    }
+
+    /// One step of the live episode: (observation, reward, terminated, truncated). A box
+    /// value a few float32 ulps outside its bound is taken at the bound (`admit`).
+    fn step(
+        &self,
+        py: Python<'_>,
+        action: PyReadonlyArray1<'_, f64>,
+    ) -> PyResult<(Vec<f64>, f64, bool, bool)> {
+        let mut action = action
             .as_slice()
-            .map_err(|_| value_error("the action is not a contiguous array"))?;
-        self.system.spec().action.check(action).py()?;
-        let env = self
-            .env
-            .as_mut()
-            .ok_or_else(|| value_error(format!("{}: reset() before step()", self.system.name())))?;
-        let s = env.step(action).py()?;
+            .map_err(|_| value_error("the action is not a contiguous array"))?
+            .to_vec();
+        self.system.spec().action.admit(&mut action).py()?;
+        let name = self.system.name();
+        let s = py.detach(|| -> anyhow::Result<_> {
+            let mut env = self.env();
+            let env = env
+                .as_mut()
+                .ok_or_else(|| anyhow::anyhow!("{name}: reset() before step()"))?;
+            env.step(&action)
+        });
+        let s = s.py()?;
         Ok((s.observation, s.reward, s.terminated, s.truncated))
     }
 
     /// The live episode's full state (a bridged system's is its observation).
     fn state(&self) -> PyResult<Vec<f64>> {
-        let env = self.env.as_ref().ok_or_else(|| {
+        let env = self.env();
+        let env = env.as_ref().ok_or_else(|| {
             value_error(format!("{}: reset() before state()", self.system.name()))
         })?;
         Ok(env.state())

@@ -8,6 +8,7 @@ from gymnasium.utils.env_checker import check_env
 from gymnasium.vector import AutoresetMode
 
 import microbrl
+from conftest import REPO, TOOLS, mbrl
 
 
 @pytest.fixture(scope="session")
@@ -132,3 +133,110 @@ def test_bad_env_arguments_raise(arlin_models):
     env = microbrl.ModelEnv(model)
     with pytest.raises(gym.error.ResetNeeded):
         env.step([0.0])
+
+
+def test_an_environment_whose_rules_mbrl_does_not_know_asks_for_them(work):
+    # HalfCheetah's reward is a function of the MuJoCo state's x velocity, which its
+    # observation leaves out: mbrl has no rule for it (the CLI refuses to plan on it).
+    base = work / "random_cheetah"
+    mbrl("record", "--system", "gym:HalfCheetah-v5", "--policy", "random", "--episodes", "1", "--steps", "40", "--seed", "0", "--out", base)
+    model = microbrl.fit("darmdn:1", f"{base}.parquet", set={"epochs": 2}, fit_attempts=1, keep_unhealthy=True)
+    assert not model.system.has_reward_rule and not model.system.has_termination_rule
+    starts = f"{base}.parquet"
+    for make in (lambda **kw: microbrl.ModelEnv(model, initial=starts, **kw), lambda **kw: microbrl.ModelVectorEnv(model, 2, initial=starts, **kw)):
+        with pytest.raises(ValueError, match="no reward or termination rule.*give reward= and terminated="):
+            make()
+        with pytest.raises(ValueError, match="no termination rule.*give terminated="):
+            make(reward=lambda o, a, n: 0.0)
+        with pytest.raises(ValueError, match="no reward rule.*give reward="):
+            make(terminated=lambda n: False)
+    env = microbrl.ModelEnv(model, initial=starts, reward=lambda o, a, n: float(n[8]), terminated=lambda n: False, max_episode_steps=5)
+    env.reset(seed=0)
+    for _ in range(5):
+        obs, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+        # The user's reward: the next observation's forward velocity, finite.
+        assert reward == obs[8] and np.isfinite(reward) and not terminated
+    assert truncated
+    # The systems whose rules mbrl knows keep them.
+    assert microbrl.System("gym:Pendulum-v1").has_reward_rule and microbrl.System("pendulum").has_termination_rule
+
+
+@pytest.fixture(scope="session")
+def asymmetric_trace(work):
+    """A user's logged pendulum whose motor takes [−2.2, 2.1] N·m: bounds on which SB3's
+    rescaling and float32 rounding land a hair outside."""
+    import subprocess
+    import sys
+
+    log = work / "asym.mcap"
+    subprocess.run([sys.executable, str(TOOLS / "write_pendulum_log.py"), "ros2", str(log), str(work / "asym.truth.json")], check=True)
+    text = (REPO / "tests" / "data" / "pendulum_log.toml").read_text()
+    spec = work / "asym.toml"
+    text = text.replace("low = -2.0\nhigh = 2.0", "low = -2.2\nhigh = 2.1").replace('name = "pendulum_log"', 'name = "pendulum_log_asym"')
+    spec.write_text(text)
+    assert "high = 2.1" in text and "pendulum_log_asym" in text
+    out = work / "asym_trace"
+    mbrl("import-mcap", log, "--spec", spec, "--out", out)
+    return out
+
+
+def test_actions_a_few_ulps_outside_the_box_are_taken_at_the_bound(asymmetric_trace):
+    model = microbrl.fit("darmdn:1", f"{asymmetric_trace}.parquet", set={"epochs": 2}, fit_attempts=1, keep_unhealthy=True)
+    space = model.system.action_space
+    low, high = space.low.astype(np.float64), space.high.astype(np.float64)
+    assert (low[0], high[0]) == (-2.2, 2.1)
+    # Stable-Baselines3's unscale of a squashed +1 (SAC, TD3, DDPG), and a float32 action
+    # space's −2.2, both a hair outside the box.
+    sb3_high = low + 0.5 * (np.ones(1) + 1.0) * (high - low)
+    f32_low = np.float32(low).astype(np.float64)
+    assert sb3_high[0] > high[0] and f32_low[0] < low[0]
+    env = microbrl.ModelEnv(model, initial=asymmetric_trace, reward=lambda o, a, n: 0.0, max_episode_steps=50)
+    obs, _ = env.reset(seed=0)
+    env.step(sb3_high)
+    env.step(np.float32(low))
+    # Taken as the bound itself: the same draw as the bound, from the same stream.
+    start = np.array([[0.1, -0.2]])
+    for outside, bound in ((sb3_high, high), (f32_low, low)):
+        moved = model.transition(start, outside.reshape(1, 1), microbrl.Rng(3))
+        exact = model.transition(start, bound.reshape(1, 1), microbrl.Rng(3))
+        assert np.array_equal(moved[0], exact[0])
+        assert np.array_equal(model.predict_mean(start, outside.reshape(1, 1)), model.predict_mean(start, bound.reshape(1, 1)))
+    # Beyond a few ulps it is still a bad action, named.
+    with pytest.raises(ValueError, match="outside"):
+        env.step(high + 1e-4)
+    vector = microbrl.ModelVectorEnv(model, 2, initial=asymmetric_trace, reward=lambda o, a, n: np.zeros(len(o)), max_episode_steps=50)
+    vector.reset(seed=0)
+    vector.step(np.array([sb3_high, f32_low]))
+
+
+def test_models_and_environments_work_from_other_threads(pendulum_mdn):
+    from concurrent.futures import ThreadPoolExecutor
+
+    def episode(env, seed):
+        obs, _ = env.reset(seed=seed)
+        rewards = []
+        for t in range(20):
+            obs, reward, *_ = env.step(np.array([np.sin(t)]))
+            rewards.append(reward)
+        return obs, rewards
+
+    alone = [episode(microbrl.ModelEnv(pendulum_mdn), s) for s in (0, 1)]
+    # Two environments of one model, each in its own thread, made there too.
+    with ThreadPoolExecutor(2) as pool:
+        threaded = list(pool.map(lambda s: episode(microbrl.ModelEnv(pendulum_mdn), s), (0, 1)))
+    for (o1, r1), (o2, r2) in zip(alone, threaded):
+        assert np.array_equal(o1, o2) and r1 == r2
+    # Two threads on one model at once, and a model made in one thread, used and dropped in another.
+    rows = np.tile([[0.3, -0.1, 0.5]], (64, 1))
+    actions = np.linspace(-2, 2, 64).reshape(-1, 1)
+    want = pendulum_mdn.predict_mean(rows, actions)
+    with ThreadPoolExecutor(2) as pool:
+        for got in pool.map(lambda _: pendulum_mdn.predict_mean(rows, actions), range(8)):
+            assert np.array_equal(got, want)
+    system = microbrl.System("pendulum")
+    with ThreadPoolExecutor(1) as pool:
+        first = pool.submit(system.reset, 4).result()
+        stepped = pool.submit(system.step, np.array([1.0])).result()
+    assert np.array_equal(first, microbrl.System("pendulum").reset(4))
+    assert np.isfinite(stepped[1])
+    del system

@@ -46,3 +46,19 @@ def test_kernels_the_cpu_lacks_are_an_import_error_not_a_crash():
     else:
         assert run.returncode == 1, (run.returncode, run.stderr)
         assert "ImportError: ATEN_CPU_CAPABILITY=avx512" in run.stderr and "this CPU does not have" in run.stderr
+
+
+def test_the_declared_gymnasium_has_what_the_package_imports():
+    # microbrl.envs imports gymnasium.vector.AutoresetMode, which gymnasium 1.1.0 introduced:
+    # the installed distribution must not admit a gymnasium without it.
+    from importlib.metadata import requires
+
+    from packaging.requirements import Requirement
+
+    import gymnasium.vector
+
+    assert hasattr(gymnasium.vector, "AutoresetMode")
+    declared = [Requirement(r) for r in requires("microbrl") if Requirement(r).name == "gymnasium"]
+    assert len(declared) == 1, declared
+    versions = declared[0].specifier
+    assert "1.1.0" in versions and "1.0.0" not in versions and "1.0.99" not in versions, versions

@@ -290,6 +290,15 @@ impl System for GymSystem {
             None => false,
         }
     }
+    /// Only the environments whose reward mbrl knows (the rest give NaN).
+    fn has_reward_rule(&self) -> bool {
+        self.reward.is_some()
+    }
+    /// The termination rule comes with the known reward; elsewhere `terminated` is a
+    /// placeholder that never fires, whatever gymnasium's environment would do.
+    fn has_termination_rule(&self) -> bool {
+        self.reward.is_some()
+    }
     fn planning_refused(&self) -> Option<String> {
         self.reward.is_none().then(|| {
             format!(

@@ -40,6 +40,13 @@ pub trait System: Send + Sync {
     fn terminated(&self, _observation: &[f64]) -> bool {
         false
     }
+    /// False when [`System::terminated`] is not the system's rule but a placeholder (a
+    /// gymnasium environment whose rules mbrl does not know): a model environment then
+    /// needs the user's own. A logged system's rule is its spec's (its episodes never
+    /// terminate), so it has one.
+    fn has_termination_rule(&self) -> bool {
+        true
+    }
     /// The full state behind an observation (exact for raw values, atan2 for sin/cos pairs);
     /// a system whose state is hidden logs its observation as the state.
     fn state_from_observation(&self, observation: &[f64]) -> Vec<f64> {
@@ -140,8 +147,9 @@ pub trait Simulator: System {
 }
 
 /// A running system that episodes are played on: ours (a simulator and its state) or a
-/// bridged gymnasium environment.
-pub trait Environment {
+/// bridged gymnasium environment. `Send`, so that a host (the Python package) may step it
+/// from whichever thread holds it.
+pub trait Environment: Send {
     /// Starts an episode from `seed` and returns its first observation.
     fn reset(&mut self, seed: u64) -> Result<Vec<f64>>;
     /// Applies `action`.

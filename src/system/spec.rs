@@ -197,6 +197,31 @@ impl ActionSpace {
         }
         Ok(())
     }
+    /// Checks one action as [`ActionSpace::check`] does, but takes a box value that lies
+    /// outside its bound by no more than [`ActionSpace::ADMITTED_SLACK`] float32 ulps of the
+    /// bound's magnitude, and moves it onto the bound. Agents land there without meaning to:
+    /// Stable-Baselines3 rescales its squashed actions by `low + 0.5 (a + 1)(high − low)`,
+    /// which gives 0.20000000000000004 for a bound of 0.2, and a float32 action space rounds
+    /// −2.2 to −2.2000000476837158; gymnasium's own environments clip such actions.
+    pub fn admit(&self, action: &mut [f64]) -> Result<()> {
+        if let ActionSpace::Box { low, high, .. } = self {
+            for (j, v) in action.iter_mut().enumerate().take(low.len()) {
+                let slack = Self::ADMITTED_SLACK
+                    * f64::from(f32::EPSILON)
+                    * low[j].abs().max(high[j].abs()).max(f64::MIN_POSITIVE);
+                if *v < low[j] && *v >= low[j] - slack {
+                    *v = low[j];
+                } else if *v > high[j] && *v <= high[j] + slack {
+                    *v = high[j];
+                }
+            }
+        }
+        self.check(action)
+    }
+    /// How many float32 ulps (of a bound's magnitude) outside its box [`ActionSpace::admit`]
+    /// still takes a value: a float32 rounding is at most half of one, Stable-Baselines3's
+    /// rescaling a few float64 ulps.
+    pub const ADMITTED_SLACK: f64 = 4.0;
     /// Clips a box action into its bounds (a discrete action is returned unchanged).
     pub fn clip(&self, action: &mut [f64]) {
         if let ActionSpace::Box { low, high, .. } = self {
