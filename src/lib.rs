@@ -5,8 +5,9 @@
 //! and logging) → [`model`] (learned system models) → [`metrics`] (static metrics and
 //! simulated futures) → [`planning`] → [`mbrl_loop`] → [`sweep`] (many loop runs) →
 //! [`render`] and [`report`]. [`seeds`], [`output`] (safe file writing and run locks),
-//! [`interrupt`] (clean stops on signals), [`guard`] (decoder panics as errors) and
-//! [`determinism`] (pinned CPU kernels) are the small shared utilities every stage may use;
+//! [`interrupt`] (clean stops on signals), [`guard`] (decoder panics as errors),
+//! [`progress`] (bars on a terminal, plain lines elsewhere) and [`determinism`] (pinned CPU
+//! kernels) are the small shared utilities every stage may use;
 //! the command line is a thin internal layer on top, run by hosts through [`run_cli`].
 //!
 //! The pipeline in a few lines: record a trace, train a model on it, sample from it (the
@@ -48,6 +49,7 @@ pub mod model;
 pub mod output;
 pub mod planning;
 pub mod policy;
+pub mod progress;
 pub mod render;
 pub mod report;
 pub mod rollout;

@@ -4,9 +4,9 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::policy::Policy;
+use crate::progress::{Pace, Progress};
 use crate::seeds;
 use crate::system::System;
 use crate::trace::{Episode, RunMeta, Trace, TraceWriter, SOURCE_REAL};
@@ -103,7 +103,12 @@ pub fn record(req: RecordRequest<'_>) -> Result<(PathBuf, PathBuf)> {
     let meta = RunMeta::new(req.system, &req.policy.name(), Some(req.seed), req.steps);
     let mut writer = TraceWriter::create(req.out, meta)?;
     let mut env = req.system.environment()?;
-    let bar = progress_bar(u64::from(req.episodes), "episodes");
+    let mut bar = Progress::new(
+        u64::from(req.episodes),
+        "episodes",
+        &format!("mbrl record {}", req.out.display()),
+        Pace::Even,
+    );
     for index in 0..req.episodes {
         let episode = run_episode_in(
             env.as_mut(),
@@ -125,9 +130,9 @@ pub fn record(req: RecordRequest<'_>) -> Result<(PathBuf, PathBuf)> {
         };
         let episode = episode.map_err(kept)?;
         writer.write_episode(&episode).map_err(kept)?;
-        bar.inc(1);
+        bar.inc();
     }
-    bar.finish_and_clear();
+    bar.finish();
     writer.finish()
 }
 
@@ -186,16 +191,4 @@ pub fn reobserve(trace: &Trace, to: &'static dyn System) -> Result<Trace> {
     meta.extra
         .insert("observed_from".into(), from.name().to_string());
     Ok(Trace { meta, episodes })
-}
-
-/// A progress bar on stderr; indicatif hides it when stderr is not a terminal.
-pub fn progress_bar(len: u64, unit: &str) -> ProgressBar {
-    let bar = ProgressBar::new(len);
-    bar.set_style(
-        ProgressStyle::with_template(&format!(
-            "{{elapsed_precise}} [{{bar:30}}] {{pos}}/{{len}} {unit} {{msg}}"
-        ))
-        .expect("valid template"),
-    );
-    bar
 }

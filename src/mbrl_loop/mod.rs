@@ -28,7 +28,7 @@ pub use epoch::{fit_epoch_model, process_cpu_seconds, run_seed};
 pub use epoch_table::{read_epoch_rows, read_run_rows, write_epoch_rows, EpochRow};
 pub use run_folder::{epoch_model_name, prepare, read_config, running_pid, seed_dir};
 
-use crate::rollout::progress_bar;
+use crate::progress::{Pace, Progress};
 
 /// Runs every seed of the run (one after another, or `jobs` child processes at a time; each
 /// seed is reproducible on its own either way), then merges the per-seed statistics into
@@ -51,29 +51,48 @@ pub fn run_all(
             })
             .collect();
         let mut failed = None;
+        let mut bar = Progress::new(
+            tasks.len() as u64,
+            "seeds done",
+            &format!("mbrl loop {}", run.display()),
+            Pace::Even,
+        );
         pool::run(
             &tasks,
             jobs,
             child_args,
             pool::OnFailure::StopAll,
             &mut |i, outcome| {
-                if let Err(why) = outcome {
-                    failed.get_or_insert((tasks[i].seed, why));
+                match outcome {
+                    Ok(()) => bar.set_message(format!("seed {} finished", tasks[i].seed)),
+                    Err(why) => {
+                        bar.set_message(format!("seed {} failed", tasks[i].seed));
+                        failed.get_or_insert((tasks[i].seed, why));
+                    }
                 }
+                bar.inc();
             },
         )?;
+        bar.finish();
         if let Some((seed, why)) = failed {
             bail!("{}: seed {seed} failed: {why}", run.display());
         }
     } else {
         for &seed in &config.seeds {
-            let bar = progress_bar(config.epochs as u64, "epochs");
-            bar.set_message(format!("seed {seed}"));
+            // Each fit trains on all the data so far: later epochs cost more.
+            let mut bar = Progress::new(
+                config.epochs as u64,
+                "epochs",
+                &format!("mbrl loop {} seed {seed}", run.display()),
+                Pace::Growing,
+            );
+            let done = read_epoch_rows(&seed_dir(run, seed).join("epochs.parquet"))?.len();
+            bar.resume_from(done as u64);
             run_seed(run, resolved, seed, &mut |row| {
+                bar.set_message(format!("MR {:.3}", row.mean_reward));
                 bar.set_position(row.epoch as u64);
-                bar.set_message(format!("seed {seed}: MR {:.3}", row.mean_reward));
             })?;
-            bar.finish_and_clear();
+            bar.finish();
         }
     }
     let mut all = vec![];

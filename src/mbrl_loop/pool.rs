@@ -50,6 +50,18 @@ fn last_line(text: &str) -> String {
     line.strip_prefix("error: ").unwrap_or(line).to_string()
 }
 
+/// The binary the seeds run: this process's own executable. On Linux that is
+/// `/proc/self/exe`, which names the running file even after a rebuild replaced or deleted
+/// it on disk (`current_exe` would then name `mbrl (deleted)`, and a long run's later
+/// seeds could not start); elsewhere the path it was started from.
+fn own_binary() -> Result<std::path::PathBuf> {
+    let proc_exe = std::path::Path::new("/proc/self/exe");
+    if proc_exe.exists() {
+        return Ok(proc_exe.to_path_buf());
+    }
+    std::env::current_exe().context("cannot find the mbrl binary to spawn seeds")
+}
+
 /// Runs `tasks` in order, `jobs` at a time, each child given `args` after its own. `done(i,
 /// outcome)` hears task i end: Ok, or the last line of its stderr. A signal to this process
 /// stops every child at its next safe point and returns the stop; with
@@ -61,7 +73,7 @@ pub(crate) fn run(
     on_failure: OnFailure,
     done: &mut dyn FnMut(usize, std::result::Result<(), String>),
 ) -> Result<()> {
-    let exe = std::env::current_exe().context("cannot find the mbrl binary to spawn seeds")?;
+    let exe = own_binary()?;
     let mut next = 0;
     let mut running: Vec<Running> = vec![];
     while next < tasks.len() || !running.is_empty() {

@@ -86,7 +86,7 @@ pub(crate) fn futures_memory(
 pub(crate) enum EvalEvent<'a> {
     ModelStarted { model: &'a str, folds: usize },
     Epoch { epoch: usize, epochs: usize },
-    FoldScored { model: &'a str, fold: usize },
+    FoldScored { fold: usize },
 }
 
 pub(crate) struct EvalOutcome {
@@ -600,10 +600,7 @@ pub(crate) fn run(
                 "none",
             );
             scorer.push_health(&name, f, m.training().and_then(|t| t.health.as_ref()));
-            progress(EvalEvent::FoldScored {
-                model: &name,
-                fold: f,
-            });
+            progress(EvalEvent::FoldScored { fold: f });
         }
     }
     // Written once every model is scored: a stopped or failed evaluation leaves the previous

@@ -53,16 +53,21 @@ pub fn optimum(
         &truth,
         system,
     );
-    let bar = rollout::progress_bar(u64::from(episodes), "episodes");
+    let mut bar = crate::progress::Progress::new(
+        u64::from(episodes),
+        "episodes",
+        &format!("{} on the true dynamics of {}", spec.name(), system.name()),
+        crate::progress::Pace::Even,
+    );
     let mut per_episode = vec![];
     let mut eps = vec![];
     for i in 0..episodes {
         let e = rollout::run_episode(system, &mut p, seed, i, i64::from(i), steps)?;
         per_episode.push(e.mean_reward());
-        bar.inc(1);
+        bar.inc();
         eps.push(e);
     }
-    bar.finish_and_clear();
+    bar.finish();
     let mean_steps = eps.iter().map(|e| e.steps() as f64).sum::<f64>() / eps.len().max(1) as f64;
     if let Some(out) = out {
         let meta = trace::RunMeta::new(system, &p.spec.name(), Some(seed), steps);

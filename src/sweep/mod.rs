@@ -515,20 +515,40 @@ pub fn run_local(
             }
         })
         .collect();
+    let mut bar = crate::progress::Progress::new(
+        pending.len() as u64,
+        "tasks",
+        &format!("mbrl sweep {}", out.display()),
+        crate::progress::Pace::Even,
+    );
     mbrl_loop::pool::run(
         &seeds,
         jobs,
         child_args,
         mbrl_loop::pool::OnFailure::Continue,
-        &mut |i, result| match result {
-            Ok(()) => outcome.completed += 1,
-            Err(why) => outcome.failed.push((
-                sweep.cells[pending[i].cell].name.clone(),
-                pending[i].seed,
-                why,
-            )),
+        &mut |i, result| {
+            let task = format!(
+                "{} seed {}",
+                sweep.cells[pending[i].cell].name, pending[i].seed
+            );
+            match result {
+                Ok(()) => {
+                    outcome.completed += 1;
+                    bar.set_message(format!("{task} done"));
+                }
+                Err(why) => {
+                    bar.set_message(format!("{task} failed"));
+                    outcome.failed.push((
+                        sweep.cells[pending[i].cell].name.clone(),
+                        pending[i].seed,
+                        why,
+                    ))
+                }
+            }
+            bar.inc();
         },
     )?;
+    bar.finish();
     Ok(outcome)
 }
 

@@ -19,6 +19,7 @@
 //! | `bench`       | `bench train`, `bench plan`, `bench loop`: figures beside their peers    |
 //! | `sweep`       | sweep files, the local and Slurm backends, `report sweep`               |
 //! | `render`      | rerun recordings, read back by the `rerun` CLI                          |
+//! | `progress`    | what a run prints on a redirected stderr: a plain line per unit of work |
 //! | `bad_input`   | bad files and arguments: one clear line, nothing lost                   |
 //! | `signals`     | SIGINT/SIGTERM stops, `--resume`, a closed stdout                       |
 //! | `reliability` | SIGKILL at random points, a full disk                                   |
@@ -58,6 +59,7 @@ mod health;
 mod logs;
 mod models;
 mod planning;
+mod progress;
 mod regression;
 mod reliability;
 mod render;

@@ -392,3 +392,43 @@ fn a_closed_stdout_ends_info_export_and_reports_quietly() {
         assert!(stderr.is_empty(), "{args:?}: {stderr}");
     }
 }
+
+/// A rebuild while a long loop runs replaces its binary on disk: the seeds started later
+/// must still be this binary's, not fail to start (or start another program).
+#[test]
+fn a_loop_whose_binary_is_replaced_mid_run_still_starts_its_later_seeds() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = tmp();
+    let binary = dir.path().join("mbrl-copy");
+    std::fs::copy(env!("CARGO_BIN_EXE_mbrl"), &binary).unwrap();
+    let run = dir.path().join("run");
+    let mut args = loop_args(s(&run), "0,1,2");
+    args.extend(["--jobs", "2"]);
+    let child = std::process::Command::new(&binary)
+        .args(&args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // As cargo does: the old file removed, a new one at its path (here one that is not mbrl).
+    std::fs::remove_file(&binary).unwrap();
+    std::fs::write(
+        &binary,
+        "#!/bin/sh\necho 'not the running mbrl' >&2\nexit 3\n",
+    )
+    .unwrap();
+    std::fs::set_permissions(&binary, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for seed in 0..3 {
+        assert_eq!(
+            epoch_results(&run.join(format!("seed_{seed}"))).len(),
+            6,
+            "seed {seed}"
+        );
+    }
+}

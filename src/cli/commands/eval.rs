@@ -8,7 +8,7 @@ use anyhow::Result;
 
 use crate::metrics::eval::{self, EvalEvent, EvalRequest, LogFutures};
 use crate::model::{self, ClipObservations, ModelName, WrapAngles};
-use crate::rollout;
+use crate::progress::{Pace, Progress};
 
 #[derive(clap::Args, Debug)]
 pub(crate) struct EvalArgs {
@@ -82,21 +82,38 @@ pub(crate) fn run(a: EvalArgs) -> Result<ExitCode> {
         log_futures: a.log_futures,
         health: a.health.policy(),
     };
-    let bar = rollout::progress_bar(0, "epochs");
+    // Per model: its folds' batched fit, epoch by epoch, then one unit per scored fold.
+    let mut fit = Progress::new(0, "epochs", "mbrl eval", Pace::Even);
+    let mut scored = Progress::new(0, "folds scored", "mbrl eval", Pace::Even);
     let outcome = eval::run(&req, &mut |event| match event {
         EvalEvent::ModelStarted { model, folds } => {
-            bar.set_position(0);
-            bar.set_message(format!("{model}: training {folds} folds"));
+            fit.finish();
+            scored.finish();
+            fit = Progress::new(
+                0,
+                "epochs",
+                &format!("mbrl eval {model}: fitting {folds} folds"),
+                Pace::Even,
+            );
+            scored = Progress::new(
+                folds as u64,
+                "folds scored",
+                &format!("mbrl eval {model}"),
+                Pace::Even,
+            );
         }
         EvalEvent::Epoch { epoch, epochs, .. } => {
-            bar.set_length(epochs as u64);
-            bar.set_position(epoch as u64);
+            fit.set_length(epochs as u64);
+            fit.set_position(epoch as u64);
         }
-        EvalEvent::FoldScored { model, fold } => {
-            bar.set_message(format!("{model}: scored fold {fold}"));
+        EvalEvent::FoldScored { fold } => {
+            fit.finish();
+            scored.set_message(format!("fold {fold}"));
+            scored.inc();
         }
     })?;
-    bar.finish_and_clear();
+    fit.finish();
+    scored.finish();
     println!(
         "wrote {} ({} rows) and {}",
         outcome.metrics.display(),

@@ -7,7 +7,7 @@ use anyhow::{Context, Result};
 
 use crate::metrics::health::{self, HealthPolicy};
 use crate::model::{self, Family, ModelName, ModelSpec, SystemModel, TrainOptions, Transitions};
-use crate::rollout;
+use crate::progress::{Pace, Progress};
 use crate::trace::{self, ReadMode};
 
 #[derive(clap::Args, Debug)]
@@ -95,7 +95,12 @@ fn train_with_progress(
     } else {
         "epochs"
     };
-    let bar = rollout::progress_bar(epochs as u64, unit);
+    let mut bar = Progress::new(
+        epochs as u64,
+        unit,
+        &format!("mbrl train {}", spec.name),
+        Pace::Even,
+    );
     let mut report = |p: model::engine::EpochProgress<'_>| {
         let sum = |v: &[f64]| v.iter().sum::<f64>();
         let lr = p.record.lr.iter().copied().fold(f64::INFINITY, f64::min);
@@ -104,9 +109,10 @@ fn train_with_progress(
             sum(&p.record.train_loss),
             sum(&p.record.val_loss)
         ));
-        bar.inc(1);
+        // A retried fit counts its epochs again from 1.
+        bar.set_position(p.epoch as u64 + 1);
     };
     let model = health::fit_one_checked(spec, data, seed, &options, policy, "", &mut report);
-    bar.finish_and_clear();
+    bar.finish();
     model
 }
