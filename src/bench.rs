@@ -12,6 +12,8 @@ use crate::metrics::health::HealthPolicy;
 use crate::model::{self, ModelSpec, TrainOptions, Transitions};
 use crate::trace::csv_io;
 
+pub(crate) mod loop_ab;
+
 /// The project virtualenv's Python: `$MBRL_PYTHON`, else `~/.cache/mbrl/venv/bin/python`.
 pub(crate) fn default_python() -> PathBuf {
     std::env::var_os("MBRL_PYTHON")

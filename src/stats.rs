@@ -57,6 +57,21 @@ pub(crate) fn ci90(std: f64, n: usize) -> f64 {
     1.645 * std / (n as f64).sqrt()
 }
 
+/// 90 % two-sided Student-t half-width of a mean over `n` values with sample std `std`
+/// (t quantile 0.95 at n − 1 degrees of freedom); None for fewer than two values. For
+/// paired differences over a few dozen episodes, where the Gaussian 1.645 of [`ci90`] would
+/// be ~3 % (at 30) to 4× (at 2) too narrow.
+pub(crate) fn t_ci90(std: f64, n: usize) -> Option<f64> {
+    use statrs::distribution::{ContinuousCDF, StudentsT};
+    if n < 2 || !std.is_finite() {
+        return None;
+    }
+    let t = StudentsT::new(0.0, 1.0, (n - 1) as f64)
+        .ok()?
+        .inverse_cdf(0.95);
+    Some(t * std / (n as f64).sqrt())
+}
+
 /// Centred running mean over `±half` neighbours; near the ends it averages the neighbours
 /// that exist (the window shrinks rather than padding with zeros).
 pub(crate) fn centred_running_mean(v: &[f64], half: usize) -> Vec<f64> {
@@ -85,6 +100,19 @@ mod tests {
         assert!((s - (5.0f64 / 3.0).sqrt()).abs() < 1e-15);
         assert!((ci90(2.0, 4) - 1.645).abs() < 1e-15);
         assert_eq!(ci90(2.0, 1), 0.0);
+    }
+
+    #[test]
+    fn student_t_half_width_matches_the_closed_forms() {
+        // One degree of freedom is Cauchy: t_0.95 = tan(0.45 π); two have
+        // t_p = (2p − 1) / sqrt(2 p (1 − p)).
+        let one = (0.45 * std::f64::consts::PI).tan();
+        let two = 0.9 / (2.0 * 0.95 * 0.05f64).sqrt();
+        assert!((t_ci90(2.0f64.sqrt(), 2).unwrap() - one).abs() < 1e-6);
+        assert!((t_ci90(3.0f64.sqrt(), 3).unwrap() - two).abs() < 1e-6);
+        // Many values: the Gaussian quantile 1.6449.
+        assert!((t_ci90(1.0, 1_000_001).unwrap() * 1000.0 - 1.6449).abs() < 1e-3);
+        assert_eq!(t_ci90(1.0, 1), None);
     }
 
     #[test]

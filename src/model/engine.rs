@@ -675,7 +675,11 @@ impl<'a> Run<'a> {
         let (din, dout) = (arch.input_dim(), arch.target_dim());
         let n_max = self.data.n_max();
         let batch = self.cfg.batch.min(n_max);
-        let steps = n_max.div_ceil(batch);
+        let steps = if self.cfg.drop_last {
+            n_max / batch
+        } else {
+            n_max.div_ceil(batch)
+        };
         // Every group walks its own permutation; shorter sets wrap around.
         let mut index = Vec::with_capacity(steps * g * batch);
         let perms: Vec<Vec<i64>> = self

@@ -229,6 +229,11 @@ pub struct TrainerConfig {
     /// Which epoch's weights a fit keeps.
     #[serde(default, deserialize_with = "choice")]
     pub keep_weights: KeepWeights,
+    /// Skip an epoch's last, incomplete minibatch (`DataLoader(drop_last=True)`, as the
+    /// authors' DARMDN code trains) instead of filling it from the start of the epoch's
+    /// permutation (the default; sidecars from before the key read as that).
+    #[serde(default, deserialize_with = "flag")]
+    pub drop_last: bool,
 }
 
 /// Which epoch's weights a fit keeps.

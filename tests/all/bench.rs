@@ -179,3 +179,160 @@ fn bench_plan_times_icem_and_mppi_beside_their_pytorch_peers() {
         "the PyTorch peer implements",
     );
 }
+
+/// The offline A/B on a real (tiny) loop run: the run's own model replans the loop's
+/// episodes to the recorded reward, bit for bit (also through the warm start's chain, on a
+/// warm-started run), the summary's cells are what polars and the closed-form t quantile
+/// give from the episode table, a second call continues instead of refitting, and a
+/// changed candidate is refused.
+#[test]
+fn bench_loop_ab_replays_the_loop_and_pairs_the_candidates() {
+    pin();
+    let dir = common::tmp();
+    let (run, warm_run) = (dir.path().join("run"), dir.path().join("warm"));
+    let loop_args = |out: &Path| -> Vec<String> {
+        [
+            "loop",
+            "--system",
+            "acrobot",
+            "--model",
+            "darmdn:2",
+            "--set",
+            "epochs=3",
+            "--planner",
+            "rs:10",
+            "--epochs",
+            "4",
+            "--steps",
+            "25",
+            "--seeds",
+            "0..1",
+        ]
+        .iter()
+        .map(|a| a.to_string())
+        .chain(common::SHORT_FIT.iter().map(|a| a.to_string()))
+        .chain(["--out".to_string(), s(out).to_string()])
+        .collect()
+    };
+    let args = loop_args(&run);
+    ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let mut warm_args = loop_args(&warm_run);
+    warm_args.extend(["--warm-start", "2", "--warm-start-from", "3"].map(String::from));
+    ok(&warm_args.iter().map(String::as_str).collect::<Vec<_>>());
+
+    let ab = dir.path().join("ab");
+    let ab_args = |run: &Path, out: &Path, third: &str| -> Vec<String> {
+        [
+            "bench",
+            "loop-ab",
+            s(run),
+            "--epochs",
+            "2,4",
+            "--episodes",
+            "3",
+            "--candidate",
+            "run=darmdn:2 epochs=3",
+            "--candidate",
+            "wide=darmdn:2 epochs=3 width=20",
+            "--candidate",
+            third,
+            "--out",
+            s(out),
+        ]
+        .iter()
+        .map(|a| a.to_string())
+        .collect()
+    };
+    let warm = "warm=darmdn:2 epochs=3 warm_start=2 warm_start_from=3";
+    let first = ab_args(&run, &ab, warm);
+    let out = ok(&first.iter().map(String::as_str).collect::<Vec<_>>());
+    let fits: Vec<serde_json::Value> = out
+        .lines()
+        .filter(|l| l.starts_with('{'))
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(fits.len(), 6, "{out}");
+    let recorded = mbrl::mbrl_loop::read_epoch_rows(&run.join("seed_0/epochs.parquet")).unwrap();
+    for f in &fits {
+        let epoch = f["epoch"].as_u64().unwrap() as usize;
+        assert_eq!(
+            f["recorded_reward"].as_f64(),
+            Some(recorded[epoch - 1].mean_reward)
+        );
+        assert_eq!(f["episodes"], 3);
+        if f["candidate"] == "run" {
+            // The run's own model, fitted again from the run's data: the loop's episode again.
+            assert_eq!(f["loop_episode_reward"], f["recorded_reward"], "{f}");
+        }
+    }
+    // The summary's cells, against polars and the closed-form t quantile of 2 degrees of freedom.
+    let summary = std::fs::read_to_string(ab.join("summary.md")).unwrap();
+    let cells: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&common::python(
+        "loop_ab_cells.py",
+        &[s(&ab.join("episodes.parquet")), "run"],
+    ))
+    .unwrap();
+    assert_eq!(cells.len(), 6);
+    for (key, cell) in &cells {
+        let (candidate, epoch) = key.split_once('|').unwrap();
+        let row = summary
+            .lines()
+            .find(|l| {
+                l.starts_with(&format!("| {epoch} | ")) && l.contains(&format!("| {candidate} |"))
+            })
+            .unwrap_or_else(|| panic!("no row {key} in\n{summary}"));
+        assert!(
+            row.contains(cell["mean"].as_str().unwrap()),
+            "{key}: {row} vs {cell}"
+        );
+        if let Some(p) = cell.get("paired") {
+            assert!(row.contains(p.as_str().unwrap()), "{key}: {row} vs {cell}");
+        }
+    }
+    // Continued, not refitted: no fit line, the same summary.
+    let again = ok(&first.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(!again.lines().any(|l| l.starts_with('{')), "{again}");
+    assert_eq!(
+        std::fs::read_to_string(ab.join("summary.md")).unwrap(),
+        summary
+    );
+    let changed = ab_args(
+        &run,
+        &ab,
+        "warm=darmdn:2 epochs=3 warm_start=3 warm_start_from=3",
+    );
+    fails_with(
+        &changed.iter().map(String::as_str).collect::<Vec<_>>(),
+        "candidate 'warm' was measured as",
+    );
+    // On a warm-started run the warm candidate's chain is the run's own: its episodes again.
+    let warm_ab = dir.path().join("warm_ab");
+    let out = ok(&ab_args(&warm_run, &warm_ab, warm)
+        .iter()
+        .map(String::as_str)
+        .collect::<Vec<_>>());
+    let warm_fits: Vec<serde_json::Value> = out
+        .lines()
+        .filter(|l| l.starts_with('{'))
+        .map(|l| serde_json::from_str(l).unwrap())
+        .filter(|f: &serde_json::Value| f["candidate"] == "warm")
+        .collect();
+    assert_eq!(warm_fits.len(), 2);
+    for f in &warm_fits {
+        assert_eq!(f["loop_episode_reward"], f["recorded_reward"], "{f}");
+    }
+    fails_with(
+        &["bench", "loop-ab", s(&run), "--epochs", "9"],
+        "epoch 9 is not a trained epoch",
+    );
+    fails_with(
+        &[
+            "bench",
+            "loop-ab",
+            s(&run),
+            "--candidate",
+            "x=darmdn:2 bogus=1",
+        ],
+        "no key 'bogus'",
+    );
+}

@@ -689,6 +689,44 @@ fn stop_at_floor_ends_the_fit_at_the_first_epoch_with_every_rate_at_the_floor() 
 }
 
 #[test]
+fn drop_last_skips_only_an_incomplete_last_minibatch() {
+    pin();
+    let small = linear_data().select(&(0..500).collect::<Vec<_>>());
+    // 500 rows, a 0.2 validation share: 400 training rows.
+    let fit = |batch: usize, drop: bool| {
+        let spec = ModelSpec::parse(
+            "darmdn:2",
+            &[
+                "epochs=4".into(),
+                "width=16".into(),
+                "val_fraction=0.2".into(),
+                format!("batch={batch}"),
+                format!("drop_last={drop}"),
+            ],
+        )
+        .unwrap();
+        let m = model::fit_many(
+            &spec,
+            std::slice::from_ref(&small),
+            &[7],
+            &TrainOptions::default(),
+            &mut |_| {},
+        )
+        .unwrap()
+        .remove(0);
+        let history = &m.training().unwrap().history;
+        history
+            .iter()
+            .map(|r| r.val_loss.clone())
+            .collect::<Vec<_>>()
+    };
+    // 50 divides 400: no minibatch is incomplete, the same fit either way, to the bit.
+    assert_eq!(fit(50, true), fit(50, false));
+    // 60 does not (6 full minibatches and 40 rows): the seventh is skipped, so the fits part.
+    assert_ne!(fit(60, true), fit(60, false));
+}
+
+#[test]
 fn a_warm_started_fit_starts_from_the_earlier_weights_and_refuses_another_architecture() {
     use mbrl::model::SplitRule;
     use std::rc::Rc;

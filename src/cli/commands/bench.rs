@@ -78,6 +78,39 @@ pub(crate) enum BenchCommand {
         #[arg(long = "scratch-set", value_name = "KEY=VALUE")]
         scratch_overrides: Vec<String>,
     },
+    /// The offline A/B of models for the loop: at each epoch of one seed of a loop run,
+    /// every candidate is fitted on exactly the data that epoch's fit saw and plans
+    /// `--episodes` episodes on the true system with the run's planner, from resets and
+    /// planner seeds shared by all candidates (paired differences). One JSON line per fit,
+    /// then the summary table (also OUT/summary.md); OUT/episodes.parquet holds every
+    /// episode, and a stopped A/B continues where it stopped.
+    LoopAb {
+        /// A loop run folder.
+        run: PathBuf,
+        /// The seed of the run whose data the candidates are fitted on.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Loop epochs whose fit data are used, comma-separated (each at least 2).
+        #[arg(long, value_delimiter = ',', default_value = "10,25,50,90")]
+        epochs: Vec<usize>,
+        /// A candidate, `LABEL=MODEL [KEY=VALUE …]` (repeatable; the first is the baseline
+        /// of the paired differences). KEY is a model key, or warm_start, warm_start_lr,
+        /// warm_start_from for the loop's warm start. Default: the run's model, its
+        /// `@reference` settings, standardize=false, width=50, epochs=600, drop_last=true,
+        /// and the warm start 50 epochs at lr 1e-4 from epoch 26.
+        #[arg(long = "candidate", value_name = "LABEL=MODEL [KEY=VALUE …]")]
+        candidates: Vec<String>,
+        /// Episodes each candidate plans at each epoch.
+        #[arg(long, default_value_t = 30, value_parser = bounded::<usize>(1, 100000))]
+        episodes: usize,
+        /// Fits per candidate and epoch (the first with the loop's fit seed); the episodes
+        /// are shared out among them.
+        #[arg(long, default_value_t = 1, value_parser = bounded::<usize>(1, 1000))]
+        fits: usize,
+        /// Output folder [default: RUN/loop_ab_seed_SEED].
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Seconds per DARMDN(10) training epoch on the 4,500 training transitions of the
     /// reference linear data, against bench/train_peer.py.
     Train {
@@ -114,6 +147,40 @@ pub(crate) fn run(what: BenchCommand, threads: i32) -> Result<ExitCode> {
                 &epochs,
                 refit_lr,
                 &scratch_overrides,
+                &mut |line| println!("{line}"),
+            )?;
+            return Ok(ExitCode::SUCCESS);
+        }
+        BenchCommand::LoopAb {
+            run,
+            seed,
+            epochs,
+            candidates,
+            episodes,
+            fits,
+            out,
+        } => {
+            use bench::loop_ab::{self, Candidate};
+            let candidates = if candidates.is_empty() {
+                let config = crate::mbrl_loop::read_config(&run)?;
+                loop_ab::default_candidates(&config.model, &config.overrides)?
+            } else {
+                candidates
+                    .iter()
+                    .map(|c| Candidate::parse(c))
+                    .collect::<Result<Vec<_>>>()?
+            };
+            let out = out.unwrap_or_else(|| loop_ab::default_out(&run, seed));
+            loop_ab::run(
+                &loop_ab::LoopAbRequest {
+                    run: &run,
+                    seed,
+                    epochs: &epochs,
+                    candidates: &candidates,
+                    episodes,
+                    fits,
+                    out: &out,
+                },
                 &mut |line| println!("{line}"),
             )?;
             return Ok(ExitCode::SUCCESS);
