@@ -45,6 +45,7 @@ package: build
 # slurm-wlm and munge as root when missing). Where it cannot, the tests say so loudly and
 # skip only themselves.
 test: package
+	scripts/debian-packages.sh
 	@conf=$$(scripts/slurm-cluster.sh up) && eval "$$conf" || echo "!!! make test: no Slurm cluster; the Slurm tests will not run !!!" >&2; \
 	cargo test --release --locked
 	@# pytest exits 5 when it collects nothing: that fails here like any other non-zero exit.

@@ -473,6 +473,26 @@ fn a_short_loop_runs_end_to_end_and_its_files_are_readable_by_python() {
     .unwrap();
     // two reference lines + per run the mean and its running mean
     assert_eq!(fig["loop.curves.svg"]["polylines"], 4, "{fig}");
+    // As a reader sees it: rendered to PNG at its width, nothing cut at an edge (the whole
+    // title), and the legend off the curves.
+    let seen: serde_json::Value = serde_json::from_str(&python(
+        "check_figure_layout.py",
+        &[
+            s(&dir.path().join("loop.curves.svg")),
+            s(&dir.path().join("loop.curves.png")),
+        ],
+    ))
+    .unwrap();
+    assert_eq!(seen["width"], 640.0, "{seen}");
+    assert_eq!(seen["legend_entries"], 1, "{seen}");
+    assert_eq!(seen["legend_over_plot"], serde_json::json!([]), "{seen}");
+    assert_eq!(
+        seen["ink_at_edges"],
+        serde_json::json!({"right": 0, "left": 0, "bottom": 0}),
+        "{seen}"
+    );
+    assert!(seen["title_lines"].as_u64().unwrap() >= 2, "{seen}");
+    assert!(seen["title_ink"].as_u64().unwrap() > 1000, "{seen}");
 }
 
 fn episodes_in(trace_mcap: &Path) -> usize {
