@@ -11,7 +11,9 @@ environment clips the same way; a draw past a bound would otherwise compound).
 
 Initial observations: `initial=None` draws from the system's own reset distribution
 (built-in simulators); a trace path takes its episodes' first observations; an array (M × d)
-gives them directly. Each reset picks one uniformly with the env's `np_random`.
+gives them directly. Each reset picks one uniformly with the env's `np_random`, unless
+`reset(options={"initial_observation": obs})` (vector: `"initial_observations"`, N × d)
+gives it: an MBPO-style branch from a real state.
 """
 from __future__ import annotations
 
@@ -56,6 +58,34 @@ def _initial(model: Model, starts, np_random: np.random.Generator, n: int) -> np
         return model.system.initial_observations(seeds.astype(np.uint64))
     picked = np_random.integers(0, starts.shape[0], size=n)
     return starts[picked].copy()
+
+
+def _given_starts(model: Model, options, key: str, n: int):
+    """The initial observations `options[key]` gives (n × d, finite), or None."""
+    if not options or key not in options:
+        return None
+    starts = rows(options[key], model.system.observation_dim, key)
+    if starts.shape[0] != n or not np.isfinite(starts).all():
+        raise ValueError(f"options['{key}'] must hold {n} row(s) of finite observations, got shape {starts.shape}")
+    return starts.copy()
+
+
+def _seeded(seed, n: int):
+    """gymnasium's `reset(seed=…)` of a vector env: an int, or one seed per env (a list, as
+    SyncVectorEnv takes; all None reseeds nothing). Returns (Generator, its seed as
+    gymnasium records it: the int, or -1 for a list), or None."""
+    if seed is None:
+        return None
+    if isinstance(seed, (list, tuple, np.ndarray)):
+        seeds = list(seed)
+        if len(seeds) != n:
+            raise ValueError(f"reset(seed=…) got {len(seeds)} seeds for {n} envs")
+        if all(s is None for s in seeds):
+            return None
+        if any(s is None for s in seeds):
+            raise ValueError("reset(seed=[…]): give a seed for every env or for none")
+        return np.random.Generator(np.random.PCG64(np.random.SeedSequence([int(s) for s in seeds]))), -1
+    return gym.utils.seeding.np_random(int(seed))
 
 
 def _check_rules(model: Model, reward, terminated):
@@ -114,7 +144,8 @@ class ModelEnv(gym.Env):
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
-        self._obs = _initial(self.model, self._starts, self.np_random, 1)
+        given = _given_starts(self.model, options, "initial_observation", 1)
+        self._obs = given if given is not None else _initial(self.model, self._starts, self.np_random, 1)
         self._rng = _native.Rng(int(self.np_random.integers(0, 2**63 - 1)))
         self._steps = 0
         return self._obs[0].copy(), {}
@@ -163,9 +194,11 @@ class ModelVectorEnv(VectorEnv):
         self._rng = None
 
     def reset(self, *, seed=None, options=None):
-        if seed is not None:
-            self._np_random, self._np_random_seed = gym.utils.seeding.np_random(seed)
-        self._obs = _initial(self.model, self._starts, self.np_random, self.num_envs)
+        seeded = _seeded(seed, self.num_envs)
+        if seeded is not None:
+            self._np_random, self._np_random_seed = seeded
+        given = _given_starts(self.model, options, "initial_observations", self.num_envs)
+        self._obs = given if given is not None else _initial(self.model, self._starts, self.np_random, self.num_envs)
         self._rng = _native.Rng(int(self.np_random.integers(0, 2**63 - 1)))
         self._steps[:] = 0
         self._ended[:] = False

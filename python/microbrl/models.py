@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import tempfile
 
 import numpy as np
 
@@ -110,11 +111,35 @@ class Model:
         return self._native.rollout(o, np.ascontiguousarray(a), _rng(rng, seed))
 
     def transition(self, observations, actions, rng):
-        """One batched environment step: (next observations, rewards, terminated)."""
+        """One batched environment step, stateless: from N observations (N × d) and N
+        actions, the model's next observations (a draw from `rng`, a `microbrl.Rng`, advanced;
+        the mean for a deterministic model; angles wrapped and bounded observables clipped
+        into their bounds, as the environments step), the system's reward of each step and
+        whether it terminated: `(next N × d, rewards N, terminated N)`. The model
+        environments are built on it; a Dyna or MBPO loop may call it directly."""
         return self._native.transition(*self._inputs(observations, actions), rng)
+
+    def __reduce__(self):
+        # A model is its file pair: pickled as the bytes `save` writes, so that a copy (a
+        # SubprocVecEnv worker's, gym.make's deep copy of its kwargs) is the same model.
+        with tempfile.TemporaryDirectory() as d:
+            path = os.path.join(d, "model")
+            self.save(path)
+            with open(path + ".safetensors", "rb") as w, open(path + ".json", "rb") as s:
+                return (_model_from_bytes, (w.read(), s.read()))
 
     def __repr__(self) -> str:
         return f"Model({self.name!r} of {self.system.name!r})"
+
+
+def _model_from_bytes(weights: bytes, sidecar: bytes) -> "Model":
+    """The model whose `save` wrote these bytes (unpickling)."""
+    with tempfile.TemporaryDirectory() as d:
+        path = os.path.join(d, "model")
+        with open(path + ".safetensors", "wb") as w, open(path + ".json", "wb") as s:
+            w.write(weights)
+            s.write(sidecar)
+        return load_model(path)
 
 
 def load_model(path) -> Model:

@@ -29,6 +29,34 @@ impl Rng {
             inner: rand_chacha::ChaCha8Rng::seed_from_u64(seed),
         }
     }
+
+    /// Pickling and copying (an environment sent to a `SubprocVecEnv` worker, a
+    /// `copy.deepcopy`): the generator's key, stream and position, so that the copy goes on
+    /// with the same draws.
+    fn __getnewargs__(&self) -> (u64,) {
+        (0,)
+    }
+
+    fn __getstate__(&self) -> (Vec<u8>, u64, u128) {
+        (
+            self.inner.get_seed().to_vec(),
+            self.inner.get_stream(),
+            self.inner.get_word_pos(),
+        )
+    }
+
+    fn __setstate__(&mut self, state: (Vec<u8>, u64, u128)) -> PyResult<()> {
+        use rand::SeedableRng;
+        let (key, stream, position) = state;
+        let key: [u8; 32] = key
+            .try_into()
+            .map_err(|_| errors::value_error("an Rng's state holds a 32-byte key"))?;
+        let mut inner = rand_chacha::ChaCha8Rng::from_seed(key);
+        inner.set_stream(stream);
+        inner.set_word_pos(position);
+        self.inner = inner;
+        Ok(())
+    }
 }
 
 /// The seeds mbrl's rollouts give episode `index` of a run seeded `run_seed`: the reset's and

@@ -240,3 +240,57 @@ def test_models_and_environments_work_from_other_threads(pendulum_mdn):
     assert np.array_equal(first, microbrl.System("pendulum").reset(4))
     assert np.isfinite(stepped[1])
     del system
+
+
+def test_models_and_environments_pickle_and_deep_copy_as_themselves(pendulum_mdn):
+    import copy
+    import pickle
+
+    rows = np.array([[0.3, -0.1, 0.5], [0.9, 0.4, -2.0]])
+    actions = np.array([[1.5], [-0.5]])
+    again = pickle.loads(pickle.dumps(pendulum_mdn))
+    assert again is not pendulum_mdn and again.name == pendulum_mdn.name
+    assert np.array_equal(again.predict_mean(rows, actions), pendulum_mdn.predict_mean(rows, actions))
+    assert np.array_equal(again.sample(rows, actions, seed=4), pendulum_mdn.sample(rows, actions, seed=4))
+    # An environment mid-episode: its copy goes on with the same draws.
+    env = microbrl.ModelEnv(pendulum_mdn, max_episode_steps=30)
+    env.reset(seed=3)
+    env.step(np.array([0.5]))
+    twin = copy.deepcopy(env)
+    shipped = pickle.loads(pickle.dumps(env))
+    for t in range(10):
+        a = np.array([np.cos(t)])
+        want = env.step(a)
+        for other in (twin, shipped):
+            got = other.step(a)
+            assert np.array_equal(got[0], want[0]) and got[1:4] == want[1:4]
+    # gym.make deep-copies its kwargs; the registered id gets gymnasium's TimeLimit.
+    gym.register("MicrobrlTestPendulum-v0", entry_point="microbrl:ModelEnv", kwargs={"model": pendulum_mdn}, max_episode_steps=7)
+    made = gym.make("MicrobrlTestPendulum-v0")
+    made.reset(seed=0)
+    for step in range(1, 8):
+        *_, truncated, _ = made.step(made.action_space.sample())
+        assert truncated == (step == 7)
+    vector = gym.make_vec("MicrobrlTestPendulum-v0", num_envs=2, vectorization_mode="sync")
+    obs, _ = vector.reset(seed=[1, 2])
+    assert obs.shape == (2, 3)
+
+
+def test_resets_take_an_initial_observation_and_a_seed_per_env(pendulum_mdn):
+    env = microbrl.ModelEnv(pendulum_mdn)
+    start = np.array([np.cos(0.2), np.sin(0.2), 0.7])
+    obs, _ = env.reset(seed=0, options={"initial_observation": start})
+    assert np.array_equal(obs, start)
+    with pytest.raises(ValueError, match="initial_observation"):
+        env.reset(options={"initial_observation": [np.nan, 0.0, 0.0]})
+    vector = microbrl.ModelVectorEnv(pendulum_mdn, 3)
+    starts = np.array([start, -start, 2 * start]) * [1, 1, 0.5]
+    obs, _ = vector.reset(seed=5, options={"initial_observations": starts})
+    assert np.array_equal(obs, starts)
+    # One seed per env, as SyncVectorEnv takes them: the same list gives the same starts.
+    first, _ = vector.reset(seed=[1, 2, 3])
+    second, _ = vector.reset(seed=[1, 2, 3])
+    other, _ = vector.reset(seed=[1, 2, 4])
+    assert np.array_equal(first, second) and not np.array_equal(first, other)
+    with pytest.raises(ValueError, match="3 envs"):
+        vector.reset(seed=[1, 2])

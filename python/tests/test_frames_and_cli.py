@@ -59,6 +59,11 @@ def test_run_is_the_cli(work):
     assert done.stdout == mbrl("systems").stdout
     with pytest.raises(RuntimeError, match="unknown system"):
         microbrl.run("optimum", "--system", "nosuch", "--planner", "rs:10")
+    # The command-line parser's own errors keep what went wrong, not only its --help hint.
+    with pytest.raises(RuntimeError, match="^error: unrecognized subcommand 'nonsense'"):
+        microbrl.run("nonsense")
+    with pytest.raises(RuntimeError, match="unexpected argument '--no-such-flag'"):
+        microbrl.run("systems", "--no-such-flag")
 
 
 def test_ctrl_c_stops_a_long_fit_and_the_interpreter_goes_on(traces):
