@@ -6,7 +6,7 @@ environments as standard gymnasium environments, and its traces and tables as po
 from ._load import _native  # first: pins the CPU kernels, imports torch, then the extension
 
 from .systems import System, systems
-from .models import Model, Rng, fit, load_model
+from .models import Model, Rng, fit, fit_arrays, load_model
 from .planners import Planner, episode_seeds
 from .frames import open_trace, read_loop, read_metrics
 from .envs import ModelEnv, ModelVectorEnv
@@ -21,6 +21,7 @@ __all__ = [
     "Model",
     "Rng",
     "fit",
+    "fit_arrays",
     "load_model",
     "Planner",
     "episode_seeds",

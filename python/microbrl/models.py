@@ -155,21 +155,111 @@ def fit(
     max_memory_gib: float = 8.0,
     fit_attempts: int = 3,
     keep_unhealthy: bool = False,
+    system: str | None = None,
+    start: Model | None = None,
 ) -> Model:
     """Trains `model` (`darmdn:10`, `pets@reference`, …) on the trace at `trace` with the
     preset keys in `set` overridden: bit for bit `mbrl train --model M --trace T --set … --seed S`.
+
+    `trace` may also be a polars frame in a trace's layout (`open_trace`'s: one row per
+    logged observation, `episode`, `step`, the observation and action columns), with
+    `system=` naming its system; and `start=` (a `Model` of the same family and
+    architecture) starts the fit from that model's weights, as the loop's warm start does
+    (`set={"epochs": 50}` for a short one).
 
     Like `mbrl train`, the fit is health-checked on its own rows and a failed fit retried
     from a derived seed, `fit_attempts` fits in all; when none passes,
     `microbrl.UnhealthyFitError` (a `RuntimeError`) names the check that failed, unless
     `keep_unhealthy` keeps the last one (marked in `Model.health`)."""
-    native = _native.NativeModel.fit(
+    if start is None and isinstance(trace, (str, os.PathLike)):
+        native = _native.NativeModel.fit(
+            model,
+            os.fspath(trace),
+            _overrides(set),
+            int(seed),
+            float(max_memory_gib),
+            int(fit_attempts),
+            bool(keep_unhealthy),
+        )
+        return Model(native)
+    if isinstance(trace, (str, os.PathLike)):
+        from .frames import open_trace
+
+        frame, info = open_trace(trace, info=True)
+        system = system or info["metadata"]["system"]
+    else:
+        frame = trace
+    if system is None:
+        system = start.system.name if start is not None else None
+    if system is None:
+        raise ValueError("fit from a frame needs system= (the frame does not name its system)")
+    sys_ = System(system)
+    obs, act, nxt, episodes = _transitions_of_frame(frame, sys_)
+    return fit_arrays(model, sys_.name, obs, act, nxt, episodes, set=set, seed=seed, max_memory_gib=max_memory_gib,
+                      fit_attempts=fit_attempts, keep_unhealthy=keep_unhealthy, start=start)
+
+
+def _transitions_of_frame(frame, system: System):
+    """A trace-layout frame's transitions: within each episode (in step order), every row
+    with an action and the row after it."""
+    import polars as pl
+
+    names = system.observation_names
+    action_names = system.spec["action"]["names"] if "names" in system.spec["action"] else [system.spec["action"]["name"]]
+    missing = [c for c in ["episode", "step", *names, *action_names] if c not in frame.columns]
+    if missing:
+        raise ValueError(f"the frame lacks the columns {missing} of a {system.name} trace")
+    frame = frame.sort(["episode", "step"], maintain_order=True)
+    obs, act, nxt, episodes = [], [], [], []
+    for (episode,), g in frame.group_by(["episode"], maintain_order=True):
+        o = g.select(names).to_numpy().astype(np.float64)
+        a = g.select(action_names).to_numpy().astype(np.float64)
+        steps = g.filter(pl.col(action_names[0]).is_not_null()).height
+        obs.append(o[:steps])
+        nxt.append(o[1 : steps + 1])
+        act.append(a[:steps])
+        episodes.extend([int(episode)] * steps)
+    return np.concatenate(obs), np.concatenate(act), np.concatenate(nxt), episodes
+
+
+def fit_arrays(
+    model: str,
+    system: str,
+    observations,
+    actions,
+    next_observations,
+    episodes=None,
+    set: dict | None = None,
+    seed: int = 0,
+    max_memory_gib: float = 8.0,
+    fit_attempts: int = 3,
+    keep_unhealthy: bool = False,
+    start: Model | None = None,
+) -> Model:
+    """Trains `model` on transitions in memory (a Dyna or MBPO loop's real data, no file):
+    `observations` and `next_observations` N × d, `actions` N × k (N indices for a discrete
+    action) of `system`; `episodes` gives each row's episode (rows of one episode in step
+    order; default: one episode). The rows of a trace give `fit`'s model of that trace bit
+    for bit. `start=` warm-starts from a `Model` of the same family and architecture."""
+    sys_ = System(system)
+    o = rows(observations, sys_.observation_dim, "observations")
+    a = action_rows(sys_.action_space, actions, o.shape[0])
+    x = rows(next_observations, sys_.observation_dim, "next_observations")
+    ep = [0] * o.shape[0] if episodes is None else [int(e) for e in np.asarray(episodes).reshape(-1)]
+    if start is not None and not isinstance(start, Model):
+        raise ValueError("start must be a microbrl.Model")
+    native = _native.NativeModel.fit_arrays(
         model,
-        os.fspath(trace),
+        sys_.name,
+        o,
+        a,
+        x,
+        ep,
         _overrides(set),
         int(seed),
         float(max_memory_gib),
         int(fit_attempts),
         bool(keep_unhealthy),
+        None if start is None else start._native,
     )
     return Model(native)

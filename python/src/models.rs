@@ -40,6 +40,83 @@ impl NativeModel {
         })
     }
 
+    /// Fits `spec` on `data` as `mbrl train` does (health-checked, `health` = (attempts,
+    /// keep the last unhealthy fit)), from `initial` weights when given, with Ctrl-C
+    /// polled at every epoch; `label` names the data in errors.
+    #[allow(clippy::too_many_arguments)]
+    fn fit_data(
+        py: Python<'_>,
+        spec: ModelSpec,
+        data: Transitions,
+        seed: u64,
+        max_memory_gib: f64,
+        health: (usize, bool),
+        initial: Option<model::InitialWeights>,
+        label: &str,
+    ) -> PyResult<Self> {
+        let policy = mbrl::HealthPolicy {
+            attempts: health.0.max(1),
+            keep_unhealthy: health.1,
+        };
+        let mut stop: Option<PyErr> = None;
+        let result = py.detach(|| -> anyhow::Result<Box<dyn SystemModel>> {
+            let options = TrainOptions {
+                initial: initial.map(std::rc::Rc::new),
+                ..TrainOptions::default()
+            };
+            model::check_fit_memory(
+                &spec,
+                data.len(),
+                data.observation_dim + data.action_dim,
+                data.observation_dim,
+                1,
+                (max_memory_gib * (1u64 << 30) as f64) as u64,
+            )?;
+            // Every epoch: a pending Python signal (Ctrl-C) raises mbrl's stop flag, which the
+            // trainer's next safe point turns into an error.
+            let mut poll = |_: model::EpochProgress<'_>| {
+                if stop.is_none() {
+                    if let Err(e) = Python::attach(|py| py.check_signals()) {
+                        stop = Some(e);
+                        mbrl::interrupt::request(mbrl::interrupt::SIGINT);
+                    }
+                }
+            };
+            mbrl::fit_one_checked(&spec, &data, seed, &options, policy, "", &mut poll)
+                .with_context(|| format!("{label}: training {}", spec.name))
+        });
+        if let Some(e) = stop {
+            mbrl::interrupt::clear();
+            return Err(e);
+        }
+        let model = result.map_err(to_py)?;
+        let sidecar = sidecar_of(model.as_ref());
+        Self::from_model(model, sidecar)
+    }
+
+    /// This model's weights as the start of a fit of `spec` (the same family and
+    /// architecture, any budget), read back through its saved file as the loop's warm start
+    /// reads the previous epoch's model.
+    fn weights_for(&self, py: Python<'_>, spec: &ModelSpec) -> PyResult<model::InitialWeights> {
+        let model = self.model()?.clone();
+        let system = self.system.name().to_string();
+        py.detach(|| -> anyhow::Result<model::InitialWeights> {
+            static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+            let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            let dir =
+                std::env::temp_dir().join(format!("microbrl-start-{}-{n}", std::process::id()));
+            std::fs::create_dir_all(&dir)
+                .with_context(|| format!("{}: cannot create", dir.display()))?;
+            let path = dir.join("start");
+            let weights = model
+                .save(&path)
+                .and_then(|()| model::starting_weights(&path, spec, &system));
+            let _ = std::fs::remove_dir_all(&dir);
+            weights
+        })
+        .py()
+    }
+
     pub(crate) fn model(&self) -> PyResult<&Arc<dyn SystemModel>> {
         self.inner
             .as_ref()
@@ -117,6 +194,7 @@ impl NativeModel {
     /// Trains `name` (`darmdn:10`, `pets@reference`, …) with `overrides` (`key=value`) on the
     /// trace at `trace`, seeded `seed`: the same model, bit for bit, as `mbrl train`.
     #[staticmethod]
+    #[allow(clippy::too_many_arguments)]
     fn fit(
         py: Python<'_>,
         name: &str,
@@ -128,50 +206,95 @@ impl NativeModel {
         keep_unhealthy: bool,
     ) -> PyResult<Self> {
         let spec = ModelSpec::parse(name, &overrides).py()?;
-        let policy = mbrl::HealthPolicy {
-            attempts: fit_attempts.max(1),
-            keep_unhealthy,
-        };
-        let mut stop: Option<PyErr> = None;
-        let result = py.detach(|| -> anyhow::Result<Box<dyn SystemModel>> {
-            let t = mbrl::read_trace(&trace, mbrl::ReadMode::Strict)?;
-            let data = Transitions::from_trace(&t).with_context(|| trace.display().to_string())?;
-            model::check_fit_memory(
-                &spec,
-                data.len(),
-                data.observation_dim + data.action_dim,
-                data.observation_dim,
-                1,
-                (max_memory_gib * (1u64 << 30) as f64) as u64,
-            )?;
-            // Every epoch: a pending Python signal (Ctrl-C) raises mbrl's stop flag, which the
-            // trainer's next safe point turns into an error.
-            let mut poll = |_: model::EpochProgress<'_>| {
-                if stop.is_none() {
-                    if let Err(e) = Python::attach(|py| py.check_signals()) {
-                        stop = Some(e);
-                        mbrl::interrupt::request(mbrl::interrupt::SIGINT);
-                    }
-                }
-            };
-            mbrl::fit_one_checked(
-                &spec,
-                &data,
-                seed,
-                &TrainOptions::default(),
-                policy,
-                "",
-                &mut poll,
-            )
-            .with_context(|| format!("{}: training {}", trace.display(), spec.name))
-        });
-        if let Some(e) = stop {
-            mbrl::interrupt::clear();
-            return Err(e);
+        let data = py
+            .detach(|| -> anyhow::Result<Transitions> {
+                let t = mbrl::read_trace(&trace, mbrl::ReadMode::Strict)?;
+                Transitions::from_trace(&t).with_context(|| trace.display().to_string())
+            })
+            .py()?;
+        let label = trace.display().to_string();
+        let health = (fit_attempts, keep_unhealthy);
+        Self::fit_data(py, spec, data, seed, max_memory_gib, health, None, &label)
+    }
+
+    /// Trains `name` with `overrides` on transitions held in memory: rows of `observations`
+    /// (N × d), `actions` and `next` (N × d) of system `system`, `episodes[i]` the episode
+    /// row i belongs to (rows of one episode in step order). Seeded as `fit`: the rows of a
+    /// trace, given here, give `fit`'s model of that trace bit for bit. With `start`, the fit
+    /// starts from that model's weights (the loop's warm start; same family and
+    /// architecture).
+    #[staticmethod]
+    #[allow(clippy::too_many_arguments)]
+    fn fit_arrays(
+        py: Python<'_>,
+        name: &str,
+        system: &str,
+        observations: PyReadonlyArray2<'_, f64>,
+        actions: PyReadonlyArray2<'_, f64>,
+        next: PyReadonlyArray2<'_, f64>,
+        episodes: Vec<u32>,
+        overrides: Vec<String>,
+        seed: u64,
+        max_memory_gib: f64,
+        fit_attempts: usize,
+        keep_unhealthy: bool,
+        start: Option<PyRef<'_, NativeModel>>,
+    ) -> PyResult<Self> {
+        let spec = ModelSpec::parse(name, &overrides).py()?;
+        let system = py.detach(|| mbrl::system_by_name(system)).py()?;
+        let sys_spec = system.spec();
+        let (d, da) = (sys_spec.observation_dim(), sys_spec.action_dim());
+        let (o, n) = rows(&observations, "observations", d)?;
+        let (a, na) = rows(&actions, "actions", da)?;
+        let (x, nx) = rows(&next, "next", d)?;
+        arrays::same_count(&[
+            ("observations", n),
+            ("actions", na),
+            ("next", nx),
+            ("episodes", episodes.len()),
+        ])?;
+        if n == 0 {
+            return Err(value_error("no transitions to fit on"));
         }
-        let model = result.map_err(to_py)?;
-        let sidecar = sidecar_of(model.as_ref());
-        Self::from_model(model, sidecar)
+        finite(o, "observations")?;
+        finite(x, "next")?;
+        let a = admit_actions(system, a)?;
+        // Steps count from 0 within each run of one episode id, as a trace's rows do.
+        let mut step = Vec::with_capacity(n);
+        for (i, e) in episodes.iter().enumerate() {
+            let s = match i {
+                0 => 0,
+                _ if episodes[i - 1] == *e => step[i - 1] + 1,
+                _ => 0,
+            };
+            step.push(s);
+        }
+        let data = Transitions {
+            system,
+            observation_dim: d,
+            observations: o.to_vec(),
+            actions: a.into_owned(),
+            action_dim: da,
+            next: x.to_vec(),
+            episode: episodes,
+            step,
+            source_hash: String::new(),
+        };
+        let initial = match start {
+            None => None,
+            Some(m) => Some(m.weights_for(py, &spec)?),
+        };
+        let health = (fit_attempts, keep_unhealthy);
+        Self::fit_data(
+            py,
+            spec,
+            data,
+            seed,
+            max_memory_gib,
+            health,
+            initial,
+            "arrays",
+        )
     }
 
     /// Writes `PATH.safetensors` and `PATH.json`, as `mbrl train --out PATH` does.

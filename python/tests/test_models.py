@@ -73,6 +73,47 @@ def test_a_loaded_model_predicts_and_samples_as_the_fitted_one(traces, pendulum_
         assert np.array_equal(here, fitted.log_density(o, a, x))
 
 
+def test_fits_from_arrays_and_frames_are_the_clis_fit_of_the_same_rows(work, traces, pendulum_models):
+    system = microbrl.System("pendulum")
+    frame = pl.read_parquet(f"{traces['pendulum']}.parquet")
+    o, a, x = transitions(frame, system)
+    episodes = np.repeat(sorted(set(frame["episode"].to_list())), 60)
+    cli = pendulum_models["darmdn:3"]
+    for model in (
+        microbrl.fit_arrays("darmdn:3", "pendulum", o, a, x, episodes, set={"epochs": 3}, seed=5),
+        microbrl.fit("darmdn:3", frame, system="pendulum", set={"epochs": 3}, seed=5),
+    ):
+        path = work / "from_memory"
+        model.save(path)
+        assert path.with_suffix(".safetensors").read_bytes() == cli.with_suffix(".safetensors").read_bytes()
+    with pytest.raises(ValueError, match="system="):
+        microbrl.fit("darmdn:3", frame, set={"epochs": 1})
+    with pytest.raises(ValueError, match="episodes has 5 rows"):
+        microbrl.fit_arrays("darmdn:3", "pendulum", o, a, x, episodes[:5])
+
+
+def test_a_fit_can_start_from_another_models_weights(traces, pendulum_models):
+    system = microbrl.System("pendulum")
+    o, a, x = transitions(pl.read_parquet(f"{traces['pendulum']}.parquet"), system)
+    start = microbrl.load_model(pendulum_models["pets"])
+    # One epoch at a vanishing rate from the start: the start's predictions, within rounding;
+    # the same epoch from scratch is another model altogether. (PETS's members are plain
+    # MLPs: a net with batch norm would move its running statistics even at rate 0.)
+    tiny = {"epochs": 1, "lr": 1e-12}
+    once = {"fit_attempts": 1, "keep_unhealthy": True}
+    # The start's own seed: the same validation split, so the same standardisers.
+    warm = microbrl.fit_arrays("pets", "pendulum", o, a, x, set=tiny, seed=5, start=start, **once)
+    cold = microbrl.fit_arrays("pets", "pendulum", o, a, x, set=tiny, seed=5, **once)
+    want = start.predict_mean(o, a)
+    assert np.abs(warm.predict_mean(o, a) - want).max() < 1e-6
+    assert np.abs(cold.predict_mean(o, a) - want).max() > 1e-2
+    # From a trace file too (the fit then reads it as a frame).
+    again = microbrl.fit("pets", f"{traces['pendulum']}.parquet", set=tiny, seed=5, start=start, **once)
+    assert np.array_equal(again.predict_mean(o, a), warm.predict_mean(o, a))
+    with pytest.raises(ValueError, match="same configuration|warm start"):
+        microbrl.fit_arrays("pets", "pendulum", o, a, x, set={"epochs": 1, "width": 7}, start=start, **once)
+
+
 def arlin_by_lstsq(o, a, x, features):
     """Per dimension j: y_j on [1, features, y_<j] by numpy least squares; σ_j the RMS residual."""
     f = features(o, a)
