@@ -9,6 +9,15 @@ limit by default). Predicted angles are wrapped into [−π, π) and bounded obs
 into their bounds, so every observation lies in `observation_space` (the authors' model
 environment clips the same way; a draw past a bound would otherwise compound).
 
+Spaces: those of the real gymnasium environment where there is one — a `gym:ENV_ID`
+system's own, and for the built-in `pendulum`, `cartpole` and `mountaincar_continuous`
+gymnasium's Pendulum-v1, CartPole-v1 and MountainCarContinuous-v0 (float32, their bounds) —
+so that an agent trained inside a model moves to the real environment (Stable-Baselines3's
+`set_env` compares the spaces). Observations are returned in the space's dtype; the
+environment's own state, and what the `reward` and `terminated` callables see, stay float64,
+as gymnasium's environments keep theirs. Other systems (raw-angle Acrobot, logged systems)
+keep mbrl's float64 spaces.
+
 Initial observations: `initial=None` draws from the system's own reset distribution
 (built-in simulators); a trace path takes its episodes' first observations; an array (M × d)
 gives them directly. Each reset picks one uniformly with the env's `np_random`, unless
@@ -27,7 +36,37 @@ from gymnasium.vector.utils import batch_space
 from ._load import _native
 from .frames import open_trace
 from .models import Model
-from .systems import action_rows, rows
+from .systems import System, action_rows, rows
+
+# Built-in systems that observe what a gymnasium environment observes, in its order.
+GYMNASIUM_TWINS = {
+    "pendulum": "Pendulum-v1",
+    "cartpole": "CartPole-v1",
+    "mountaincar_continuous": "MountainCarContinuous-v0",
+}
+
+_SPACES: dict = {}
+
+
+def env_spaces(system: System):
+    """(observation space, action space) of the model environments of `system`: the real
+    gymnasium environment's where it has one (see the module's doc), else mbrl's."""
+    name = system.name
+    if name not in _SPACES:
+        twin = name[len("gym:"):] if name.startswith("gym:") else GYMNASIUM_TWINS.get(name)
+        spaces = (system.observation_space, system.action_space)
+        if twin is not None:
+            real = gym.make(twin, disable_env_checker=True)
+            theirs = (real.observation_space, real.action_space)
+            real.close()
+            same_shape = theirs[0].shape == spaces[0].shape and (
+                theirs[1].n == spaces[1].n if isinstance(spaces[1], gym.spaces.Discrete) else theirs[1].shape == spaces[1].shape
+            )
+            if not same_shape:
+                raise ValueError(f"{name}: gymnasium's {twin} has other spaces ({theirs}) than mbrl's ({spaces})")
+            spaces = theirs
+        _SPACES[name] = spaces
+    return _SPACES[name]
 
 
 def _starts(model: Model, initial):
@@ -131,8 +170,8 @@ class ModelEnv(gym.Env):
         if not isinstance(model, Model):
             raise ValueError("model must be a microbrl.Model (fit or load_model)")
         self.model = model
-        self.observation_space = model.system.observation_space
-        self.action_space = model.system.action_space
+        self.observation_space, self.action_space = env_spaces(model.system)
+        self._dtype = self.observation_space.dtype
         self._starts = _starts(model, initial)
         _check_rules(model, reward, terminated)
         self._reward = reward
@@ -148,7 +187,7 @@ class ModelEnv(gym.Env):
         self._obs = given if given is not None else _initial(self.model, self._starts, self.np_random, 1)
         self._rng = _native.Rng(int(self.np_random.integers(0, 2**63 - 1)))
         self._steps = 0
-        return self._obs[0].copy(), {}
+        return self._obs[0].astype(self._dtype), {}
 
     def step(self, action):
         if self._obs is None:
@@ -161,7 +200,7 @@ class ModelEnv(gym.Env):
         self._steps += 1
         truncated = self.max_episode_steps is not None and self._steps >= self.max_episode_steps
         self._obs = nxt
-        return obs.copy(), reward, terminated, truncated, {}
+        return obs.astype(self._dtype), reward, terminated, truncated, {}
 
 
 class ModelVectorEnv(VectorEnv):
@@ -179,8 +218,8 @@ class ModelVectorEnv(VectorEnv):
             raise ValueError("num_envs must be at least 1")
         self.model = model
         self.num_envs = int(num_envs)
-        self.single_observation_space = model.system.observation_space
-        self.single_action_space = model.system.action_space
+        self.single_observation_space, self.single_action_space = env_spaces(model.system)
+        self._dtype = self.single_observation_space.dtype
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._starts = _starts(model, initial)
@@ -202,7 +241,7 @@ class ModelVectorEnv(VectorEnv):
         self._rng = _native.Rng(int(self.np_random.integers(0, 2**63 - 1)))
         self._steps[:] = 0
         self._ended[:] = False
-        return self._obs.copy(), {}
+        return self._obs.astype(self._dtype), {}
 
     def step(self, actions):
         if self._obs is None:
@@ -228,4 +267,4 @@ class ModelVectorEnv(VectorEnv):
             self._steps[again] = 0
         self._ended = terminated | truncated
         self._obs = nxt
-        return nxt.copy(), rewards, terminated, truncated, {}
+        return nxt.astype(self._dtype), rewards, terminated, truncated, {}

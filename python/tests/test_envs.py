@@ -71,8 +71,11 @@ def test_steps_are_the_models_draws_and_the_systems_reward(pendulum_mdn):
         nxt, reward, terminated, truncated, _ = env.step(u)
         again, *_ = twin.step(u)
         assert np.array_equal(nxt, again), "the same seed steps the same way"
+        # The reward of the float64 step; the agent sees its float32 observations, as
+        # gymnasium's Pendulum-v1 shows its own.
+        assert nxt.dtype == np.float32
         theta = np.arctan2(obs[1], obs[0])
-        assert reward == pytest.approx(-(theta**2 + 0.1 * obs[2] ** 2 + 0.001 * u[0] ** 2), abs=1e-12)
+        assert reward == pytest.approx(-(theta**2 + 0.1 * obs[2] ** 2 + 0.001 * u[0] ** 2), abs=2e-5)
         assert np.all(nxt >= low) and np.all(nxt <= high)
         assert not terminated and truncated == (t == 199)
         obs = nxt
@@ -85,12 +88,16 @@ def test_steps_are_the_models_draws_and_the_systems_reward(pendulum_mdn):
 def test_a_deterministic_models_env_steps_its_mean_clipped_into_the_space(traces):
     model = microbrl.fit("darmdn_det:3", f"{traces['pendulum']}.parquet", set={"epochs": 3})
     env = microbrl.ModelEnv(model)
-    obs, _ = env.reset(seed=1)
+    # The environment's own state is float64 (its observations float32): follow it from a
+    # float64 start.
+    state = np.array([np.cos(0.4), np.sin(0.4), -1.3])
+    obs, _ = env.reset(seed=1, options={"initial_observation": state})
+    assert np.array_equal(obs, state.astype(np.float32))
+    low, high = env.observation_space.low.astype(np.float64), env.observation_space.high.astype(np.float64)
     for u in [-2.0, 0.3, 2.0, 1.0]:
         nxt, *_ = env.step([u])
-        want = np.clip(model.predict_mean(obs, [u])[0], env.observation_space.low, env.observation_space.high)
-        assert np.array_equal(nxt, want)
-        obs = nxt
+        state = np.clip(model.predict_mean(state, [u])[0], low, high)
+        assert np.array_equal(nxt, state.astype(np.float32))
 
 
 def test_the_vector_env_is_n_envs_in_one_call_with_next_step_autoreset(pendulum_mdn, arlin_models):
@@ -280,13 +287,13 @@ def test_resets_take_an_initial_observation_and_a_seed_per_env(pendulum_mdn):
     env = microbrl.ModelEnv(pendulum_mdn)
     start = np.array([np.cos(0.2), np.sin(0.2), 0.7])
     obs, _ = env.reset(seed=0, options={"initial_observation": start})
-    assert np.array_equal(obs, start)
+    assert np.array_equal(obs, start.astype(np.float32))
     with pytest.raises(ValueError, match="initial_observation"):
         env.reset(options={"initial_observation": [np.nan, 0.0, 0.0]})
     vector = microbrl.ModelVectorEnv(pendulum_mdn, 3)
     starts = np.array([start, -start, 2 * start]) * [1, 1, 0.5]
     obs, _ = vector.reset(seed=5, options={"initial_observations": starts})
-    assert np.array_equal(obs, starts)
+    assert np.array_equal(obs, starts.astype(np.float32))
     # One seed per env, as SyncVectorEnv takes them: the same list gives the same starts.
     first, _ = vector.reset(seed=[1, 2, 3])
     second, _ = vector.reset(seed=[1, 2, 3])
