@@ -127,6 +127,24 @@ def _seeded(seed, n: int):
     return gym.utils.seeding.np_random(int(seed))
 
 
+def batched_step(env, space, actions):
+    """One step of `env.num_envs` model episodes in one native call, before any autoreset:
+    (next observations N × d float64, rewards, terminated, truncated), the `reward` and
+    `terminated` callables applied to the batch when given, the step counts advanced.
+    Shared by `ModelVectorEnv` and `microbrl.sb3.ModelVecEnv`, which reset differently."""
+    n = env.num_envs
+    a = action_rows(space, actions, n)
+    nxt, rewards, terminated = env.model._native.transition(env._obs, a, env._rng)
+    if env._reward is not None:
+        rewards = np.asarray(env._reward(env._obs.copy(), actions, nxt.copy()), dtype=np.float64).reshape(n)
+    if env._terminated is not None:
+        terminated = np.asarray(env._terminated(nxt.copy()), dtype=bool).reshape(n)
+    env._steps += 1
+    limit = env.max_episode_steps
+    truncated = env._steps >= limit if limit is not None else np.zeros(n, dtype=bool)
+    return nxt, rewards, terminated, truncated
+
+
 def _check_rules(model: Model, reward, terminated):
     """Refuses a model environment whose rewards would be NaN or whose episodes would never
     end for want of the system's own rules: the user gives them."""
@@ -246,16 +264,7 @@ class ModelVectorEnv(VectorEnv):
     def step(self, actions):
         if self._obs is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        a = action_rows(self.single_action_space, actions, self.num_envs)
-        nxt, rewards, terminated = self.model._native.transition(self._obs, a, self._rng)
-        if self._reward is not None:
-            rewards = np.asarray(self._reward(self._obs.copy(), actions, nxt.copy()), dtype=np.float64).reshape(self.num_envs)
-        if self._terminated is not None:
-            terminated = np.asarray(self._terminated(nxt.copy()), dtype=bool).reshape(self.num_envs)
-        self._steps += 1
-        truncated = (
-            self._steps >= self.max_episode_steps if self.max_episode_steps is not None else np.zeros(self.num_envs, dtype=bool)
-        )
+        nxt, rewards, terminated, truncated = batched_step(self, self.single_action_space, actions)
         # Next-step autoreset: the episodes that ended at the previous step start again now.
         # (np.count_nonzero, not .any(): a few µs less on every call.)
         again = self._ended

@@ -19,9 +19,8 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
 from ._load import _native
-from .envs import _check_rules, _initial, _seeded, _spec_limit, _starts, env_spaces
+from .envs import _check_rules, _initial, _seeded, _spec_limit, _starts, batched_step, env_spaces
 from .models import Model
-from .systems import action_rows
 
 
 class ModelVecEnv(VecEnv):
@@ -67,17 +66,7 @@ class ModelVecEnv(VecEnv):
     def step_wait(self):
         if self._obs is None:
             raise RuntimeError("call reset() before step()")
-        actions = self._actions
-        a = action_rows(self.action_space, actions, self.num_envs)
-        nxt, rewards, terminated = self.model._native.transition(self._obs, a, self._rng)
-        if self._reward is not None:
-            rewards = np.asarray(self._reward(self._obs.copy(), actions, nxt.copy()), dtype=np.float64).reshape(self.num_envs)
-        if self._terminated is not None:
-            terminated = np.asarray(self._terminated(nxt.copy()), dtype=bool).reshape(self.num_envs)
-        self._steps += 1
-        truncated = (
-            self._steps >= self.max_episode_steps if self.max_episode_steps is not None else np.zeros(self.num_envs, dtype=bool)
-        )
+        nxt, rewards, terminated, truncated = batched_step(self, self.action_space, self._actions)
         dones = terminated | truncated
         infos = [{} for _ in range(self.num_envs)]
         obs = nxt
