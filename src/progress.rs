@@ -1,12 +1,14 @@
 //! Progress on stderr for the long commands: a bar when stderr is a terminal, and otherwise
 //! plain lines, one per finished unit of work (an epoch, a fold, a loop epoch, a task) and at
-//! most one every few seconds (the last unit always), each with the elapsed time and an
-//! estimate of what is left. That is what cargo and pip print when nobody watches: a run
+//! most one every few seconds, each with the elapsed time and an estimate of what is left. A
+//! run says nothing before its first interval has passed, so that a short command's stderr
+//! stays as it was (an error is its one line); once it has spoken, its last unit is always
+//! said. That is what cargo and pip print when nobody watches: a run
 //! under `nohup`, in a CI log or a Slurm task's log shows where it is, so a slow run can be
 //! told from a hung one.
 //!
-//! `MBRL_PROGRESS_INTERVAL` (seconds, default 5) sets the least time between two plain
-//! lines; 0 prints every unit.
+//! `MBRL_PROGRESS_INTERVAL` (seconds, default 5) sets the least time before the first plain
+//! line and between two; 0 prints every unit.
 
 use std::io::IsTerminal;
 use std::time::{Duration, Instant};
@@ -149,8 +151,9 @@ impl Progress {
         }
         p.pos = pos;
         let now = Instant::now();
-        let due = p.last_line.is_none_or(|t| now - t >= p.interval);
-        if due || (p.len > 0 && pos >= p.len) {
+        let due = now - p.last_line.unwrap_or(p.started) >= p.interval;
+        let last = p.len > 0 && pos >= p.len && p.last_line.is_some();
+        if due || last {
             p.last_line = Some(now);
             p.printed = pos;
             eprintln!("{}", p.line(now));
@@ -162,7 +165,7 @@ impl Progress {
     pub fn finish(&self) {
         self.bar.finish_and_clear();
         if let Some(p) = &self.plain {
-            if p.pos > 0 && p.printed != p.pos {
+            if p.last_line.is_some() && p.printed != p.pos {
                 eprintln!("{}", p.line(Instant::now()));
             }
         }

@@ -9,7 +9,7 @@ from .systems import System, systems
 from .models import Model, Rng, fit, fit_arrays, load_model
 from .planners import Planner, episode_seeds
 from .frames import open_trace, read_loop, read_metrics
-from .envs import ModelEnv, ModelVectorEnv
+from .envs import ModelEnv, ModelVectorEnv, register
 from .cli import run
 
 __version__ = _native.__version__
@@ -30,6 +30,7 @@ __all__ = [
     "read_loop",
     "ModelEnv",
     "ModelVectorEnv",
+    "register",
     "run",
     "set_threads",
     "UnhealthyFitError",

@@ -167,7 +167,13 @@ def _check_rules(model: Model, reward, terminated):
     raise ValueError(f"{system.name} has no {rules} rule of its own ({why}): give {' and '.join(missing)}")
 
 
-def _spec_limit(model: Model, max_episode_steps):
+def _spec_limit(model: Model, max_episode_steps, time_limit: bool = True):
+    """The env's own time limit: `max_episode_steps`, else the system's episode limit; None
+    (never truncates) with `time_limit=False`, for a wrapper's TimeLimit to do it."""
+    if not time_limit:
+        if max_episode_steps is not None:
+            raise ValueError("give max_episode_steps or time_limit=False, not both")
+        return None
     if max_episode_steps is None:
         return model.system.spec.get("episode_limit")
     if int(max_episode_steps) < 1:
@@ -176,15 +182,19 @@ def _spec_limit(model: Model, max_episode_steps):
 
 
 class ModelEnv(gym.Env):
-    """`ModelEnv(model, initial=None, reward=None, terminated=None, max_episode_steps=None)`.
+    """`ModelEnv(model, initial=None, reward=None, terminated=None, max_episode_steps=None,
+    time_limit=True)`.
 
     `reward(obs, action, next_obs) -> float` and `terminated(next_obs) -> bool` replace the
-    system's own rules when given.
+    system's own rules when given. The env truncates after `max_episode_steps` (default: the
+    system's episode limit); with `time_limit=False` it never does, for gymnasium's
+    TimeLimit to (`microbrl.register` registers it so, and `gym.make` then wraps one TimeLimit,
+    not two).
     """
 
     metadata = {"render_modes": []}
 
-    def __init__(self, model: Model, initial=None, reward=None, terminated=None, max_episode_steps=None):
+    def __init__(self, model: Model, initial=None, reward=None, terminated=None, max_episode_steps=None, time_limit=True):
         if not isinstance(model, Model):
             raise ValueError("model must be a microbrl.Model (fit or load_model)")
         self.model = model
@@ -194,7 +204,7 @@ class ModelEnv(gym.Env):
         _check_rules(model, reward, terminated)
         self._reward = reward
         self._terminated = terminated
-        self.max_episode_steps = _spec_limit(model, max_episode_steps)
+        self.max_episode_steps = _spec_limit(model, max_episode_steps, time_limit)
         self._obs = None
         self._steps = 0
         self._rng = None
@@ -277,3 +287,21 @@ class ModelVectorEnv(VectorEnv):
         self._ended = terminated | truncated
         self._obs = nxt
         return nxt.astype(self._dtype), rewards, terminated, truncated, {}
+
+
+def register(env_id: str, model: Model, max_episode_steps=None, **env_kwargs) -> None:
+    """Registers `model`'s environment with gymnasium under `env_id`, so that
+    `gym.make(env_id)` (and `gym.make_vec`, SB3's `make_vec_env`) build it: a `ModelEnv` with
+    `env_kwargs` (`initial`, `reward`, `terminated`) and no time limit of its own, inside the
+    one TimeLimit gymnasium adds for `max_episode_steps` (default: the system's episode limit;
+    none for a system without one). The model travels in the spec's kwargs, which gym.make
+    deep-copies: a copy of the same model (it pickles as its file pair)."""
+    if not isinstance(model, Model):
+        raise ValueError("model must be a microbrl.Model (fit or load_model)")
+    limit = _spec_limit(model, max_episode_steps)
+    gym.register(
+        env_id,
+        entry_point="microbrl.envs:ModelEnv",
+        kwargs={"model": model, "time_limit": False, **env_kwargs},
+        max_episode_steps=limit,
+    )

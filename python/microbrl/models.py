@@ -119,6 +119,80 @@ class Model:
         environments are built on it; a Dyna or MBPO loop may call it directly."""
         return self._native.transition(*self._inputs(observations, actions), rng)
 
+    def predictive_std(self, observations, actions, next_observations) -> np.ndarray:
+        """The spread of each row's predicted step (N × d): per dimension the standard
+        deviation of the model's predictive distribution given the observation, the action and
+        `next_observations`' earlier dimensions (the conditional an autoregressive model draws
+        from); a mixture's or ensemble's whole spread; zero for a deterministic model."""
+        o, a = self._inputs(observations, actions)
+        x = rows(next_observations, self.system.observation_dim, "next_observations")
+        return self._native.predictive_std(o, a, x)
+
+    def branched_rollout(self, starts, policy, horizon: int, rng=None, seed=None, reward=None, terminated=None) -> dict:
+        """MBPO-style branched rollouts: from each of M real states `starts` (M × d, e.g. a
+        replay buffer's sample), `horizon` steps of `policy` (a callable from an M × d batch
+        of observations to M actions) inside the model, in one batched call per step.
+
+        Returns a dict of arrays: `observations` M × (horizon + 1) × d (the starts first),
+        `actions` M × horizon × k, `rewards` and `terminated` M × horizon, `mask` M × horizon
+        (True where the step was taken: a row stops at its first termination, and its later
+        entries repeat its last observation with reward 0), and `std` M × horizon × d, each
+        step's predictive spread (`predictive_std`), from which MOPO's penalty or MBPO's
+        uncertainty filter is a line. Each step is `transition`'s (draws from `rng` or
+        `seed`); `reward(obs, act, next)` and `terminated(next)` take batches and replace the
+        system's rules when given."""
+        horizon = int(horizon)
+        if horizon < 1:
+            raise ValueError("horizon must be at least 1")
+        g = _rng(rng, seed)
+        system = self.system
+        if reward is None and not system.has_reward_rule:
+            raise ValueError(f"{system.name} has no reward rule of its own: give reward=")
+        if terminated is None and not system.has_termination_rule:
+            raise ValueError(f"{system.name} has no termination rule of its own: give terminated=")
+        obs = rows(starts, system.observation_dim, "starts").copy()
+        if not np.isfinite(obs).all():
+            raise ValueError("starts must be finite")
+        m, d = obs.shape
+        k = 1 if system.spec["action"]["type"] == "discrete" else len(system.spec["action"]["names"])
+        out_obs = np.empty((m, horizon + 1, d))
+        out_act = np.zeros((m, horizon, k))
+        out_rew = np.zeros((m, horizon))
+        out_term = np.zeros((m, horizon), dtype=bool)
+        out_mask = np.zeros((m, horizon), dtype=bool)
+        out_std = np.zeros((m, horizon, d))
+        out_obs[:, 0] = obs
+        alive = np.ones(m, dtype=bool)
+        for t in range(horizon):
+            live = np.flatnonzero(alive)
+            if live.size == 0:
+                out_obs[:, t + 1] = out_obs[:, t]
+                continue
+            here = obs[live]
+            acts = np.asarray(policy(here.copy()))
+            a = action_rows(system.action_space, acts, live.size)
+            nxt, rew, term = self._native.transition(here, a, g)
+            if reward is not None:
+                rew = np.asarray(reward(here.copy(), acts, nxt.copy()), dtype=np.float64).reshape(live.size)
+            if terminated is not None:
+                term = np.asarray(terminated(nxt.copy()), dtype=bool).reshape(live.size)
+            out_std[live, t] = self._native.predictive_std(here, a, nxt)
+            out_act[live, t] = a
+            out_rew[live, t] = rew
+            out_term[live, t] = term
+            out_mask[live, t] = True
+            obs[live] = nxt
+            out_obs[:, t + 1] = obs
+            alive[live[term]] = False
+        return {
+            "observations": out_obs,
+            "actions": out_act,
+            "rewards": out_rew,
+            "terminated": out_term,
+            "mask": out_mask,
+            "std": out_std,
+        }
+
     def __reduce__(self):
         # A model is its file pair: pickled as the bytes `save` writes, so that a copy (a
         # SubprocVecEnv worker's, gym.make's deep copy of its kwargs) is the same model.

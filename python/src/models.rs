@@ -381,6 +381,51 @@ impl NativeModel {
         arrays::predictions(py, out, n, self.system.observation_dim(), &name)
     }
 
+    /// The spread of the model's predictive distribution of each row's step (N × d): per
+    /// dimension the standard deviation of its predictive column given the observation, the
+    /// action and `next`'s earlier dimensions (an autoregressive model's conditional at the
+    /// drawn earlier values; a mixture's or an ensemble's whole spread; a KDE model's over
+    /// its own samples). Zero for a deterministic model. What MOPO-style penalties and
+    /// MBPO's rollout filters are written from.
+    fn predictive_std<'py>(
+        &self,
+        py: Python<'py>,
+        observations: PyReadonlyArray2<'py, f64>,
+        actions: PyReadonlyArray2<'py, f64>,
+        next: PyReadonlyArray2<'py, f64>,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let (o, a, n) = self.inputs(&observations, &actions)?;
+        let d = self.system.observation_dim();
+        let (x, nx) = rows(&next, "next", d)?;
+        arrays::same_count(&[("observations", n), ("next", nx)])?;
+        finite(x, "next")?;
+        let model = self.model()?;
+        if model.density() == Density::None {
+            return arrays::matrix(py, vec![0.0; n * d], n, d);
+        }
+        let data = Transitions {
+            system: self.system,
+            observation_dim: d,
+            observations: o.to_vec(),
+            actions: a.to_vec(),
+            action_dim: self.system.spec().action_dim(),
+            next: x.to_vec(),
+            episode: vec![0; n],
+            step: (0..n as u32).collect(),
+            source_hash: String::new(),
+        };
+        let out = py
+            .detach(|| -> anyhow::Result<Vec<f64>> {
+                let predictive = model.predictive(&data)?;
+                let columns = predictive.columns().context("the model gave no density")?;
+                Ok((0..n)
+                    .flat_map(|i| columns.iter().map(move |c| c.std(i)))
+                    .collect())
+            })
+            .py()?;
+        arrays::matrix(py, out, n, d)
+    }
+
     /// log p(next | observation, action) of each row (N): the product of the model's
     /// per-dimension predictive densities at the true earlier dimensions, or the model's exact
     /// joint density where it has one (RealNVP). A deterministic model has none.

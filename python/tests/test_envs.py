@@ -301,3 +301,26 @@ def test_resets_take_an_initial_observation_and_a_seed_per_env(pendulum_mdn):
     assert np.array_equal(first, second) and not np.array_equal(first, other)
     with pytest.raises(ValueError, match="3 envs"):
         vector.reset(seed=[1, 2])
+
+
+def test_gym_make_leaves_truncation_to_its_time_limit(pendulum_mdn):
+    # Pendulum's own limit is 200 steps; the id registers 250, and only gymnasium's
+    # TimeLimit counts them (a ModelEnv left at its own limit would end at 200).
+    microbrl.register("MicrobrlLongPendulum-v0", pendulum_mdn, max_episode_steps=250)
+    assert gym.spec("MicrobrlLongPendulum-v0").max_episode_steps == 250
+    env = gym.make("MicrobrlLongPendulum-v0")
+    env.reset(seed=0)
+    for step in range(1, 251):
+        *_, truncated, _ = env.step(np.array([0.0]))
+        assert truncated == (step == 250), step
+    endless = microbrl.ModelEnv(pendulum_mdn, time_limit=False)
+    endless.reset(seed=0)
+    assert not any(endless.step(np.array([0.0]))[3] for _ in range(300))
+    with pytest.raises(ValueError, match="not both"):
+        microbrl.ModelEnv(pendulum_mdn, max_episode_steps=5, time_limit=False)
+    # Without a limit given, the system's: one TimeLimit of 200.
+    microbrl.register("MicrobrlPendulum-v0", pendulum_mdn)
+    made = gym.make("MicrobrlPendulum-v0")
+    made.reset(seed=1)
+    ends = [made.step(np.array([0.5]))[3] for _ in range(200)]
+    assert ends == [False] * 199 + [True] and gym.spec("MicrobrlPendulum-v0").max_episode_steps == 200

@@ -242,3 +242,61 @@ def test_fits_are_health_checked_and_a_fit_that_cannot_train_raises(traces):
     assert kept.health["kept_unhealthy"] is True
     assert [c["failed"] is not None for c in kept.health["attempts"]] == [True, True]
     assert microbrl.fit("arlin", trace).health is None
+
+
+def test_branched_rollouts_from_real_states_are_the_models_steps_with_their_spread(traces, pendulum_models):
+    model = microbrl.load_model(pendulum_models["darmdn:3"])
+    o, a, x = transitions(pl.read_parquet(f"{traces['pendulum']}.parquet"), model.system)
+    starts = o[::17][:9]  # real states, as a replay buffer's sample
+
+    def policy(obs):
+        return np.clip(-1.5 * obs[:, 2:3], -2, 2)
+
+    out = model.branched_rollout(starts, policy, 6, seed=11)
+    assert out["observations"].shape == (9, 7, 3) and out["std"].shape == (9, 6, 3)
+    assert np.array_equal(out["observations"][:, 0], starts) and out["mask"].all()
+    # By hand, one batched transition a step from the same stream, the spread of each step.
+    rng, here = microbrl.Rng(11), starts
+    for t in range(6):
+        acts = policy(here)
+        nxt, rewards, term = model.transition(here, acts, rng)
+        assert np.array_equal(out["actions"][:, t], acts)
+        assert np.array_equal(out["observations"][:, t + 1], nxt)
+        assert np.array_equal(out["rewards"][:, t], rewards) and not term.any()
+        assert np.array_equal(out["std"][:, t], model.predictive_std(here, acts, nxt))
+        here = nxt
+    assert (out["std"] > 0).all()
+
+
+def test_the_spread_is_the_closed_form_sigma_for_arlin_and_zero_for_a_deterministic_model(traces):
+    frame = pl.read_parquet(f"{traces['pendulum']}.parquet")
+    system = microbrl.System("pendulum")
+    o, a, x = transitions(frame, system)
+    arlin = microbrl.fit("arlin", f"{traces['pendulum']}.parquet")
+
+    def features(o, a):
+        return np.column_stack([o, a])
+
+    _, sigmas = arlin_by_lstsq(o, a, x, features)
+    spread = arlin.predictive_std(o, a, x)
+    # ARLin_σ: a Gaussian per dimension with its residual σ, whatever the row.
+    assert spread.shape == x.shape
+    assert np.allclose(spread, np.broadcast_to(sigmas, x.shape), rtol=1e-6, atol=1e-9), (spread[0], sigmas)
+    det = microbrl.fit("darmdn_det:3", f"{traces['pendulum']}.parquet", set={"epochs": 2}, fit_attempts=1, keep_unhealthy=True)
+    assert np.array_equal(det.predictive_std(o, a, x), np.zeros_like(x))
+
+
+def test_a_branched_rollout_stops_each_row_at_its_termination(traces):
+    model = microbrl.fit("arlin", f"{traces['cartpole']}.parquet")
+    frame = pl.read_parquet(f"{traces['cartpole']}.parquet")
+    starts = transitions(frame, model.system)[0][:12]
+    out = model.branched_rollout(starts, lambda obs: np.ones(len(obs), dtype=int), 60, seed=2)
+    ended = out["terminated"].any(axis=1)
+    assert ended.any(), "pushing one way for 60 steps tips the pole"
+    for i in np.flatnonzero(ended):
+        t = int(np.argmax(out["terminated"][i]))
+        assert out["mask"][i, : t + 1].all() and not out["mask"][i, t + 1 :].any()
+        assert (out["observations"][i, t + 2 :] == out["observations"][i, t + 1]).all()
+        assert (out["rewards"][i, t + 1 :] == 0).all() and (out["std"][i, t + 1 :] == 0).all()
+    with pytest.raises(ValueError, match="horizon"):
+        model.branched_rollout(starts, lambda obs: np.zeros(len(obs), dtype=int), 0)

@@ -34,10 +34,25 @@ pub fn ok(args: &[&str]) -> String {
     stdout
 }
 
-/// Runs `mbrl`, asserts a clean failure: non-zero exit, one `error:` line naming `needle`.
+/// A line of a long run's progress on a redirected stderr (`mbrl::progress`): `mbrl …: …,
+/// 12s elapsed[, ~1m left]`.
+pub fn is_progress_line(line: &str) -> bool {
+    line.starts_with("mbrl ") && (line.ends_with(" elapsed") || line.ends_with(" left"))
+}
+
+/// `stderr` without the progress lines a run that got far enough printed before it failed
+/// or stopped: what is left is its error.
+pub fn without_progress(stderr: &str) -> String {
+    let kept: Vec<&str> = stderr.lines().filter(|l| !is_progress_line(l)).collect();
+    kept.join("\n")
+}
+
+/// Runs `mbrl`, asserts a clean failure: non-zero exit, one `error:` line naming `needle`
+/// (after any progress lines a run that got far enough printed).
 pub fn fails_with(args: &[&str], needle: &str) -> String {
     let (success, stdout, stderr) = run(args);
     assert!(!success, "mbrl {args:?} should fail:\n{stdout}");
+    let stderr = without_progress(&stderr);
     let stderr = stderr.trim_end();
     assert!(
         !stderr.contains("panicked") && !stderr.contains("internal error"),

@@ -316,7 +316,7 @@ fn bridge_failures_are_clear_errors() {
         .env("MBRL_TEST_BRIDGE_LINES", "250")
         .output()
         .unwrap();
-    let stderr = String::from_utf8_lossy(&died.stderr);
+    let stderr = common::without_progress(&String::from_utf8_lossy(&died.stderr));
     assert!(!died.status.success());
     assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
     assert!(

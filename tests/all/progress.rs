@@ -76,10 +76,9 @@ fn redirected_runs_print_one_plain_line_per_unit_of_work() {
         );
         assert_eq!(line.contains(" left"), i < 5, "{line}");
     }
-    // At the default interval (5 s) a short fit says its first epoch and its last.
-    let lines = progress_lines(&train, "5", "mbrl train darmdn:2: ");
-    assert_eq!(lines.len(), 2, "{lines:#?}");
-    assert!(lines[0].contains("epochs 1/6") && lines[1].contains("epochs 6/6"));
+    // At the default interval (5 s) a fit shorter than that says nothing: a short command's
+    // stderr is as it was.
+    assert_eq!(progress_lines(&train, "5", "mbrl "), Vec::<String>::new());
 
     // The loop: a line per epoch and seed, with the epoch's reward as epochs.parquet has it.
     let run = dir.path().join("run");

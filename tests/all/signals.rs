@@ -45,7 +45,9 @@ fn stop(mut child: Child, signal: i32) -> String {
         libc::kill(child.id() as i32, signal);
     }
     let out = child.wait_with_output().unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr).trim_end().to_string();
+    let stderr = common::without_progress(&String::from_utf8_lossy(&out.stderr))
+        .trim_end()
+        .to_string();
     assert_eq!(out.status.code(), Some(128 + signal), "{stderr}");
     assert_eq!(stderr.lines().count(), 1, "one line:\n{stderr}");
     let name = if signal == SIGINT {
