@@ -48,3 +48,13 @@ class Planner:
         o = np.ascontiguousarray(np.asarray(observation, dtype=np.float64).reshape(-1))
         a = self._native.plan(o)
         return int(a[0]) if self._discrete else np.array(a)
+
+    def plan_sequence(self, observation):
+        """The whole best action sequence from `observation` (horizon × k; horizon indices for
+        a discrete space) and the trajectory the planner predicted for it (horizon × d, the
+        particles' mean), as mbrl-lib's `plan` against `act`. Its first action is what
+        `plan` would have returned; the planner's state advances the same way."""
+        o = np.ascontiguousarray(np.asarray(observation, dtype=np.float64).reshape(-1))
+        actions, path = self._native.plan_sequence(o)
+        actions = np.array(actions)
+        return (actions[:, 0].astype(int) if self._discrete else actions), np.array(path)

@@ -86,6 +86,37 @@ impl NativePlanner {
         py: Python<'_>,
         observation: PyReadonlyArray1<'_, f64>,
     ) -> PyResult<Vec<f64>> {
+        let o = self.checked(&observation)?;
+        let planner = &mut self.planner;
+        py.detach(|| planner.plan(o)).py()
+    }
+
+    /// The whole best sequence found from `observation` (horizon × action values) and the
+    /// trajectory the planner predicted for it (horizon × d, the particles' mean), as
+    /// mbrl-lib's `plan` against `act`; the planner's state advances as `plan`'s does.
+    fn plan_sequence(
+        &mut self,
+        py: Python<'_>,
+        observation: PyReadonlyArray1<'_, f64>,
+    ) -> PyResult<(Vec<Vec<f64>>, Vec<Vec<f64>>)> {
+        let o = self.checked(&observation)?;
+        let planner = &mut self.planner;
+        let kept = planner.keep_plans;
+        planner.keep_plans = true;
+        let planned = py.detach(|| planner.plan(o)).py();
+        planner.keep_plans = kept;
+        planned?;
+        let (_, path, actions) = planner
+            .plans
+            .pop()
+            .ok_or_else(|| value_error("the planner kept no plan"))?;
+        Ok((actions, path))
+    }
+}
+
+impl NativePlanner {
+    /// The observation as a planner takes it: d finite values.
+    fn checked<'a>(&self, observation: &'a PyReadonlyArray1<'_, f64>) -> PyResult<&'a [f64]> {
         let o = observation
             .as_slice()
             .map_err(|_| value_error("the observation is not a contiguous array"))?;
@@ -98,7 +129,6 @@ impl NativePlanner {
             )));
         }
         crate::arrays::finite(o, "the observation")?;
-        let planner = &mut self.planner;
-        py.detach(|| planner.plan(o)).py()
+        Ok(o)
     }
 }

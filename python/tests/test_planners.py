@@ -43,3 +43,27 @@ def test_a_learned_model_planner_gives_the_clis_actions(work, traces):
     planner = microbrl.Planner("icem:30,horizon=6", microbrl.load_model(model_path))
     planner.reset(1)
     assert planner.plan(np.array([1.0, 0.0, 0.0])).shape == (1,)
+
+
+def test_plan_sequence_returns_the_whole_best_sequence_and_its_predicted_path():
+    # On the true dynamics: the predicted path is the simulator's own rollout of the sequence.
+    system = microbrl.System("pendulum")
+    obs = system.reset(3)
+    planner = microbrl.Planner("true-cem:40,horizon=8", "true", system)
+    twin = microbrl.Planner("true-cem:40,horizon=8", "true", system)
+    planner.reset(5)
+    twin.reset(5)
+    actions, path = planner.plan_sequence(obs)
+    assert actions.shape == (8, 1) and path.shape == (8, 3)
+    # Its first action is plan()'s, from the same seeds.
+    assert np.array_equal(actions[0], twin.plan(obs))
+    replay = microbrl.System("pendulum")
+    replay.reset(3)
+    for h in range(8):
+        stepped, *_ = replay.step(actions[h])
+        assert np.allclose(path[h], stepped, rtol=0, atol=1e-12), h
+    assert np.all(np.abs(actions) <= 2.0)
+    # A discrete space gives indices.
+    acrobot = microbrl.System("acrobot")
+    seq, _ = microbrl.Planner("true-rs:20,horizon=5", "true", acrobot).plan_sequence(acrobot.reset(0))
+    assert seq.shape == (5,) and seq.dtype.kind == "i" and set(seq) <= {0, 1, 2}
