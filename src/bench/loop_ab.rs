@@ -13,6 +13,14 @@
 //! reproduce the reward the run recorded, bit for bit: the check that the A/B measures the
 //! loop and nothing else.
 //!
+//! A fit is a draw too: the same data and model with another seed (or only another
+//! validation split) plans measurably differently, so each candidate is fitted `fits` times
+//! (fit k has its own seed, the same for every candidate) and every fit plans the same
+//! episodes. The paired difference of two candidates is then a mean over fits of their
+//! per-fit mean differences, and its CI is over those (Student t, fits − 1 degrees of
+//! freedom): a CI over episodes alone would hold the fits fixed and be too narrow. With one
+//! fit the table says that its CIs are over episodes.
+//!
 //! Everything measured goes to `OUT/episodes.parquet` after each fit, and a killed A/B
 //! continues where it stopped; `OUT/summary.md` is the table with paired 90 % CIs.
 
@@ -170,7 +178,8 @@ pub(crate) struct LoopAbRequest<'a> {
     pub seed: u64,
     pub epochs: &'a [usize],
     pub candidates: &'a [Candidate],
-    /// Episodes each candidate plans at each epoch (split round-robin over the fits).
+    /// Episodes each fit of a candidate plans at each epoch (the same resets for every fit
+    /// and candidate).
     pub episodes: usize,
     /// Fits per (candidate, epoch): the first with the loop's fit seed, the others with
     /// seeds derived from it.
@@ -349,7 +358,7 @@ pub(crate) fn run(req: &LoopAbRequest<'_>, on_line: &mut dyn FnMut(&Value)) -> R
                     let recorded = trace.episodes[epoch - 1].mean_reward();
                     measured.push(row(-1, e.mean_reward(), Some(recorded)));
                 }
-                for i in (k..req.episodes).step_by(req.fits) {
+                for i in 0..req.episodes {
                     let e = run_episode(
                         system,
                         &mut planner,
@@ -450,9 +459,14 @@ pub(crate) fn mean_ci90(v: &[f64]) -> (f64, Option<f64>) {
     (mean, crate::stats::t_ci90(std, v.len()))
 }
 
+/// Per-cluster means of a candidate's A/B episodes: clusters are fits (at one epoch) or
+/// (epoch, fit) pairs (pooled), each the mean over its episodes.
+type Clusters = BTreeMap<(usize, usize), f64>;
+
 /// The summary: per epoch and candidate, the mean episode reward with its 90 % CI and the
-/// paired difference to the first candidate (same episodes), with the loop's own reward
-/// around that epoch beside it; then the same pooled over the epochs.
+/// paired difference to the first candidate (same fit seeds, same episodes), CIs over the
+/// fits (over episodes when there is one fit), with the loop's own reward around that epoch
+/// beside it; then the same pooled over the epochs, with (epoch, fit) as the clusters.
 fn summary_markdown(
     req: &LoopAbRequest<'_>,
     rows: &[AbRow],
@@ -462,41 +476,61 @@ fn summary_markdown(
     let base = &req.candidates[0].label;
     let _ = writeln!(
         s,
-        "# Offline A/B: {} seed {}, {} episodes per (candidate, epoch), {} fit(s)\n",
+        "# Offline A/B: {} seed {}, {} fit(s) × {} episodes per (candidate, epoch)\n",
         req.run.display(),
         req.seed,
-        req.episodes,
-        req.fits
+        req.fits,
+        req.episodes
     );
     let _ = writeln!(
         s,
-        "Mean reward per step of the A/B episodes (90 % CI, Student t over episodes), and the paired difference to `{base}` on the same episodes. \"loop ep.\": the candidate replanning the loop's own episode of that epoch, beside what the run recorded (equal for the run's own model). The paper's level: MAR ≈ 2.03 (RMAR 0.963 with its MAR_ran 0.12, MAR_opt 2.104).\n"
+        "Mean reward per step of the A/B episodes, and the paired difference to `{base}` (the same fit seeds and episodes), each with its 90 % CI (Student t) over the fits' means, or over the episodes where there is one fit (marked *ep.*). \"loop ep.\": fit 0 replanning the loop's own episode of that epoch, beside what the run recorded (equal for the run's own model). The paper's level: MAR ≈ 2.03 (RMAR 0.963 with its MAR_ran 0.12, MAR_opt 2.104).\n"
     );
     let _ = writeln!(
         s,
-        "| epoch | transitions | candidate | mean reward | − {base} (paired) | loop ep. / recorded | best val loss | fit s |"
+        "| epoch | transitions | candidate | mean reward | − {base} (paired) | per fit | loop ep. / recorded | best val loss | fit s |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
-    let episodes_of = |label: &str, epoch: Option<usize>| -> BTreeMap<(usize, i64), f64> {
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|");
+    // The A/B episodes (not the replanned loop episode) of one candidate, by (epoch, fit, episode).
+    let episodes_of = |label: &str, epoch: Option<usize>| -> BTreeMap<(usize, usize, i64), f64> {
         rows.iter()
             .filter(|r| {
                 r.candidate == label && r.episode >= 0 && epoch.is_none_or(|e| r.epoch == e)
             })
-            .map(|r| ((r.epoch, r.episode), r.mean_reward))
+            .map(|r| ((r.epoch, r.fit, r.episode), r.mean_reward))
             .collect()
     };
-    let paired = |label: &str, epoch: Option<usize>| -> Option<(f64, Option<f64>, usize)> {
-        let (a, b) = (episodes_of(label, epoch), episodes_of(base, epoch));
-        let d: Vec<f64> = a
-            .iter()
-            .filter_map(|(k, x)| b.get(k).map(|y| x - y))
-            .collect();
-        (!d.is_empty()).then(|| {
-            let (m, ci) = mean_ci90(&d);
-            (m, ci, d.len())
-        })
+    // Means per (epoch, fit) over the episodes both sides have (all, for one side alone).
+    let clusters = |values: &BTreeMap<(usize, usize, i64), f64>| -> Clusters {
+        let mut sums: BTreeMap<(usize, usize), (f64, usize)> = BTreeMap::new();
+        for (&(e, f, _), &v) in values {
+            let c = sums.entry((e, f)).or_default();
+            c.0 += v;
+            c.1 += 1;
+        }
+        sums.into_iter()
+            .map(|(k, (sum, n))| (k, sum / n as f64))
+            .collect()
     };
-    let fmt_ci = |m: f64, ci: Option<f64>| match ci {
+    // Mean and CI: over the clusters when there are two or more, else over the values.
+    let estimate = |values: &BTreeMap<(usize, usize, i64), f64>| -> (f64, Option<f64>, bool) {
+        let c = clusters(values);
+        if c.len() >= 2 {
+            let (m, ci) = mean_ci90(&c.values().copied().collect::<Vec<_>>());
+            (m, ci, false)
+        } else {
+            let (m, ci) = mean_ci90(&values.values().copied().collect::<Vec<_>>());
+            (m, ci, true)
+        }
+    };
+    let paired = |label: &str, epoch: Option<usize>| -> BTreeMap<(usize, usize, i64), f64> {
+        let (a, b) = (episodes_of(label, epoch), episodes_of(base, epoch));
+        a.iter()
+            .filter_map(|(k, x)| b.get(k).map(|y| (*k, x - y)))
+            .collect()
+    };
+    let fmt = |(m, ci, over_episodes): (f64, Option<f64>, bool)| match ci {
+        Some(c) if over_episodes => format!("{m:.3} ± {c:.3} *ep.*"),
         Some(c) => format!("{m:.3} ± {c:.3}"),
         None => format!("{m:.3}"),
     };
@@ -512,13 +546,22 @@ fn summary_markdown(
             if mine.is_empty() {
                 continue;
             }
-            let rewards: Vec<f64> = episodes_of(&c.label, Some(epoch)).into_values().collect();
-            let (m, ci) = mean_ci90(&rewards);
+            let values = episodes_of(&c.label, Some(epoch));
             let diff = if c.label == *base {
                 "–".to_string()
             } else {
-                paired(&c.label, Some(epoch)).map_or("–".into(), |(m, ci, _)| fmt_ci(m, ci))
+                let d = paired(&c.label, Some(epoch));
+                if d.is_empty() {
+                    "–".into()
+                } else {
+                    fmt(estimate(&d))
+                }
             };
+            let per_fit = clusters(&values)
+                .values()
+                .map(|m| format!("{m:.3}"))
+                .collect::<Vec<_>>()
+                .join(", ");
             let own = mine.iter().find(|r| r.episode < 0).map_or("–".into(), |r| {
                 format!(
                     "{:.3} / {:.3}",
@@ -541,10 +584,10 @@ fn summary_markdown(
                 .join(", ");
             let _ = writeln!(
                 s,
-                "| {epoch} | {} | {} | {} | {diff} | {own} | {val} | {secs} |",
+                "| {epoch} | {} | {} | {} | {diff} | {per_fit} | {own} | {val} | {secs} |",
                 mine[0].transitions,
                 c.label,
-                fmt_ci(m, ci)
+                fmt(estimate(&values))
             );
         }
         // The loop's own curve around the epoch: its reward there and the centred 5-epoch mean.
@@ -557,7 +600,7 @@ fn summary_markdown(
             let smooth = crate::stats::five_epoch_mean(&curve);
             let _ = writeln!(
                 s,
-                "| {epoch} | | *the loop (seed {})* | {:.3} at epoch {epoch}, {:.3} over epochs {}–{} | | | | |",
+                "| {epoch} | | *the loop (seed {})* | {:.3} at epoch {epoch}, {:.3} over epochs {}–{} | | | | | |",
                 req.seed,
                 curve[epoch - 1],
                 smooth[epoch - 1],
@@ -568,31 +611,36 @@ fn summary_markdown(
     }
     let _ = writeln!(
         s,
-        "\nPooled over the epochs above (paired over every (epoch, episode)):\n"
+        "\nPooled over the epochs above (clusters: every (epoch, fit); the paired differences over the same clusters):\n"
     );
     let _ = writeln!(
         s,
-        "| candidate | spec | mean reward | − {base} (paired) | episodes |"
+        "| candidate | spec | mean reward | − {base} (paired) | fits | episodes |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|");
     for c in req.candidates {
-        let rewards: Vec<f64> = episodes_of(&c.label, None).into_values().collect();
-        if rewards.is_empty() {
+        let values = episodes_of(&c.label, None);
+        if values.is_empty() {
             continue;
         }
-        let (m, ci) = mean_ci90(&rewards);
         let diff = if c.label == *base {
             "–".to_string()
         } else {
-            paired(&c.label, None).map_or("–".into(), |(m, ci, _)| fmt_ci(m, ci))
+            let d = paired(&c.label, None);
+            if d.is_empty() {
+                "–".into()
+            } else {
+                fmt(estimate(&d))
+            }
         };
         let _ = writeln!(
             s,
-            "| {} | `{}` | {} | {diff} | {} |",
+            "| {} | `{}` | {} | {diff} | {} | {} |",
             c.label,
             c.text,
-            fmt_ci(m, ci),
-            rewards.len()
+            fmt(estimate(&values)),
+            clusters(&values).len(),
+            values.len()
         );
     }
     s

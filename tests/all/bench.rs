@@ -230,6 +230,8 @@ fn bench_loop_ab_replays_the_loop_and_pairs_the_candidates() {
             "2,4",
             "--episodes",
             "3",
+            "--fits",
+            "2",
             "--candidate",
             "run=darmdn:2 epochs=3",
             "--candidate",
@@ -251,21 +253,21 @@ fn bench_loop_ab_replays_the_loop_and_pairs_the_candidates() {
         .filter(|l| l.starts_with('{'))
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
-    assert_eq!(fits.len(), 6, "{out}");
+    assert_eq!(fits.len(), 12, "{out}");
     let recorded = mbrl::mbrl_loop::read_epoch_rows(&run.join("seed_0/epochs.parquet")).unwrap();
     for f in &fits {
         let epoch = f["epoch"].as_u64().unwrap() as usize;
-        assert_eq!(
-            f["recorded_reward"].as_f64(),
-            Some(recorded[epoch - 1].mean_reward)
-        );
+        // Fit 0 (the loop's fit seed) replans the loop's episode; the others do not.
+        let want = (f["fit"] == 0).then_some(recorded[epoch - 1].mean_reward);
+        assert_eq!(f["recorded_reward"].as_f64(), want, "{f}");
         assert_eq!(f["episodes"], 3);
-        if f["candidate"] == "run" {
+        if f["candidate"] == "run" && f["fit"] == 0 {
             // The run's own model, fitted again from the run's data: the loop's episode again.
             assert_eq!(f["loop_episode_reward"], f["recorded_reward"], "{f}");
         }
     }
-    // The summary's cells, against polars and the closed-form t quantile of 2 degrees of freedom.
+    // The summary's cells, against polars and the closed-form t quantile (CIs over the two
+    // fits: 1 degree of freedom).
     let summary = std::fs::read_to_string(ab.join("summary.md")).unwrap();
     let cells: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&common::python(
         "loop_ab_cells.py",
@@ -317,8 +319,8 @@ fn bench_loop_ab_replays_the_loop_and_pairs_the_candidates() {
         .map(|l| serde_json::from_str(l).unwrap())
         .filter(|f: &serde_json::Value| f["candidate"] == "warm")
         .collect();
-    assert_eq!(warm_fits.len(), 2);
-    for f in &warm_fits {
+    assert_eq!(warm_fits.len(), 4);
+    for f in warm_fits.iter().filter(|f| f["fit"] == 0) {
         assert_eq!(f["loop_episode_reward"], f["recorded_reward"], "{f}");
     }
     fails_with(

@@ -100,12 +100,12 @@ pub(crate) enum BenchCommand {
         /// and the warm start 50 epochs at lr 1e-4 from epoch 26.
         #[arg(long = "candidate", value_name = "LABEL=MODEL [KEY=VALUE …]")]
         candidates: Vec<String>,
-        /// Episodes each candidate plans at each epoch.
-        #[arg(long, default_value_t = 30, value_parser = bounded::<usize>(1, 100000))]
+        /// Episodes each fit of a candidate plans at each epoch (the same resets for all).
+        #[arg(long, default_value_t = 10, value_parser = bounded::<usize>(1, 100000))]
         episodes: usize,
-        /// Fits per candidate and epoch (the first with the loop's fit seed); the episodes
-        /// are shared out among them.
-        #[arg(long, default_value_t = 1, value_parser = bounded::<usize>(1, 1000))]
+        /// Fits per candidate and epoch (the first with the loop's fit seed, fit k's seed
+        /// the same for every candidate); the CIs are over the fits.
+        #[arg(long, default_value_t = 3, value_parser = bounded::<usize>(1, 1000))]
         fits: usize,
         /// Output folder [default: RUN/loop_ab_seed_SEED].
         #[arg(long)]
