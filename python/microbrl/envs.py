@@ -127,14 +127,24 @@ def _seeded(seed, n: int):
     return gym.utils.seeding.np_random(int(seed))
 
 
-def batched_step(env, space, actions):
+def batched_step(env, space, actions, skip=None):
     """One step of `env.num_envs` model episodes in one native call, before any autoreset:
     (next observations N × d float64, rewards, terminated, truncated), the `reward` and
     `terminated` callables applied to the batch when given, the step counts advanced.
-    Shared by `ModelVectorEnv` and `microbrl.sb3.ModelVecEnv`, which reset differently."""
+    Rows in the `skip` mask (episodes the step resets) are not stepped: their action is
+    ignored, whatever it is, and their row stays as it was with reward 0. Shared by
+    `ModelVectorEnv` and `microbrl.sb3.ModelVecEnv`, which reset differently."""
     n = env.num_envs
-    a = action_rows(space, actions, n)
-    nxt, rewards, terminated = env.model._native.transition(env._obs, a, env._rng)
+    live = None if skip is None or not np.count_nonzero(skip) else np.flatnonzero(~skip)
+    if live is None:
+        a = action_rows(space, actions, n)
+        nxt, rewards, terminated = env.model._native.transition(env._obs, a, env._rng)
+    else:
+        nxt, rewards, terminated = env._obs.copy(), np.zeros(n), np.zeros(n, dtype=bool)
+        if live.size:
+            acts = np.asarray(actions)[live]
+            a = action_rows(space, acts, live.size)
+            nxt[live], rewards[live], terminated[live] = env.model._native.transition(env._obs[live], a, env._rng)
     if env._reward is not None:
         rewards = np.asarray(env._reward(env._obs.copy(), actions, nxt.copy()), dtype=np.float64).reshape(n)
     if env._terminated is not None:
@@ -274,7 +284,7 @@ class ModelVectorEnv(VectorEnv):
     def step(self, actions):
         if self._obs is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        nxt, rewards, terminated, truncated = batched_step(self, self.single_action_space, actions)
+        nxt, rewards, terminated, truncated = batched_step(self, self.single_action_space, actions, skip=self._ended)
         # Next-step autoreset: the episodes that ended at the previous step start again now.
         # (np.count_nonzero, not .any(): a few µs less on every call.)
         again = self._ended

@@ -324,3 +324,19 @@ def test_gym_make_leaves_truncation_to_its_time_limit(pendulum_mdn):
     made.reset(seed=1)
     ends = [made.step(np.array([0.5]))[3] for _ in range(200)]
     assert ends == [False] * 199 + [True] and gym.spec("MicrobrlPendulum-v0").max_episode_steps == 200
+
+
+def test_the_step_that_autoresets_an_episode_ignores_its_action(pendulum_mdn):
+    vec = microbrl.ModelVectorEnv(pendulum_mdn, 3, max_episode_steps=2)
+    vec.reset(seed=0)
+    for _ in range(2):
+        *_, truncated, _ = vec.step(np.zeros((3, 1)))
+    assert truncated.all()
+    # gymnasium's next-step autoreset ignores these actions; even ones that are no action
+    # (NaN, far outside the box) must not fail the step of the whole batch.
+    obs, rewards, terminated, truncated, _ = vec.step(np.array([[np.nan], [99.0], [0.0]]))
+    assert (rewards == 0).all() and not terminated.any() and not truncated.any()
+    assert np.isfinite(obs).all()
+    # A live row's bad action is still refused.
+    with pytest.raises(ValueError, match="outside"):
+        vec.step(np.array([[0.0], [99.0], [0.0]]))

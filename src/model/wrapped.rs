@@ -149,8 +149,11 @@ impl<'a> Constrained<'a> {
                 row[j] = wrap_angle(row[j]);
             }
             for &(j, low, high) in &self.bounds {
-                // NaN stays NaN: a diverged model shows as such, not as a bound.
-                row[j] = row[j].clamp(low, high);
+                // NaN and ±inf stay as they are: a diverged model shows as such, not as a
+                // bound (the Python environments then refuse the step, naming the row).
+                if row[j].is_finite() {
+                    row[j] = row[j].clamp(low, high);
+                }
             }
         }
         rows
@@ -251,6 +254,24 @@ mod tests {
             six,
             vec![1.0, -1.0, 0.6000000000000001, 1.0, 4.0 * PI, -9.0 * PI]
         );
+    }
+
+    #[test]
+    fn a_diverged_prediction_is_not_clipped_into_a_bound() {
+        let acrobot: &'static dyn System = &crate::system::acrobot::Acrobot;
+        for gain in [f64::INFINITY, f64::NEG_INFINITY] {
+            let out = Constrained::new(&Scaled(gain), acrobot, WrapAngles::Off)
+                .clipped(acrobot, ClipObservations::On)
+                .predict_mean(&[0.5, -0.5, 1.0, -1.0], &[0.0])
+                .unwrap();
+            // θ̇1 = gain·1 and θ̇2 = gain·(−1): left infinite, where a clamp made them ±4π, ±9π.
+            assert_eq!((out[2], out[3]), (gain, -gain), "{out:?}");
+        }
+        let nan = Constrained::new(&Scaled(f64::NAN), acrobot, WrapAngles::Off)
+            .clipped(acrobot, ClipObservations::On)
+            .predict_mean(&[0.5, -0.5, 1.0, -1.0], &[0.0])
+            .unwrap();
+        assert!(nan[2].is_nan() && nan[3].is_nan());
     }
 
     #[test]
