@@ -28,6 +28,8 @@ from __future__ import annotations
 
 import os
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
@@ -177,6 +179,19 @@ def _check_rules(model: Model, reward, terminated):
     raise ValueError(f"{system.name} has no {rules} rule of its own ({why}): give {' and '.join(missing)}")
 
 
+def _warn_if_endless(model: Model, limit, terminated, time_limit: bool):
+    """An env with no time limit on a system that never terminates never ends an episode:
+    SB3's Monitor then logs none. Said once, where it is made (not with `time_limit=False`,
+    which asks for it)."""
+    never_ends = not model.system.spec.get("terminates", False) and terminated is None
+    if time_limit and limit is None and never_ends:
+        warnings.warn(
+            f"{model.system.name} has no episode limit and never terminates: this model environment never ends an episode "
+            "(an agent's episode statistics stay empty); give max_episode_steps=",
+            stacklevel=3,
+        )
+
+
 def _spec_limit(model: Model, max_episode_steps, time_limit: bool = True):
     """The env's own time limit: `max_episode_steps`, else the system's episode limit; None
     (never truncates) with `time_limit=False`, for a wrapper's TimeLimit to do it."""
@@ -215,6 +230,7 @@ class ModelEnv(gym.Env):
         self._reward = reward
         self._terminated = terminated
         self.max_episode_steps = _spec_limit(model, max_episode_steps, time_limit)
+        _warn_if_endless(model, self.max_episode_steps, terminated, time_limit)
         self._obs = None
         self._steps = 0
         self._rng = None
@@ -265,6 +281,7 @@ class ModelVectorEnv(VectorEnv):
         self._reward = reward
         self._terminated = terminated
         self.max_episode_steps = _spec_limit(model, max_episode_steps)
+        _warn_if_endless(model, self.max_episode_steps, terminated, True)
         self._obs = None
         self._steps = np.zeros(self.num_envs, dtype=np.int64)
         self._ended = np.zeros(self.num_envs, dtype=bool)

@@ -19,7 +19,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
 from ._load import _native
-from .envs import _check_rules, _initial, _seeded, _spec_limit, _starts, batched_step, env_spaces
+from .envs import _check_rules, _initial, _seeded, _spec_limit, _starts, _warn_if_endless, batched_step, env_spaces
 from .models import Model
 
 
@@ -40,6 +40,7 @@ class ModelVecEnv(VecEnv):
         self._reward = reward
         self._terminated = terminated
         self.max_episode_steps = _spec_limit(model, max_episode_steps)
+        _warn_if_endless(model, self.max_episode_steps, terminated, True)
         super().__init__(int(num_envs), *env_spaces(model.system))
         self._dtype = self.observation_space.dtype
         self._np_random = np.random.default_rng()

@@ -340,3 +340,19 @@ def test_the_step_that_autoresets_an_episode_ignores_its_action(pendulum_mdn):
     # A live row's bad action is still refused.
     with pytest.raises(ValueError, match="outside"):
         vec.step(np.array([[0.0], [99.0], [0.0]]))
+
+
+def test_an_environment_that_never_ends_an_episode_says_so(arlin_models):
+    import warnings
+
+    # Raw Acrobot has no episode limit and no termination: SB3's Monitor would log nothing.
+    with pytest.warns(UserWarning, match="never ends an episode.*max_episode_steps="):
+        microbrl.ModelEnv(arlin_models["acrobot"])
+    with pytest.warns(UserWarning, match="never ends an episode"):
+        microbrl.ModelVectorEnv(arlin_models["acrobot"], 2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        microbrl.ModelEnv(arlin_models["acrobot"], max_episode_steps=200)
+        microbrl.ModelEnv(arlin_models["acrobot"], time_limit=False)  # asked for
+        microbrl.ModelEnv(arlin_models["pendulum"])  # its 200-step limit
+        microbrl.ModelEnv(arlin_models["cartpole"])  # it terminates
